@@ -1,0 +1,5 @@
+"""Plants: ``ẍ = f(x, ẋ) + g(x, ẋ) u``."""
+from .base import Plant
+from .two_link import TwoLink, TwoLinkParams
+
+__all__ = ["Plant", "TwoLink", "TwoLinkParams"]

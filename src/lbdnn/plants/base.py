@@ -1,0 +1,68 @@
+"""The plant protocol: ``ẍ = f(x, ẋ) + g(x, ẋ) u`` (SPEC §1).
+
+Implement your own plant by subclassing :class:`Plant` and writing
+:meth:`Plant.dynamics` once against the ``ops`` namespace (see
+:mod:`lbdnn.plants.ops`).  Numeric ``f``/``g`` and the symbolic model used by
+the NMPC both come from that one method.
+"""
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+
+import numpy as np
+
+from .ops import NUMPY
+
+
+class Plant(ABC):
+    """A second-order, fully actuated plant.
+
+    Attributes
+    ----------
+    n : int
+        Number of generalized coordinates (``x ∈ Rⁿ``).
+    m : int
+        Number of inputs (``u ∈ Rᵐ``); ``g`` is ``n × m`` with full row rank.
+    name : str
+        Short identifier used in results.
+    """
+
+    n: int
+    m: int
+    name: str = "plant"
+
+    @abstractmethod
+    def dynamics(self, x, xd, ops=NUMPY):
+        """Return ``(f, g)`` at ``(x, ẋ)``, written with ``ops`` functions only.
+
+        ``x`` and ``xd`` are indexable length-``n`` vectors (numpy arrays or
+        CasADi symbols).  Must return ``f`` of shape ``(n,)`` and ``g`` of shape
+        ``(n, m)`` (CasADi column vector / matrix in symbolic mode).
+        """
+
+    def f(self, x, xd) -> np.ndarray:
+        """Drift ``f(x, ẋ)``, shape ``(n,)``."""
+        return self.fg(x, xd)[0]
+
+    def g(self, x, xd) -> np.ndarray:
+        """Input matrix ``g(x, ẋ)``, shape ``(n, m)``."""
+        return self.fg(x, xd)[1]
+
+    def fg(self, x, xd) -> tuple[np.ndarray, np.ndarray]:
+        """Both ``f`` and ``g`` in one evaluation (what the simulator uses)."""
+        f, g = self.dynamics(np.asarray(x, dtype=float), np.asarray(xd, dtype=float), NUMPY)
+        return np.asarray(f, dtype=float).reshape(self.n), np.asarray(g, dtype=float).reshape(self.n, self.m)
+
+    def accel(self, x, xd, u) -> np.ndarray:
+        """``ẍ = f + g u``."""
+        f, g = self.fg(x, xd)
+        return f + g @ u
+
+    def f_batch(self, X: np.ndarray) -> np.ndarray:
+        """``f`` at each row of ``X = [x, ẋ]`` (shape ``(N, 2n)``) → ``(N, n)``."""
+        n = self.n
+        return np.array([self.f(row[:n], row[n:]) for row in np.atleast_2d(X)])
+
+    def to_dict(self) -> dict:
+        """Parameters, for saving with a run."""
+        return {"name": self.name}
