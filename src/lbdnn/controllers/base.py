@@ -1,0 +1,121 @@
+"""What every controller shares: ``step(t, measurement) -> u`` and its own state.
+
+A controller is a digital controller: call :meth:`Controller.step` once per
+control period with the current time and the measured ``[x, ẋ]`` (length ``2n``)
+and apply the returned ``u`` until the next call (zero-order hold).  Passing
+``None`` as the measurement means state feedback is lost at that sample; each
+controller then applies its open-loop law (SPEC §7) with its internal states
+frozen.
+"""
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+
+import numpy as np
+
+from ..errors import MeasurementError, SingularInputMatrixError
+from ..plants.base import Plant
+from ..references import Reference
+
+
+def apply_g_pinv(g: np.ndarray, v: np.ndarray, t: float, cond_limit: float = 1e12) -> np.ndarray:
+    """``g⁺ v`` with ``g⁺ = gᵀ (g gᵀ)⁻¹`` by linear solves (SPEC §1).
+
+    Raises :class:`SingularInputMatrixError` naming ``t`` and the condition
+    number when ``g`` is singular or worse conditioned than ``cond_limit``.
+    """
+    square = g.shape[0] == g.shape[1]
+    a = g if square else g @ g.T
+    try:
+        sol = np.linalg.solve(a, v)
+    except np.linalg.LinAlgError:
+        sol = None
+    if sol is None or not np.all(np.isfinite(sol)):
+        raise SingularInputMatrixError(t, float(np.linalg.cond(a)))
+    # A cheap check first; the SVD-based condition number only when it looks bad.
+    if np.abs(sol).max() * np.abs(a).max() > 1e8 * max(np.abs(v).max(), 1e-300):
+        cond = float(np.linalg.cond(a))
+        if cond > cond_limit:
+            raise SingularInputMatrixError(t, cond)
+    return sol if square else g.T @ sol
+
+
+class Controller(ABC):
+    """Base class: holds the plant model (``g``), the reference and the gains."""
+
+    #: short method name used in results ("composite", "tracking", ...).
+    method: str = "controller"
+    #: True when the controller carries a model of ``f`` (Φ or f̂).
+    has_model: bool = False
+
+    def __init__(self, plant: Plant, reference: Reference):
+        if reference.n != plant.n:
+            raise ValueError(f"reference has n = {reference.n} but the plant has n = {plant.n}")
+        self.plant = plant
+        self.reference = reference
+        self.n = plant.n
+        self._t_prev: float | None = None
+        self._k = 0
+
+    def reset(self) -> None:
+        """Return to the initial internal state."""
+        self._t_prev = None
+        self._k = 0
+
+    def _validate(self, t: float, measurement):
+        """Check time and measurement; returns ``(x, ẋ)`` or ``None`` if feedback is lost."""
+        if not np.isfinite(t):
+            raise MeasurementError(f"step {self._k}: time t = {t!r} is not finite")
+        if self._t_prev is not None and t <= self._t_prev:
+            raise MeasurementError(
+                f"step {self._k}: time must increase between calls, got t = {t!r} after t = {self._t_prev!r}")
+        if measurement is None:
+            return None
+        y = np.asarray(measurement, dtype=float)
+        if y.shape != (2 * self.n,):
+            raise MeasurementError(
+                f"step {self._k} (t = {t:g}): measurement must have shape ({2 * self.n},) = [x, ẋ], got {y.shape}")
+        if not np.all(np.isfinite(y)):
+            bad = [i for i in range(y.size) if not np.isfinite(y[i])]
+            if self.nan_is_lost and np.all(np.isnan(y[bad])):
+                return None
+            raise MeasurementError(
+                f"step {self._k} (t = {t:g}): measurement entries {bad} are not finite: {y[bad].tolist()}")
+        return y[: self.n], y[self.n:]
+
+    #: treat a measurement containing NaN as a lost-feedback sample instead of an error.
+    nan_is_lost: bool = False
+
+    def step(self, t: float, measurement) -> np.ndarray:
+        """Control input ``u(t)`` (shape ``(m,)``) for the measured ``[x, ẋ]``, or ``None`` if lost."""
+        t = float(t)
+        meas = self._validate(t, measurement)
+        dt = None if self._t_prev is None else t - self._t_prev
+        if meas is None:
+            u = self._open_loop(t)
+            self._on_lost(t)
+        else:
+            u = self._closed_loop(t, dt, meas[0], meas[1])
+        self._t_prev = t
+        self._k += 1
+        return u
+
+    @abstractmethod
+    def _closed_loop(self, t: float, dt: float | None, x: np.ndarray, xd: np.ndarray) -> np.ndarray:
+        """``dt`` is the time since the previous call (``None`` on the first)."""
+
+    def _open_loop(self, t: float) -> np.ndarray:
+        """Default open-loop law without feedback: ``u = g⁺(x_d, ẋ_d) ẍ_d``."""
+        xr, vr, ar = self.reference(t)
+        return apply_g_pinv(self.plant.g(xr, vr), ar, t)
+
+    def _on_lost(self, t: float) -> None:
+        """Hook: a lost sample; internal states stay frozen."""
+
+    def model_estimate(self, X: np.ndarray) -> np.ndarray | None:
+        """The controller's current estimate of ``f`` at ``X = [x, ẋ]`` (``None`` if it has no model)."""
+        return None
+
+    def diagnostics(self) -> dict:
+        """Scalars worth logging each step (e.g. λ_min(Γ)); empty by default."""
+        return {}

@@ -1,0 +1,38 @@
+"""Errors lbdnn raises for a user's mistake or a runtime fault, each with a precise message."""
+from __future__ import annotations
+
+
+class LbdnnError(Exception):
+    """Base class of every lbdnn error."""
+
+
+class SettingsError(LbdnnError, ValueError):
+    """Invalid settings; the message names the field and the rule."""
+
+    def __init__(self, field: str, message: str):
+        self.field = field
+        super().__init__(f"{field}: {message}")
+
+
+class MeasurementError(LbdnnError, ValueError):
+    """A measurement passed to ``step()`` has the wrong shape or is not finite."""
+
+
+class SingularInputMatrixError(LbdnnError, ArithmeticError):
+    """``g`` is singular or too ill-conditioned to invert at time ``t``."""
+
+    def __init__(self, t: float, cond: float):
+        self.t = t
+        self.cond = cond
+        super().__init__(f"t = {t:g} s: input matrix g is singular or ill-conditioned (condition number {cond:.3g})")
+
+
+class DivergenceError(LbdnnError, ArithmeticError):
+    """The simulation left its allowed region; names the time and the quantity."""
+
+    def __init__(self, t: float, quantity: str, value: float, bound: float):
+        self.t = t
+        self.quantity = quantity
+        self.value = value
+        self.bound = bound
+        super().__init__(f"simulation diverged at t = {t:g} s: {quantity} = {value:.3g} exceeds the bound {bound:.3g}")

@@ -1,0 +1,52 @@
+"""Reference trajectories ``x_d(t)`` with analytic ``ẋ_d`` and ``ẍ_d``."""
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+
+import numpy as np
+
+
+class Reference(ABC):
+    """A desired trajectory; :meth:`__call__` returns ``(x_d, ẋ_d, ẍ_d)`` at ``t``."""
+
+    n: int
+
+    @abstractmethod
+    def __call__(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        ...
+
+    def sample(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Arrays of shape ``(len(times), n)`` for ``x_d``, ``ẋ_d``, ``ẍ_d``."""
+        out = [self(float(t)) for t in times]
+        return tuple(np.array([o[i] for o in out]) for i in range(3))
+
+
+class TwoLinkReference(Reference):
+    """``x_d = a·exp(−sin t)·[sin t, cos t]`` rad (paper Appendix IX.1, ``a = 0.25``)."""
+
+    n = 2
+
+    def __init__(self, amplitude: float = 0.25):
+        self.amplitude = float(amplitude)
+
+    def __call__(self, t):
+        s, c = np.sin(t), np.cos(t)
+        w = self.amplitude * np.exp(-s)
+        wd = -c * w
+        wdd = (s + c * c) * w
+        xd = w * np.array([s, c])
+        xdd = wd * np.array([s, c]) + w * np.array([c, -s])
+        xddd = wdd * np.array([s, c]) + 2 * wd * np.array([c, -s]) - w * np.array([s, c])
+        return xd, xdd, xddd
+
+
+class ConstantReference(Reference):
+    """A set-point: ``x_d = value``, ``ẋ_d = ẍ_d = 0`` (a non-exciting reference)."""
+
+    def __init__(self, value):
+        self.value = np.asarray(value, dtype=float)
+        self.n = self.value.size
+
+    def __call__(self, t):
+        z = np.zeros(self.n)
+        return self.value.copy(), z, z.copy()
