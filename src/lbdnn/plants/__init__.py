@@ -1,5 +1,6 @@
 """Plants: ``ẍ = f(x, ẋ) + g(x, ẋ) u``."""
 from .base import Plant
 from .two_link import TwoLink, TwoLinkParams
+from .uuv import UUV, UUVParams
 
-__all__ = ["Plant", "TwoLink", "TwoLinkParams"]
+__all__ = ["Plant", "TwoLink", "TwoLinkParams", "UUV", "UUVParams"]

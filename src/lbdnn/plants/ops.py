@@ -34,6 +34,13 @@ class NumpyOps:
 
     @staticmethod
     def solve(a, b):
+        if a.shape == (2, 2):
+            # Closed form: np.linalg.solve's call overhead dominates at this size.
+            det = a[0, 0] * a[1, 1] - a[0, 1] * a[1, 0]
+            if det == 0.0 or not np.isfinite(det):
+                raise np.linalg.LinAlgError("Singular matrix")
+            adj = np.array([[a[1, 1], -a[0, 1]], [-a[1, 0], a[0, 0]]])
+            return (adj @ b) / det
         return np.linalg.solve(a, b)
 
     @staticmethod

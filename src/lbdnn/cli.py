@@ -1,0 +1,120 @@
+"""Command line: ``lbdnn run two-link [--seed N] [--methods …] [--duration S] --out DIR``.
+
+Exit codes: 0 success, 1 a run failed (e.g. diverged), 2 bad usage or settings.
+A user's mistake never prints a traceback; ``--debug`` shows it.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+import sys
+from pathlib import Path
+
+from .errors import LbdnnError, SettingsError
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="lbdnn", description="Composite adaptive Lb-DNN control experiments.")
+    p.add_argument("--debug", action="store_true", help="show tracebacks")
+    sub = p.add_subparsers(dest="command", required=True)
+    r = sub.add_parser("run", help="run an experiment (two-link, uuv) or a TOML settings file")
+    r.add_argument("target", help="experiment name (two-link, uuv) or path to a .toml settings file")
+    r.add_argument("--preset", choices=["paper", "published"], default=None,
+                   help="named preset (default: paper, or the file's own)")
+    r.add_argument("--seed", type=int, default=None, help="seed of θ̂(0) and the noise")
+    r.add_argument("--methods", default=None, help="comma-separated: composite,tracking,observer,pd,mpc")
+    r.add_argument("--duration", type=float, default=None, help="run length (s)")
+    r.add_argument("--integrator", choices=["rk4", "euler"], default=None, help="plant integrator")
+    r.add_argument("--snr-db", type=float, default=None, help="measurement SNR in dB (inf: no noise)")
+    r.add_argument("--no-noise", action="store_true", help="no measurement noise")
+    r.add_argument("--theta0-file", default=None, help="θ̂(0) from a file (one value per line, or .npy)")
+    r.add_argument("--test-points-file", default=None, help="test points from a file (.npy or text rows)")
+    r.add_argument("--out", default=None, help="output folder (default results/<experiment>)")
+    r.add_argument("--no-progress", action="store_true", help="no progress bar")
+    r.add_argument("--debug", action="store_true", help="show tracebacks")
+    return p
+
+
+def _config_from_args(args):
+    from .config import from_dict, load_toml, preset
+
+    target = args.target
+    if target.endswith(".toml") or Path(target).is_file():
+        cfg = load_toml(target)
+        if args.preset is not None and args.preset != cfg.preset:
+            raise SettingsError("--preset", "give the preset inside the TOML file (preset = \"...\"), not both")
+    else:
+        cfg = preset(target, args.preset or "paper")
+    changes, sim, net, met = {}, {}, {}, {}
+    if args.seed is not None:
+        changes["seed"] = args.seed
+    if args.methods is not None:
+        changes["methods"] = [m.strip() for m in args.methods.split(",") if m.strip()]
+    if args.duration is not None:
+        sim["duration"] = args.duration
+    if args.integrator is not None:
+        sim["integrator"] = args.integrator
+    if args.snr_db is not None:
+        sim["snr_db"] = args.snr_db if math.isfinite(args.snr_db) else "inf"
+    if args.no_noise:
+        sim["noise"] = False
+    if args.theta0_file is not None:
+        net["theta0_file"] = args.theta0_file
+    if args.test_points_file is not None:
+        met["test_points_file"] = args.test_points_file
+    if sim:
+        changes["sim"] = sim
+    if net:
+        changes["network"] = net
+    if met:
+        changes["metrics"] = met
+    if changes:
+        from .config import _build, ExperimentConfig
+
+        cfg = _build(ExperimentConfig, cfg, changes, "")
+    return cfg
+
+
+def _run(args) -> int:
+    from .experiments.runner import run_experiment
+
+    cfg = _config_from_args(args)
+    out = Path(args.out or f"results/{cfg.experiment}")
+    summary = run_experiment(cfg, out, progress=not args.no_progress)
+    print((out / "table.md").read_text())
+    print(f"results written to {out}/ (metrics.json, table.md, figures, per-method .npz)")
+    failed = [m for m, v in summary["methods"].items() if v.get("diverged")]
+    if failed:
+        print(f"failed runs: {', '.join(failed)}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    parser = _parser()
+    args = parser.parse_args(argv)
+    debug = args.debug
+    try:
+        if args.command == "run":
+            return _run(args)
+        parser.error(f"unknown command {args.command}")
+    except SettingsError as exc:
+        if debug:
+            raise
+        print(f"lbdnn: invalid settings: {exc}", file=sys.stderr)
+        return 2
+    except LbdnnError as exc:
+        if debug:
+            raise
+        print(f"lbdnn: run failed: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("lbdnn: interrupted", file=sys.stderr)
+        return 130
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,410 @@
+"""Typed settings, validated once at the boundary, saved with every run.
+
+Defaults are the paper's values (Appendix IX, SPEC §5).  Two named presets
+(SPEC §10): ``paper`` (the paper's equations and gains on correct physics) and
+``published`` (the settings the published tables were produced with).  TOML
+files name a preset as their base and override fields section by section::
+
+    experiment = "two-link"
+    preset = "paper"
+    seed = 3
+    methods = ["composite", "tracking"]
+    [gains]
+    alpha3 = 10.0
+    [sim]
+    duration = 20.0
+
+Every field is checked; an error names the field and the rule
+(:class:`lbdnn.errors.SettingsError`).
+"""
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import math
+import tomllib
+import types
+import typing
+from dataclasses import dataclass, field, fields, replace
+from pathlib import Path
+
+from .errors import SettingsError
+
+EXPERIMENTS = ("two-link", "uuv")
+METHODS = ("composite", "tracking", "observer", "pd", "mpc")
+PRESETS = ("paper", "published")
+
+
+def _positive(prefix, name, value, allow_zero=False):
+    ok = value >= 0 if allow_zero else value > 0
+    if not (ok and math.isfinite(value)):
+        raise SettingsError(f"{prefix}{name}", f"must be {'≥ 0' if allow_zero else '> 0'} and finite, got {value!r}")
+
+
+@dataclass(frozen=True)
+class Gains:
+    """Controller, observer and adaptation gains (SPEC §3, §5)."""
+
+    alpha1: float = 5.0
+    """α1: filtered-error gain, ``r = ė + α1 e``."""
+    alpha2: float = 10.0
+    """α2: observer gain."""
+    alpha3: float = 20.0
+    """α3: weight of the prediction error E in the composite law."""
+    k_r: float = 5.0
+    """k_r: feedback gain on r."""
+    k_f: float = 10.0
+    """k_f: observer gain on r̃."""
+    k_theta: float = 1e-4
+    """k_θ: leakage (σ-modification) gain on θ̂."""
+    gamma0: float = 1.0
+    """Γ(0) = gamma0 · I (also the tracking-error law's constant Γ)."""
+    beta0: float = 10.0
+    """β0: maximum forgetting rate."""
+    kappa0: float = 2.0
+    """κ0: bound on ‖Γ‖ in the forgetting factor β = β0 (1 − ‖Γ‖/κ0)."""
+    gamma_min: float = 1e-5
+    """λ_Γ,min: lower eigenvalue bound of Γ (not given in the paper; small enough to stay inactive on the paper's runs)."""
+    gamma_max: float | None = None
+    """λ_Γ,max: upper eigenvalue bound of Γ; ``None`` means 2·κ0 (not given in the paper)."""
+    theta_bar: float = 100.0
+    """θ̄: radius of the projection ball for θ̂ (not given in the paper; well above ‖θ̂(0)‖ ≈ √(p/12))."""
+    proj_eps: float = 1.0
+    """ε: width of the projection's boundary layer; ‖θ̂‖ ≤ θ̄ + ε always."""
+
+    @property
+    def gamma_max_value(self) -> float:
+        return 2.0 * self.kappa0 if self.gamma_max is None else self.gamma_max
+
+    def validate(self, prefix="gains.") -> None:
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if v is None:
+                continue
+            _positive(prefix, f.name, v, allow_zero=f.name in ("k_theta",))
+        if not self.gamma_min < self.gamma0:
+            raise SettingsError(f"{prefix}gamma_min", f"must be < ‖Γ(0)‖ = gamma0 = {self.gamma0}, got {self.gamma_min}")
+        if not self.gamma0 < self.kappa0:
+            raise SettingsError(f"{prefix}kappa0", f"must be > ‖Γ(0)‖ = gamma0 = {self.gamma0}, got {self.kappa0}")
+        if not self.kappa0 <= self.gamma_max_value:
+            raise SettingsError(f"{prefix}gamma_max", f"must be ≥ kappa0 = {self.kappa0}, got {self.gamma_max}")
+
+
+@dataclass(frozen=True)
+class NetworkConfig:
+    """The DNN Φ (SPEC §2)."""
+
+    hidden_layers: int = 5
+    """k: number of hidden layers."""
+    neurons: int = 5
+    """L: neurons per hidden layer."""
+    activation: str = "tanh"
+    """``tanh``, ``sigmoid`` or ``swish``."""
+    init_range: float = 0.5
+    """θ̂(0) ~ U(−init_range, init_range) element-wise (paper: 0.5)."""
+    theta0_file: str | None = None
+    """Load θ̂(0) from this file instead (one value per line, or ``.npy``)."""
+
+    def validate(self, prefix="network.") -> None:
+        for name in ("hidden_layers", "neurons"):
+            if getattr(self, name) < 1:
+                raise SettingsError(f"{prefix}{name}", f"must be ≥ 1, got {getattr(self, name)}")
+        from .network import ACTIVATIONS
+
+        if self.activation not in ACTIVATIONS:
+            raise SettingsError(f"{prefix}activation", f"must be one of {sorted(ACTIVATIONS)}, got {self.activation!r}")
+        _positive(prefix, "init_range", self.init_range)
+        if self.theta0_file is not None and not Path(self.theta0_file).is_file():
+            raise SettingsError(f"{prefix}theta0_file", f"no such file: {self.theta0_file}")
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Simulation: time, integrator, noise, feedback loss (SPEC §3, §7)."""
+
+    duration: float = 100.0
+    """Length of the run (s)."""
+    dt: float = 0.01
+    """Control period Δt (s)."""
+    integrator: str = "rk4"
+    """``rk4`` (``substeps`` RK4 steps per period) or ``euler`` (one forward-Euler step per period)."""
+    substeps: int = 4
+    """RK4 steps per control period."""
+    noise: bool = True
+    """Add measurement noise."""
+    snr_db: float = 50.0
+    """Signal-to-noise ratio (dB) per state group; ``inf`` means no noise."""
+    feedback_loss: tuple[tuple[float, float], ...] = ()
+    """Intervals ``[start, end)`` (s) without state feedback."""
+    divergence_bound: float = 1e6
+    """A run stops as diverged when ‖[x, ẋ]‖, ‖u‖ or ‖θ̂‖ exceeds this."""
+    test_every: float = 0.5
+    """Period (s) of the test-set function error history."""
+
+    def validate(self, prefix="sim.") -> None:
+        _positive(prefix, "duration", self.duration)
+        _positive(prefix, "dt", self.dt)
+        if self.dt > self.duration:
+            raise SettingsError(f"{prefix}dt", f"must not exceed duration = {self.duration}, got {self.dt}")
+        if self.integrator not in ("rk4", "euler"):
+            raise SettingsError(f"{prefix}integrator", f"must be 'rk4' or 'euler', got {self.integrator!r}")
+        if self.substeps < 1:
+            raise SettingsError(f"{prefix}substeps", f"must be ≥ 1, got {self.substeps}")
+        if math.isnan(self.snr_db):
+            raise SettingsError(f"{prefix}snr_db", "must be a number (inf for no noise), got nan")
+        _positive(prefix, "divergence_bound", self.divergence_bound)
+        _positive(prefix, "test_every", self.test_every)
+        last = -math.inf
+        for i, iv in enumerate(self.feedback_loss):
+            if len(iv) != 2:
+                raise SettingsError(f"{prefix}feedback_loss[{i}]", f"must be [start, end], got {list(iv)}")
+            a, b = iv
+            if not (0 <= a < b <= self.duration):
+                raise SettingsError(f"{prefix}feedback_loss[{i}]",
+                                    f"must satisfy 0 ≤ start < end ≤ duration = {self.duration}, got [{a}, {b}]")
+            if a < last:
+                raise SettingsError(f"{prefix}feedback_loss[{i}]",
+                                    f"intervals must be ordered and disjoint; [{a}, {b}] starts before the previous ends ({last})")
+            last = b
+
+    @property
+    def effective_snr(self) -> float:
+        return self.snr_db if self.noise else math.inf
+
+
+@dataclass(frozen=True)
+class MetricsConfig:
+    """Metric windows and the generalization test set (SPEC §8)."""
+
+    steady_start: float | None = 50.0
+    """Start (s) of the steady-state window; a shorter run uses its second half."""
+    test_count: int = 100
+    """Number of fixed test points."""
+    test_half_width: float = 0.25
+    """Test points X_i ~ U(−w, w)^{2n}."""
+    test_seed: int = 12345
+    """Seed of the test points (fixed across runs and seeds, so runs are comparable)."""
+    test_points_file: str | None = None
+    """Load the test points from this file instead (``.npy`` or text, one point per row)."""
+
+    def validate(self, prefix="metrics.") -> None:
+        if self.steady_start is not None:
+            _positive(prefix, "steady_start", self.steady_start, allow_zero=True)
+        if self.test_count < 1:
+            raise SettingsError(f"{prefix}test_count", f"must be ≥ 1, got {self.test_count}")
+        _positive(prefix, "test_half_width", self.test_half_width)
+        if self.test_points_file is not None and not Path(self.test_points_file).is_file():
+            raise SettingsError(f"{prefix}test_points_file", f"no such file: {self.test_points_file}")
+
+
+@dataclass(frozen=True)
+class MPCConfig:
+    """Nonlinear MPC baseline (SPEC §4)."""
+
+    horizon: int = 5
+    """N: prediction horizon (steps)."""
+    dt_model: float = 0.01
+    """Euler discretization step of the model (s)."""
+    q_e: float = 1.0
+    """Q_e = q_e·I."""
+    q_r: float = 1.0
+    """Q_r = q_r·I."""
+    r_u: float = 1e-4
+    """R = r_u·I."""
+    u_max: float = 50.0
+    """Box bound |u_i| ≤ u_max."""
+
+    def validate(self, prefix="mpc.") -> None:
+        if self.horizon < 1:
+            raise SettingsError(f"{prefix}horizon", f"must be ≥ 1, got {self.horizon}")
+        for name in ("dt_model", "u_max"):
+            _positive(prefix, name, getattr(self, name))
+        for name in ("q_e", "q_r", "r_u"):
+            _positive(prefix, name, getattr(self, name), allow_zero=True)
+
+
+@dataclass(frozen=True)
+class ExperimentConfig:
+    """One experiment: plant, initial state, methods, and every setting above."""
+
+    experiment: str = "two-link"
+    """``two-link`` or ``uuv``."""
+    preset: str = "paper"
+    """The preset these settings started from (recorded for provenance)."""
+    seed: int = 0
+    """Seed of θ̂(0) and of the measurement noise."""
+    methods: tuple[str, ...] = METHODS
+    """Methods to run: any of composite, tracking, observer, pd, mpc."""
+    x0: tuple[float, ...] = (1.0, -1.0)
+    """x(0)."""
+    xd0: tuple[float, ...] = (0.0, 0.0)
+    """ẋ(0)."""
+    reference_z_rate: float = 0.1
+    """UUV only: heave rate of the helix, z_d = rate·t (m/s)."""
+    gains: Gains = field(default_factory=Gains)
+    network: NetworkConfig = field(default_factory=NetworkConfig)
+    sim: SimConfig = field(default_factory=SimConfig)
+    metrics: MetricsConfig = field(default_factory=MetricsConfig)
+    mpc: MPCConfig = field(default_factory=MPCConfig)
+
+    def __post_init__(self):
+        self.validate()
+
+    def validate(self) -> None:
+        if self.experiment not in EXPERIMENTS:
+            raise SettingsError("experiment", f"must be one of {list(EXPERIMENTS)}, got {self.experiment!r}"
+                                + _did_you_mean(self.experiment, EXPERIMENTS))
+        if self.preset not in PRESETS:
+            raise SettingsError("preset", f"must be one of {list(PRESETS)}, got {self.preset!r}"
+                                + _did_you_mean(self.preset, PRESETS))
+        if self.seed < 0:
+            raise SettingsError("seed", f"must be ≥ 0, got {self.seed}")
+        if not self.methods:
+            raise SettingsError("methods", "must name at least one method")
+        for m in self.methods:
+            if m not in METHODS:
+                raise SettingsError("methods", f"unknown method {m!r}; choose from {list(METHODS)}" + _did_you_mean(m, METHODS))
+        if len(set(self.methods)) != len(self.methods):
+            raise SettingsError("methods", f"lists a method twice: {list(self.methods)}")
+        n = 2 if self.experiment == "two-link" else 6
+        for name in ("x0", "xd0"):
+            v = getattr(self, name)
+            if len(v) != n:
+                raise SettingsError(name, f"must have {n} entries for {self.experiment}, got {len(v)}")
+            if not all(math.isfinite(a) for a in v):
+                raise SettingsError(name, f"must be finite, got {list(v)}")
+        self.gains.validate()
+        self.network.validate()
+        self.sim.validate()
+        self.metrics.validate()
+        self.mpc.validate()
+        if self.metrics.steady_start is not None and self.metrics.steady_start >= self.sim.duration:
+            pass  # documented: a shorter run uses its second half (metrics.steady_start)
+
+    @property
+    def n(self) -> int:
+        return 2 if self.experiment == "two-link" else 6
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    def replace(self, **changes) -> "ExperimentConfig":
+        return replace(self, **changes)
+
+
+# ----------------------------------------------------------------------------- presets
+
+def preset(experiment: str = "two-link", name: str = "paper") -> ExperimentConfig:
+    """The named preset of an experiment (SPEC §5, §6, §10)."""
+    if experiment not in EXPERIMENTS:
+        raise SettingsError("experiment", f"must be one of {list(EXPERIMENTS)}, got {experiment!r}"
+                            + _did_you_mean(experiment, EXPERIMENTS))
+    if name not in PRESETS:
+        raise SettingsError("preset", f"must be one of {list(PRESETS)}, got {name!r}" + _did_you_mean(name, PRESETS))
+    if experiment == "two-link":
+        cfg = ExperimentConfig(experiment="two-link", preset=name)
+        if name == "published":
+            cfg = replace(cfg, x0=(-1.0, 1.0), gains=replace(cfg.gains, k_f=20.0),
+                          mpc=replace(cfg.mpc, horizon=3, u_max=100.0))
+        return cfg
+    from .experiments.uuv_preset import uuv_preset
+
+    return uuv_preset(name)
+
+
+# ----------------------------------------------------------------------------- TOML / dict loading
+
+def _did_you_mean(word, choices) -> str:
+    close = difflib.get_close_matches(str(word), [str(c) for c in choices], n=1)
+    return f" (did you mean {close[0]!r}?)" if close else ""
+
+
+def _convert(value, tp, path: str):
+    origin = typing.get_origin(tp)
+    if origin in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(tp) if a is not type(None)]
+        if value is None:
+            return None
+        return _convert(value, args[0], path)
+    if dataclasses.is_dataclass(tp):
+        if not isinstance(value, dict):
+            raise SettingsError(path, f"must be a table of settings, got {type(value).__name__}")
+        return _build(tp, tp(), value, path + ".")
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise SettingsError(path, f"must be true or false, got {value!r}")
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise SettingsError(path, f"must be an integer, got {value!r}")
+        return value
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            if isinstance(value, str) and value.strip().lower() in ("inf", "+inf", "infinity"):
+                return math.inf
+            raise SettingsError(path, f"must be a number, got {value!r}")
+        return float(value)
+    if tp is str:
+        if not isinstance(value, str):
+            raise SettingsError(path, f"must be a string, got {value!r}")
+        return value
+    if origin is tuple:
+        if not isinstance(value, (list, tuple)):
+            raise SettingsError(path, f"must be a list, got {value!r}")
+        args = typing.get_args(tp)
+        inner = args[0]
+        return tuple(_convert(v, inner, f"{path}[{i}]") for i, v in enumerate(value))
+    raise SettingsError(path, f"unsupported setting type {tp}")
+
+
+def _build(cls, base, data: dict, prefix: str):
+    hints = typing.get_type_hints(cls)
+    names = [f.name for f in fields(cls)]
+    changes = {}
+    for key, value in data.items():
+        if key not in names:
+            raise SettingsError(f"{prefix}{key}", "unknown setting" + _did_you_mean(key, names)
+                                + f"; valid: {', '.join(names)}")
+        tp = hints[key]
+        if dataclasses.is_dataclass(tp):
+            if not isinstance(value, dict):
+                raise SettingsError(f"{prefix}{key}", f"must be a table of settings, got {type(value).__name__}")
+            changes[key] = _build(tp, getattr(base, key), value, f"{prefix}{key}.")
+        else:
+            changes[key] = _convert(value, tp, f"{prefix}{key}")
+    if cls is ExperimentConfig:
+        return replace(base, **changes)
+    obj = replace(base, **changes)
+    obj.validate(prefix)
+    return obj
+
+
+def from_dict(data: dict, experiment: str | None = None) -> ExperimentConfig:
+    """Settings from a mapping: start from its ``preset`` (default ``paper``) and override."""
+    if not isinstance(data, dict):
+        raise SettingsError("<root>", f"must be a table of settings, got {type(data).__name__}")
+    data = dict(data)
+    exp = data.get("experiment", experiment or "two-link")
+    name = data.get("preset", "paper")
+    if not isinstance(exp, str):
+        raise SettingsError("experiment", f"must be a string, got {exp!r}")
+    if not isinstance(name, str):
+        raise SettingsError("preset", f"must be a string, got {name!r}")
+    base = preset(exp, name)
+    data.pop("experiment", None)
+    data.pop("preset", None)
+    return _build(ExperimentConfig, base, data, "")
+
+
+def load_toml(path) -> ExperimentConfig:
+    """Settings from a TOML file (see the module docstring)."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise SettingsError(str(path), f"cannot read settings file: {exc.strerror}") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise SettingsError(str(path), f"not valid TOML: {exc}") from None
+    return from_dict(data)

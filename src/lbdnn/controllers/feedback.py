@@ -1,0 +1,180 @@
+"""Controllers built on the common feedback law of the paper's eq. (control input):
+
+    u = g⁺(x, ẋ) (ẍ_d − (α1 + k_r) r + (α1² − 1) e − w),   r = ė + α1 e
+
+with ``w = Φ(X, θ̂)`` for the Lb-DNN methods, ``w = f̂`` for observer-based
+disturbance rejection and ``w = 0`` for nonlinear PD.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..adaptation import (BallProjection, CompositeAdaptation, LeastSquaresGain, StateDerivativeObserver,
+                          TrackingAdaptation)
+from ..network import Network
+from ..plants.base import Plant
+from ..references import Reference
+from .base import Controller, apply_g_pinv
+
+
+class FeedbackController(Controller):
+    """Nonlinear PD: ``w = 0``. Subclasses add a compensation term and internal states."""
+
+    method = "pd"
+
+    def __init__(self, plant: Plant, reference: Reference, alpha1: float, k_r: float):
+        super().__init__(plant, reference)
+        self.alpha1 = float(alpha1)
+        self.k_r = float(k_r)
+        self._pending = False   # previous sample was closed-loop: its data advance the states
+
+    def reset(self) -> None:
+        super().reset()
+        self._pending = False
+
+    def errors(self, t, x, xd):
+        """``e, r`` and the reference at ``t``."""
+        xr, vr, ar = self.reference(t)
+        e = x - xr
+        r = (xd - vr) + self.alpha1 * e
+        return e, r, xr, vr, ar
+
+    def _compensation(self, t, X, e, r) -> np.ndarray | None:
+        return None
+
+    def _advance(self, dt: float) -> None:
+        """Step internal states over ``dt`` with the data stored at the previous sample."""
+
+    def _store(self, e, r, gu, ar) -> None:
+        """Keep what :meth:`_advance` needs at the next sample."""
+
+    def _closed_loop(self, t, dt, x, xd):
+        if self._pending and dt is not None:
+            self._advance(dt)
+        e, r, xr, vr, ar = self.errors(t, x, xd)
+        X = np.concatenate((x, xd))
+        w = self._compensation(t, X, e, r)
+        v = ar - (self.alpha1 + self.k_r) * r + (self.alpha1 ** 2 - 1.0) * e
+        if w is not None:
+            v -= w
+        g = self.plant.g(x, xd)
+        u = apply_g_pinv(g, v, t)
+        self._store(e, r, g @ u, ar)
+        self._pending = True
+        return u
+
+    def _on_lost(self, t):
+        self._pending = False   # freeze: the outage's samples never advance the states
+
+
+class ObserverBasedController(FeedbackController):
+    """Observer-based disturbance rejection (Han 2009): ``w = f̂`` from the observer."""
+
+    method = "observer"
+    has_model = True
+
+    def __init__(self, plant, reference, alpha1, k_r, alpha2, k_f):
+        super().__init__(plant, reference, alpha1, k_r)
+        self.observer = StateDerivativeObserver(plant.n, alpha1, alpha2, k_f)
+
+    def reset(self):
+        super().reset()
+        self.observer.reset()
+
+    def _compensation(self, t, X, e, r):
+        return self.observer.estimate(r).copy()
+
+    def _store(self, e, r, gu, ar):
+        self._prev = (e, r, gu, ar)
+
+    def _advance(self, dt):
+        e, r, gu, ar = self._prev
+        self.observer.advance(dt, e, r, gu, ar)
+
+    def f_estimate(self, X):
+        """On-trajectory estimate of ``f``: the observer's ``f̂`` (independent of ``X``)."""
+        return self.observer.f_hat.copy()
+
+
+class LbDNNController(FeedbackController):
+    """Lb-DNN control with ``w = Φ(X, θ̂)`` and an adaptation law for θ̂.
+
+    The composite law also needs the observer (for ``E = f̂ − Φ``); the
+    tracking-error law does not.
+    """
+
+    has_model = True
+
+    def __init__(self, plant, reference, network: Network, adaptation, alpha1, k_r,
+                 observer: StateDerivativeObserver | None = None, method: str = "lbdnn"):
+        super().__init__(plant, reference, alpha1, k_r)
+        if network.input_size != 2 * plant.n or network.output_size != plant.n:
+            raise ValueError(f"network maps {network.input_size} → {network.output_size}, "
+                             f"the plant needs {2 * plant.n} → {plant.n}")
+        self.network = network
+        self.adaptation = adaptation
+        self.observer = observer
+        self.method = method
+        p = network.num_params
+        self._H = [np.empty((plant.n, p)), np.empty((plant.n, p))]   # Φ' of this and the previous sample
+        self._slot = 0
+
+    @property
+    def theta(self) -> np.ndarray:
+        return self.adaptation.theta
+
+    def reset(self):
+        super().reset()
+        self.adaptation.reset()
+        if self.observer is not None:
+            self.observer.reset()
+
+    def _compensation(self, t, X, e, r):
+        self._slot ^= 1
+        phi, H = self.network.forward_and_jacobian(X, self.adaptation.theta, out=self._H[self._slot])
+        self._phi = phi
+        self._E = None if self.observer is None else self.observer.estimate(r) - phi
+        return phi
+
+    def _store(self, e, r, gu, ar):
+        self._prev = (e, r, gu, ar, self._H[self._slot], self._E)
+
+    def _advance(self, dt):
+        e, r, gu, ar, H, E = self._prev
+        if self.observer is not None:
+            self.observer.advance(dt, e, r, gu, ar)
+        self.adaptation.update(dt, H, r, E)
+
+    def _open_loop(self, t):
+        """``u = g⁺(x_d, ẋ_d) (ẍ_d − Φ(X_d, θ̂(t_loss)))`` (paper eq. (open loop control))."""
+        xr, vr, ar = self.reference(t)
+        phi = self.network.forward(np.concatenate((xr, vr)), self.adaptation.theta)
+        return apply_g_pinv(self.plant.g(xr, vr), ar - phi, t)
+
+    def model_estimate(self, X):
+        X = np.asarray(X, dtype=float)
+        if X.ndim == 2:
+            return self.network.forward_batch(X, self.adaptation.theta)
+        return self.network.forward(X, self.adaptation.theta)
+
+    def f_estimate(self, X):
+        return self.model_estimate(X)
+
+    def diagnostics(self):
+        return self.adaptation.diagnostics()
+
+
+def composite_controller(plant, reference, network, theta0, *, alpha1, alpha2, alpha3, k_r, k_f, k_theta,
+                         gamma0, beta0, kappa0, gamma_min, gamma_max, theta_bar, proj_eps) -> LbDNNController:
+    """The paper's composite Lb-DNN controller."""
+    gain = LeastSquaresGain(network.num_params, gamma0, beta0, kappa0, gamma_min, gamma_max)
+    adapt = CompositeAdaptation(theta0, gain, alpha3, k_theta, BallProjection(theta_bar, proj_eps))
+    obs = StateDerivativeObserver(plant.n, alpha1, alpha2, k_f)
+    return LbDNNController(plant, reference, network, adapt, alpha1, k_r, observer=obs, method="composite")
+
+
+def tracking_controller(plant, reference, network, theta0, *, alpha1, k_r, k_theta, gamma0, theta_bar,
+                        proj_eps) -> LbDNNController:
+    """The tracking-error-based Lb-DNN baseline (constant Γ = γ0 I)."""
+    adapt = TrackingAdaptation(theta0, gamma0, k_theta, BallProjection(theta_bar, proj_eps))
+    return LbDNNController(plant, reference, network, adapt, alpha1, k_r, observer=None, method="tracking")

@@ -1,0 +1,414 @@
+"""Nonlinear model predictive control with the true model (SPEC §4 baseline).
+
+The NLP, built once in the constructor with CasADi ``nlpsol`` and solved at
+every control period, is (single shooting, decision variables ``u_0..u_{N−1}``)::
+
+    minimise   Σ_{i=1..N}  e_iᵀ Q_e e_i + r_iᵀ Q_r r_i + u_{i−1}ᵀ R u_{i−1}
+    subject to |u_{i,j}| ≤ u_max_j                       (box bounds only)
+
+with the model discretized by forward Euler at ``dt_model``::
+
+    x_0 = x(t),  ẋ_0 = ẋ(t)                               (the measurement)
+    x_{i+1} = x_i + dt_model ẋ_i
+    ẋ_{i+1} = ẋ_i + dt_model (f(x_i, ẋ_i) + g(x_i, ẋ_i) u_i),   i = 0..N−1
+
+and ``e_i = x_i − x_d(t + i·dt_model)``, ``r_i = (ẋ_i − ẋ_d(t + i·dt_model)) + α1 e_i``
+for ``i = 1..N``: the state reached after applying ``u_0..u_{i−1}`` is compared with
+the reference at that instant, and the input penalty of stage ``i`` is on the input
+``u_{i−1}`` that leads to it.  (The paper's ``u_i`` for ``i = 1..N`` is read as
+"the ``i``-th input of the horizon".)  ``e_0, r_0`` do not depend on the inputs and
+are left out.  ``f`` and ``g`` come from ``plant.dynamics(x, ẋ, casadi_ops())`` — the
+plant's own equations, built symbolically — never from a hand-written copy.
+
+The parameters of the NLP are ``[x_0; ẋ_0; x_d(t+dt..t+N dt); ẋ_d(t+dt..t+N dt); s]``, where
+``s = max(1, J(warm start))`` divides the objective (same minimizer; it makes the solver
+tolerances relative far from the reference, where the cost is huge).
+Each solve is warm-started from the previous solution shifted by one stage
+(last stage repeated), primal and bound multipliers.  Only ``u_0`` is applied.
+
+While feedback is lost (SPEC §7) the prediction starts from ``x_d(t), ẋ_d(t)`` as if
+it were the current state.
+
+Robustness: if the solver reports failure or returns non-finite values, the
+previous input (zero at the first step) is applied, ``solver_failures`` is
+incremented and a warning is logged on ``lbdnn.nmpc``.  The returned input is
+always finite and inside the box (solver results are clipped onto the box to
+remove tolerance-level violations).
+"""
+from __future__ import annotations
+
+import logging
+import math
+import os
+import shutil
+import tempfile
+import threading
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import SettingsError
+from ..plants.base import Plant
+from ..plants.ops import casadi_ops
+from ..references import Reference
+from .base import Controller
+
+log = logging.getLogger("lbdnn.nmpc")
+_JIT_LOCK = threading.Lock()
+
+_SOLVERS = ("sqp", "ipopt")
+_QPSOLS = ("qrqp", "osqp", "qpoases", "daqp", "hpipm")
+_HESSIANS = ("gauss-newton", "exact")
+
+
+def _finite_positive(name, value, allow_zero=False):
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise SettingsError(name, f"must be a real number, got {value!r}")
+    v = float(value)
+    if not math.isfinite(v) or v < 0 or (v == 0 and not allow_zero):
+        raise SettingsError(name, f"must be finite and {'≥' if allow_zero else '>'} 0, got {value!r}")
+
+
+@dataclass(frozen=True)
+class NMPCSettings:
+    """Settings of :class:`NMPC`; defaults are the paper's two-link MPC (SPEC §5)."""
+
+    horizon: int = 5
+    """Prediction horizon ``N`` (number of inputs and of predicted stages), ≥ 1."""
+    dt_model: float = 0.01
+    """Forward-Euler step of the internal model (s), > 0; stage ``i`` is at ``t + i·dt_model``."""
+    q_e: float = 1.0
+    """Position-error weight, ``Q_e = q_e·I`` (≥ 0)."""
+    q_r: float = 1.0
+    """Filtered-error weight, ``Q_r = q_r·I`` (≥ 0)."""
+    r_u: float = 1e-4
+    """Input weight, ``R = r_u·I`` (> 0, keeps the NLP strictly convex in ``u`` near the solution)."""
+    u_max: float | tuple[float, ...] = 50.0
+    """Box bound ``|u_j| ≤ u_max_j``: one positive scalar for all inputs or one per input (length ``m``)."""
+    solver: str = "sqp"
+    """NLP solver: ``"sqp"`` (CasADi ``sqpmethod``, the default: fastest measured, see the
+    benchmarks) or ``"ipopt"`` (interior point)."""
+    qpsol: str = "qrqp"
+    """QP solver of the SQP method: ``"qrqp"`` (default), ``"osqp"``, ``"qpoases"``, ``"daqp"``,
+    ``"hpipm"``; ignored by IPOPT."""
+    hessian: str = "gauss-newton"
+    """Hessian of the SQP subproblems: ``"gauss-newton"`` (default; the cost is a sum of squares,
+    so ``2 JᵀJ`` is a positive semi-definite approximation that keeps every QP convex) or
+    ``"exact"`` (exact Lagrangian Hessian, its eigenvalues clipped to be positive definite). IPOPT always
+    uses the exact Hessian."""
+    max_iter: int = 20
+    """Maximum NLP iterations per solve (≥ 0). Reaching it counts as a solver failure."""
+    tol: float = 1e-6
+    """Optimality tolerance (SQP: ``tol_du`` and ``tol_pr``; IPOPT: ``tol``), > 0."""
+    expand: bool = True
+    """Expand the problem to SX (scalar) expressions before building derivatives (faster)."""
+    jit: bool = False
+    """Compile the NLP functions to C with gcc at construction (``compiler="shell"``, about 1 s),
+    in a private temporary directory removed afterwards (nothing is cached; construction
+    briefly changes the process's working directory to it). If compilation fails, a warning is logged
+    and the interpreted functions are used."""
+    jit_flags: tuple[str, ...] = ("-O1",)
+    """Compiler flags for ``jit``."""
+    warm_start_dual: bool = True
+    """Warm start the bound multipliers too (IPOPT: ``warm_start_init_point``)."""
+
+    def __post_init__(self):
+        if isinstance(self.horizon, bool) or not isinstance(self.horizon, (int, np.integer)) or self.horizon < 1:
+            raise SettingsError("horizon", f"must be an integer ≥ 1, got {self.horizon!r}")
+        _finite_positive("dt_model", self.dt_model)
+        _finite_positive("q_e", self.q_e, allow_zero=True)
+        _finite_positive("q_r", self.q_r, allow_zero=True)
+        _finite_positive("r_u", self.r_u)
+        if isinstance(self.u_max, (tuple, list, np.ndarray)):
+            if len(self.u_max) == 0:
+                raise SettingsError("u_max", "must not be empty")
+            for v in self.u_max:
+                _finite_positive("u_max", v)
+            object.__setattr__(self, "u_max", tuple(float(v) for v in self.u_max))
+        else:
+            _finite_positive("u_max", self.u_max)
+        if self.solver not in _SOLVERS:
+            raise SettingsError("solver", f"must be one of {_SOLVERS}, got {self.solver!r}")
+        if self.qpsol not in _QPSOLS:
+            raise SettingsError("qpsol", f"must be one of {_QPSOLS}, got {self.qpsol!r}")
+        if self.hessian not in _HESSIANS:
+            raise SettingsError("hessian", f"must be one of {_HESSIANS}, got {self.hessian!r}")
+        if isinstance(self.max_iter, bool) or not isinstance(self.max_iter, (int, np.integer)) or self.max_iter < 0:
+            raise SettingsError("max_iter", f"must be an integer ≥ 0, got {self.max_iter!r}")
+        _finite_positive("tol", self.tol)
+        for name in ("expand", "jit", "warm_start_dual"):
+            if not isinstance(getattr(self, name), bool):
+                raise SettingsError(name, f"must be True or False, got {getattr(self, name)!r}")
+        if not all(isinstance(f, str) for f in self.jit_flags):
+            raise SettingsError("jit_flags", f"must be a tuple of strings, got {self.jit_flags!r}")
+        object.__setattr__(self, "jit_flags", tuple(self.jit_flags))
+
+
+class NMPC(Controller):
+    """Receding-horizon NMPC on the plant's exact model (see the module docstring).
+
+    Parameters
+    ----------
+    plant : Plant
+        Provides ``dynamics(x, ẋ, ops)``; its CasADi form is the prediction model.
+    reference : Reference
+        ``x_d(t)``, sampled over the horizon at every step.
+    settings : NMPCSettings
+        Horizon, weights, bounds and solver options.
+    alpha1 : float
+        ``α1`` in ``r = ė + α1 e`` (the same value as the other methods, SPEC §4).
+
+    Attributes
+    ----------
+    solve_times : list[float]
+        Wall time of every solve (s), ``time.perf_counter``.
+    solver_failures : int
+        Number of solves that failed (previous input applied).
+    last_status : str
+        The solver's return status of the latest solve.
+    """
+
+    method = "mpc"
+    has_model = False
+
+    def __init__(self, plant: Plant, reference: Reference, settings: NMPCSettings | None = None,
+                 alpha1: float = 5.0):
+        super().__init__(plant, reference)
+        self.settings = settings = settings if settings is not None else NMPCSettings()
+        _finite_positive("alpha1", alpha1, allow_zero=True)
+        self.alpha1 = float(alpha1)
+        self.m = m = plant.m
+        self.N = settings.horizon
+        if isinstance(settings.u_max, tuple):
+            if len(settings.u_max) != m:
+                raise SettingsError("u_max", f"has {len(settings.u_max)} entries but the plant has m = {m} inputs")
+            self.u_max = np.array(settings.u_max, dtype=float)
+        else:
+            self.u_max = np.full(m, float(settings.u_max))
+        self._lbx = np.tile(-self.u_max, self.N)
+        self._ubx = np.tile(self.u_max, self.N)
+        self.jit_active = False
+        self._build()
+        self.reset()
+
+    # ------------------------------------------------------------------ build
+    def _model_function(self):
+        """CasADi Function ``(x, ẋ) -> (f, g)`` from the plant's own equations."""
+        import casadi as ca
+
+        n, m = self.n, self.m
+        x = ca.SX.sym("x", n)
+        xd = ca.SX.sym("xd", n)
+        f, g = self.plant.dynamics(x, xd, casadi_ops())
+        f = ca.reshape(ca.SX(f), n, 1)
+        g = ca.reshape(ca.SX(g), n, m)
+        return ca.Function("plant_fg", [x, xd], [f, g], ["x", "xd"], ["f", "g"])
+
+    def _build(self):
+        import casadi as ca
+
+        s = self.settings
+        n, m, N, dt, a1 = self.n, self.m, self.N, s.dt_model, self.alpha1
+        self.model_fg = self._model_function()
+        U = ca.SX.sym("U", m * N)          # [u_0; u_1; ...; u_{N-1}]
+        # NLP parameters: [x0; xd0; xr_1..xr_N; vr_1..vr_N; scale]
+        Pfull = ca.SX.sym("P", 2 * n + 2 * n * N + 1)
+        P, S = Pfull[:-1], Pfull[-1]
+        x = P[:n]
+        v = P[n:2 * n]
+        XR = ca.reshape(P[2 * n:2 * n + n * N], n, N)
+        VR = ca.reshape(P[2 * n + n * N:], n, N)
+        res = []
+        for i in range(N):
+            u = U[i * m:(i + 1) * m]
+            f, g = self.model_fg(x, v)
+            x, v = x + dt * v, v + dt * (f + ca.mtimes(g, u))
+            e = x - XR[:, i]
+            r = (v - VR[:, i]) + a1 * e
+            res += [math.sqrt(s.q_e) * e, math.sqrt(s.q_r) * r, math.sqrt(s.r_u) * u]
+        res = ca.vertcat(*res)
+        J = ca.dot(res, res)
+        self._cost_fn = ca.Function("nmpc_cost", [U, Pfull], [J])  # unscaled; ignores `scale`
+        # The objective is divided by a per-solve scale max(1, J(warm start)) (the last
+        # parameter): same minimizer, but the absolute tolerances become relative ones far from
+        # the reference, where J is huge (without it SQP stops with "search direction too small").
+        res = res / ca.sqrt(S)
+        self._nlp = {"x": U, "p": Pfull, "f": ca.dot(res, res)}
+
+        opts = {"print_time": False, "expand": s.expand, "error_on_fail": False}
+        if s.solver == "sqp":
+            plugin = "sqpmethod"
+            qp_opts = {"error_on_fail": False}
+            if s.qpsol == "qrqp":
+                qp_opts.update({"print_iter": False, "print_header": False, "print_info": False})
+            elif s.qpsol == "osqp":
+                qp_opts.update({"osqp": {"verbose": False, "eps_abs": 1e-9, "eps_rel": 1e-9,
+                                         "polish": True, "max_iter": 4000}, "warm_start_primal": True})
+            elif s.qpsol == "qpoases":
+                qp_opts.update({"printLevel": "none", "sparse": False})
+            elif s.qpsol == "hpipm":
+                qp_opts.update({"hpipm": {"iter_max": 100}})
+            opts.update({
+                "qpsol": s.qpsol, "qpsol_options": qp_opts, "max_iter": s.max_iter,
+                "tol_du": s.tol, "tol_pr": s.tol, "print_header": False, "print_iteration": False,
+                "print_status": False,
+            })
+            if s.hessian == "gauss-newton":
+                # ∇²(‖res‖²) ≈ 2 JᵀJ: PSD, so each QP is convex (R > 0 makes it strictly convex).
+                lam_f = ca.SX.sym("lam_f")
+                lam_g = ca.SX.sym("lam_g", 0)
+                Jres = ca.jacobian(res, U)
+                H = lam_f * 2 * ca.mtimes(Jres.T, Jres)  # full symmetric (sqpmethod requires it)
+                opts["hess_lag"] = ca.Function("nlp_hess_l", [U, Pfull, lam_f, lam_g], [H],
+                                               ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
+            else:
+                opts["convexify_strategy"] = "eigen-clip"  # "regularize" stalls (measured)
+        else:
+            plugin = "ipopt"
+            ip = {"print_level": 0, "sb": "yes", "max_iter": s.max_iter, "tol": s.tol,
+                  "acceptable_iter": 0, "print_timing_statistics": "no"}
+            if s.warm_start_dual:
+                ip.update({"warm_start_init_point": "yes", "warm_start_bound_push": 1e-6,
+                           "warm_start_mult_bound_push": 1e-6, "mu_init": 1e-4})
+            opts["ipopt"] = ip
+        self._plugin = plugin
+
+        if s.jit:
+            solver = self._build_jit(plugin, opts)
+        else:
+            solver = None
+        if solver is None:
+            solver = ca.nlpsol("nmpc", plugin, self._nlp, opts)
+        self._solver = solver
+
+    def _build_jit(self, plugin, opts):
+        """Try to build the solver with C code generation; ``None`` (and a warning) on failure."""
+        import casadi as ca
+
+        tmp = tempfile.mkdtemp(prefix="lbdnn_nmpc_jit_")
+        # CasADi writes the generated .c into the current directory (and refuses a path in
+        # jit_name), so compile from inside the private directory; the lock serializes
+        # concurrent constructions in this process.
+        _JIT_LOCK.acquire()
+        cwd = os.getcwd()
+        try:
+            os.chdir(tmp)
+            jopts = dict(opts)
+            jopts.update({"jit": True, "compiler": "shell", "jit_cleanup": False, "jit_temp_suffix": True,
+                          "jit_name": "nmpc_jit",  # must be a bare name; "directory" says where
+                          # "directory" is prefixed verbatim to file names, hence the separator.
+                          "jit_options": {"flags": list(self.settings.jit_flags), "verbose": False,
+                                          "compiler": "gcc", "directory": tmp + os.sep, "cleanup": False}})
+            solver = ca.nlpsol("nmpc", plugin, self._nlp, jopts)
+            # Exercise it once so a broken toolchain surfaces here, not in step().
+            solver(x0=np.zeros(self.m * self.N), p=np.ones(2 * self.n + 2 * self.n * self.N + 1),
+                   lbx=self._lbx, ubx=self._ubx)
+            self.jit_active = True
+            return solver
+        except Exception as exc:  # compiler missing or failing: fall back to interpreted functions
+            log.warning("NMPC jit compilation failed (%s); using interpreted CasADi functions", exc)
+            return None
+        finally:
+            os.chdir(cwd)
+            _JIT_LOCK.release()
+            # CasADi's own clean-up is off (it would run at destruction, after this directory is
+            # gone); the compiled library is already loaded, so removing the files is safe on POSIX.
+            shutil.rmtree(tmp, ignore_errors=True)
+
+    # ------------------------------------------------------------------ state
+    def reset(self) -> None:
+        super().reset()
+        self.solve_times: list[float] = []
+        self.solver_failures = 0
+        self.last_status = ""
+        self._u_prev = np.zeros(self.m)
+        self._w0 = np.zeros(self.m * self.N)
+        self._lam0 = np.zeros(self.m * self.N)
+
+    def _params(self, t: float, x: np.ndarray, xd: np.ndarray) -> np.ndarray:
+        dt, N = self.settings.dt_model, self.N
+        XR = np.empty((self.n, N))
+        VR = np.empty((self.n, N))
+        for i in range(N):
+            xr, vr, _ = self.reference(t + (i + 1) * dt)
+            XR[:, i] = xr
+            VR[:, i] = vr
+        return np.concatenate([x, xd, XR.ravel(order="F"), VR.ravel(order="F"), [1.0]])
+
+    def _shift(self, w: np.ndarray) -> np.ndarray:
+        m = self.m
+        return np.concatenate([w[m:], w[-m:]])
+
+    def _solve(self, t: float, x: np.ndarray, xd: np.ndarray) -> np.ndarray:
+        p = self._params(t, x, xd)
+        J0 = float(self._cost_fn(self._w0, p))
+        p[-1] = max(1.0, J0) if math.isfinite(J0) else 1.0
+        args = {"x0": self._w0, "p": p, "lbx": self._lbx, "ubx": self._ubx}
+        if self.settings.warm_start_dual:
+            args["lam_x0"] = self._lam0
+        t0 = time.perf_counter()
+        status = "unknown"
+        ok = False
+        try:
+            sol = self._solver(**args)
+            stats = self._solver.stats()
+            status = str(stats.get("return_status", "unknown"))
+            w = np.asarray(sol["x"], dtype=float).ravel()
+            lam = np.asarray(sol["lam_x"], dtype=float).ravel()
+            ok = bool(stats.get("success", False)) and np.all(np.isfinite(w)) and np.all(np.isfinite(lam))
+            if bool(stats.get("success", False)) and not ok:
+                status = f"{status} (non-finite solution)"
+        except Exception as exc:  # never let a solver fault crash the control loop
+            status = f"exception: {exc}"
+            w = lam = None
+        self.solve_times.append(time.perf_counter() - t0)
+        self.last_status = status
+        if ok:
+            w = np.clip(w, self._lbx, self._ubx)
+            u = w[:self.m].copy()
+            self._w0 = self._shift(w)
+            self._lam0 = self._shift(lam)
+        else:
+            self.solver_failures += 1
+            log.warning("NMPC solver failed at t = %g s (status: %s); applying the previous input", t, status)
+            u = self._u_prev.copy()
+            if w is not None and np.all(np.isfinite(w)):
+                self._w0 = self._shift(np.clip(w, self._lbx, self._ubx))
+            else:
+                self._w0 = self._shift(self._w0)
+            self._lam0 = np.zeros_like(self._lam0)
+        if not np.all(np.isfinite(u)):  # cannot happen; belt and braces
+            u = np.zeros(self.m)
+        u = np.clip(u, -self.u_max, self.u_max)
+        self._u_prev = u
+        return u.copy()
+
+    # ------------------------------------------------------------------ laws
+    def _closed_loop(self, t, dt, x, xd):
+        return self._solve(t, np.asarray(x, dtype=float), np.asarray(xd, dtype=float))
+
+    def _open_loop(self, t):
+        """Feedback lost: predict from ``x_d(t), ẋ_d(t)`` as if it were the current state (SPEC §7)."""
+        xr, vr, _ = self.reference(t)
+        return self._solve(t, np.asarray(xr, dtype=float), np.asarray(vr, dtype=float))
+
+    # ------------------------------------------------------------------ stats
+    def predicted_cost(self, t: float, x, xd, U) -> float:
+        """The NLP objective for inputs ``U`` (shape ``(N, m)``) from state ``(x, ẋ)`` at ``t``."""
+        U = np.asarray(U, dtype=float).reshape(self.N, self.m).ravel()
+        return float(self._cost_fn(U, self._params(t, np.asarray(x, float), np.asarray(xd, float))))
+
+    def solve_stats(self) -> dict:
+        """Median and 95th-percentile solve time (ms), failures and number of solves."""
+        ts = np.asarray(self.solve_times) * 1e3
+        return {
+            "solve_ms_median": float(np.median(ts)) if ts.size else float("nan"),
+            "solve_ms_p95": float(np.percentile(ts, 95)) if ts.size else float("nan"),
+            "solver_failures": int(self.solver_failures),
+            "solves": int(ts.size),
+        }
+
+    def diagnostics(self) -> dict:
+        return {"solve_ms": self.solve_times[-1] * 1e3 if self.solve_times else float("nan"),
+                "solver_failures": self.solver_failures}

@@ -1,0 +1,131 @@
+"""Building blocks shared by the experiments: plant, reference, network, controllers, data."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from ..config import ExperimentConfig
+from ..controllers import FeedbackController, ObserverBasedController, composite_controller, tracking_controller
+from ..errors import SettingsError
+from ..metrics import test_points as make_test_points
+from ..network import MLP
+from ..noise import measurement_noise, noise_std
+from ..references import TwoLinkReference
+from ..simulator import FeedbackSchedule, SimulationOptions
+
+
+def build_plant(cfg: ExperimentConfig):
+    if cfg.experiment == "two-link":
+        from ..plants import TwoLink
+
+        return TwoLink()
+    from ..plants import UUV
+
+    return UUV()
+
+
+def build_reference(cfg: ExperimentConfig):
+    if cfg.experiment == "two-link":
+        return TwoLinkReference()
+    from ..plants.uuv import HelixReference
+
+    return HelixReference(z_rate=cfg.reference_z_rate)
+
+
+def build_network(cfg: ExperimentConfig) -> MLP:
+    n = cfg.n
+    net = cfg.network
+    return MLP(2 * n, n, net.hidden_layers, net.neurons, net.activation)
+
+
+def load_vector_file(path: str, field: str) -> np.ndarray:
+    """A vector from ``.npy`` or a text file with one value per line."""
+    p = Path(path)
+    try:
+        arr = np.load(p) if p.suffix == ".npy" else np.loadtxt(p, ndmin=1)
+    except (OSError, ValueError) as exc:
+        raise SettingsError(field, f"cannot read {path}: {exc}") from None
+    return np.asarray(arr, dtype=float)
+
+
+def seeds(cfg: ExperimentConfig):
+    """Independent generators for θ̂(0) and the noise, derived from ``cfg.seed``."""
+    ss = np.random.SeedSequence(cfg.seed)
+    a, b = ss.spawn(2)
+    return np.random.default_rng(a), np.random.default_rng(b)
+
+
+def initial_weights(cfg: ExperimentConfig, network) -> np.ndarray:
+    rng, _ = seeds(cfg)
+    if cfg.network.theta0_file:
+        theta0 = load_vector_file(cfg.network.theta0_file, "network.theta0_file").ravel()
+        if theta0.shape != (network.num_params,):
+            raise SettingsError("network.theta0_file",
+                                f"holds {theta0.size} values; the network has p = {network.num_params} parameters")
+        if not np.all(np.isfinite(theta0)):
+            raise SettingsError("network.theta0_file", "holds non-finite values")
+    else:
+        r = cfg.network.init_range
+        theta0 = network.init_params(rng, -r, r)
+    nrm = float(np.linalg.norm(theta0))
+    if not nrm < cfg.gains.theta_bar:
+        raise SettingsError("gains.theta_bar", f"must exceed ‖θ̂(0)‖ = {nrm:.4g}, got {cfg.gains.theta_bar}")
+    return theta0
+
+
+def test_set(cfg: ExperimentConfig) -> np.ndarray:
+    m = cfg.metrics
+    if m.test_points_file:
+        pts = load_vector_file(m.test_points_file, "metrics.test_points_file")
+        pts = np.atleast_2d(pts)
+        if pts.shape[1] != 2 * cfg.n:
+            raise SettingsError("metrics.test_points_file", f"rows must have 2n = {2 * cfg.n} entries, got {pts.shape[1]}")
+        return pts
+    return make_test_points(np.random.default_rng(m.test_seed), m.test_count, 2 * cfg.n, m.test_half_width)
+
+
+def noise_for(cfg: ExperimentConfig, reference) -> np.ndarray | None:
+    snr = cfg.sim.effective_snr
+    if not np.isfinite(snr):
+        return None
+    steps = int(round(cfg.sim.duration / cfg.sim.dt))
+    t = np.arange(steps) * cfg.sim.dt
+    xr, vr, _ = reference.sample(t)
+    sp, sv = noise_std(xr, vr, snr)
+    _, rng = seeds(cfg)
+    return measurement_noise(rng, steps, cfg.n, sp, sv)
+
+
+def sim_options(cfg: ExperimentConfig) -> SimulationOptions:
+    s = cfg.sim
+    return SimulationOptions(duration=s.duration, dt=s.dt, integrator=s.integrator, substeps=s.substeps,
+                             divergence_bound=s.divergence_bound, test_every=s.test_every,
+                             feedback=FeedbackSchedule(tuple(tuple(iv) for iv in s.feedback_loss)))
+
+
+def build_controller(cfg: ExperimentConfig, method: str, plant, reference, network=None, theta0=None):
+    """A fresh controller for ``method`` with the experiment's gains (common gains shared)."""
+    g = cfg.gains
+    if method in ("composite", "tracking"):
+        network = network or build_network(cfg)
+        theta0 = initial_weights(cfg, network) if theta0 is None else theta0
+        if method == "composite":
+            return composite_controller(plant, reference, network, theta0, alpha1=g.alpha1, alpha2=g.alpha2,
+                                        alpha3=g.alpha3, k_r=g.k_r, k_f=g.k_f, k_theta=g.k_theta, gamma0=g.gamma0,
+                                        beta0=g.beta0, kappa0=g.kappa0, gamma_min=g.gamma_min,
+                                        gamma_max=g.gamma_max_value, theta_bar=g.theta_bar, proj_eps=g.proj_eps)
+        return tracking_controller(plant, reference, network, theta0, alpha1=g.alpha1, k_r=g.k_r,
+                                   k_theta=g.k_theta, gamma0=g.gamma0, theta_bar=g.theta_bar, proj_eps=g.proj_eps)
+    if method == "observer":
+        return ObserverBasedController(plant, reference, g.alpha1, g.k_r, g.alpha2, g.k_f)
+    if method == "pd":
+        return FeedbackController(plant, reference, g.alpha1, g.k_r)
+    if method == "mpc":
+        from ..controllers.nmpc import NMPC, NMPCSettings
+
+        m = cfg.mpc
+        settings = NMPCSettings(horizon=m.horizon, dt_model=m.dt_model, q_e=m.q_e, q_r=m.q_r, r_u=m.r_u,
+                                u_max=m.u_max)
+        return NMPC(plant, reference, settings, alpha1=g.alpha1)
+    raise SettingsError("methods", f"unknown method {method!r}")

@@ -1,0 +1,111 @@
+"""The two-link comparison: Table I and Figure 1 (paper Section V-A, SPEC §5, §8, §9)."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from ..config import ExperimentConfig
+from ..metrics import steady_start, two_link_metrics
+
+METRIC_KEYS = ("e_rms_deg", "u_rms", "f_err_traj", "f_err_test")
+
+#: Table I as published (single runs; SPEC §9).  None: N/A.
+PAPER_TABLE_I = {
+    "tracking": (0.629, 10.100, 0.430, 1.215),
+    "composite": (0.308, 7.962, 0.131, 0.260),
+    "observer": (0.310, 10.612, 0.204, None),
+    "pd": (3.142, 6.642, None, None),
+    "mpc": (1.101, 8.275, None, None),
+}
+
+LABELS = {"tracking": "Tracking-error-based Lb-DNN", "composite": "Composite Lb-DNN (this paper)",
+          "observer": "Observer-based", "pd": "Nonlinear PD", "mpc": "Nonlinear MPC"}
+COLORS = {"composite": "tab:blue", "tracking": "tab:orange", "observer": "tab:green", "pd": "tab:red",
+          "mpc": "tab:purple"}
+
+
+def metrics(res, cfg: ExperimentConfig, ctrl) -> dict:
+    return two_link_metrics(res, steady_start(cfg.sim.duration, cfg.metrics.steady_start))
+
+
+def _fmt(v, digits=3):
+    if v is None:
+        return "N/A"
+    return f"{v:.{digits}f}"
+
+
+def table(cfg: ExperimentConfig, methods: dict) -> str:
+    """Table I layout, our numbers beside the paper's."""
+    ss = steady_start(cfg.sim.duration, cfg.metrics.steady_start)
+    head = ("| Method | ‖e‖ RMS (deg) | paper | ‖u‖ RMS (N·m) | paper | on-traj. f err | paper "
+            "| test-set f err | paper |\n|---|---|---|---|---|---|---|---|---|\n")
+    rows = []
+    for m in ("tracking", "composite", "observer", "pd", "mpc"):
+        if m not in methods:
+            continue
+        met = methods[m]
+        paper = PAPER_TABLE_I[m]
+        if met.get("diverged"):
+            cells = ["diverged"] * 4
+        else:
+            cells = [_fmt(met.get(k)) for k in METRIC_KEYS]
+        rows.append(f"| {LABELS[m]} | " + " | ".join(f"{c} | {_fmt(p)}" for c, p in zip(cells, paper)) + " |")
+    note = (f"\nTwo-link, preset `{cfg.preset}`, seed {cfg.seed}, {cfg.network.hidden_layers}×{cfg.network.neurons} "
+            f"{cfg.network.activation} network, {cfg.sim.duration:g} s, SNR "
+            f"{'off' if not np.isfinite(cfg.sim.effective_snr) else f'{cfg.sim.effective_snr:g} dB'}, "
+            f"integrator {cfg.sim.integrator}. ‖e‖ and function errors over [{ss:g}, {cfg.sim.duration:g}] s, "
+            f"‖u‖ over the whole run; test-set error over {cfg.metrics.test_count} fixed points at the end.\n")
+    return head + "\n".join(rows) + "\n" + note
+
+
+def figures(cfg: ExperimentConfig, results: dict, out: Path) -> list[Path]:
+    """Figure 1: tracking-error and control norms (with a zoomed [10, 20] s inset) and the test-set error."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from ..io import atomic_write_bytes
+
+    ok = {m: r for m, r in results.items() if r is not None}
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
+    zoom = (10.0, 20.0) if cfg.sim.duration > 20 else (0.1 * cfg.sim.duration, 0.2 * cfg.sim.duration)
+    for ax, key, ylabel in ((axes[0], "e", "‖e‖ (deg)"), (axes[1], "u", "‖u‖ (N·m)")):
+        ins = ax.inset_axes([0.45, 0.45, 0.5, 0.45])
+        for m, r in ok.items():
+            y = np.degrees(np.linalg.norm(r.e, axis=1)) if key == "e" else np.linalg.norm(r.u, axis=1)
+            ax.plot(r.t, y, color=COLORS.get(m), lw=0.9, label=LABELS.get(m, m))
+            w = (r.t >= zoom[0]) & (r.t <= zoom[1])
+            ins.plot(r.t[w], y[w], color=COLORS.get(m), lw=0.8)
+        ax.set_xlabel("t (s)")
+        ax.set_ylabel(ylabel)
+        ax.set_yscale("log")
+        ins.set_yscale("log")
+        ins.set_title(f"zoom [{zoom[0]:g}, {zoom[1]:g}] s", fontsize=8)
+        ins.tick_params(labelsize=7)
+        ax.indicate_inset_zoom(ins, edgecolor="0.5")
+    axes[0].set_title("Tracking error norm")
+    axes[1].set_title("Control input norm")
+    axes[0].legend(fontsize=7, loc="lower left")
+    ax = axes[2]
+    for m, r in ok.items():
+        if r.test_err is not None:
+            ax.plot(r.test_t, r.test_err, color=COLORS.get(m), label=LABELS.get(m, m))
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("mean ‖f(X_i) − Φ(X_i, θ̂)‖")
+    ax.set_title("Test-set function error")
+    ax.legend(fontsize=7)
+    fig.suptitle(f"Two-link manipulator — preset {cfg.preset}, seed {cfg.seed}", fontsize=10)
+    fig.tight_layout()
+    paths = []
+    import io
+
+    for ext in ("png", "pdf"):
+        buf = io.BytesIO()
+        fig.savefig(buf, format=ext, dpi=150)
+        p = out / f"figure1.{ext}"
+        atomic_write_bytes(p, buf.getvalue())
+        paths.append(p)
+    plt.close(fig)
+    return paths

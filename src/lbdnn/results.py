@@ -1,0 +1,108 @@
+"""Labelled time-response results: arrays, ``.to_npz()``, ``.to_dataframe()``, ``.plot()``."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .io import atomic_save_npz
+
+
+@dataclass
+class SimulationResult:
+    """Log of one closed-loop run (true states; ``N`` samples at the control period)."""
+
+    method: str
+    """Controller's method name."""
+    t: np.ndarray
+    """Sample times, shape ``(N,)``."""
+    x: np.ndarray
+    """True positions ``x``, ``(N, n)``."""
+    xd: np.ndarray
+    """True velocities ``ẋ``, ``(N, n)``."""
+    x_ref: np.ndarray
+    """Reference ``x_d``, ``(N, n)``."""
+    xd_ref: np.ndarray
+    """Reference ``ẋ_d``, ``(N, n)``."""
+    u: np.ndarray
+    """Applied inputs, ``(N, m)``."""
+    f_true: np.ndarray
+    """True drift ``f(x, ẋ)``, ``(N, n)``."""
+    f_est: np.ndarray | None = None
+    """The controller's estimate of ``f`` (Φ(X, θ̂) or f̂), ``(N, n)``; ``None`` without a model."""
+    lost: np.ndarray | None = None
+    """True where state feedback was lost, ``(N,)``."""
+    test_t: np.ndarray | None = None
+    """Times of the test-set function error history."""
+    test_err: np.ndarray | None = None
+    """Test-set function error ``mean_i ‖f(X_i) − Φ(X_i, θ̂)‖`` at ``test_t``."""
+    diagnostics: dict = field(default_factory=dict)
+    """Per-sample controller diagnostics (e.g. ``theta_norm``, ``gamma_norm``)."""
+    final_state: np.ndarray | None = None
+    theta: np.ndarray | None = None
+    """Final weights θ̂ (Lb-DNN methods)."""
+
+    @property
+    def e(self) -> np.ndarray:
+        """Tracking error ``x − x_d``."""
+        return self.x - self.x_ref
+
+    def to_npz(self, path) -> None:
+        """Save all arrays atomically to ``path`` (``.npz``)."""
+        arrays = {k: v for k, v in self._arrays().items() if v is not None}
+        arrays["method"] = np.array(self.method)
+        atomic_save_npz(path, arrays)
+
+    def _arrays(self) -> dict:
+        out = {"t": self.t, "x": self.x, "xd": self.xd, "x_ref": self.x_ref, "xd_ref": self.xd_ref, "u": self.u,
+               "f_true": self.f_true, "f_est": self.f_est, "lost": self.lost, "test_t": self.test_t,
+               "test_err": self.test_err, "final_state": self.final_state, "theta": self.theta}
+        out.update({f"diag_{k}": v for k, v in self.diagnostics.items()})
+        return out
+
+    @classmethod
+    def from_npz(cls, path) -> "SimulationResult":
+        with np.load(path, allow_pickle=False) as z:
+            d = {k: z[k] for k in z.files}
+        diags = {k[5:]: d.pop(k) for k in list(d) if k.startswith("diag_")}
+        method = str(d.pop("method"))
+        return cls(method=method, diagnostics=diags, **d)
+
+    def to_dataframe(self):
+        """A pandas view: one row per sample, columns ``t, x1.., xd1.., x_ref1.., u1.., e_norm, u_norm``."""
+        import pandas as pd
+
+        cols = {"t": self.t}
+        for name, arr in (("x", self.x), ("xd", self.xd), ("x_ref", self.x_ref), ("xd_ref", self.xd_ref),
+                          ("u", self.u), ("f", self.f_true), ("f_est", self.f_est)):
+            if arr is not None:
+                for i in range(arr.shape[1]):
+                    cols[f"{name}{i + 1}"] = arr[:, i]
+        cols["e_norm"] = np.linalg.norm(self.e, axis=1)
+        cols["u_norm"] = np.linalg.norm(self.u, axis=1)
+        if self.lost is not None:
+            cols["feedback_lost"] = self.lost
+        for k, v in self.diagnostics.items():
+            cols[k] = v
+        return pd.DataFrame(cols)
+
+    def to_csv(self, path) -> None:
+        from .io import atomic_write_text
+
+        atomic_write_text(path, self.to_dataframe().to_csv(index=False))
+
+    def plot(self, ax=None):
+        """Tracking-error and control norms against time; returns the figure."""
+        import matplotlib.pyplot as plt
+
+        if ax is None:
+            fig, ax = plt.subplots(2, 1, sharex=True, figsize=(7, 5))
+        else:
+            fig = ax[0].figure
+        ax[0].plot(self.t, np.linalg.norm(self.e, axis=1), label=self.method)
+        ax[0].set_ylabel("‖e‖")
+        ax[1].plot(self.t, np.linalg.norm(self.u, axis=1), label=self.method)
+        ax[1].set_ylabel("‖u‖")
+        ax[1].set_xlabel("t (s)")
+        ax[0].legend()
+        return fig

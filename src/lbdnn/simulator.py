@@ -1,0 +1,159 @@
+"""Closed-loop simulation: a digital controller with zero-order hold on a continuous plant.
+
+The control period ``dt`` and the plant integrator are separate: between two
+samples the plant is integrated with ``substeps`` RK4 steps (default), or with
+one forward-Euler step per period (``integrator="euler"``, as the authors'
+MATLAB code does).  Controllers see only measurements (true state + noise, or
+``None`` while feedback is lost); the log keeps the true state for the metrics.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from threadpoolctl import threadpool_limits
+
+from .controllers.base import Controller
+from .errors import DivergenceError
+from .plants.base import Plant
+from .references import Reference
+from .results import SimulationResult
+
+
+@dataclass(frozen=True)
+class FeedbackSchedule:
+    """Intervals ``[start, end)`` (s) on which state feedback is unavailable."""
+
+    intervals: tuple[tuple[float, float], ...] = ()
+
+    def lost(self, t: float) -> bool:
+        return any(a <= t < b for a, b in self.intervals)
+
+
+@dataclass
+class SimulationOptions:
+    """How to simulate (the numerical side of :class:`lbdnn.config.SimConfig`)."""
+
+    duration: float = 100.0
+    """Length of the run (s)."""
+    dt: float = 0.01
+    """Control period Δt (s); the controller is called once per period."""
+    integrator: str = "rk4"
+    """``"rk4"`` (``substeps`` RK4 steps per period) or ``"euler"`` (one Euler step per period)."""
+    substeps: int = 4
+    """RK4 steps per control period."""
+    divergence_bound: float = 1e6
+    """Stop with :class:`DivergenceError` when ‖[x, ẋ]‖, ‖u‖ or a controller's ‖θ̂‖ exceeds this."""
+    test_every: float = 0.5
+    """Period (s) at which the test-set function error is recorded."""
+    feedback: FeedbackSchedule = field(default_factory=FeedbackSchedule)
+    """When state feedback is lost."""
+
+
+def _rk4(plant: Plant, X: np.ndarray, u: np.ndarray, h: float, steps: int) -> np.ndarray:
+    n = plant.n
+
+    def deriv(Z):
+        f, g = plant.fg(Z[:n], Z[n:])
+        return np.concatenate((Z[n:], f + g @ u))
+
+    for _ in range(steps):
+        k1 = deriv(X)
+        k2 = deriv(X + 0.5 * h * k1)
+        k3 = deriv(X + 0.5 * h * k2)
+        k4 = deriv(X + h * k3)
+        X = X + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+    return X
+
+
+def simulate(plant: Plant, controller: Controller, reference: Reference, x0, xd0,
+             options: SimulationOptions | None = None, noise: np.ndarray | None = None,
+             test_points: np.ndarray | None = None, progress=None) -> SimulationResult:
+    """Run one closed loop and return its labelled log.
+
+    Parameters
+    ----------
+    noise : (steps, 2n) array, optional
+        Additive measurement noise per sample (see :mod:`lbdnn.noise`).
+    test_points : (N, 2n) array, optional
+        Fixed points at which the test-set function error ``mean ‖f − Φ‖`` is logged.
+    progress : callable, optional
+        Called with the number of steps done since the last call.
+    """
+    opt = options or SimulationOptions()
+    n, m = plant.n, plant.m
+    steps = int(round(opt.duration / opt.dt))
+    dt = opt.dt
+    X = np.concatenate((np.asarray(x0, dtype=float), np.asarray(xd0, dtype=float)))
+    if X.shape != (2 * n,):
+        raise ValueError(f"initial state must have 2n = {2 * n} entries, got {X.shape}")
+    if noise is not None and noise.shape != (steps, 2 * n):
+        raise ValueError(f"noise must have shape ({steps}, {2 * n}), got {noise.shape}")
+    t = np.arange(steps) * dt
+    xs = np.empty((steps, 2 * n))
+    us = np.empty((steps, m))
+    f_true = np.empty((steps, n))
+    f_est = np.full((steps, n), np.nan) if controller.has_model else None
+    lost = np.zeros(steps, dtype=bool)
+    diag_log: dict[str, list] = {}
+    every = max(1, int(round(opt.test_every / dt)))
+    test_t, test_err = [], []
+    f_test = plant.f_batch(test_points) if (test_points is not None and hasattr(controller, "model_estimate")) else None
+    has_net = controller.model_estimate(np.zeros(2 * n)) is not None
+    substeps = 1 if opt.integrator == "euler" else opt.substeps
+    h = dt / substeps
+    bound = opt.divergence_bound
+    controller.reset()
+    with threadpool_limits(limits=1, user_api="blas"):   # tiny matrices: threads only cost here
+        for k in range(steps):
+            tk = t[k]
+            is_lost = opt.feedback.lost(tk)
+            lost[k] = is_lost
+            meas = None if is_lost else (X if noise is None else X + noise[k])
+            u = controller.step(tk, meas)
+            xs[k] = X
+            us[k] = u
+            f, g = plant.fg(X[:n], X[n:])
+            f_true[k] = f
+            if f_est is not None:
+                f_est[k] = controller.f_estimate(X) if not is_lost else controller.f_estimate(
+                    np.concatenate(reference(tk)[:2]))
+            for key, val in controller.diagnostics().items():
+                diag_log.setdefault(key, []).append(val)
+            if has_net and f_test is not None and k % every == 0:
+                test_t.append(tk)
+                test_err.append(float(np.mean(np.linalg.norm(f_test - controller.model_estimate(test_points), axis=1))))
+            if opt.integrator == "euler":
+                X = X + dt * np.concatenate((X[n:], f + g @ u))
+            else:
+                X = _rk4(plant, X, u, h, substeps)
+            _check_divergence(tk + dt, X, u, controller, bound)
+            if progress is not None and (k + 1) % 200 == 0:
+                progress(200)
+    if progress is not None:
+        progress(steps % 200)
+    xr, vr, _ = reference.sample(t)
+    if has_net and f_test is not None:
+        test_t.append(t[-1] + dt)
+        test_err.append(float(np.mean(np.linalg.norm(f_test - controller.model_estimate(test_points), axis=1))))
+    return SimulationResult(
+        method=controller.method, t=t, x=xs[:, :n], xd=xs[:, n:], x_ref=xr, xd_ref=vr, u=us,
+        f_true=f_true, f_est=f_est, lost=lost,
+        test_t=np.array(test_t) if test_t else None, test_err=np.array(test_err) if test_err else None,
+        diagnostics={k: np.asarray(v, dtype=float) for k, v in diag_log.items()},
+        final_state=X, theta=getattr(controller, "theta", None),
+    )
+
+
+def _check_divergence(t, X, u, controller, bound):
+    nx = float(np.sqrt(X @ X))
+    if not np.isfinite(nx) or nx > bound:
+        raise DivergenceError(t, "‖[x, ẋ]‖", nx, bound)
+    nu = float(np.sqrt(u @ u))
+    if not np.isfinite(nu) or nu > bound:
+        raise DivergenceError(t, "‖u‖", nu, bound)
+    theta = getattr(controller, "theta", None)
+    if theta is not None:
+        nt = float(np.sqrt(theta @ theta))
+        if not np.isfinite(nt) or nt > bound:
+            raise DivergenceError(t, "‖θ̂‖", nt, bound)
