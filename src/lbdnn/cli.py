@@ -6,6 +6,7 @@ A user's mistake never prints a traceback; ``--debug`` shows it.
 from __future__ import annotations
 
 import argparse
+import importlib
 import dataclasses
 import math
 import sys
@@ -33,7 +34,28 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--out", default=None, help="output folder (default results/<experiment>)")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
     r.add_argument("--debug", action="store_true", help="show tracebacks")
+    # Further commands live in their own modules, each with add_arguments(parser) and run(args) -> int.
+    for name, module, help_ in PLUGINS:
+        sp = sub.add_parser(name, help=help_)
+        sp.add_argument("--debug", action="store_true", help="show tracebacks")
+        try:
+            mod = importlib.import_module(module)
+        except ModuleNotFoundError as exc:
+            if exc.name != module:
+                raise
+            sp.set_defaults(_plugin=None)
+            continue
+        mod.add_arguments(sp)
+        sp.set_defaults(_plugin=mod)
     return p
+
+
+#: (command, module, help) — modules providing add_arguments(parser) and run(args) -> int.
+PLUGINS = [
+    ("bench", "lbdnn.bench", "benchmark the controller step and a full simulation"),
+    ("sweep", "lbdnn.sweep", "run a parallel, resumable sweep over settings"),
+    ("plot", "lbdnn.plotting", "redraw the figures of a saved run"),
+]
 
 
 def _config_from_args(args):
@@ -99,7 +121,11 @@ def main(argv=None) -> int:
     try:
         if args.command == "run":
             return _run(args)
-        parser.error(f"unknown command {args.command}")
+        plugin = getattr(args, "_plugin", None)
+        if plugin is None:
+            print(f"lbdnn: command {args.command!r} is not available in this installation", file=sys.stderr)
+            return 2
+        return int(plugin.run(args) or 0)
     except SettingsError as exc:
         if debug:
             raise

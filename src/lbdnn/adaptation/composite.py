@@ -5,13 +5,21 @@
 Discrete form, once per control period Δt, with ``H = Φ'(X_k, θ̂_k)``:
 
     1. Γ_{k+1} = LS-update(Γ_k, H, Δt)                      (eq. (13), exact rank-n step)
-    2. θ̂_{k+1} = θ̂_k + Δt · proj(Γ_{k+1} (Hᵀ(r_k + α3 E_k) − k_θ θ̂_k))
+    2. θ̂_{k+1} = θ̂_k + Δt · proj(Γ̃ (Hᵀ(r_k + α3 E_k) − k_θ θ̂_k)),
+       Γ̃ = (Γ_{k+1}⁻¹ + Δt α3 HᵀH)⁻¹                         (semi-implicit in E, see below)
     3. θ̂_{k+1} ← radial clip onto ‖θ̂‖ ≤ θ̄ + ε          (discrete-time safeguard)
 
-Γ is updated *first* and the new Γ used in the same step: the exact update
-already contracts Γ in the excited directions, which keeps the explicit θ̂ step
-inside its stability limit (SPEC §3: with Γ from before its update the 10×10
-network violates ``Δt α3 λ_max(ΓΦ'ᵀΦ') < 2`` at t = 0 and θ̂ diverges).
+Why semi-implicit.  Near θ*, the prediction-error term is a gradient step on
+½‖f̂ − Φ(X, θ̂)‖² with gain ``Δt α3 Γ``: the explicit step is stable only while
+``Δt α3 λ_max(Γ HᵀH) < 2``.  Updating Γ first (SPEC §3) bounds ``Δt λ(Γ⁺HᵀH)``
+by 1, not by 2/α3, so with α3 = 20 the explicit step still oscillates whenever a
+new direction of Φ' is excited with ``‖Φ'‖² ≳ 5`` (seen on the two-link: bursts
+of 8° error recurring through the run).  Treating ``E ≈ E_k − H δθ`` implicitly
+gives ``(I + Δt α3 Γ⁺HᵀH) δθ = Δt Γ⁺ y``, i.e. the gain Γ̃ above, whose
+contraction factor ``Δt α3 μ / (1 + Δt α3 μ) < 1`` is stable for every step size;
+it is the same continuous-time law (it differs from the explicit step by O(Δt²)).
+By Woodbury, ``Γ̃ v = Γ⁺v − K (I/(Δt α3) + H K)⁻¹ H Γ⁺ v`` with ``K = Γ⁺Hᵀ``: an
+n×n solve on top of the O(n p²) work already done.
 """
 from __future__ import annotations
 
@@ -43,8 +51,17 @@ class CompositeAdaptation:
         self.gain.update(H, dt)                                     # 1. Γ first
         y = H.T @ (r + self.alpha3 * E)                             # Φ'ᵀ(r + α3 E)
         y -= self.k_theta * self.theta                              #   − k_θ θ̂
-        direction = self.gain.matvec(y)                             # Γ(…)
-        self.projection.apply(self.theta, direction, self.gain.matvec)
+        K = self.gain.matvec(H.T)                                   # Γ⁺Hᵀ, p×n
+        S = H @ K
+        S.flat[:: S.shape[0] + 1] += 1.0 / (dt * self.alpha3)
+        S_inv = np.linalg.inv(S)                                    # n×n
+
+        def gamma_tilde(v):                                         # Γ̃ v (Woodbury)
+            Gv = self.gain.matvec(v)
+            return Gv - K @ (S_inv @ (H @ Gv))
+
+        direction = gamma_tilde(y)
+        self.projection.apply(self.theta, direction, gamma_tilde)
         self.theta += dt * direction                                # 2. Euler step
         self.projection.clip_to_ball(self.theta)                    # 3.
 

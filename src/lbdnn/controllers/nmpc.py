@@ -342,15 +342,15 @@ class NMPC(Controller):
 
     def _solve(self, t: float, x: np.ndarray, xd: np.ndarray) -> np.ndarray:
         p = self._params(t, x, xd)
-        J0 = float(self._cost_fn(self._w0, p))
-        p[-1] = max(1.0, J0) if math.isfinite(J0) else 1.0
-        args = {"x0": self._w0, "p": p, "lbx": self._lbx, "ubx": self._ubx}
-        if self.settings.warm_start_dual:
-            args["lam_x0"] = self._lam0
-        t0 = time.perf_counter()
+        t0 = time.perf_counter()  # the solve time includes the objective scaling
         status = "unknown"
         ok = False
         try:
+            J0 = float(self._cost_fn(self._w0, p))
+            p[-1] = max(1.0, J0) if math.isfinite(J0) else 1.0
+            args = {"x0": self._w0, "p": p, "lbx": self._lbx, "ubx": self._ubx}
+            if self.settings.warm_start_dual:
+                args["lam_x0"] = self._lam0
             sol = self._solver(**args)
             stats = self._solver.stats()
             status = str(stats.get("return_status", "unknown"))

@@ -87,7 +87,8 @@ def figures(cfg: ExperimentConfig, results: dict, out: Path) -> list[Path]:
         ax.indicate_inset_zoom(ins, edgecolor="0.5")
     axes[0].set_title("Tracking error norm")
     axes[1].set_title("Control input norm")
-    axes[0].legend(fontsize=7, loc="lower left")
+    if ok:
+        axes[0].legend(fontsize=7, loc="lower left")
     ax = axes[2]
     for m, r in ok.items():
         if r.test_err is not None:
@@ -95,7 +96,8 @@ def figures(cfg: ExperimentConfig, results: dict, out: Path) -> list[Path]:
     ax.set_xlabel("t (s)")
     ax.set_ylabel("mean ‖f(X_i) − Φ(X_i, θ̂)‖")
     ax.set_title("Test-set function error")
-    ax.legend(fontsize=7)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=7)
     fig.suptitle(f"Two-link manipulator — preset {cfg.preset}, seed {cfg.seed}", fontsize=10)
     fig.tight_layout()
     paths = []

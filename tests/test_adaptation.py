@@ -1,0 +1,118 @@
+"""Invariants of the adaptation laws, as properties."""
+import numpy as np
+import pytest
+from hypothesis import given, strategies as st
+
+from lbdnn.adaptation import BallProjection, CompositeAdaptation, LeastSquaresGain
+
+floats = st.floats(-1e3, 1e3, allow_nan=False, allow_infinity=False)
+
+
+def check_gamma(gain):
+    G = gain.Gamma
+    np.testing.assert_allclose(G, G.T, rtol=0, atol=1e-12 * max(1.0, np.abs(G).max()))
+    ev = np.linalg.eigvalsh(0.5 * (G + G.T))
+    assert ev[0] > gain.lambda_min, ev[0]
+    assert ev[-1] < gain.lambda_max, ev[-1]
+    # the certificates are true bounds
+    assert ev[-1] <= gain.ub_max * (1 + 1e-9)
+    assert ev[0] >= (1.0 / gain.ub_inv) * (1 - 1e-9)
+
+
+@given(seed=st.integers(0, 2**31 - 1), scale=st.sampled_from([1e-3, 1.0, 10.0, 1e3, 1e6]),
+       p=st.integers(3, 25), n=st.integers(1, 3), dt=st.sampled_from([1e-3, 0.01, 0.1]))
+def test_gamma_stays_spd_within_bounds(seed, scale, p, n, dt):
+    rng = np.random.default_rng(seed)
+    gain = LeastSquaresGain(p, 1.0, beta0=10.0, kappa0=2.0, lambda_min=1e-4, lambda_max=4.0)
+    for k in range(60):
+        # sometimes rank-deficient, sometimes huge: adversarial regressors
+        H = rng.normal(size=(n, p)) * scale * (rng.random() < 0.8)
+        if rng.random() < 0.3:
+            H[:, : p // 2] = 0.0
+        gain.update(H, dt)
+        check_gamma(gain)
+
+
+def test_plain_euler_of_gamma_dot_loses_definiteness_where_exact_update_does_not():
+    """The adversarial case: Δt λ(Γ) ‖Φ'‖² > 1 makes Γ + Δt(βΓ − ΓΦ'ᵀΦ'Γ) indefinite."""
+    p, dt = 6, 0.01
+    H = np.zeros((1, p))
+    H[0, 0] = 30.0   # Δt ‖H‖² = 9 > 1
+    G = np.eye(p)
+    G_euler = G + dt * (0.0 * G - G @ H.T @ H @ G)
+    assert np.linalg.eigvalsh(G_euler)[0] < 0
+    gain = LeastSquaresGain(p, 1.0, beta0=10.0, kappa0=2.0, lambda_min=1e-6, lambda_max=4.0)
+    for _ in range(50):
+        gain.update(H, dt)
+        check_gamma(gain)
+
+
+@given(seed=st.integers(0, 2**31 - 1), beta0=st.sampled_from([0.0, 1.0, 10.0]))
+def test_update_equals_exact_inverse_form(seed, beta0):
+    """Γ⁺ = (a Γ⁻¹ + c HᵀH)⁻¹ with a = e^{−βΔt}, c = (1−a)/β — the exact step of d/dt Γ⁻¹."""
+    rng = np.random.default_rng(seed)
+    p, dt = 8, 0.01
+    gain = LeastSquaresGain(p, 1.0, beta0=max(beta0, 1e-9), kappa0=2.0, lambda_min=1e-6, lambda_max=4.0)
+    for _ in range(5):
+        H = rng.normal(size=(2, p))
+        G = gain.Gamma.copy()
+        beta = gain.forgetting(gain.norm_est)
+        a = np.exp(-beta * dt)
+        c = dt if beta == 0 else -np.expm1(-beta * dt) / beta
+        expected = np.linalg.inv(a * np.linalg.inv(G) + c * H.T @ H)
+        assert gain.update(H, dt)
+        np.testing.assert_allclose(gain.Gamma, expected, rtol=1e-10, atol=1e-12)
+
+
+def test_gamma_norm_stays_below_kappa_without_excitation():
+    gain = LeastSquaresGain(10, 1.0, beta0=10.0, kappa0=2.0, lambda_min=1e-6, lambda_max=4.0)
+    for _ in range(2000):
+        gain.update(np.zeros((2, 10)), 0.01)
+    ev = np.linalg.eigvalsh(gain.Gamma)
+    assert 1.99 < ev[-1] < 2.0 + 1e-9
+    assert abs(gain.norm_est - ev[-1]) < 1e-6
+
+
+def test_gamma_freezes_at_the_lower_bound():
+    gain = LeastSquaresGain(4, 1.0, beta0=10.0, kappa0=2.0, lambda_min=0.05, lambda_max=4.0)
+    H = np.array([[5.0, 0, 0, 0]])
+    applied = [gain.update(H, 0.01) for _ in range(200)]
+    assert not all(applied) and gain.frozen
+    G = gain.Gamma.copy()
+    gain.update(np.ones((1, 4)), 0.01)
+    np.testing.assert_array_equal(G, gain.Gamma)   # frozen: "otherwise 0"
+    check_gamma(gain)
+
+
+@given(seed=st.integers(0, 2**31 - 1), scale=st.sampled_from([0.1, 10.0, 1e4]),
+       theta_bar=st.floats(0.5, 20.0))
+def test_projection_keeps_theta_in_ball(seed, scale, theta_bar):
+    rng = np.random.default_rng(seed)
+    p = 12
+    proj = BallProjection(theta_bar, 0.5)
+    gain = LeastSquaresGain(p, 1.0, beta0=10.0, kappa0=2.0, lambda_min=1e-6, lambda_max=4.0)
+    theta0 = rng.normal(size=p)
+    theta0 *= 0.9 * theta_bar / np.linalg.norm(theta0)
+    law = CompositeAdaptation(theta0, gain, alpha3=20.0, k_theta=0.0, projection=proj)
+    for _ in range(100):
+        H = rng.normal(size=(2, p)) * scale
+        law.update(0.01, H, rng.normal(size=2) * scale, rng.normal(size=2) * scale)
+        assert np.linalg.norm(law.theta) <= theta_bar + 0.5 + 1e-9
+        assert np.all(np.isfinite(law.theta))
+
+
+def test_projection_is_identity_inside_and_for_inward_directions():
+    proj = BallProjection(2.0, 0.5)
+    th = np.array([3.0, 0.0])    # in the boundary layer
+    d = np.array([-1.0, 1.0])
+    out = proj.apply(th, d.copy(), lambda v: v)
+    np.testing.assert_array_equal(out, d)   # points inward
+    out = proj.apply(np.array([0.5, 0.0]), np.array([10.0, 0.0]), lambda v: v)
+    np.testing.assert_array_equal(out, [10.0, 0.0])   # strictly inside
+    out = proj.apply(np.array([2.5, 0.0]), np.array([1.0, 1.0]), lambda v: v)
+    assert out[0] <= 1.0 and out[1] == 1.0   # outward component removed progressively
+
+
+def test_invalid_gamma0_rejected():
+    with pytest.raises(ValueError, match="κ0"):
+        LeastSquaresGain(3, 3.0, beta0=1.0, kappa0=2.0, lambda_min=1e-3, lambda_max=4.0)

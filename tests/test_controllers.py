@@ -1,0 +1,145 @@
+"""Controllers in a hand-written loop, the observer, lost feedback, bad measurements, determinism."""
+import dataclasses
+
+import numpy as np
+import pytest
+
+from lbdnn.config import preset
+from lbdnn.controllers import FeedbackController, ObserverBasedController
+from lbdnn.errors import MeasurementError, SingularInputMatrixError
+from lbdnn.experiments import common
+from lbdnn.experiments.runner import prepare, run_method
+from lbdnn.plants import TwoLink
+from lbdnn.references import TwoLinkReference
+from lbdnn.simulator import SimulationOptions, simulate
+
+
+def short_cfg(**sim):
+    cfg = preset("two-link", "paper")
+    return dataclasses.replace(cfg, sim=dataclasses.replace(cfg.sim, duration=3.0, **sim))
+
+
+def rk4_step(plant, X, u, dt, sub=4):
+    h = dt / sub
+    n = plant.n
+
+    def d(Z):
+        return np.concatenate((Z[n:], plant.accel(Z[:n], Z[n:], u)))
+
+    for _ in range(sub):
+        k1 = d(X); k2 = d(X + h / 2 * k1); k3 = d(X + h / 2 * k2); k4 = d(X + h * k3)
+        X = X + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return X
+
+
+@pytest.mark.parametrize("method", ["composite", "tracking", "observer", "pd"])
+def test_hand_written_loop_equals_simulator(method):
+    cfg = short_cfg(noise=False)
+    ctx = prepare(cfg)
+    plant, ref = ctx["plant"], ctx["reference"]
+    ctrl = common.build_controller(cfg, method, plant, ref, network=ctx["network"], theta0=ctx["theta0"])
+    res = simulate(plant, ctrl, ref, cfg.x0, cfg.xd0, common.sim_options(cfg))
+    ctrl2 = common.build_controller(cfg, method, plant, ref, network=common.build_network(cfg), theta0=ctx["theta0"])
+    X = np.array(cfg.x0 + cfg.xd0, dtype=float)
+    us = []
+    for k in range(len(res.t)):
+        u = ctrl2.step(k * cfg.sim.dt, X)
+        us.append(u)
+        X = rk4_step(plant, X, u, cfg.sim.dt)
+    np.testing.assert_allclose(np.array(us), res.u, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(X, res.final_state, rtol=1e-12, atol=1e-12)
+
+
+def test_identical_seeds_identical_results():
+    cfg = short_cfg()
+    a = run_method(cfg, "composite")[0]
+    b = run_method(cfg, "composite")[0]
+    np.testing.assert_array_equal(a.u, b.u)
+    np.testing.assert_array_equal(a.theta, b.theta)
+    c = run_method(dataclasses.replace(cfg, seed=1), "composite")[0]
+    assert not np.array_equal(a.u, c.u)
+
+
+def test_observer_converges_to_f():
+    """On a known plant under PD control, without noise, f̂ tracks f(x, ẋ) closely after the transient."""
+    plant, ref = TwoLink(), TwoLinkReference()
+    obs_ctrl = ObserverBasedController(plant, ref, alpha1=5.0, k_r=5.0, alpha2=10.0, k_f=10.0)
+    res = simulate(plant, obs_ctrl, ref, [0.3, -0.2], [0.0, 0.0], SimulationOptions(duration=20.0))
+    late = res.t > 10
+    err = np.linalg.norm(res.f_true[late] - res.f_est[late], axis=1)
+    scale = np.linalg.norm(res.f_true[late], axis=1)
+    assert np.sqrt(np.mean(err ** 2)) < 0.35 * np.sqrt(np.mean(scale ** 2))
+    # a faster observer is more accurate: it converges to f as k_f grows
+    fast = ObserverBasedController(plant, ref, alpha1=5.0, k_r=5.0, alpha2=40.0, k_f=40.0)
+    res2 = simulate(plant, fast, ref, [0.3, -0.2], [0.0, 0.0], SimulationOptions(duration=20.0))
+    err2 = np.linalg.norm(res2.f_true[late] - res2.f_est[late], axis=1)
+    assert np.sqrt(np.mean(err2 ** 2)) < 0.5 * np.sqrt(np.mean(err ** 2))
+
+
+def test_lost_feedback_freezes_states_and_uses_open_loop_law():
+    cfg = short_cfg(noise=False)
+    ctx = prepare(cfg)
+    plant, ref = ctx["plant"], ctx["reference"]
+    ctrl = common.build_controller(cfg, "composite", plant, ref, network=ctx["network"], theta0=ctx["theta0"])
+    X = np.array(cfg.x0 + cfg.xd0)
+    for k in range(50):
+        ctrl.step(k * 0.01, X)
+    theta, G = ctrl.theta.copy(), ctrl.adaptation.gain.Gamma.copy()
+    obs = ctrl.observer.state()
+    for k in range(50, 80):
+        u = ctrl.step(k * 0.01, None)
+        xr, vr, ar = ref(k * 0.01)
+        phi = ctrl.network.forward(np.concatenate((xr, vr)), theta)
+        np.testing.assert_allclose(u, np.linalg.solve(plant.g(xr, vr), ar - phi))
+    np.testing.assert_array_equal(theta, ctrl.theta)
+    np.testing.assert_array_equal(G, ctrl.adaptation.gain.Gamma)
+    for key, val in obs.items():
+        np.testing.assert_array_equal(val, ctrl.observer.state()[key])
+    ctrl.step(0.80, X)             # feedback returns: resumes from the frozen state, no catch-up step
+    np.testing.assert_array_equal(theta, ctrl.theta)
+    ctrl.step(0.81, X)
+    assert not np.array_equal(theta, ctrl.theta)
+
+
+def test_nan_measurement_is_lost_feedback_only_when_configured():
+    plant, ref = TwoLink(), TwoLinkReference()
+    pd = FeedbackController(plant, ref, 5.0, 5.0)
+    with pytest.raises(MeasurementError, match=r"step 0 \(t = 0\): measurement entries \[1\] are not finite"):
+        pd.step(0.0, [0.1, np.nan, 0.0, 0.0])
+    pd.nan_is_lost = True
+    u = pd.step(0.0, [0.1, np.nan, 0.0, 0.0])
+    xr, vr, ar = ref(0.0)
+    np.testing.assert_allclose(u, np.linalg.solve(plant.g(xr, vr), ar))
+    with pytest.raises(MeasurementError, match="not finite"):
+        pd.step(0.01, [0.1, np.inf, 0.0, 0.0])
+
+
+def test_bad_measurements_and_times_are_named():
+    pd = FeedbackController(TwoLink(), TwoLinkReference(), 5.0, 5.0)
+    with pytest.raises(MeasurementError, match=r"shape \(4,\)"):
+        pd.step(0.0, [0.0, 0.0])
+    pd.step(0.0, np.zeros(4))
+    with pytest.raises(MeasurementError, match="time must increase"):
+        pd.step(0.0, np.zeros(4))
+
+
+def test_singular_g_is_reported_with_time_and_condition_number():
+    class Degenerate(TwoLink):
+        def dynamics(self, x, xd, ops=None):
+            f, g = super().dynamics(x, xd)
+            return f, np.array([[1.0, 1.0], [1.0, 1.0]])
+
+    pd = FeedbackController(Degenerate(), TwoLinkReference(), 5.0, 5.0)
+    with pytest.raises(SingularInputMatrixError, match=r"t = 0 s: input matrix g is singular"):
+        pd.step(0.0, np.ones(4))
+
+
+def test_ten_by_ten_network_is_stable_at_paper_gains():
+    """SPEC §3's pitfall: the 10×10 network with α3 = 20 must not blow up at t = 0."""
+    cfg = short_cfg()
+    cfg = dataclasses.replace(cfg, network=dataclasses.replace(cfg.network, hidden_layers=10, neurons=10),
+                              sim=dataclasses.replace(cfg.sim, duration=2.0))
+    res, met = run_method(cfg, "composite")
+    assert not met["diverged"]
+    assert np.all(np.isfinite(res.theta))
+    assert np.linalg.norm(res.e[-50:], axis=1).max() < 0.05

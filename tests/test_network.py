@@ -1,0 +1,103 @@
+"""Φ and Φ' of the MLP: layout, finite differences, and an independent complex-step derivative."""
+import numpy as np
+import pytest
+from hypothesis import given, strategies as st
+
+from lbdnn import MLP
+
+
+def reference_forward(sigma, theta, n_in, n_out, k, L, act):
+    """Independent implementation straight from SPEC §2 (works with complex θ)."""
+    acts = {"tanh": np.tanh, "sigmoid": lambda z: 1 / (1 + np.exp(-z)), "swish": lambda z: z / (1 + np.exp(-z))}
+    shapes = [(n_in + 1, L)] + [(L + 1, L)] * (k - 1) + [(L + 1, n_out)]
+    Vs, off = [], 0
+    for r, c in shapes:
+        # vec stacks columns: V[a, b] = theta[off + b*r + a]
+        V = np.empty((r, c), dtype=theta.dtype)
+        for b in range(c):
+            for a in range(r):
+                V[a, b] = theta[off + b * r + a]
+        Vs.append(V)
+        off += r * c
+    assert off == theta.size
+    h = np.concatenate([sigma, [1.0]]).astype(theta.dtype)
+    out = Vs[0].T @ h
+    for V in Vs[1:]:
+        out = V.T @ np.concatenate([acts[act](out), [1.0]])
+    return out
+
+
+@pytest.mark.parametrize("n,k,L,p", [(2, 5, 5, 157), (6, 5, 5, 221), (2, 10, 10, 1062)])
+def test_num_params_matches_spec(n, k, L, p):
+    assert MLP(2 * n, n, k, L).num_params == p
+
+
+CASES = [(2, 1, 3, "tanh"), (2, 3, 3, "sigmoid"), (2, 5, 5, "tanh"), (3, 4, 2, "swish"), (6, 5, 5, "tanh"),
+         (2, 10, 10, "tanh"), (2, 10, 10, "swish"), (2, 5, 10, "sigmoid")]
+
+
+@pytest.mark.parametrize("n,k,L,act", CASES)
+def test_forward_matches_independent_reference(n, k, L, act):
+    net = MLP(2 * n, n, k, L, act)
+    rng = np.random.default_rng(k * 100 + L)
+    theta = net.init_params(rng)
+    x = rng.normal(size=2 * n)
+    ref = reference_forward(x, theta, 2 * n, n, k, L, act)
+    np.testing.assert_allclose(net.forward(x, theta), ref, rtol=1e-13, atol=1e-13)
+    y, _ = net.forward_and_jacobian(x, theta)
+    np.testing.assert_allclose(y, ref, rtol=1e-13, atol=1e-13)
+    np.testing.assert_allclose(net.forward_batch(np.stack([x, x]), theta)[1], ref, rtol=1e-13, atol=1e-13)
+
+
+@pytest.mark.parametrize("n,k,L,act", CASES)
+def test_jacobian_matches_complex_step(n, k, L, act):
+    """Complex-step differentiation of the independent reference: exact to rounding, no step-size error."""
+    net = MLP(2 * n, n, k, L, act)
+    rng = np.random.default_rng(7 + k + L)
+    theta = net.init_params(rng)
+    x = rng.uniform(-1, 1, size=2 * n)
+    J = net.jacobian(x, theta)
+    assert J.shape == (n, net.num_params)
+    h = 1e-30
+    idx = rng.choice(net.num_params, size=min(net.num_params, 150), replace=False)
+    for i in idx:
+        th = theta.astype(complex)
+        th[i] += 1j * h
+        col = reference_forward(x, th, 2 * n, n, k, L, act).imag / h
+        np.testing.assert_allclose(J[:, i], col, rtol=1e-10, atol=1e-12)
+
+
+@given(seed=st.integers(0, 2**31 - 1), act=st.sampled_from(["tanh", "sigmoid", "swish"]),
+       k=st.integers(1, 4), L=st.integers(1, 6))
+def test_jacobian_matches_finite_differences(seed, act, k, L):
+    net = MLP(4, 2, k, L, act)
+    rng = np.random.default_rng(seed)
+    theta = net.init_params(rng)
+    x = rng.uniform(-2, 2, size=4)
+    J = net.jacobian(x, theta)
+    eps = 1e-6
+    for i in range(net.num_params):
+        d = np.zeros(net.num_params)
+        d[i] = eps
+        fd = (net.forward(x, theta + d) - net.forward(x, theta - d)) / (2 * eps)
+        np.testing.assert_allclose(J[:, i], fd, rtol=1e-5, atol=1e-7)
+
+
+def test_init_is_seeded_uniform():
+    net = MLP(4, 2, 5, 5)
+    a = net.init_params(np.random.default_rng(3))
+    b = net.init_params(np.random.default_rng(3))
+    np.testing.assert_array_equal(a, b)
+    assert a.min() >= -0.5 and a.max() < 0.5
+
+
+def test_bad_shapes_are_named():
+    net = MLP(4, 2, 2, 3)
+    with pytest.raises(ValueError, match=r"input must have shape \(4,\)"):
+        net.forward(np.zeros(3), np.zeros(net.num_params))
+    with pytest.raises(ValueError, match="theta must have shape"):
+        net.jacobian(np.zeros(4), np.zeros(5))
+    with pytest.raises(ValueError, match="activation"):
+        MLP(4, 2, 2, 3, "relu")
+    with pytest.raises(ValueError, match="neurons"):
+        MLP(4, 2, 2, 0)
