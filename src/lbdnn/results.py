@@ -39,6 +39,7 @@ class SimulationResult:
     diagnostics: dict = field(default_factory=dict)
     """Per-sample controller diagnostics (e.g. ``theta_norm``, ``gamma_norm``)."""
     final_state: np.ndarray | None = None
+    """True ``[x, ẋ]`` at the end of the run (after the last sample's hold)."""
     theta: np.ndarray | None = None
     """Final weights θ̂ (Lb-DNN methods)."""
 

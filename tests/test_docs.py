@@ -1,0 +1,48 @@
+"""Every setting is documented (a docstring per dataclass field), every CLI option has help."""
+import ast
+import dataclasses
+import inspect
+
+import pytest
+
+from lbdnn import config
+from lbdnn.cli import _parser
+from lbdnn.results import SimulationResult
+from lbdnn.simulator import SimulationOptions
+
+SETTINGS = [config.Gains, config.NetworkConfig, config.SimConfig, config.MetricsConfig, config.MPCConfig,
+            config.ExperimentConfig, SimulationOptions, SimulationResult]
+
+
+def documented_fields(cls):
+    tree = ast.parse(inspect.getsource(cls))
+    body = tree.body[0].body
+    out = set()
+    for a, b in zip(body, body[1:]):
+        if isinstance(a, ast.AnnAssign) and isinstance(b, ast.Expr) and isinstance(b.value, ast.Constant) \
+                and isinstance(b.value.value, str):
+            out.add(a.target.id)
+    return out
+
+
+@pytest.mark.parametrize("cls", SETTINGS, ids=lambda c: c.__name__)
+def test_every_field_has_a_docstring(cls):
+    names = {f.name for f in dataclasses.fields(cls)}
+    if cls is config.ExperimentConfig:
+        names -= {"gains", "network", "sim", "metrics", "mpc"}   # documented by their own classes
+    missing = names - documented_fields(cls)
+    assert not missing, f"{cls.__name__}: fields without a docstring: {sorted(missing)}"
+
+
+def test_every_cli_option_has_help():
+    parser = _parser()
+    stack = [parser]
+    while stack:
+        p = stack.pop()
+        for action in p._actions:
+            if action.__class__.__name__ == "_SubParsersAction":
+                stack.extend(action.choices.values())
+                continue
+            if action.dest in ("help",):
+                continue
+            assert action.help, f"{p.prog}: option {action.option_strings or action.dest} has no help"
