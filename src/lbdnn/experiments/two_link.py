@@ -68,27 +68,34 @@ def figures(cfg: ExperimentConfig, results: dict, out: Path) -> list[Path]:
 
     from ..io import atomic_write_bytes
 
-    ok = {m: r for m, r in results.items() if r is not None}
+    order = ("pd", "mpc", "tracking", "observer", "composite")   # the composite drawn last, on top
+    ok = {m: results[m] for m in sorted(results, key=lambda m: order.index(m) if m in order else -1)
+          if results[m] is not None}
     fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
     zoom = (10.0, 20.0) if cfg.sim.duration > 20 else (0.1 * cfg.sim.duration, 0.2 * cfg.sim.duration)
     for ax, key, ylabel in ((axes[0], "e", "‖e‖ (deg)"), (axes[1], "u", "‖u‖ (N·m)")):
-        ins = ax.inset_axes([0.45, 0.45, 0.5, 0.45])
+        ins = ax.inset_axes([0.42, 0.56, 0.55, 0.4])
+        top, bottom = 0.0, np.inf
         for m, r in ok.items():
             y = np.degrees(np.linalg.norm(r.e, axis=1)) if key == "e" else np.linalg.norm(r.u, axis=1)
             ax.plot(r.t, y, color=COLORS.get(m), lw=0.9, label=LABELS.get(m, m))
             w = (r.t >= zoom[0]) & (r.t <= zoom[1])
             ins.plot(r.t[w], y[w], color=COLORS.get(m), lw=0.8)
+            top, bottom = max(top, y.max()), min(bottom, np.percentile(y, 1))
         ax.set_xlabel("t (s)")
         ax.set_ylabel(ylabel)
         ax.set_yscale("log")
+        if ok:   # headroom above the curves for the inset (log scale)
+            ax.set_ylim(max(bottom, 1e-12) * 0.5, top * (top / max(bottom, 1e-12)) ** 0.8)
         ins.set_yscale("log")
-        ins.set_title(f"zoom [{zoom[0]:g}, {zoom[1]:g}] s", fontsize=8)
+        ins.text(0.02, 0.04, f"zoom [{zoom[0]:g}, {zoom[1]:g}] s", transform=ins.transAxes, fontsize=7)
         ins.tick_params(labelsize=7)
         ax.indicate_inset_zoom(ins, edgecolor="0.5")
     axes[0].set_title("Tracking error norm")
     axes[1].set_title("Control input norm")
     if ok:
-        axes[0].legend(fontsize=7, loc="lower left")
+        handles, labels = axes[0].get_legend_handles_labels()
+        fig.legend(handles[::-1], labels[::-1], loc="lower center", ncol=len(ok), fontsize=8, frameon=False)
     ax = axes[2]
     for m, r in ok.items():
         if r.test_err is not None:
@@ -99,7 +106,7 @@ def figures(cfg: ExperimentConfig, results: dict, out: Path) -> list[Path]:
     if ax.get_legend_handles_labels()[0]:
         ax.legend(fontsize=7)
     fig.suptitle(f"Two-link manipulator — preset {cfg.preset}, seed {cfg.seed}", fontsize=10)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0.07, 1, 1))
     paths = []
     import io
 
