@@ -28,6 +28,7 @@ import typing
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 
+from .controllers.nmpc_settings import NMPCSettings
 from .errors import SettingsError
 
 EXPERIMENTS = ("two-link", "uuv")
@@ -197,30 +198,8 @@ class MetricsConfig:
             raise SettingsError(f"{prefix}test_points_file", f"no such file: {self.test_points_file}")
 
 
-@dataclass(frozen=True)
-class MPCConfig:
-    """Nonlinear MPC baseline (SPEC §4)."""
-
-    horizon: int = 5
-    """N: prediction horizon (steps)."""
-    dt_model: float = 0.01
-    """Euler discretization step of the model (s)."""
-    q_e: float = 1.0
-    """Q_e = q_e·I."""
-    q_r: float = 1.0
-    """Q_r = q_r·I."""
-    r_u: float = 1e-4
-    """R = r_u·I."""
-    u_max: float = 50.0
-    """Box bound |u_i| ≤ u_max."""
-
-    def validate(self, prefix="mpc.") -> None:
-        if self.horizon < 1:
-            raise SettingsError(f"{prefix}horizon", f"must be ≥ 1, got {self.horizon}")
-        for name in ("dt_model", "u_max"):
-            _positive(prefix, name, getattr(self, name))
-        for name in ("q_e", "q_r", "r_u"):
-            _positive(prefix, name, getattr(self, name), allow_zero=True)
+#: Nonlinear MPC baseline (SPEC §4): the NMPC's own settings, so every solver option is configurable.
+MPCConfig = NMPCSettings
 
 
 @dataclass(frozen=True)
@@ -325,7 +304,12 @@ def _convert(value, tp, path: str):
         args = [a for a in typing.get_args(tp) if a is not type(None)]
         if value is None:
             return None
-        return _convert(value, args[0], path)
+        for i, a in enumerate(args):
+            try:
+                return _convert(value, a, path)
+            except SettingsError:
+                if i == len(args) - 1:
+                    raise
     if dataclasses.is_dataclass(tp):
         if not isinstance(value, dict):
             raise SettingsError(path, f"must be a table of settings, got {type(value).__name__}")
@@ -374,7 +358,12 @@ def _build(cls, base, data: dict, prefix: str):
             changes[key] = _convert(value, tp, f"{prefix}{key}")
     if cls is ExperimentConfig:
         return replace(base, **changes)
-    obj = replace(base, **changes)
+    try:
+        obj = replace(base, **changes)
+    except SettingsError as exc:   # raised by a __post_init__ that knows only its own field names
+        if exc.field.startswith(prefix):
+            raise
+        raise SettingsError(prefix + exc.field, str(exc).split(": ", 1)[-1]) from None
     obj.validate(prefix)
     return obj
 

@@ -44,8 +44,6 @@ import shutil
 import tempfile
 import threading
 import time
-from dataclasses import dataclass
-
 import numpy as np
 
 from ..errors import SettingsError
@@ -53,96 +51,12 @@ from ..plants.base import Plant
 from ..plants.ops import casadi_ops
 from ..references import Reference
 from .base import Controller
+from .nmpc_settings import NMPCSettings, _finite_positive
+
+__all__ = ["NMPC", "NMPCSettings"]
 
 log = logging.getLogger("lbdnn.nmpc")
 _JIT_LOCK = threading.Lock()
-
-_SOLVERS = ("sqp", "ipopt")
-_QPSOLS = ("qrqp", "osqp", "qpoases", "daqp", "hpipm")
-_HESSIANS = ("gauss-newton", "exact")
-
-
-def _finite_positive(name, value, allow_zero=False):
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise SettingsError(name, f"must be a real number, got {value!r}")
-    v = float(value)
-    if not math.isfinite(v) or v < 0 or (v == 0 and not allow_zero):
-        raise SettingsError(name, f"must be finite and {'≥' if allow_zero else '>'} 0, got {value!r}")
-
-
-@dataclass(frozen=True)
-class NMPCSettings:
-    """Settings of :class:`NMPC`; defaults are the paper's two-link MPC (SPEC §5)."""
-
-    horizon: int = 5
-    """Prediction horizon ``N`` (number of inputs and of predicted stages), ≥ 1."""
-    dt_model: float = 0.01
-    """Forward-Euler step of the internal model (s), > 0; stage ``i`` is at ``t + i·dt_model``."""
-    q_e: float = 1.0
-    """Position-error weight, ``Q_e = q_e·I`` (≥ 0)."""
-    q_r: float = 1.0
-    """Filtered-error weight, ``Q_r = q_r·I`` (≥ 0)."""
-    r_u: float = 1e-4
-    """Input weight, ``R = r_u·I`` (> 0, keeps the NLP strictly convex in ``u`` near the solution)."""
-    u_max: float | tuple[float, ...] = 50.0
-    """Box bound ``|u_j| ≤ u_max_j``: one positive scalar for all inputs or one per input (length ``m``)."""
-    solver: str = "sqp"
-    """NLP solver: ``"sqp"`` (CasADi ``sqpmethod``, the default: fastest measured, see the
-    benchmarks) or ``"ipopt"`` (interior point)."""
-    qpsol: str = "qrqp"
-    """QP solver of the SQP method: ``"qrqp"`` (default), ``"osqp"``, ``"qpoases"``, ``"daqp"``,
-    ``"hpipm"``; ignored by IPOPT."""
-    hessian: str = "gauss-newton"
-    """Hessian of the SQP subproblems: ``"gauss-newton"`` (default; the cost is a sum of squares,
-    so ``2 JᵀJ`` is a positive semi-definite approximation that keeps every QP convex) or
-    ``"exact"`` (exact Lagrangian Hessian, its eigenvalues clipped to be positive definite). IPOPT always
-    uses the exact Hessian."""
-    max_iter: int = 20
-    """Maximum NLP iterations per solve (≥ 0). Reaching it counts as a solver failure."""
-    tol: float = 1e-6
-    """Optimality tolerance (SQP: ``tol_du`` and ``tol_pr``; IPOPT: ``tol``), > 0."""
-    expand: bool = True
-    """Expand the problem to SX (scalar) expressions before building derivatives (faster)."""
-    jit: bool = False
-    """Compile the NLP functions to C with gcc at construction (``compiler="shell"``, about 1 s),
-    in a private temporary directory removed afterwards (nothing is cached; construction
-    briefly changes the process's working directory to it). If compilation fails, a warning is logged
-    and the interpreted functions are used."""
-    jit_flags: tuple[str, ...] = ("-O1",)
-    """Compiler flags for ``jit``."""
-    warm_start_dual: bool = True
-    """Warm start the bound multipliers too (IPOPT: ``warm_start_init_point``)."""
-
-    def __post_init__(self):
-        if isinstance(self.horizon, bool) or not isinstance(self.horizon, (int, np.integer)) or self.horizon < 1:
-            raise SettingsError("horizon", f"must be an integer ≥ 1, got {self.horizon!r}")
-        _finite_positive("dt_model", self.dt_model)
-        _finite_positive("q_e", self.q_e, allow_zero=True)
-        _finite_positive("q_r", self.q_r, allow_zero=True)
-        _finite_positive("r_u", self.r_u)
-        if isinstance(self.u_max, (tuple, list, np.ndarray)):
-            if len(self.u_max) == 0:
-                raise SettingsError("u_max", "must not be empty")
-            for v in self.u_max:
-                _finite_positive("u_max", v)
-            object.__setattr__(self, "u_max", tuple(float(v) for v in self.u_max))
-        else:
-            _finite_positive("u_max", self.u_max)
-        if self.solver not in _SOLVERS:
-            raise SettingsError("solver", f"must be one of {_SOLVERS}, got {self.solver!r}")
-        if self.qpsol not in _QPSOLS:
-            raise SettingsError("qpsol", f"must be one of {_QPSOLS}, got {self.qpsol!r}")
-        if self.hessian not in _HESSIANS:
-            raise SettingsError("hessian", f"must be one of {_HESSIANS}, got {self.hessian!r}")
-        if isinstance(self.max_iter, bool) or not isinstance(self.max_iter, (int, np.integer)) or self.max_iter < 0:
-            raise SettingsError("max_iter", f"must be an integer ≥ 0, got {self.max_iter!r}")
-        _finite_positive("tol", self.tol)
-        for name in ("expand", "jit", "warm_start_dual"):
-            if not isinstance(getattr(self, name), bool):
-                raise SettingsError(name, f"must be True or False, got {getattr(self, name)!r}")
-        if not all(isinstance(f, str) for f in self.jit_flags):
-            raise SettingsError("jit_flags", f"must be a tuple of strings, got {self.jit_flags!r}")
-        object.__setattr__(self, "jit_flags", tuple(self.jit_flags))
 
 
 class NMPC(Controller):

@@ -122,10 +122,7 @@ def build_controller(cfg: ExperimentConfig, method: str, plant, reference, netwo
     if method == "pd":
         return FeedbackController(plant, reference, g.alpha1, g.k_r)
     if method == "mpc":
-        from ..controllers.nmpc import NMPC, NMPCSettings
+        from ..controllers.nmpc import NMPC
 
-        m = cfg.mpc
-        settings = NMPCSettings(horizon=m.horizon, dt_model=m.dt_model, q_e=m.q_e, q_r=m.q_r, r_u=m.r_u,
-                                u_max=m.u_max)
-        return NMPC(plant, reference, settings, alpha1=g.alpha1)
+        return NMPC(plant, reference, cfg.mpc, alpha1=g.alpha1)
     raise SettingsError("methods", f"unknown method {method!r}")
