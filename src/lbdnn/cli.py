@@ -75,6 +75,8 @@ def _config_from_args(args):
         changes["methods"] = [m.strip() for m in args.methods.split(",") if m.strip()]
     if args.duration is not None:
         sim["duration"] = args.duration
+        # A shorter run keeps the loss intervals that fall inside it (clipped at its end).
+        sim["feedback_loss"] = [[a, min(b, args.duration)] for a, b in cfg.sim.feedback_loss if a < args.duration]
     if args.integrator is not None:
         sim["integrator"] = args.integrator
     if args.snr_db is not None:

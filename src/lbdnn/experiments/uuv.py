@@ -1,0 +1,246 @@
+"""The UUV with intermittent loss of feedback: Table III and Figures 2–3 (paper Section V-B, SPEC §6–§9).
+
+Metrics (SPEC §8), each an RMS over time of a Euclidean norm, on the true state:
+
+- ``e_pos_rms`` / ``e_ang_rms``: ``‖e_{1:3}‖`` (m) and ``‖e_{4:6}‖`` (rad) over the whole run;
+- ``u_lin_rms`` / ``u_ang_rms``: linear (N) and angular (N·m) parts of the body-frame force
+  ``τ_b = J(η)ᵀ τ_n``, each logged ``u = τ_n`` converted at the true state;
+- ``f_lin_rms`` / ``f_ang_rms``: ``‖f − f_est‖`` split 1:3 / 4:6, where ``f_est`` is
+  ``Φ(X, θ̂)`` with feedback, ``Φ(X_d, θ̂)`` without (``f̂`` for the observer-based method), as the
+  simulator logs it; ``None`` for methods without a model (PD, MPC);
+- ``e_pos_rms_lost`` / ``e_ang_rms_lost``: the tracking metrics over the feedback-denied samples only
+  (``None`` when the run has none).
+"""
+from __future__ import annotations
+
+import io
+from pathlib import Path
+
+import numpy as np
+
+from ..config import ExperimentConfig
+from ..metrics import rms_norm
+
+METRIC_KEYS = ("e_pos_rms", "e_ang_rms", "u_lin_rms", "u_ang_rms", "f_lin_rms", "f_ang_rms",
+               "e_pos_rms_lost", "e_ang_rms_lost")
+
+#: Table III as published (single runs; SPEC §9), in METRIC_KEYS order for the first six keys:
+#: position error (m), angular error (rad), linear / angular control norm (N, N·m; from a differently
+#: scaled model, SPEC §6), linear / angular dynamics estimation error.  None: N/A.
+PAPER_TABLE_III = {
+    "tracking": (0.201, 0.037, 0.069, 0.041, 4.370, 2.058),
+    "composite": (0.152, 0.012, 0.065, 0.035, 2.585, 1.408),
+    "observer": (0.158, 0.024, 0.126, 0.072, 19.423, 3.021),
+    "mpc": (0.254, 0.054, 0.128, 0.036, None, None),
+    "pd": (0.186, 0.028, 0.067, 0.032, None, None),
+}
+
+#: Table III column order (the paper's).
+ORDER = ("tracking", "composite", "observer", "mpc", "pd")
+
+LABELS = {"tracking": "Tracking-error-based Lb-DNN", "composite": "Composite Lb-DNN (this paper)",
+          "observer": "Observer-based", "pd": "Nonlinear PD", "mpc": "Nonlinear MPC"}
+SHORT = {"tracking": "e-based", "composite": "Composite", "observer": "Observer-based", "mpc": "NMPC",
+         "pd": "NPD"}
+COLORS = {"composite": "tab:blue", "tracking": "tab:orange", "observer": "tab:green", "pd": "tab:red",
+          "mpc": "tab:purple"}
+#: drawing order in the figures: the paper's method on top (all below the insets' zorder 5).
+ZORDER = {"composite": 2.5, "tracking": 2.4, "observer": 2.3, "mpc": 2.2, "pd": 2.1}
+
+ROWS = (
+    ("e_pos_rms", "RMS position tracking error norm (m)"),
+    ("e_ang_rms", "RMS angular tracking error norm (rad)"),
+    ("u_lin_rms", "RMS linear control input norm (N)"),
+    ("u_ang_rms", "RMS angular control input norm (N·m)"),
+    ("f_lin_rms", "RMS linear dynamics estimation error norm (m/s²)"),
+    ("f_ang_rms", "RMS angular dynamics estimation error norm (rad/s²)"),
+    ("e_pos_rms_lost", "RMS position error norm, feedback denied (m)"),
+    ("e_ang_rms_lost", "RMS angular error norm, feedback denied (rad)"),
+)
+
+
+def body_forces(plant, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """``τ_b = J(η_k)ᵀ τ_n,k`` for every logged sample (``(N, 6)``)."""
+    out = np.empty_like(np.asarray(u, dtype=float))
+    for k in range(len(out)):
+        out[k] = plant.body_forces(x[k], u[k])
+    return out
+
+
+def _rms(v: np.ndarray) -> float | None:
+    return rms_norm(v) if len(v) else None
+
+
+def metrics(res, cfg: ExperimentConfig, ctrl) -> dict:
+    e = res.e
+    tau_b = body_forces(ctrl.plant, res.x, res.u)
+    out = {
+        "e_pos_rms": rms_norm(e[:, :3]),
+        "e_ang_rms": rms_norm(e[:, 3:]),
+        "u_lin_rms": rms_norm(tau_b[:, :3]),
+        "u_ang_rms": rms_norm(tau_b[:, 3:]),
+        "f_lin_rms": None,
+        "f_ang_rms": None,
+    }
+    if res.f_est is not None:
+        df = res.f_true - res.f_est
+        out["f_lin_rms"] = rms_norm(df[:, :3])
+        out["f_ang_rms"] = rms_norm(df[:, 3:])
+    lost = np.zeros(len(res.t), dtype=bool) if res.lost is None else np.asarray(res.lost, dtype=bool)
+    out["e_pos_rms_lost"] = _rms(e[lost, :3])
+    out["e_ang_rms_lost"] = _rms(e[lost, 3:])
+    return out
+
+
+def _fmt(v, digits=3):
+    if v is None:
+        return "N/A"
+    return f"{v:.{digits}f}"
+
+
+def table(cfg: ExperimentConfig, methods: dict) -> str:
+    """Table III layout (metrics as rows, methods as columns), each of our numbers beside the paper's."""
+    cols = [m for m in ORDER if m in methods] + [m for m in methods if m not in ORDER]
+    head = "| | " + " | ".join(f"{SHORT.get(m, m)} | paper" for m in cols) + " |\n"
+    head += "|---|" + "---|---|" * len(cols) + "\n"
+    rows = []
+    for i, (key, label) in enumerate(ROWS):
+        cells = []
+        for m in cols:
+            met = methods[m]
+            ours = "diverged" if met.get("diverged") else _fmt(met.get(key))
+            paper = PAPER_TABLE_III.get(m)
+            p = "—" if (paper is None or i >= len(paper)) else _fmt(paper[i])
+            cells.append(f"{ours} | {p}")
+        rows.append(f"| {label} | " + " | ".join(cells) + " |")
+    snr = cfg.sim.effective_snr
+    lost = sum(b - a for a, b in cfg.sim.feedback_loss)
+    note = (f"\nUUV, preset `{cfg.preset}`, seed {cfg.seed}, {cfg.network.hidden_layers}×{cfg.network.neurons} "
+            f"{cfg.network.activation} network, {cfg.sim.duration:g} s, SNR "
+            f"{'off' if not np.isfinite(snr) else f'{snr:g} dB'}, integrator {cfg.sim.integrator}, "
+            f"feedback denied on {len(cfg.sim.feedback_loss)} intervals ({lost:g} s in all). All RMS values over the "
+            "whole run except the last two rows (feedback-denied samples only; not in the paper). "
+            "Control norms are of the body-frame force τ_b = Jᵀ τ_n on the correct physical model; the paper's "
+            "control-effort numbers come from a differently scaled model (SPEC §6, §10), so compare effort "
+            "between methods, not with the paper's absolute values. Dynamics estimation errors use "
+            "Φ(X, θ̂) with feedback and Φ(X_d, θ̂) without (f̂ for the observer-based method).\n")
+    return head + "\n".join(rows) + "\n" + note
+
+
+def _shade(ax, intervals, label=False):
+    for i, (a, b) in enumerate(intervals):
+        ax.axvspan(a, b, color="0.85", zorder=0, lw=0, label="feedback denied" if (label and i == 0) else None)
+
+
+def _save(fig, out: Path, stem: str) -> list[Path]:
+    from ..io import atomic_write_bytes
+
+    paths = []
+    for ext in ("png", "pdf"):
+        buf = io.BytesIO()
+        fig.savefig(buf, format=ext, dpi=150)
+        p = Path(out) / f"{stem}.{ext}"
+        atomic_write_bytes(p, buf.getvalue())
+        paths.append(p)
+    return paths
+
+
+def figures(cfg: ExperimentConfig, results: dict, out: Path) -> list[Path]:
+    """Figure 2 (tracking-error norms, feedback-denied intervals shaded), Figure 3 (dynamics-estimation
+    error and control norms with a zoomed [0, 0.2] s inset) and a 3D view of the trajectories."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from . import common
+
+    ok = {m: r for m, r in results.items() if r is not None}
+    order = [m for m in ORDER if m in ok] + [m for m in ok if m not in ORDER]
+    intervals = [iv for iv in cfg.sim.feedback_loss]
+    title = f"UUV — preset {cfg.preset}, seed {cfg.seed}"
+    paths: list[Path] = []
+
+    # ---- Figure 2: tracking-error norms ------------------------------------------------------
+    fig, axes = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
+    for ax, sl, ylabel in ((axes[0], slice(0, 3), "‖e₁:₃‖ (m)"), (axes[1], slice(3, 6), "‖e₄:₆‖ (rad)")):
+        _shade(ax, intervals, label=ax is axes[0])
+        for m in order:
+            r = ok[m]
+            ax.plot(r.t, np.linalg.norm(r.e[:, sl], axis=1), color=COLORS.get(m), lw=0.9, label=LABELS.get(m, m),
+                    zorder=ZORDER.get(m, 2))
+        ax.set_ylabel(ylabel)
+        ax.set_yscale("log")
+        ax.grid(alpha=0.3, which="both", lw=0.4)
+    axes[0].set_title("Linear tracking error norm")
+    axes[1].set_title("Angular tracking error norm")
+    axes[1].set_xlabel("t (s)")
+    fig.suptitle(title + " (grey: feedback denied)", fontsize=10)
+    fig.tight_layout(rect=(0, 0.06, 1, 1))
+    if ok:
+        fig.legend(*axes[0].get_legend_handles_labels(), loc="lower center", ncol=3, fontsize=7, frameon=False)
+    paths += _save(fig, out, "figure2")
+    plt.close(fig)
+
+    # ---- Figure 3: estimation-error norms (left), control norms (right) ------------------------
+    plant = common.build_plant(cfg)
+    tau = {m: body_forces(plant, r.x, r.u) for m, r in ok.items()}
+    ferr = {m: r.f_true - r.f_est for m, r in ok.items() if r.f_est is not None}
+    zoom = (0.0, min(0.2, cfg.sim.duration))
+    fig, axes = plt.subplots(2, 2, figsize=(14, 7), sharex=True)
+    panels = (
+        (axes[0, 0], ferr, slice(0, 3), "‖f − Φ‖ linear (m/s²)", "Linear dynamics estimation error norm"),
+        (axes[1, 0], ferr, slice(3, 6), "‖f − Φ‖ angular (rad/s²)", "Angular dynamics estimation error norm"),
+        (axes[0, 1], tau, slice(0, 3), "‖τ_b,1:3‖ (N)", "Linear control input norm (body frame)"),
+        (axes[1, 1], tau, slice(3, 6), "‖τ_b,4:6‖ (N·m)", "Angular control input norm (body frame)"),
+    )
+    for ax, data, sl, ylabel, ttl in panels:
+        _shade(ax, intervals, label=ax is axes[0, 0])
+        ins = ax.inset_axes([0.55, 0.55, 0.42, 0.4])
+        for m in order:
+            if m not in data:
+                continue
+            r = ok[m]
+            y = np.linalg.norm(data[m][:, sl], axis=1)
+            ax.plot(r.t, y, color=COLORS.get(m), lw=0.6, label=LABELS.get(m, m), zorder=ZORDER.get(m, 2))
+            w = (r.t >= zoom[0]) & (r.t <= zoom[1] + 1e-9)
+            ins.plot(r.t[w], y[w], color=COLORS.get(m), lw=0.8, zorder=ZORDER.get(m, 2))
+        ax.set_ylabel(ylabel)
+        ax.set_yscale("log")
+        ax.set_title(ttl, fontsize=10)
+        ax.grid(alpha=0.3, which="both", lw=0.4)
+        ins.set_yscale("log")
+        ins.set_xlim(*zoom)
+        ins.set_title(f"zoom [{zoom[0]:g}, {zoom[1]:g}] s", fontsize=7)
+        ins.tick_params(labelsize=6, which="both")
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=6, loc="lower left")
+    for ax in axes[1]:
+        ax.set_xlabel("t (s)")
+    fig.suptitle(title + " — estimation error: Φ(X, θ̂) with feedback, Φ(X_d, θ̂) without (f̂ for the observer)",
+                 fontsize=10)
+    fig.tight_layout()
+    paths += _save(fig, out, "figure3")
+    plt.close(fig)
+
+    # ---- 3D trajectories ------------------------------------------------------------------------
+    fig = plt.figure(figsize=(7, 6))
+    ax = fig.add_subplot(projection="3d")
+    ref = next(iter(ok.values()), None)
+    if ref is not None:
+        ax.plot(ref.x_ref[:, 0], ref.x_ref[:, 1], ref.x_ref[:, 2], "k--", lw=1.2, label="reference x_d")
+    for m in reversed(order):   # mplot3d ignores zorder: the last drawn is on top
+        r = ok[m]
+        ax.plot(r.x[:, 0], r.x[:, 1], r.x[:, 2], color=COLORS.get(m), lw=0.8, label=LABELS.get(m, m))
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_zlabel("z (m)")
+    ax.set_title(title + ": reference and trajectories", fontsize=9)
+    if ok:
+        h, lab = ax.get_legend_handles_labels()
+        h, lab = h[:1] + h[1:][::-1], lab[:1] + lab[1:][::-1]
+        ax.legend(h, lab, fontsize=7, loc="upper left")
+    fig.tight_layout()
+    paths += _save(fig, out, "trajectory3d")
+    plt.close(fig)
+    return paths
