@@ -20,7 +20,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--debug", action="store_true", help="show tracebacks")
     sub = p.add_subparsers(dest="command", required=True)
     r = sub.add_parser("run", help="run an experiment (two-link, uuv) or a TOML settings file")
-    r.add_argument("target", help="experiment name (two-link, uuv) or path to a .toml settings file")
+    r.add_argument("target", help="experiment name (two-link, uuv) or path to a .toml settings file (custom plants: docs/own_system.md)")
     r.add_argument("--preset", choices=["paper", "published"], default=None,
                    help="named preset (default: paper, or the file's own)")
     r.add_argument("--seed", type=int, default=None, help="seed of θ̂(0) and the noise")

@@ -31,7 +31,8 @@ from pathlib import Path
 from .controllers.nmpc_settings import NMPCSettings
 from .errors import SettingsError
 
-EXPERIMENTS = ("two-link", "uuv")
+EXPERIMENTS = ("two-link", "uuv", "custom")
+ARCHITECTURES = ("mlp", "resnet")
 METHODS = ("composite", "tracking", "observer", "pd", "mpc")
 PRESETS = ("paper", "published")
 
@@ -95,8 +96,10 @@ class Gains:
 class NetworkConfig:
     """The DNN Φ (SPEC §2)."""
 
+    architecture: str = "mlp"
+    """``mlp`` (the paper's fully connected network) or ``resnet`` (residual blocks, :mod:`lbdnn.network_resnet`)."""
     hidden_layers: int = 5
-    """k: number of hidden layers."""
+    """k: number of hidden layers (``resnet``: number of residual blocks)."""
     neurons: int = 5
     """L: neurons per hidden layer."""
     activation: str = "tanh"
@@ -107,6 +110,9 @@ class NetworkConfig:
     """Load θ̂(0) from this file instead (one value per line, or ``.npy``)."""
 
     def validate(self, prefix="network.") -> None:
+        if self.architecture not in ARCHITECTURES:
+            raise SettingsError(f"{prefix}architecture", f"must be one of {list(ARCHITECTURES)}, got {self.architecture!r}"
+                                + _did_you_mean(self.architecture, ARCHITECTURES))
         for name in ("hidden_layers", "neurons"):
             if getattr(self, name) < 1:
                 raise SettingsError(f"{prefix}{name}", f"must be ≥ 1, got {getattr(self, name)}")
@@ -207,7 +213,7 @@ class ExperimentConfig:
     """One experiment: plant, initial state, methods, and every setting above."""
 
     experiment: str = "two-link"
-    """``two-link`` or ``uuv``."""
+    """``two-link``, ``uuv`` or ``custom`` (your own plant and reference: set ``plant`` and ``reference``)."""
     preset: str = "paper"
     """The preset these settings started from (recorded for provenance)."""
     seed: int = 0
@@ -220,6 +226,10 @@ class ExperimentConfig:
     """ẋ(0)."""
     reference_z_rate: float = 0.1
     """UUV only: heave rate of the helix, z_d = rate·t (m/s)."""
+    plant: str | None = None
+    """Custom only: the plant class, ``"module:Class"`` or ``"path/to/file.py:Class"`` (a ``lbdnn.plants.Plant`` subclass; in a TOML file a relative path is relative to that file)."""
+    reference: str | None = None
+    """Custom only: the reference class, ``"module:Class"`` or ``"path/to/file.py:Class"`` (a ``lbdnn.references.Reference`` subclass)."""
     gains: Gains = field(default_factory=Gains)
     network: NetworkConfig = field(default_factory=NetworkConfig)
     sim: SimConfig = field(default_factory=SimConfig)
@@ -245,7 +255,18 @@ class ExperimentConfig:
                 raise SettingsError("methods", f"unknown method {m!r}; choose from {list(METHODS)}" + _did_you_mean(m, METHODS))
         if len(set(self.methods)) != len(self.methods):
             raise SettingsError("methods", f"lists a method twice: {list(self.methods)}")
-        n = 2 if self.experiment == "two-link" else 6
+        if self.experiment == "custom":
+            plant = load_plant(self.plant)
+            ref = load_reference(self.reference)
+            n = plant.n
+            if getattr(ref, "n", n) != n:
+                raise SettingsError("reference", f"{self.reference} has n = {ref.n}; the plant {self.plant} has n = {n}")
+            object.__setattr__(self, "_n", n)
+        else:
+            for name in ("plant", "reference"):
+                if getattr(self, name) is not None:
+                    raise SettingsError(name, f"only for experiment = \"custom\" (this is {self.experiment!r})")
+            n = 2 if self.experiment == "two-link" else 6
         for name in ("x0", "xd0"):
             v = getattr(self, name)
             if len(v) != n:
@@ -262,13 +283,26 @@ class ExperimentConfig:
 
     @property
     def n(self) -> int:
+        if self.experiment == "custom":
+            return self._n   # set by validate() from the plant
         return 2 if self.experiment == "two-link" else 6
 
     def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
+        """Plain data for JSON (``inf`` written as the string ``"inf"``, which the loader accepts)."""
+        return _json_safe(dataclasses.asdict(self))
 
     def replace(self, **changes) -> "ExperimentConfig":
         return replace(self, **changes)
+
+
+def _json_safe(obj):
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return "inf" if obj > 0 else ("-inf" if obj < 0 else "nan")
+    if isinstance(obj, dict):
+        return {k: _json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return type(obj)(_json_safe(v) for v in obj)
+    return obj
 
 
 # ----------------------------------------------------------------------------- presets
@@ -278,6 +312,9 @@ def preset(experiment: str = "two-link", name: str = "paper") -> ExperimentConfi
     if experiment not in EXPERIMENTS:
         raise SettingsError("experiment", f"must be one of {list(EXPERIMENTS)}, got {experiment!r}"
                             + _did_you_mean(experiment, EXPERIMENTS))
+    if experiment == "custom":
+        raise SettingsError("experiment", "a custom experiment is defined by a settings file: experiment = \"custom\", "
+                            "plant = \"file.py:Class\", reference = \"file.py:Class\", x0, xd0 (docs/own_system.md)")
     if name not in PRESETS:
         raise SettingsError("preset", f"must be one of {list(PRESETS)}, got {name!r}" + _did_you_mean(name, PRESETS))
     if experiment == "two-link":
@@ -379,10 +416,46 @@ def from_dict(data: dict, experiment: str | None = None) -> ExperimentConfig:
         raise SettingsError("experiment", f"must be a string, got {exp!r}")
     if not isinstance(name, str):
         raise SettingsError("preset", f"must be a string, got {name!r}")
-    base = preset(exp, name)
     data.pop("experiment", None)
     data.pop("preset", None)
+    if exp == "custom":
+        # Your own system starts from the two-link preset's gains and settings (docs/own_system.md);
+        # experiment, plant, reference, x0 and ẋ0 are applied together and validated once.
+        if name not in PRESETS:
+            raise SettingsError("preset", f"must be one of {list(PRESETS)}, got {name!r}" + _did_you_mean(name, PRESETS))
+        base = preset("two-link", name)
+        data["experiment"] = "custom"
+        data.setdefault("plant", None)
+        data.setdefault("reference", None)
+        if data["plant"] is None:
+            raise SettingsError("plant", "required for experiment = \"custom\": \"module:Class\" or \"path/to/file.py:Class\"")
+        if data["reference"] is None:
+            raise SettingsError("reference", "required for experiment = \"custom\": \"module:Class\" or \"path/to/file.py:Class\"")
+        for name_ in ("x0", "xd0"):
+            if name_ not in data:
+                raise SettingsError(name_, "required for experiment = \"custom\" (one entry per coordinate of the plant)")
+        return _build(ExperimentConfig, base, data, "")
+    base = preset(exp, name)
     return _build(ExperimentConfig, base, data, "")
+
+
+def from_saved_dict(data: dict) -> ExperimentConfig:
+    """Settings from what a run saved: ``metrics.json`` (its ``config``) or ``cfg.to_dict()``.
+
+    Round-trips: ``from_saved_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg``.  Files the run read
+    (``network.theta0_file``, ``metrics.test_points_file``) are dropped when they no longer exist, as
+    they do not change what was logged; the plant and reference of a custom run must still be importable.
+    """
+    if not isinstance(data, dict):
+        raise SettingsError("<root>", f"must be a table of settings, got {type(data).__name__}")
+    if "config" in data and isinstance(data["config"], dict) and "methods" in data:
+        data = data["config"]
+    data = {k: (dict(v) if isinstance(v, dict) else v) for k, v in data.items()}
+    for section, key in (("network", "theta0_file"), ("metrics", "test_points_file")):
+        sec = data.get(section)
+        if isinstance(sec, dict) and isinstance(sec.get(key), str) and not Path(sec[key]).is_file():
+            sec[key] = None
+    return from_dict(data)
 
 
 def load_toml(path) -> ExperimentConfig:
@@ -396,4 +469,91 @@ def load_toml(path) -> ExperimentConfig:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise SettingsError(str(path), f"not valid TOML: {exc}") from None
+    for key in ("plant", "reference"):   # a file path in a TOML file is relative to that file
+        v = data.get(key)
+        if isinstance(v, str) and _is_file_spec(v):
+            file, _, cls = v.rpartition(":")
+            if not Path(file).is_absolute():
+                data[key] = f"{(path.parent / file).resolve()}:{cls}"
     return from_dict(data)
+
+
+# ----------------------------------------------------------------------------- your own plant and reference
+
+def _is_file_spec(spec: str) -> bool:
+    file = spec.rpartition(":")[0]
+    return file.endswith(".py") or "/" in file or "\\" in file
+
+
+_FILE_MODULES: dict = {}
+
+
+def load_object(spec, field: str):
+    """The object named by ``"module:Name"`` or ``"path/to/file.py:Name"`` (a file is imported by path)."""
+    import importlib
+    import importlib.util
+    import sys
+
+    if not isinstance(spec, str) or ":" not in spec:
+        raise SettingsError(field, f"must be \"module:Class\" or \"path/to/file.py:Class\", got {spec!r}")
+    where, _, name = spec.rpartition(":")
+    if not where or not name.isidentifier():
+        raise SettingsError(field, f"must be \"module:Class\" or \"path/to/file.py:Class\", got {spec!r}")
+    if _is_file_spec(spec):
+        file = Path(where).resolve()
+        if not file.is_file():
+            raise SettingsError(field, f"no such file: {where}")
+        key = (str(file), file.stat().st_mtime_ns)
+        module = _FILE_MODULES.get(key)
+        if module is None:
+            mod_name = f"lbdnn_user_{file.stem}_{abs(hash(str(file)))}"
+            try:
+                ispec = importlib.util.spec_from_file_location(mod_name, file)
+                module = importlib.util.module_from_spec(ispec)
+                sys.modules[mod_name] = module   # dataclasses and pickling look the module up by name
+                ispec.loader.exec_module(module)
+            except Exception as exc:
+                sys.modules.pop(mod_name, None)
+                raise SettingsError(field, f"cannot import {where}: {type(exc).__name__}: {exc}") from None
+            _FILE_MODULES[key] = module
+    else:
+        try:
+            module = importlib.import_module(where)
+        except Exception as exc:
+            raise SettingsError(field, f"cannot import module {where!r}: {type(exc).__name__}: {exc}") from None
+    try:
+        return getattr(module, name)
+    except AttributeError:
+        names = [k for k in vars(module) if not k.startswith("_")]
+        raise SettingsError(field, f"{where} has no {name!r}" + _did_you_mean(name, names)) from None
+
+
+def _instance(spec, field: str, base, what: str):
+    cls = load_object(spec, field)
+    if not (isinstance(cls, type) and issubclass(cls, base)):
+        raise SettingsError(field, f"{spec} must be a subclass of {what}, got {cls!r}")
+    if getattr(cls, "__abstractmethods__", None):
+        raise SettingsError(field, f"{spec} does not implement {', '.join(sorted(cls.__abstractmethods__))}")
+    try:
+        return cls()
+    except Exception as exc:
+        raise SettingsError(field, f"cannot construct {spec}() with no arguments: {type(exc).__name__}: {exc}") from None
+
+
+def load_plant(spec):
+    """A fresh instance of the plant class named by ``spec`` (checked: a Plant with integer n, m ≥ 1)."""
+    from .plants.base import Plant
+
+    plant = _instance(spec, "plant", Plant, "lbdnn.plants.Plant")
+    for attr in ("n", "m"):
+        v = getattr(plant, attr, None)
+        if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+            raise SettingsError("plant", f"{spec}: attribute {attr} must be a positive integer, got {v!r}")
+    return plant
+
+
+def load_reference(spec):
+    """A fresh instance of the reference class named by ``spec`` (a ``lbdnn.references.Reference``)."""
+    from .references import Reference
+
+    return _instance(spec, "reference", Reference, "lbdnn.references.Reference")

@@ -9,13 +9,17 @@ from ..config import ExperimentConfig
 from ..controllers import FeedbackController, ObserverBasedController, composite_controller, tracking_controller
 from ..errors import SettingsError
 from ..metrics import test_points as make_test_points
-from ..network import MLP
+from ..network import MLP, Network
 from ..noise import measurement_noise, noise_std
 from ..references import TwoLinkReference
 from ..simulator import FeedbackSchedule, SimulationOptions
 
 
 def build_plant(cfg: ExperimentConfig):
+    if cfg.experiment == "custom":
+        from ..config import load_plant
+
+        return load_plant(cfg.plant)
     if cfg.experiment == "two-link":
         from ..plants import TwoLink
 
@@ -26,6 +30,10 @@ def build_plant(cfg: ExperimentConfig):
 
 
 def build_reference(cfg: ExperimentConfig):
+    if cfg.experiment == "custom":
+        from ..config import load_reference
+
+        return load_reference(cfg.reference)
     if cfg.experiment == "two-link":
         return TwoLinkReference()
     from ..plants.uuv import HelixReference
@@ -33,9 +41,13 @@ def build_reference(cfg: ExperimentConfig):
     return HelixReference(z_rate=cfg.reference_z_rate)
 
 
-def build_network(cfg: ExperimentConfig) -> MLP:
+def build_network(cfg: ExperimentConfig) -> Network:
     n = cfg.n
     net = cfg.network
+    if net.architecture == "resnet":
+        from ..network_resnet import ResNet
+
+        return ResNet(2 * n, n, net.hidden_layers, net.neurons, net.activation)
     return MLP(2 * n, n, net.hidden_layers, net.neurons, net.activation)
 
 

@@ -35,32 +35,46 @@ def _fmt(v, digits=3):
     return f"{v:.{digits}f}"
 
 
-def table(cfg: ExperimentConfig, methods: dict) -> str:
-    """Table I layout, our numbers beside the paper's."""
+def table(cfg: ExperimentConfig, methods: dict, paper: dict | None = PAPER_TABLE_I, *, keys=METRIC_KEYS,
+          headers=("‖e‖ RMS (deg)", "‖u‖ RMS (N·m)", "on-traj. f err", "test-set f err"),
+          system: str = "Two-link") -> str:
+    """Table I layout, our numbers beside the paper's (``paper=None``: our numbers only).
+
+    Also the table of a custom experiment (:mod:`lbdnn.experiments.custom`), with its own ``keys``,
+    ``headers`` and ``system`` name and no paper columns.
+    """
     ss = steady_start(cfg.sim.duration, cfg.metrics.steady_start)
-    head = ("| Method | ‖e‖ RMS (deg) | paper | ‖u‖ RMS (N·m) | paper | on-traj. f err | paper "
-            "| test-set f err | paper |\n|---|---|---|---|---|---|---|---|---|\n")
+    cols = [c for h in headers for c in ((h, "paper") if paper is not None else (h,))]
+    head = "| Method | " + " | ".join(cols) + " |\n|---|" + "---|" * len(cols) + "\n"
     rows = []
     for m in ("tracking", "composite", "observer", "pd", "mpc"):
         if m not in methods:
             continue
         met = methods[m]
-        paper = PAPER_TABLE_I[m]
         if met.get("diverged"):
-            cells = ["diverged"] * 4
+            cells = ["diverged"] * len(keys)
         else:
-            cells = [_fmt(met.get(k)) for k in METRIC_KEYS]
-        rows.append(f"| {LABELS[m]} | " + " | ".join(f"{c} | {_fmt(p)}" for c, p in zip(cells, paper)) + " |")
-    note = (f"\nTwo-link, preset `{cfg.preset}`, seed {cfg.seed}, {cfg.network.hidden_layers}×{cfg.network.neurons} "
-            f"{cfg.network.activation} network, {cfg.sim.duration:g} s, SNR "
+            cells = [_fmt(met.get(k)) for k in keys]
+        if paper is not None:
+            cells = [f"{c} | {_fmt(pv)}" for c, pv in zip(cells, paper[m])]
+        rows.append(f"| {LABELS[m]} | " + " | ".join(cells) + " |")
+    net = cfg.network
+    arch = "" if net.architecture == "mlp" else f" {net.architecture}"
+    note = (f"\n{system}, preset `{cfg.preset}`, seed {cfg.seed}, {net.hidden_layers}×{net.neurons} "
+            f"{net.activation}{arch} network, {cfg.sim.duration:g} s, SNR "
             f"{'off' if not np.isfinite(cfg.sim.effective_snr) else f'{cfg.sim.effective_snr:g} dB'}, "
             f"integrator {cfg.sim.integrator}. ‖e‖ and function errors over [{ss:g}, {cfg.sim.duration:g}] s, "
             f"‖u‖ over the whole run; test-set error over {cfg.metrics.test_count} fixed points at the end.\n")
     return head + "\n".join(rows) + "\n" + note
 
 
-def figures(cfg: ExperimentConfig, results: dict, out: Path) -> list[Path]:
-    """Figure 1: tracking-error and control norms (with a zoomed [10, 20] s inset) and the test-set error."""
+def figures(cfg: ExperimentConfig, results: dict, out: Path, *, title: str | None = None, degrees: bool = True,
+            u_label: str = "‖u‖ (N·m)", stem: str = "figure1") -> list[Path]:
+    """Figure 1: tracking-error and control norms (with a zoomed [10, 20] s inset) and the test-set error.
+
+    The keywords serve a custom experiment: its ``title``, ``‖e‖`` in plant units (``degrees=False``),
+    its input's label and the file name ``<stem>.png``/``.pdf``.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -73,11 +87,13 @@ def figures(cfg: ExperimentConfig, results: dict, out: Path) -> list[Path]:
           if results[m] is not None}
     fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
     zoom = (10.0, 20.0) if cfg.sim.duration > 20 else (0.1 * cfg.sim.duration, 0.2 * cfg.sim.duration)
-    for ax, key, ylabel in ((axes[0], "e", "‖e‖ (deg)"), (axes[1], "u", "‖u‖ (N·m)")):
+    for ax, key, ylabel in ((axes[0], "e", "‖e‖ (deg)" if degrees else "‖e‖"), (axes[1], "u", u_label)):
         ins = ax.inset_axes([0.42, 0.56, 0.55, 0.4])
         top, bottom = 0.0, np.inf
         for m, r in ok.items():
-            y = np.degrees(np.linalg.norm(r.e, axis=1)) if key == "e" else np.linalg.norm(r.u, axis=1)
+            y = np.linalg.norm(r.e if key == "e" else r.u, axis=1)
+            if key == "e" and degrees:
+                y = np.degrees(y)
             ax.plot(r.t, y, color=COLORS.get(m), lw=0.9, label=LABELS.get(m, m))
             w = (r.t >= zoom[0]) & (r.t <= zoom[1])
             ins.plot(r.t[w], y[w], color=COLORS.get(m), lw=0.8)
@@ -105,7 +121,7 @@ def figures(cfg: ExperimentConfig, results: dict, out: Path) -> list[Path]:
     ax.set_title("Test-set function error")
     if ax.get_legend_handles_labels()[0]:
         ax.legend(fontsize=7)
-    fig.suptitle(f"Two-link manipulator — preset {cfg.preset}, seed {cfg.seed}", fontsize=10)
+    fig.suptitle(title or f"Two-link manipulator — preset {cfg.preset}, seed {cfg.seed}", fontsize=10)
     fig.tight_layout(rect=(0, 0.07, 1, 1))
     paths = []
     import io
@@ -113,7 +129,7 @@ def figures(cfg: ExperimentConfig, results: dict, out: Path) -> list[Path]:
     for ext in ("png", "pdf"):
         buf = io.BytesIO()
         fig.savefig(buf, format=ext, dpi=150)
-        p = out / f"figure1.{ext}"
+        p = out / f"{stem}.{ext}"
         atomic_write_bytes(p, buf.getvalue())
         paths.append(p)
     plt.close(fig)
