@@ -1,0 +1,585 @@
+"""Parallel, resumable sweeps: ``lbdnn sweep CONFIG.toml [--workers W] [--dask ADDRESS|local] --out DIR``.
+
+A sweep file has a ``[base]`` table (ordinary settings, as :func:`lbdnn.config.from_dict` accepts) and
+either a ``[grid]`` table mapping dotted setting paths to lists of values, or a ``runs = [...]`` list of
+override tables (or both: every override table × every grid point)::
+
+    [base]
+    experiment = "two-link"
+    sim = { duration = 20.0 }
+    [grid]
+    "network.neurons" = [3, 5]
+    seed = [0, 1, 2]
+    methods = [["composite"], ["tracking"]]
+
+Every combination is one configuration; a configuration with several methods is split into one *run*
+per method.  A run is identified by the SHA-256 of its full canonical settings JSON (every field, after
+the preset and the overrides are applied), so the same run is never computed twice, whichever sweep
+asks for it.  Each finished run is written atomically, as soon as it finishes, to
+``DIR/runs/<sha256>.json`` with its settings, metrics, the lbdnn version and a checksum of its own
+content; a file that fails any check (partial, corrupted, for another run) is recomputed, never read.
+The aggregate goes to ``DIR/metrics.json`` and ``DIR/table.md`` (mean ± std and a 95 % t-interval per
+metric, per group of runs that differ only by seed).
+
+Executors: a local :class:`concurrent.futures.ProcessPoolExecutor` (default; workers pinned to one BLAS
+thread with threadpoolctl), or Dask distributed (``dask="tcp://host:port"`` for an existing scheduler,
+``dask="local"`` for a :class:`distributed.LocalCluster` on 127.0.0.1).  Every executor calls the same
+function on the same settings with one BLAS thread, so results agree bit for bit.
+
+From Python::
+
+    from lbdnn.sweep import expand, run_sweep
+    runs = expand({"base": {...}, "grid": {"seed": [0, 1]}})
+    summary = run_sweep(runs, "out/sweep", workers=2)            # or dask="local"
+"""
+from __future__ import annotations
+
+import copy
+import datetime as _dt
+import hashlib
+import itertools
+import json
+import math
+import os
+import sys
+import threading
+import time
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+from . import __version__
+from .errors import SettingsError
+from .io import atomic_write_json, atomic_write_text
+
+FORMAT = "lbdnn-sweep-run/1"
+SWEEP_KEYS = ("base", "grid", "runs")
+
+
+# ----------------------------------------------------------------------------- canonical settings
+
+def _jsonable(obj):
+    """Plain JSON types only: tuples → lists, non-finite floats → strings ("inf", "-inf", "nan")."""
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, bool) or obj is None or isinstance(obj, (int, str)):
+        return obj
+    if isinstance(obj, float):
+        if math.isfinite(obj):
+            return obj
+        return "nan" if math.isnan(obj) else ("inf" if obj > 0 else "-inf")
+    try:  # numpy scalars
+        return _jsonable(obj.item())
+    except AttributeError:
+        raise TypeError(f"not JSON serializable: {type(obj).__name__}") from None
+
+
+def canonical_json(obj) -> str:
+    """Deterministic JSON text: sorted keys, no whitespace, no NaN/inf literals."""
+    return json.dumps(_jsonable(obj), sort_keys=True, separators=(",", ":"), ensure_ascii=True, allow_nan=False)
+
+
+def sha256_hex(text: str) -> str:
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()
+
+
+@dataclass(frozen=True)
+class Run:
+    """One method of one configuration."""
+
+    key: str
+    """SHA-256 of :func:`canonical_json` of ``settings``; the result file's name."""
+    settings: dict
+    """The full settings (``cfg.to_dict()`` in JSON types) with ``methods = [method]``."""
+
+    @property
+    def method(self) -> str:
+        return self.settings["methods"][0]
+
+    @property
+    def seed(self) -> int:
+        return self.settings["seed"]
+
+
+def runs_from_config(cfg) -> list[Run]:
+    """Split an :class:`~lbdnn.config.ExperimentConfig` into one :class:`Run` per method."""
+    from dataclasses import replace
+
+    out = []
+    for m in cfg.methods:
+        settings = _jsonable(replace(cfg, methods=(m,)).to_dict())
+        out.append(Run(sha256_hex(canonical_json(settings)), settings))
+    return out
+
+
+def _set_path(d: dict, path: str, value, where: str) -> None:
+    parts = path.split(".")
+    if not all(parts):
+        raise SettingsError(where, f"bad setting path {path!r}")
+    node = d
+    for p in parts[:-1]:
+        nxt = node.setdefault(p, {})
+        if not isinstance(nxt, dict):
+            raise SettingsError(where, f"{path!r}: {p!r} is not a table of settings")
+        node = nxt
+    node[parts[-1]] = copy.deepcopy(value)
+
+
+def _merge(base: dict, over: dict) -> dict:
+    out = copy.deepcopy(base)
+    for k, v in over.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = _merge(out[k], v)
+        else:
+            out[k] = copy.deepcopy(v)
+    return out
+
+
+def expand(spec: dict) -> list[Run]:
+    """A sweep mapping (``base``, ``grid`` and/or ``runs``) → the list of distinct runs, in grid order."""
+    from .config import from_dict
+
+    if not isinstance(spec, dict):
+        raise SettingsError("<sweep>", f"must be a table, got {type(spec).__name__}")
+    unknown = [k for k in spec if k not in SWEEP_KEYS]
+    if unknown:
+        raise SettingsError(unknown[0], f"unknown sweep table; a sweep file holds {', '.join(SWEEP_KEYS)}")
+    base = spec.get("base", {})
+    if not isinstance(base, dict):
+        raise SettingsError("base", "must be a table of settings")
+    grid = spec.get("grid", {})
+    if not isinstance(grid, dict):
+        raise SettingsError("grid", "must be a table mapping setting paths to lists of values")
+    for path, values in grid.items():
+        if not isinstance(values, list) or not values:
+            raise SettingsError(f"grid.{path}", f"must be a non-empty list of values, got {values!r}")
+    overrides = spec.get("runs", [{}])
+    if not isinstance(overrides, list) or not overrides or not all(isinstance(o, dict) for o in overrides):
+        raise SettingsError("runs", "must be a non-empty list of override tables")
+    runs, seen = [], set()
+    paths = list(grid)
+    for i, over in enumerate(overrides):
+        for combo in itertools.product(*(grid[p] for p in paths)):
+            data = _merge(base, over)
+            label = f"runs[{i}]"
+            for p, v in zip(paths, combo):
+                _set_path(data, p, v, f"grid.{p}")
+            try:
+                cfg = from_dict(data)
+            except SettingsError as exc:
+                where = ([label] if "runs" in spec else []) + [f"{p} = {json.dumps(v)}" for p, v in zip(paths, combo)]
+                msg = str(exc)[len(exc.field) + 2:]
+                raise SettingsError(exc.field, f"{msg} (sweep point: {', '.join(where) or 'base'})") from None
+            for run in runs_from_config(cfg):
+                if run.key not in seen:
+                    seen.add(run.key)
+                    runs.append(run)
+    return runs
+
+
+def load_sweep(path) -> list[Run]:
+    """Runs of a sweep TOML file."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise SettingsError(str(path), f"cannot read sweep file: {exc.strerror}") from None
+    try:
+        spec = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise SettingsError(str(path), f"not valid TOML: {exc}") from None
+    return expand(spec)
+
+
+# ----------------------------------------------------------------------------- one run (any executor)
+
+def execute_run(settings: dict) -> dict:
+    """Compute one run from its settings, with one BLAS thread; returns metrics and timing.
+
+    This is the only function any executor calls, so every executor gives the same numbers.
+    """
+    from threadpoolctl import threadpool_limits
+
+    from .config import from_dict
+    from .experiments.runner import run_method
+
+    cfg = from_dict(settings)
+    (method,) = cfg.methods
+    with threadpool_limits(limits=1):
+        t0 = time.perf_counter()
+        _, met = run_method(cfg, method)
+        wall = time.perf_counter() - t0
+    met = dict(met)
+    met.pop("wall_s", None)      # timing is not a result: kept apart so results compare bit for bit
+    return {"metrics": _jsonable(met), "wall_s": round(wall, 3),
+            "worker": {"host": os.uname().nodename, "pid": os.getpid()}}
+
+
+def _checksum(record: dict) -> str:
+    return sha256_hex(canonical_json({k: v for k, v in record.items() if k != "checksum"}))
+
+
+def make_record(run: Run, output: dict) -> dict:
+    rec = {"format": FORMAT, "key": run.key, "lbdnn_version": __version__, "method": run.method,
+           "settings": run.settings, "metrics": output["metrics"], "wall_s": output.get("wall_s"),
+           "worker": output.get("worker"),
+           "finished_at": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")}
+    rec = _jsonable(rec)
+    rec["checksum"] = _checksum(rec)
+    return rec
+
+
+def run_path(out, key: str) -> Path:
+    return Path(out) / "runs" / f"{key}.json"
+
+
+def read_record(path, run: Run | None = None) -> dict | None:
+    """The record at ``path`` if it is complete and intact (and for ``run``), else ``None``."""
+    try:
+        rec = json.loads(Path(path).read_text())
+    except (OSError, ValueError, UnicodeDecodeError):
+        return None
+    if not isinstance(rec, dict) or rec.get("format") != FORMAT or not isinstance(rec.get("settings"), dict):
+        return None
+    if rec.get("checksum") != _checksum(rec):
+        return None
+    if sha256_hex(canonical_json(rec["settings"])) != rec.get("key"):
+        return None
+    if run is not None and rec["key"] != run.key:
+        return None
+    if not isinstance(rec.get("metrics"), dict):
+        return None
+    return rec
+
+
+# ----------------------------------------------------------------------------- executors
+
+def _watch_parent(parent_pid: int) -> None:
+    while True:
+        time.sleep(0.5)
+        if os.getppid() != parent_pid:
+            os._exit(3)   # the sweep was killed: do not linger as an orphan
+
+
+def _worker_init(parent_pid: int) -> None:
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)   # Ctrl-C is the sweep's to handle
+    threading.Thread(target=_watch_parent, args=(parent_pid,), daemon=True, name="lbdnn-parent-watch").start()
+
+
+def _iter_pool(pending, workers):
+    """Yield (run, output, exception) as runs finish on a local process pool."""
+    import concurrent.futures as cf
+    import multiprocessing as mp
+
+    if workers == 0:   # in this process (debugging); Ctrl-C still interrupts
+        for run in pending:
+            try:
+                output = execute_run(run.settings)
+            except Exception as exc:  # noqa: BLE001 - reported per run
+                yield run, None, exc
+            else:
+                yield run, output, None
+        return
+    ex = cf.ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
+                                initializer=_worker_init, initargs=(os.getpid(),))
+    finished = False
+    try:
+        futures = {ex.submit(execute_run, run.settings): run for run in pending}
+        for f in cf.as_completed(futures):
+            exc = f.exception()
+            yield futures[f], (None if exc else f.result()), exc
+        finished = True
+    finally:
+        if not finished:   # interrupted: do not wait for runs in progress (their results would be dropped)
+            for proc in list((getattr(ex, "_processes", None) or {}).values()):
+                proc.terminate()
+        ex.shutdown(wait=finished, cancel_futures=True)
+
+
+def _iter_dask(pending, workers, address):
+    """Yield (run, output, exception) as runs finish on a Dask cluster."""
+    try:
+        from distributed import Client, LocalCluster, as_completed
+    except ImportError:
+        raise SettingsError("--dask", "needs dask[distributed]: pip install 'lbdnn[dask]'") from None
+    cluster = None
+    if address == "local":
+        cluster = LocalCluster(n_workers=workers or 1, threads_per_worker=1, processes=True, host="127.0.0.1",
+                               dashboard_address=None, worker_dashboard_address=None)
+        client = Client(cluster)
+    else:
+        try:
+            client = Client(address, timeout="20s")
+        except OSError as exc:
+            raise SettingsError("--dask", f"cannot reach the Dask scheduler at {address}: {exc}") from None
+    futures = {}
+    try:
+        for run in pending:
+            f = client.submit(execute_run, run.settings, key=f"lbdnn-run-{run.key}", pure=False)
+            futures[f.key] = (f, run)
+        for f in as_completed([f for f, _ in futures.values()]):
+            run = futures[f.key][1]
+            if f.status == "finished":
+                yield run, f.result(), None
+            else:
+                yield run, None, f.exception()
+    finally:
+        for f, _ in futures.values():
+            f.cancel()
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+def _clean_tmp(runs_dir: Path) -> None:
+    """Temp files of writes cut short by a kill (the atomic writer's ``.<name>.*.tmp``)."""
+    for p in runs_dir.glob(".*.tmp"):
+        try:
+            p.unlink()
+        except OSError:
+            pass
+
+
+# ----------------------------------------------------------------------------- the sweep
+
+def run_sweep(runs, out, workers: int | None = None, dask: str | None = None, progress: bool = True,
+              echo=print, report=None) -> dict:
+    """Compute every run of ``runs`` not already in ``out/runs/``; write the aggregate; return the summary.
+
+    ``workers``: processes (default: the CPU count; ``0`` runs in this process). ``dask``: ``None``,
+    ``"local"`` or a scheduler address. ``report(records, out)`` replaces the default aggregate writer.
+    The summary holds ``computed`` (keys computed now), ``reused``, ``recomputed_corrupt`` and ``failed``.
+    """
+    from tqdm.auto import tqdm
+
+    runs = list(runs)
+    if len({r.key for r in runs}) != len(runs):
+        runs = list({r.key: r for r in runs}.values())
+    out = Path(out)
+    runs_dir = out / "runs"
+    runs_dir.mkdir(parents=True, exist_ok=True)
+    _clean_tmp(runs_dir)
+    if workers is None:
+        workers = max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1))
+    if workers < 0:
+        raise SettingsError("--workers", f"must be ≥ 0, got {workers}")
+    atomic_write_json(out / "sweep.json", {"lbdnn_version": __version__,
+                                           "runs": [{"key": r.key, "method": r.method, "seed": r.seed}
+                                                    for r in runs]})
+    records, pending, corrupt = {}, [], []
+    for r in runs:
+        p = run_path(out, r.key)
+        rec = read_record(p, r) if p.exists() else None
+        if rec is not None:
+            records[r.key] = rec
+        else:
+            if p.exists():
+                corrupt.append(r.key)
+            pending.append(r)
+    reused = list(records)
+    echo(f"sweep: {len(runs)} runs, {len(reused)} already done, {len(pending)} to run"
+         + (f" ({len(corrupt)} unreadable result files to recompute)" if corrupt else "")
+         + (f" on Dask ({dask})" if dask else (f" on {workers} worker process{'es' * (workers != 1)}"
+                                               if workers else " in this process")))
+    computed, failed = [], {}
+    t0 = time.perf_counter()
+    if pending:
+        it = _iter_dask(pending, workers, dask) if dask else _iter_pool(pending, workers)
+        bar = tqdm(total=len(runs), initial=len(reused), unit="run", desc="sweep", disable=not progress,
+                   dynamic_ncols=True, smoothing=0.1)
+        try:
+            for run, output, exc in it:
+                if exc is not None:
+                    failed[run.key] = f"{type(exc).__name__}: {exc}"
+                    tqdm.write(f"sweep: run {run.key[:12]} ({run.method}, seed {run.seed}) failed: {failed[run.key]}",
+                               file=sys.stderr)
+                else:
+                    rec = make_record(run, output)
+                    atomic_write_json(run_path(out, run.key), rec)   # as soon as it finishes
+                    records[run.key] = rec
+                    computed.append(run.key)
+                bar.update(1)
+        finally:
+            bar.close()
+            if hasattr(it, "close"):
+                it.close()
+    wall = time.perf_counter() - t0
+    done = [records[r.key] for r in runs if r.key in records]
+    if report is None:
+        aggregate = write_aggregate(done, out, expected=len(runs))
+    else:
+        aggregate = report(done, out)
+    summary = {"runs": len(runs), "computed": computed, "reused": reused, "recomputed_corrupt": corrupt,
+               "failed": failed, "wall_s": round(wall, 2), "workers": workers, "dask": dask,
+               "aggregate": aggregate}
+    echo(f"sweep: computed {len(computed)}, reused {len(reused)}, failed {len(failed)} in {wall:.1f} s; "
+         f"results in {out}/ (runs/, metrics.json, table.md)")
+    return summary
+
+
+# ----------------------------------------------------------------------------- aggregate
+
+def _flatten(d: dict, prefix="") -> dict:
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(_flatten(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+def metric_keys(records) -> list[str]:
+    keys = []
+    for rec in records:
+        for k, v in rec["metrics"].items():
+            if k not in keys and k != "diverged" and (v is None or (isinstance(v, (int, float))
+                                                                    and not isinstance(v, bool))):
+                keys.append(k)
+    return keys
+
+
+def stats(values) -> dict:
+    """n, mean, std (ddof 1), and the 95 % Student-t interval of the mean, over the finite values."""
+    vals = [float(v) for v in values if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)]
+    n = len(vals)
+    out = {"n": n, "mean": None, "std": None, "ci95": None, "values": vals}
+    if n == 0:
+        return out
+    import numpy as np
+    from scipy import stats as st
+
+    a = np.asarray(vals)
+    out["mean"] = float(a.mean())
+    if n > 1:
+        s = float(a.std(ddof=1))
+        h = float(st.t.ppf(0.975, n - 1)) * s / math.sqrt(n)
+        out["std"] = s
+        out["ci95"] = [out["mean"] - h, out["mean"] + h]
+    return out
+
+
+def group_runs(records) -> tuple[list[str], list[dict]]:
+    """Group records that differ only by seed. Returns (the varying setting paths, groups)."""
+    flats = [_flatten(r["settings"]) for r in records]
+    paths = []
+    for p in (flats[0] if flats else {}):
+        if p == "seed":
+            continue
+        if len({canonical_json(f.get(p)) for f in flats}) > 1:
+            paths.append(p)
+    if "methods" not in paths:
+        paths.insert(0, "methods")
+    groups = {}
+    for rec, f in zip(records, flats):
+        label = tuple(canonical_json(f.get(p)) for p in paths)
+        g = groups.setdefault(label, {"settings": {p: f.get(p) for p in paths}, "records": []})
+        g["records"].append(rec)
+    return paths, list(groups.values())
+
+
+def fmt(v) -> str:
+    if v is None:
+        return "N/A"
+    a = abs(v)
+    return f"{v:.3g}" if (a != 0 and (a < 0.01 or a >= 1e4)) else f"{v:.3f}"
+
+
+def fmt_stat(s: dict) -> str:
+    if s["mean"] is None:
+        return "N/A"
+    if s["std"] is None:
+        return fmt(s["mean"])
+    lo, hi = s["ci95"]
+    return f"{fmt(s['mean'])} ± {fmt(s['std'])} [{fmt(lo)}, {fmt(hi)}]"
+
+
+def aggregate(records) -> dict:
+    keys = metric_keys(records)
+    paths, groups = group_runs(records)
+    out = []
+    for g in groups:
+        recs = sorted(g["records"], key=lambda r: r["settings"]["seed"])
+        out.append({"settings": g["settings"], "seeds": [r["settings"]["seed"] for r in recs],
+                    "keys": [r["key"] for r in recs],
+                    "n_diverged": sum(1 for r in recs if r["metrics"].get("diverged")),
+                    "metrics": {k: stats([r["metrics"].get(k) for r in recs]) for k in keys}})
+    return {"varying": paths, "metric_keys": keys, "groups": out}
+
+
+def _label(path, value) -> str:
+    if path == "methods" and isinstance(value, list) and len(value) == 1:
+        return str(value[0])
+    return json.dumps(value) if not isinstance(value, str) else value
+
+
+def table_md(agg: dict) -> str:
+    paths, keys = agg["varying"], agg["metric_keys"]
+    head = ["method" if p == "methods" else p for p in paths] + ["seeds"] + keys
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for g in agg["groups"]:
+        cells = [_label(p, g["settings"][p]) for p in paths]
+        seeds = f"{len(g['seeds'])}" + (f" ({g['n_diverged']} diverged)" if g["n_diverged"] else "")
+        cells.append(seeds)
+        cells += [fmt_stat(g["metrics"][k]) for k in keys]
+        lines.append("| " + " | ".join(cells) + " |")
+    note = ("\nEach cell: mean ± sample std [95 % Student-t interval of the mean] over the seeds of the group "
+            "(diverged runs excluded from the statistics).\n")
+    return "\n".join(lines) + "\n" + note
+
+
+def write_aggregate(records, out, expected: int | None = None) -> dict:
+    agg = aggregate(records)
+    agg = {"lbdnn_version": __version__, "runs_done": len(records), "runs_expected": expected, **agg}
+    text = table_md(agg)
+    if expected is not None and len(records) < expected:
+        text += f"\n**Incomplete:** {len(records)} of {expected} runs done; rerun the sweep to finish.\n"
+    atomic_write_text(Path(out) / "table.md", text)
+    atomic_write_json(Path(out) / "metrics.json", agg)
+    return agg
+
+
+# ----------------------------------------------------------------------------- CLI
+
+def add_arguments(p) -> None:
+    p.description = "Run a parallel, resumable sweep over settings (see docs/sweeps.md)."
+    p.add_argument("config", nargs="?", help="sweep TOML file ([base] with [grid] and/or runs = [...])")
+    p.add_argument("--out", required=True, help="output folder (runs/, metrics.json, table.md)")
+    p.add_argument("--workers", type=int, default=None,
+                   help="worker processes (default: CPU count; 0: run in this process)")
+    p.add_argument("--dask", default=None, metavar="ADDRESS|local",
+                   help="run on Dask: a scheduler address (tcp://host:port) or 'local' for a LocalCluster on 127.0.0.1")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--ablation", action="store_true",
+                   help="run the paper's Table II ablation (6 architectures × tracking, composite × seeds)")
+    p.add_argument("--seeds", type=int, default=None, help="--ablation: number of seeds (default 5)")
+    p.add_argument("--duration", type=float, default=None,
+                   help="--ablation: run length in s (default 100; a shorter run's steady window is its second half)")
+
+
+def run(args) -> int:
+    if args.ablation:
+        if args.config:
+            raise SettingsError("config", "give either a sweep file or --ablation, not both")
+        from .sweep_ablation import run_ablation
+
+        summary = run_ablation(args.out, seeds=5 if args.seeds is None else args.seeds, duration=args.duration,
+                               workers=args.workers,
+                               dask=args.dask, progress=not args.no_progress)
+    else:
+        if not args.config:
+            raise SettingsError("config", "name a sweep TOML file (or use --ablation)")
+        for flag, v in (("--seeds", args.seeds), ("--duration", args.duration)):
+            if v is not None:
+                raise SettingsError(flag, "only applies with --ablation; set it in the sweep file instead")
+        runs = load_sweep(args.config)
+        summary = run_sweep(runs, args.out, workers=args.workers, dask=args.dask, progress=not args.no_progress)
+    print(Path(args.out, "table.md").read_text())
+    if summary["failed"]:
+        print(f"sweep: {len(summary['failed'])} runs failed; rerun to retry them", file=sys.stderr)
+        return 1
+    return 0
