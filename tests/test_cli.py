@@ -84,3 +84,27 @@ def test_diverged_run_exits_1_and_is_marked(tmp_path, capsys):
     assert m["diverged"] is True and m["e_rms_deg"] is None
     assert "diverged at t = " in m["error"] and "exceeds the bound 1.5" in m["error"]
     assert "diverged" in (out / "table.md").read_text()
+
+
+def test_run_seeds_uses_sweep_engine_and_resumes(tmp_path, capsys):
+    out = tmp_path / "s"
+    argv = ["run", "two-link", "--seeds", "2", "--duration", "0.5", "--methods", "pd,observer", "--workers", "0",
+            "--out", str(out), "--no-progress"]
+    assert main(argv) == 0
+    files = sorted((out / "runs").glob("*.json"))
+    assert len(files) == 4
+    mtimes = [f.stat().st_mtime_ns for f in files]
+    assert main(argv) == 0   # nothing recomputed
+    assert [f.stat().st_mtime_ns for f in files] == mtimes
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["runs_done"] == 4 and "±" in (out / "table.md").read_text()
+
+
+def test_run_ablation_small(tmp_path):
+    out = tmp_path / "a"
+    assert main(["run", "ablation", "--seeds", "2", "--duration", "0.3", "--workers", "0", "--out", str(out),
+                 "--no-progress"]) == 0
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["runs_done"] == m["runs_expected"] == 24
+    assert "% decrease" in (out / "table.md").read_text() and (out / "ablation.png").exists()
+    assert main(["run", "ablation", "--preset", "published", "--out", str(out), "--no-progress"]) == 2

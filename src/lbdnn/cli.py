@@ -31,6 +31,10 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--no-noise", action="store_true", help="no measurement noise")
     r.add_argument("--theta0-file", default=None, help="θ̂(0) from a file (one value per line, or .npy)")
     r.add_argument("--test-points-file", default=None, help="test points from a file (.npy or text rows)")
+    r.add_argument("--seeds", type=int, default=None,
+                   help="run seeds seed..seed+N-1 on the sweep engine and report mean ± std (resumable)")
+    r.add_argument("--workers", type=int, default=None, help="with --seeds or ablation: worker processes")
+    r.add_argument("--dask", default=None, metavar="ADDRESS|local", help="with --seeds or ablation: run on Dask")
     r.add_argument("--out", default=None, help="output folder (default results/<experiment>)")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
     r.add_argument("--debug", action="store_true", help="show tracebacks")
@@ -103,8 +107,15 @@ def _config_from_args(args):
 def _run(args) -> int:
     from .experiments.runner import run_experiment
 
+    if args.target == "ablation":
+        return _ablation(args)
     cfg = _config_from_args(args)
     out = Path(args.out or f"results/{cfg.experiment}")
+    if args.seeds is not None:
+        return _seeds(args, cfg, out)
+    for flag in ("workers", "dask"):
+        if getattr(args, flag) is not None:
+            raise SettingsError(f"--{flag}", "only applies with --seeds or `lbdnn run ablation`")
     summary = run_experiment(cfg, out, progress=not args.no_progress)
     print((out / "table.md").read_text())
     print(f"results written to {out}/ (metrics.json, table.md, figures, per-method .npz)")
@@ -113,6 +124,37 @@ def _run(args) -> int:
         print(f"failed runs: {', '.join(failed)}", file=sys.stderr)
         return 1
     return 0
+
+
+def _ablation(args) -> int:
+    """``lbdnn run ablation``: the paper's Table II on the sweep engine."""
+    from .sweep_ablation import run_ablation
+
+    for flag in ("preset", "methods", "integrator", "snr_db", "theta0_file", "test_points_file", "seed"):
+        if getattr(args, flag) not in (None, False):
+            raise SettingsError(f"--{flag.replace('_', '-')}", "does not apply to the ablation (paper preset)")
+    if args.seeds is not None and args.seeds < 2:
+        raise SettingsError("--seeds", f"the ablation's paired test needs at least 2 seeds, got {args.seeds}")
+    out = Path(args.out or "results/ablation")
+    summary = run_ablation(out, seeds=5 if args.seeds is None else args.seeds, duration=args.duration,
+                           workers=args.workers, dask=args.dask, progress=not args.no_progress)
+    print((out / "table.md").read_text())
+    return 1 if summary["failed"] else 0
+
+
+def _seeds(args, cfg, out) -> int:
+    """``--seeds N``: every method × seeds cfg.seed … cfg.seed+N−1, aggregated as mean ± std."""
+    import dataclasses
+
+    from .sweep import run_sweep, runs_from_config
+
+    if args.seeds < 1:
+        raise SettingsError("--seeds", f"must be ≥ 1, got {args.seeds}")
+    runs = [r for s in range(cfg.seed, cfg.seed + args.seeds)
+            for r in runs_from_config(dataclasses.replace(cfg, seed=s))]
+    summary = run_sweep(runs, out, workers=args.workers, dask=args.dask, progress=not args.no_progress)
+    print((out / "table.md").read_text())
+    return 1 if summary["failed"] else 0
 
 
 def main(argv=None) -> int:
