@@ -118,6 +118,51 @@ class MLP(Network):
         self.num_params = self.offsets[-1]
         # Preallocated augmented layer inputs φ_j (last entry is the constant 1).
         self._phi = [np.ones(r) for r, _ in self.shapes]
+        # Work buffers of forward_and_jacobian, stacked over the hidden layers so that the
+        # k−1 equally shaped hidden blocks of Φ' are written by one broadcast multiply:
+        #   _Phi[j−1] = φ_j = [ς(Φ_{j−1}); 1] (j = 1..k),  _Z[j] = Φ_j pre-activation,
+        #   _B[j] = B_j = ∂Φ/∂Φ_j (j = 0..k−1; B_k = I_n is implicit).
+        self._Phi = np.ones((k, L + 1))
+        self._Z = np.empty((k, L))
+        self._B = np.empty((k, self.output_size, L))
+        self._eye = np.eye(self.output_size)
+        # Per-layer views of those buffers, made once (a view costs as much as a tiny op).
+        self._Zv = list(self._Z)
+        self._Sv = [row[:-1] for row in self._Phi]
+        self._Phiv = list(self._Phi)
+        self._Bv = list(self._B)
+        self._D = np.empty((k, L))
+        self._bcast = (self._B[0][:, :, None], self._phi[0][None, None, :],
+                       self._B[1:].transpose(1, 0, 2)[:, :, :, None], self._Phi[None, :k - 1, None, :],
+                       self._eye[:, :, None], self._Phi[k - 1][None, None, :])
+        self._fphi = [np.ones(r) for r, _ in self.shapes]   # forward()'s own buffers
+        self._fz = [np.empty(L) for _ in range(k)]
+        self._theta_views = (None, None)     # (θ array, its weight views) — θ̂ is updated in place
+        self._out_views: dict[int, tuple] = {}
+
+    def _views_of(self, theta):
+        """``V_j`` and ``V_j[:-1]ᵀ`` as views of ``theta``, cached while the same array is passed."""
+        held, views = self._theta_views
+        if held is not theta:
+            Vs = self.weights(theta)
+            views = (Vs, [V[:-1, :].T for V in Vs])
+            self._theta_views = (theta, views)
+        return views
+
+    def _blocks_of(self, J, cache=True):
+        """Views of ``J`` (C-ordered) for the input block, the stacked hidden blocks and the output block."""
+        hit = self._out_views.get(id(J)) if cache else None
+        if hit is not None and hit[0] is J:
+            return hit[1]
+        n, k, L, o = self.output_size, self.hidden_layers, self.neurons, self.offsets
+        blocks = (J[:, o[0]:o[1]].reshape(n, L, self.input_size + 1),       # [i, b, a] = B_0[i,b] φ_0[a]
+                  J[:, o[1]:o[k]].reshape(n, k - 1, L, L + 1),             # [i, j−1, b, a], j = 1..k−1
+                  J[:, o[k]:o[k + 1]].reshape(n, n, L + 1))                # [i, b, a] = δ_ib φ_k[a]
+        if cache:
+            if len(self._out_views) > 8:
+                self._out_views.clear()
+            self._out_views[id(J)] = (J, blocks)                            # holds J: the id stays unique
+        return blocks
 
     def weights(self, theta: np.ndarray) -> list[np.ndarray]:
         """Views ``V_0 … V_k`` into ``theta`` (column-major, no copy)."""
@@ -134,10 +179,16 @@ class MLP(Network):
 
     def forward(self, x, theta):
         x, theta = self._check(x, theta)
-        Vs = self.weights(theta)
-        h = np.append(x, 1.0)
-        for V in Vs[:-1]:
-            h = np.append(self._act(h @ V), 1.0)
+        Vs, _ = self._views_of(theta)
+        h = self._fphi[0]                     # [x; 1], then [ς(Φ_j); 1] in preallocated buffers
+        h[:-1] = x
+        for V, nxt, z in zip(Vs[:-1], self._fphi[1:], self._fz):
+            np.dot(h, V, out=z)
+            if self.activation == "tanh":
+                np.tanh(z, out=nxt[:-1])
+            else:
+                nxt[:-1] = self._act(z)
+            h = nxt
         return h @ Vs[-1]
 
     def forward_batch(self, X, theta):
@@ -154,27 +205,43 @@ class MLP(Network):
     def forward_and_jacobian(self, x, theta, out=None):
         x, theta = self._check(x, theta)
         n, k = self.output_size, self.hidden_layers
-        Vs = self.weights(theta)
-        phi = self._phi
-        phi[0][:-1] = x
-        zs, ss = [], []
+        Vs, Wt = self._views_of(theta)
+        phi0, Z, S, B = self._phi[0], self._Zv, self._Sv, self._Bv
+        tanh = self.activation == "tanh"
+        # Forward: Φ_j = V_jᵀ φ_j, φ_{j+1} = [ς(Φ_j); 1] written straight into the stacked buffer.
+        phi0[:-1] = x
+        h = phi0
         for j in range(k):
-            z = phi[j] @ Vs[j]
-            s = self._act(z)
-            zs.append(z)
-            ss.append(s)
-            phi[j + 1][:-1] = s
-        y = phi[k] @ Vs[k]
-        J = np.empty((n, self.num_params)) if out is None else out
-        # Backpropagate B_j = ∂Φ/∂Φ_j from B_k = I_n.
-        B = np.eye(n)
-        for j in range(k, -1, -1):
-            a, b = self.offsets[j], self.offsets[j + 1]
-            r, c = self.shapes[j]
-            # Block j, row i: vec of outer(φ_j, B[i]) in column-major order.
-            np.multiply(B[:, :, None], phi[j][None, None, :], out=J[:, a:b].reshape(n, c, r))
-            if j > 0:
-                B = (B @ Vs[j][:-1, :].T) * self._dact(zs[j - 1], ss[j - 1])
+            np.dot(h, Vs[j], out=Z[j])
+            if tanh:
+                np.tanh(Z[j], out=S[j])
+            else:
+                S[j][...] = self._act(Z[j])
+            h = self._Phiv[j]
+        y = h @ Vs[k]
+        # The block views below need a C-ordered J; any other ``out`` is filled by a copy.
+        direct = out is not None and out.flags.c_contiguous and out.dtype == np.float64
+        J = out if direct else np.empty((n, self.num_params))
+        # Backward: B_k = I_n,  B_{j−1} = (B_j V_j[:-1]ᵀ) ⊙ ς'(Φ_{j−1})  (ς' of all layers at once).
+        if tanh:                                                    # ς' = 1 − ς²
+            D = np.multiply(self._Phi[:, :-1], self._Phi[:, :-1], out=self._D)
+            np.subtract(1.0, D, out=D)
+        else:
+            D = self._dact(self._Z, self._Phi[:, :-1])
+        np.multiply(Wt[k], D[k - 1], out=B[k - 1])
+        for j in range(k - 1, 0, -1):
+            np.dot(B[j], Wt[j], out=B[j - 1])
+            np.multiply(B[j - 1], D[j - 1], out=B[j - 1])
+        # Φ' block j, row i: vec of outer(φ_j, B_j[i]) in column-major order (eq. (Phiprime_j)).
+        J0, Jh, Jk = self._blocks_of(J, cache=direct)
+        b0, p0, bh, ph, ek, pk = self._bcast
+        np.multiply(b0, p0, out=J0)
+        if k > 1:
+            np.multiply(bh, ph, out=Jh)                             # all k−1 hidden blocks at once
+        np.multiply(ek, pk, out=Jk)
+        if out is not None and not direct:
+            out[...] = J
+            J = out
         return y, J
 
     def describe(self) -> dict:

@@ -50,15 +50,17 @@ class SimulationOptions:
     """When state feedback is lost."""
 
 
-def _rk4(plant: Plant, X: np.ndarray, u: np.ndarray, h: float, steps: int) -> np.ndarray:
+def _rk4(plant: Plant, X: np.ndarray, u: np.ndarray, h: float, steps: int, fg0=None) -> np.ndarray:
+    """``steps`` classical RK4 steps of ``[ẋ, f + g u]`` with ``u`` held; ``fg0`` is ``(f, g)`` at ``X``
+    when the caller already has it (the simulator logs ``f`` there), which saves one evaluation."""
     n = plant.n
 
     def deriv(Z):
         f, g = plant.fg(Z[:n], Z[n:])
         return np.concatenate((Z[n:], f + g @ u))
 
-    for _ in range(steps):
-        k1 = deriv(X)
+    for i in range(steps):
+        k1 = deriv(X) if (i > 0 or fg0 is None) else np.concatenate((X[n:], fg0[0] + fg0[1] @ u))
         k2 = deriv(X + 0.5 * h * k1)
         k3 = deriv(X + 0.5 * h * k2)
         k4 = deriv(X + h * k3)
@@ -126,7 +128,7 @@ def simulate(plant: Plant, controller: Controller, reference: Reference, x0, xd0
             if opt.integrator == "euler":
                 X = X + dt * np.concatenate((X[n:], f + g @ u))
             else:
-                X = _rk4(plant, X, u, h, substeps)
+                X = _rk4(plant, X, u, h, substeps, fg0=(f, g))   # k1 from the f, g just logged
             _check_divergence(tk + dt, X, u, controller, bound)
             if progress is not None and (k + 1) % 200 == 0:
                 progress(200)

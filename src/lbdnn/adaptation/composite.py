@@ -20,10 +20,17 @@ contraction factor ``Δt α3 μ / (1 + Δt α3 μ) < 1`` is stable for every ste
 it is the same continuous-time law (it differs from the explicit step by O(Δt²)).
 By Woodbury, ``Γ̃ v = Γ⁺v − K (I/(Δt α3) + H K)⁻¹ H Γ⁺ v`` with ``K = Γ⁺Hᵀ``: an
 n×n solve on top of the O(n p²) work already done.
+
+Fast path (``fast=True``, default).  ``K = Γ⁺Hᵀ`` comes from the gain update
+(``LeastSquaresGain.last_gain_Ht``, O(n²p) from the update's own ``K`` and
+``W``) instead of a second O(n p²) product, so the θ̂ step costs one product
+``Γ⁺y`` (a symmetric ``dsymv``) and an n×n Cholesky solve.  ``fast=False`` is
+the reference transcription; both agree to rounding (tests/test_bench.py).
 """
 from __future__ import annotations
 
 import numpy as np
+from scipy.linalg import lapack
 
 from .least_squares import LeastSquaresGain
 from .projection import BallProjection
@@ -35,7 +42,8 @@ class CompositeAdaptation:
     uses_prediction_error = True
 
     def __init__(self, theta0: np.ndarray, gain: LeastSquaresGain, alpha3: float, k_theta: float,
-                 projection: BallProjection):
+                 projection: BallProjection, fast: bool = True):
+        self.fast = bool(fast)
         self.theta0 = np.array(theta0, dtype=float)
         self.gain = gain
         self.alpha3 = float(alpha3)
@@ -48,6 +56,35 @@ class CompositeAdaptation:
         self.gain.reset()
 
     def update(self, dt: float, H: np.ndarray, r: np.ndarray, E: np.ndarray) -> None:
+        if not self.fast:
+            return self._update_reference(dt, H, r, E)
+        gain = self.gain
+        gain.update(H, dt)                                          # 1. Γ first
+        y = H.T @ (r + self.alpha3 * E)                             # Φ'ᵀ(r + α3 E)
+        y -= self.k_theta * self.theta                              #   − k_θ θ̂
+        K = getattr(gain, "last_gain_Ht", None)                     # Γ⁺Hᵀ from the update (O(n²p))
+        if K is None:                                               # Γ frozen (or a gain without it)
+            K = gain.matvec(H.T)
+        S = H @ K
+        for i in range(S.shape[0]):                                 # S = I/(Δt α3) + HK
+            S[i, i] += 1.0 / (dt * self.alpha3)
+        L, info = lapack.dpotrf(S, lower=1)                         # S ≻ 0: Cholesky, n×n
+        if info != 0:
+            raise np.linalg.LinAlgError("θ̂ step: I/(Δt α3) + HΓ⁺Hᵀ is not positive definite")
+
+        def gamma_tilde(v):                                         # Γ̃ v (Woodbury)
+            Gv = gain.matvec(v)
+            z, _ = lapack.dpotrs(L, H @ Gv, lower=1)
+            Gv -= K @ z
+            return Gv
+
+        direction = gamma_tilde(y)
+        self.projection.apply(self.theta, direction, gamma_tilde)
+        self.theta += dt * direction                                # 2. Euler step
+        self.projection.clip_to_ball(self.theta)                    # 3.
+
+    def _update_reference(self, dt: float, H: np.ndarray, r: np.ndarray, E: np.ndarray) -> None:
+        """The reference transcription of steps 1–3 (recomputes Γ⁺Hᵀ, explicit n×n inverse)."""
         self.gain.update(H, dt)                                     # 1. Γ first
         y = H.T @ (r + self.alpha3 * E)                             # Φ'ᵀ(r + α3 E)
         y -= self.k_theta * self.theta                              #   − k_θ θ̂

@@ -1,0 +1,354 @@
+"""``lbdnn bench [--json FILE] [--quick]``: how fast is one composite controller step?
+
+For three cases — two-link 5×5 (p = 157), UUV 5×5 (p = 221) and two-link 10×10
+(p = 1062) — this measures, on one BLAS thread (as the simulator runs):
+
+* the median and p95 wall time of one full composite ``step()`` (network Φ and
+  Φ', Γ update, θ̂ update, observer, control law), and of each of those parts;
+* the same step with the *naive* gain update — explicit Euler of
+  ``Γ̇ = βΓ − Γ Φ'ᵀΦ' Γ`` evaluated in that order, O(p³) per step;
+* the machine's floor for the step: the memory traffic of reading and writing
+  Γ once (16 p² bytes) at the measured copy bandwidth, and the step's
+  O(p²) flops (``(4n + 4) p²``: ``K = ΓΦ'ᵀ``, the rank-n update, ``Γ⁺y`` and
+  the power-iteration product) at the measured matmul rate; the floor is the
+  larger of the two (a roofline);
+* a full 100 s closed-loop simulation (controller + RK4 plant integration +
+  logging, no measurement noise, no test-set logging).  For p = 1062 a 10 s run
+  is timed and scaled by 10 (reported as ``sim_scaled_from_s``).
+
+Step timings replay the measurements of a recorded closed-loop run, so every
+variant sees the same data.  ``--quick`` runs a handful of iterations: it checks
+the command, not the timings.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import time
+from dataclasses import dataclass, replace
+
+import numpy as np
+from threadpoolctl import threadpool_info, threadpool_limits
+
+from .adaptation.least_squares import LeastSquaresGain
+
+
+@dataclass(frozen=True)
+class Case:
+    name: str
+    experiment: str
+    hidden_layers: int
+    neurons: int
+    #: simulated seconds actually timed for the "100 s" simulation (scaled to 100 s).
+    sim_seconds: float
+    #: control samples recorded and replayed for the step timings.
+    steps: int
+    naive_steps: int
+
+
+CASES = (
+    Case("two-link 5x5", "two-link", 5, 5, 100.0, 3000, 300),
+    Case("uuv 5x5", "uuv", 5, 5, 100.0, 3000, 300),
+    Case("two-link 10x10", "two-link", 10, 10, 10.0, 600, 8),
+)
+
+
+class NaiveGain(LeastSquaresGain):
+    """Explicit Euler of ``Γ̇ = βΓ − Γ Φ'ᵀΦ' Γ`` in the naive order (benchmark only).
+
+    ``Γ (Φ'ᵀΦ') Γ`` forms the p×p matrix ``Φ'ᵀΦ'`` and multiplies two p×p
+    matrices: O(p³) per step, against O(n p²) for the rank-n update.  It is not
+    a correct discretization (it can lose definiteness, see
+    ``tests/test_adaptation.py``) and exists to be timed.
+    """
+
+    def update(self, H, dt):
+        self.last_gain_Ht = None          # the composite law then forms Γ⁺Hᵀ itself
+        G = self.Gamma
+        beta = self.beta = self.forgetting(self.norm_est)
+        G += dt * (beta * G - G @ (H.T @ H) @ G)
+        w = G @ self._v
+        nw = math.sqrt(float(w @ w))
+        if nw > 0 and math.isfinite(nw):
+            self._v = w / nw
+        self.norm_est = min(nw, self.kappa0) if math.isfinite(nw) else self.kappa0
+        self.updates += 1
+        return True
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--json", default=None, metavar="FILE", help="also write the results as JSON")
+    parser.add_argument("--quick", action="store_true", help="a few iterations only (checks the command)")
+    parser.add_argument("--cases", default=None,
+                        help="comma-separated subset of: " + ", ".join(c.name.replace(" ", "-") for c in CASES))
+
+
+# ----------------------------------------------------------------------------- building blocks
+
+def _config(case: Case):
+    from .config import preset
+
+    cfg = preset(case.experiment, "paper")
+    return replace(cfg, network=replace(cfg.network, hidden_layers=case.hidden_layers, neurons=case.neurons))
+
+
+def _controller(cfg, naive=False):
+    from .experiments.common import build_controller, build_plant, build_reference
+
+    plant, ref = build_plant(cfg), build_reference(cfg)
+    ctrl = build_controller(cfg, "composite", plant, ref)
+    if naive:
+        g = ctrl.adaptation.gain
+        naive_gain = NaiveGain(g.p, g.Gamma0, g.beta0, g.kappa0, g.lambda_min, g.lambda_max)
+        ctrl.adaptation.gain = naive_gain
+        ctrl.adaptation.reset()
+    return plant, ref, ctrl
+
+
+def _sim_options(cfg, duration):
+    from .experiments.common import sim_options
+
+    return replace(sim_options(cfg), duration=duration)
+
+
+def _record(cfg, steps):
+    """Measurements ``(t_k, [x, ẋ]_k)`` of a closed-loop run with the composite controller."""
+    from .simulator import simulate
+
+    plant, ref, ctrl = _controller(cfg)
+    opt = _sim_options(cfg, steps * cfg.sim.dt)
+    opt = replace(opt, feedback=type(opt.feedback)())        # closed loop throughout
+    res = simulate(plant, ctrl, ref, cfg.x0, cfg.xd0, opt)
+    return res.t, np.hstack([res.x, res.xd])
+
+
+def _stats(us):
+    us = np.asarray(us, dtype=float)
+    return {"median": float(np.median(us)), "p95": float(np.percentile(us, 95)), "count": int(us.size)}
+
+
+class _Timer:
+    """Wraps an instance's bound method and accumulates its wall time per step."""
+
+    def __init__(self, obj, name, sink):
+        self.obj, self.name, self.sink = obj, name, sink
+        self.fn = getattr(obj, name)
+
+    def __enter__(self):
+        fn, sink, clock = self.fn, self.sink, time.perf_counter_ns
+
+        def wrapped(*a, **k):
+            t0 = clock()
+            try:
+                return fn(*a, **k)
+            finally:
+                sink[0] += clock() - t0
+
+        setattr(self.obj, self.name, wrapped)
+        return self
+
+    def __exit__(self, *exc):
+        delattr(self.obj, self.name)   # back to the class's method
+
+
+def _time_steps(ctrl, T, Y, count, parts=False):
+    """Per-step wall time (µs) of ``ctrl.step`` replaying ``(T, Y)``; optionally per part."""
+    ctrl.reset()
+    clock, cpu = time.perf_counter_ns, time.thread_time_ns
+    total, split = [], {k: [] for k in ("network", "gamma", "theta", "observer", "control")}
+    cpu_total = []
+    sinks = {k: [0] for k in ("network", "gamma", "adapt", "observer")}
+    timers = []
+    if parts:
+        timers = [_Timer(ctrl.network, "forward_and_jacobian", sinks["network"]),
+                  _Timer(ctrl.adaptation.gain, "update", sinks["gamma"]),
+                  _Timer(ctrl.adaptation, "update", sinks["adapt"]),
+                  _Timer(ctrl.observer, "estimate", sinks["observer"]),
+                  _Timer(ctrl.observer, "advance", sinks["observer"])]
+    for tm in timers:
+        tm.__enter__()
+    try:
+        n = min(count, len(T))
+        for k in range(n):
+            for s in sinks.values():
+                s[0] = 0
+            c0 = cpu()
+            t0 = clock()
+            ctrl.step(T[k], Y[k])
+            dt_ns = clock() - t0
+            c1 = cpu()
+            if k == 0:
+                continue   # the first sample has no previous one: no adaptation step
+            total.append(dt_ns / 1e3)
+            cpu_total.append((c1 - c0) / 1e3)
+            if parts:
+                net, gam, ada, obs = (sinks[k2][0] / 1e3 for k2 in ("network", "gamma", "adapt", "observer"))
+                split["network"].append(net)
+                split["gamma"].append(gam)
+                split["theta"].append(ada - gam)
+                split["observer"].append(obs)
+                split["control"].append(dt_ns / 1e3 - net - ada - obs)
+    finally:
+        for tm in reversed(timers):
+            tm.__exit__()
+    return total, split, cpu_total
+
+
+def _time_naive(cfg, T, Y, count):
+    """Per-step time (µs) with :class:`NaiveGain`; restarts if the naive Euler step breaks down."""
+    _, _, ctrl = _controller(cfg, naive=True)
+    out = []
+    k = 0
+    ctrl.reset()
+    clock = time.perf_counter_ns
+    first = True
+    while len(out) < count and k < len(T):
+        t0 = clock()
+        try:
+            with np.errstate(all="ignore"):
+                ctrl.step(T[k], Y[k])
+        except Exception:          # noqa: BLE001 — an indefinite Γ may break the solve; start over
+            ctrl.reset()
+            first = True
+            k += 1
+            continue
+        if not first:
+            out.append((clock() - t0) / 1e3)
+        first = False
+        k += 1
+    return out
+
+
+def _time_sim(cfg, seconds):
+    from .simulator import simulate
+
+    plant, ref, ctrl = _controller(cfg)
+    opt = _sim_options(cfg, seconds)
+    t0 = time.perf_counter()
+    simulate(plant, ctrl, ref, cfg.x0, cfg.xd0, opt)
+    return time.perf_counter() - t0
+
+
+# ----------------------------------------------------------------------------- the machine
+
+def _median_time(fn, reps):
+    ts = []
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t0)
+    return float(np.median(ts))
+
+
+def machine_rates(sizes, quick=False) -> dict:
+    """Copy bandwidth at each Γ size (bytes read + written per second) and the dgemm rate."""
+    reps = 5 if quick else 60
+    bw = {}
+    for p in sizes:
+        src = np.random.default_rng(0).random((p, p))
+        dst = np.empty_like(src)
+        r = max(3, reps if p < 500 else reps // 3)
+        t_copy = _median_time(lambda: np.copyto(dst, src), r)
+        t_inplace = _median_time(lambda: np.multiply(src, 1.0, out=src), r)   # read + write Γ in place
+        bw[str(p)] = 2 * src.nbytes / min(t_copy, t_inplace)
+    m = 256 if quick else 1024
+    A = np.random.default_rng(1).random((m, m))
+    B = np.random.default_rng(2).random((m, m))
+    t_mm = _median_time(lambda: A @ B, 3 if quick else 7)
+    blas = [{k: d.get(k) for k in ("internal_api", "version", "architecture")} for d in threadpool_info()
+            if d.get("user_api") == "blas"]
+    return {"copy_bandwidth_GBps": {p: v / 1e9 for p, v in bw.items()}, "matmul_GFLOPs": 2 * m ** 3 / t_mm / 1e9,
+            "matmul_size": m, "blas": blas, "blas_threads": 1, "cpu_count": os.cpu_count(),
+            "processor": platform.processor() or platform.machine(), "python": platform.python_version(),
+            "load_average": list(os.getloadavg()) if hasattr(os, "getloadavg") else None,   # shared machine?
+            "numpy": np.__version__}
+
+
+def floor_us(p: int, n: int, machine: dict) -> tuple[float, float, float]:
+    """``(floor, memory part, flop part)`` in µs for one step at ``p`` parameters."""
+    mem = 16.0 * p * p / (machine["copy_bandwidth_GBps"][str(p)] * 1e9) * 1e6
+    flops = (4 * n + 4) * p * p
+    flop = flops / (machine["matmul_GFLOPs"] * 1e9) * 1e6
+    return max(mem, flop), mem, flop
+
+
+# ----------------------------------------------------------------------------- the command
+
+def bench_case(case: Case, machine: dict, quick: bool) -> dict:
+    cfg = _config(case)
+    steps = 12 if quick else case.steps
+    naive_steps = 3 if quick else case.naive_steps
+    sim_seconds = 0.2 if quick else case.sim_seconds
+    with threadpool_limits(limits=1, user_api="blas"):
+        T, Y = _record(cfg, steps)
+        _, _, ctrl = _controller(cfg)
+        p, n = ctrl.network.num_params, ctrl.n
+        _time_steps(ctrl, T, Y, min(steps, 50))                 # warm-up
+        total, _, cpu_total = _time_steps(ctrl, T, Y, steps)
+        _, split, _ = _time_steps(ctrl, T, Y, steps, parts=True)
+        naive = _time_naive(cfg, T, Y, naive_steps)
+        fl, fl_mem, fl_flop = floor_us(p, n, machine)
+    sim_s = _time_sim(cfg, sim_seconds) * (100.0 / sim_seconds)
+    st = _stats(total)
+    return {
+        "name": case.name, "p": p, "n": n,
+        "step_us_median": st["median"], "step_us_p95": st["p95"], "step_count": st["count"],
+        # thread CPU time of the same steps: unaffected by preemption on a shared machine
+        "step_cpu_us_median": float(np.median(cpu_total)), "step_cpu_us_p95": float(np.percentile(cpu_total, 95)),
+        "parts_us_median": {k: float(np.median(v)) for k, v in split.items()},
+        "parts_us_p95": {k: float(np.percentile(v, 95)) for k, v in split.items()},
+        "naive_step_us_median": float(np.median(naive)), "naive_count": len(naive),
+        "floor_us": fl, "floor_memory_us": fl_mem, "floor_flops_us": fl_flop,
+        "sim_100s_s": sim_s, "sim_scaled_from_s": sim_seconds,
+    }
+
+
+def format_table(cases: list[dict]) -> str:
+    head = ("| case | p | step median (µs) | p95 | network | Γ | θ̂ | observer | control | naive step (µs) "
+            "| naive/step | floor (µs) | step/floor | 100 s sim (s) |\n" + "|---" * 14 + "|\n")
+    rows = []
+    for c in cases:
+        pm = c["parts_us_median"]
+        sim = f"{c['sim_100s_s']:.2f}" + ("" if c["sim_scaled_from_s"] == 100.0 else f" (×{100 / c['sim_scaled_from_s']:g})")
+        rows.append(
+            f"| {c['name']} | {c['p']} | {c['step_us_median']:.1f} | {c['step_us_p95']:.1f} | {pm['network']:.1f} "
+            f"| {pm['gamma']:.1f} | {pm['theta']:.1f} | {pm['observer']:.1f} | {pm['control']:.1f} "
+            f"| {c['naive_step_us_median']:.0f} | {c['naive_step_us_median'] / c['step_us_median']:.1f}× "
+            f"| {c['floor_us']:.1f} | {c['step_us_median'] / c['floor_us']:.2f}× | {sim} |")
+    return head + "\n".join(rows) + "\n"
+
+
+def run(args) -> int:
+    selected = CASES
+    if getattr(args, "cases", None):
+        want = {w.strip().replace("-", " ") for w in args.cases.split(",") if w.strip()}
+        selected = tuple(c for c in CASES if c.name.replace("-", " ") in want)
+        if not selected:
+            from .errors import SettingsError
+
+            raise SettingsError("--cases", f"none of {sorted(want)} is a case")
+    quick = bool(args.quick)
+    # p of each case without building a controller twice: the MLP formula (SPEC §2).
+    sizes = []
+    for c in selected:
+        n = 2 if c.experiment == "two-link" else 6
+        L, k = c.neurons, c.hidden_layers
+        sizes.append((2 * n + 1) * L + (k - 1) * (L + 1) * L + (L + 1) * n)
+    with threadpool_limits(limits=1, user_api="blas"):
+        machine = machine_rates(sorted(set(sizes)), quick)
+    results = [bench_case(c, machine, quick) for c in selected]
+    print(format_table(results))
+    print(f"copy bandwidth (GB/s, at each Γ size): "
+          + ", ".join(f"p={p}: {v:.1f}" for p, v in machine["copy_bandwidth_GBps"].items())
+          + f"; dgemm {machine['matmul_size']}³: {machine['matmul_GFLOPs']:.1f} GFLOP/s; one BLAS thread."
+          + (" --quick: timings are not meaningful." if quick else ""))
+    if args.json:
+        from .io import atomic_write_bytes
+
+        payload = {"cases": results, "machine": machine, "quick": quick}
+        atomic_write_bytes(args.json, (json.dumps(payload, indent=2) + "\n").encode())
+        print(f"written {args.json}")
+    return 0
