@@ -20,7 +20,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--debug", action="store_true", help="show tracebacks")
     sub = p.add_subparsers(dest="command", required=True)
     r = sub.add_parser("run", help="run an experiment (two-link, uuv) or a TOML settings file")
-    r.add_argument("target", help="experiment name (two-link, uuv) or path to a .toml settings file (custom plants: docs/own_system.md)")
+    r.add_argument("target", help="experiment (two-link, uuv, ablation, outage, faults) or path to a .toml settings file (custom plants: docs/own_system.md)")
     r.add_argument("--preset", choices=["paper", "published"], default=None,
                    help="named preset (default: paper, or the file's own)")
     r.add_argument("--seed", type=int, default=None, help="seed of θ̂(0) and the noise")
@@ -53,6 +53,9 @@ def _parser() -> argparse.ArgumentParser:
         sp.set_defaults(_plugin=mod)
     return p
 
+
+#: ``lbdnn run NAME`` targets served by a module's ``run_cli(args) -> int``.
+RUN_PLUGINS = {"outage": "lbdnn.experiments.outage", "faults": "lbdnn.experiments.faults"}
 
 #: (command, module, help) — modules providing add_arguments(parser) and run(args) -> int.
 PLUGINS = [
@@ -109,6 +112,8 @@ def _run(args) -> int:
 
     if args.target == "ablation":
         return _ablation(args)
+    if args.target in RUN_PLUGINS:   # experiments with their own driver: run_cli(args) -> int
+        return int(importlib.import_module(RUN_PLUGINS[args.target]).run_cli(args) or 0)
     cfg = _config_from_args(args)
     out = Path(args.out or f"results/{cfg.experiment}")
     if args.seeds is not None:
