@@ -2,6 +2,7 @@
 import numpy as np
 import pytest
 from hypothesis import given, strategies as st
+from jacobian_checks import assert_matches_complex_step, assert_matches_finite_differences
 
 from lbdnn import MLP
 
@@ -56,15 +57,7 @@ def test_jacobian_matches_complex_step(n, k, L, act):
     rng = np.random.default_rng(7 + k + L)
     theta = net.init_params(rng)
     x = rng.uniform(-1, 1, size=2 * n)
-    J = net.jacobian(x, theta)
-    assert J.shape == (n, net.num_params)
-    h = 1e-30
-    idx = rng.choice(net.num_params, size=min(net.num_params, 150), replace=False)
-    for i in idx:
-        th = theta.astype(complex)
-        th[i] += 1j * h
-        col = reference_forward(x, th, 2 * n, n, k, L, act).imag / h
-        np.testing.assert_allclose(J[:, i], col, rtol=1e-10, atol=1e-12)
+    assert_matches_complex_step(net, lambda s, th: reference_forward(s, th, 2 * n, n, k, L, act), x, theta)
 
 
 @given(seed=st.integers(0, 2**31 - 1), act=st.sampled_from(["tanh", "sigmoid", "swish"]),
@@ -74,13 +67,7 @@ def test_jacobian_matches_finite_differences(seed, act, k, L):
     rng = np.random.default_rng(seed)
     theta = net.init_params(rng)
     x = rng.uniform(-2, 2, size=4)
-    J = net.jacobian(x, theta)
-    eps = 1e-6
-    for i in range(net.num_params):
-        d = np.zeros(net.num_params)
-        d[i] = eps
-        fd = (net.forward(x, theta + d) - net.forward(x, theta - d)) / (2 * eps)
-        np.testing.assert_allclose(J[:, i], fd, rtol=1e-5, atol=1e-7)
+    assert_matches_finite_differences(net, x, theta)
 
 
 def test_init_is_seeded_uniform():

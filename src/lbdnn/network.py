@@ -50,6 +50,15 @@ ACTIVATIONS = {
 }
 
 
+def check_architecture(kind: str, activation: str, **sizes) -> None:
+    """Shared argument checks of the fully connected architectures (positive integer sizes, known ς)."""
+    for name, val in sizes.items():
+        if isinstance(val, bool) or not isinstance(val, (int, np.integer)) or val < 1:
+            raise ValueError(f"{kind}: {name} must be a positive integer, got {val!r}")
+    if activation not in ACTIVATIONS:
+        raise ValueError(f"{kind}: activation must be one of {sorted(ACTIVATIONS)}, got {activation!r}")
+
+
 class Network(ABC):
     """Interface every architecture implements for the adaptation laws."""
 
@@ -99,12 +108,8 @@ class MLP(Network):
     """
 
     def __init__(self, input_size: int, output_size: int, hidden_layers: int, neurons: int, activation: str = "tanh"):
-        for name, val in (("input_size", input_size), ("output_size", output_size),
-                          ("hidden_layers", hidden_layers), ("neurons", neurons)):
-            if isinstance(val, bool) or not isinstance(val, (int, np.integer)) or val < 1:
-                raise ValueError(f"MLP: {name} must be a positive integer, got {val!r}")
-        if activation not in ACTIVATIONS:
-            raise ValueError(f"MLP: activation must be one of {sorted(ACTIVATIONS)}, got {activation!r}")
+        check_architecture("MLP", activation, input_size=input_size, output_size=output_size,
+                           hidden_layers=hidden_layers, neurons=neurons)
         self.input_size = int(input_size)
         self.output_size = int(output_size)
         self.hidden_layers = int(hidden_layers)

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .network import ACTIVATIONS, Network
+from .network import ACTIVATIONS, Network, check_architecture
 
 
 class ResNet(Network):
@@ -42,12 +42,8 @@ class ResNet(Network):
     """
 
     def __init__(self, input_size: int, output_size: int, blocks: int, width: int, activation: str = "tanh"):
-        for name, val in (("input_size", input_size), ("output_size", output_size), ("blocks", blocks),
-                          ("width", width)):
-            if isinstance(val, bool) or not isinstance(val, (int, np.integer)) or val < 1:
-                raise ValueError(f"ResNet: {name} must be a positive integer, got {val!r}")
-        if activation not in ACTIVATIONS:
-            raise ValueError(f"ResNet: activation must be one of {sorted(ACTIVATIONS)}, got {activation!r}")
+        check_architecture("ResNet", activation, input_size=input_size, output_size=output_size, blocks=blocks,
+                           width=width)
         self.input_size = int(input_size)
         self.output_size = int(output_size)
         self.blocks = int(blocks)
