@@ -65,3 +65,89 @@ def run(args) -> int:
     for p in paths:
         print(p)
     return 0
+
+
+# ----------------------------------------------------------------------------- diagnostics figure
+
+#: colours of the methods in the diagnostics figure (the experiments' palette).
+_DIAG_COLORS = {"composite": "tab:blue", "tracking": "tab:orange"}
+
+
+def diagnostics_figure(results: dict, out, title: str = "", intervals=(), stem: str = "diagnostics",
+                       rank_required: float | None = None) -> list[Path]:
+    """``<stem>.png``/``.pdf``: the identification diagnostics of the Lb-DNN methods against time.
+
+    Panels: exact λ_min(Γ), λ_max(Γ) (once per window, held) with the per-step ‖Γ‖ estimate; the
+    forgetting factor β(t); ‖θ̂‖; the windowed excitation ``∫_window Φ'ᵀΦ' dt`` — its λ_max and
+    λ_min/λ_max (log, left) and the number of excited directions (right, with the rank the PE verdict
+    requires).  Drawn from the logged ``result.diagnostics``, so ``lbdnn plot DIR`` redraws it.
+    Returns ``[]`` when no result carries the diagnostics (no Lb-DNN method, or diagnostics off).
+    """
+    import io
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from .io import atomic_write_bytes
+
+    ok = {m: r for m, r in results.items() if r is not None and "theta_norm" in (r.diagnostics or {})}
+    if not ok:
+        return []
+    fig, axes = plt.subplots(2, 3, figsize=(16, 7.5), sharex=True)
+    (a_g, a_b, a_t), (a_e, a_l, a_r) = axes
+    for ax in axes.flat:
+        for a, b in intervals:
+            ax.axvspan(a, b, color="0.88", lw=0, zorder=0)
+    tiny = 1e-18
+    for m, r in ok.items():
+        d, t, c = r.diagnostics, r.t, _DIAG_COLORS.get(m)
+        if "gamma_min" in d:
+            a_g.step(t, d["gamma_max"], where="post", color=c, lw=1.2, label=f"{m}: λ_max(Γ), exact per window")
+            a_g.step(t, d["gamma_min"], where="post", color=c, lw=1.2, ls="--", label=f"{m}: λ_min(Γ), exact per window")
+        if "gamma_norm" in d:
+            a_g.plot(t, d["gamma_norm"], color="k", lw=0.6, alpha=0.6, ls=":", label=f"{m}: ‖Γ‖ estimate, per step")
+        if "beta" in d:
+            a_b.plot(t, d["beta"], color=c, lw=0.9, label=m)
+        a_t.plot(t, d["theta_norm"], color=c, lw=0.9, label=m)
+        if "excitation_max" in d:
+            hi = np.asarray(d["excitation_max"], dtype=float)
+            lo = np.asarray(d["excitation_min"], dtype=float)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                rel = np.clip(np.where(hi > 0, lo / hi, np.nan), tiny, None)
+            a_e.step(t, hi, where="post", color=c, lw=1.0, label=m)
+            a_l.step(t, rel, where="post", color=c, lw=1.0, label=m)
+            a_r.step(t, d["excitation_rank"], where="post", color=c, lw=1.2, label=m)
+    if rank_required is not None:
+        a_r.axhline(rank_required, color="k", lw=0.8, ls="-.", label=f"verdict needs > {rank_required:g} in every window")
+    panels = ((a_g, "eigenvalues of Γ", "Least-squares gain Γ", True),
+              (a_b, "β (1/s)", "Forgetting factor β = β0 (1 − ‖Γ‖/κ0)", False),
+              (a_t, "‖θ̂‖", "Weight norm ‖θ̂‖", False),
+              (a_e, "λ_max(W)", "Window information W = ∫_window Φ'ᵀΦ' dt: λ_max", True),
+              (a_l, "λ_min(W) / λ_max(W)", f"Full-rank excitation level λ_min/λ_max (clipped at {tiny:g})", True),
+              (a_r, "count", "Excited directions: eigenvalues of W > threshold·λ_max", False))
+    for ax, ylabel, ttl, logy in panels:
+        ax.set_ylabel(ylabel)
+        ax.set_title(ttl, fontsize=9)
+        if logy and any(np.any(np.isfinite(y) & (y > 0)) for y in
+                        (np.asarray(ln.get_ydata(), dtype=float) for ln in ax.get_lines())):
+            ax.set_yscale("log")          # (a run shorter than one window has nothing to put on a log axis)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=6, loc="best")
+        ax.grid(alpha=0.3, lw=0.4, which="both")
+    a_r.set_ylim(bottom=0)
+    for ax in axes[1]:
+        ax.set_xlabel("t (s)")
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    paths = []
+    for ext in ("png", "pdf"):
+        buf = io.BytesIO()
+        fig.savefig(buf, format=ext, dpi=130)
+        p = Path(out) / f"{stem}.{ext}"
+        atomic_write_bytes(p, buf.getvalue())
+        paths.append(p)
+    plt.close(fig)
+    return paths

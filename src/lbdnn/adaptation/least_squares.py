@@ -230,6 +230,15 @@ class LeastSquaresGain:
         self.updates += 1
         return True
 
+    def exact_eigenvalues(self) -> np.ndarray:
+        """All eigenvalues of Γ, ascending, computed exactly (``eigvalsh``, O(p³)).
+
+        For diagnostics (:class:`lbdnn.adaptation.diagnostics.ExcitationMonitor` calls it once per
+        window, not per step).  Reads the stored triangle, so it works on either path without
+        mirroring; it changes nothing (the certificates and the trajectory are untouched).
+        """
+        return np.linalg.eigvalsh(self._G, UPLO="U")
+
     def diagnostics(self) -> dict:
         return {"gamma_norm": self.norm_est, "gamma_min_lb": 1.0 / self.ub_inv, "beta": self.beta,
                 "gamma_frozen": float(self.frozen)}

@@ -11,6 +11,7 @@ import numpy as np
 
 from ..adaptation import (BallProjection, CompositeAdaptation, LeastSquaresGain, StateDerivativeObserver,
                           TrackingAdaptation)
+from ..adaptation.diagnostics import ExcitationMonitor
 from ..network import Network
 from ..plants.base import Plant
 from ..references import Reference
@@ -100,13 +101,17 @@ class LbDNNController(FeedbackController):
     """Lb-DNN control with ``w = Φ(X, θ̂)`` and an adaptation law for θ̂.
 
     The composite law also needs the observer (for ``E = f̂ − Φ``); the
-    tracking-error law does not.
+    tracking-error law does not.  ``excitation`` is an optional
+    :class:`~lbdnn.adaptation.diagnostics.ExcitationMonitor`, fed the same ``Φ'`` and ``Δt`` as the
+    adaptation at every closed-loop step; its held values join :meth:`diagnostics`.  It only
+    observes: the control and adaptation are identical with or without it.
     """
 
     has_model = True
 
     def __init__(self, plant, reference, network: Network, adaptation, alpha1, k_r,
-                 observer: StateDerivativeObserver | None = None, method: str = "lbdnn"):
+                 observer: StateDerivativeObserver | None = None, method: str = "lbdnn",
+                 excitation: ExcitationMonitor | None = None):
         super().__init__(plant, reference, alpha1, k_r)
         if network.input_size != 2 * plant.n or network.output_size != plant.n:
             raise ValueError(f"network maps {network.input_size} → {network.output_size}, "
@@ -118,6 +123,7 @@ class LbDNNController(FeedbackController):
         p = network.num_params
         self._H = [np.empty((plant.n, p)), np.empty((plant.n, p))]   # Φ' of this and the previous sample
         self._slot = 0
+        self.excitation = excitation
 
     @property
     def theta(self) -> np.ndarray:
@@ -128,6 +134,8 @@ class LbDNNController(FeedbackController):
         self.adaptation.reset()
         if self.observer is not None:
             self.observer.reset()
+        if self.excitation is not None:
+            self.excitation.reset()
 
     def _compensation(self, t, X, e, r):
         self._slot ^= 1
@@ -144,6 +152,8 @@ class LbDNNController(FeedbackController):
         if self.observer is not None:
             self.observer.advance(dt, e, r, gu, ar)
         self.adaptation.update(dt, H, r, E)
+        if self.excitation is not None:
+            self.excitation.add(H, dt)
 
     def _open_loop(self, t):
         """``u = g⁺(x_d, ẋ_d) (ẍ_d − Φ(X_d, θ̂(t_loss)))`` (paper eq. (open loop control))."""
@@ -161,20 +171,41 @@ class LbDNNController(FeedbackController):
         return self.model_estimate(X)
 
     def diagnostics(self):
-        return self.adaptation.diagnostics()
+        d = self.adaptation.diagnostics()
+        if self.excitation is not None:
+            d.update(self.excitation.values())
+        return d
 
 
 def composite_controller(plant, reference, network, theta0, *, alpha1, alpha2, alpha3, k_r, k_f, k_theta,
-                         gamma0, beta0, kappa0, gamma_min, gamma_max, theta_bar, proj_eps) -> LbDNNController:
-    """The paper's composite Lb-DNN controller."""
+                         gamma0, beta0, kappa0, gamma_min, gamma_max, theta_bar, proj_eps,
+                         excitation_window: float | None = 1.0,
+                         excitation_threshold: float = 1e-6) -> LbDNNController:
+    """The paper's composite Lb-DNN controller.
+
+    ``excitation_window`` (s; ``None`` turns the diagnostics off) and ``excitation_threshold`` set up
+    its :class:`~lbdnn.adaptation.diagnostics.ExcitationMonitor` (windowed ``∫ Φ'ᵀΦ'`` and exact
+    λ_min/λ_max(Γ), once per window; docs/diagnostics.md).
+    """
     gain = LeastSquaresGain(network.num_params, gamma0, beta0, kappa0, gamma_min, gamma_max)
     adapt = CompositeAdaptation(theta0, gain, alpha3, k_theta, BallProjection(theta_bar, proj_eps))
     obs = StateDerivativeObserver(plant.n, alpha1, alpha2, k_f)
-    return LbDNNController(plant, reference, network, adapt, alpha1, k_r, observer=obs, method="composite")
+    mon = None if excitation_window is None else ExcitationMonitor(network.num_params, excitation_window,
+                                                                   excitation_threshold, gain=gain)
+    return LbDNNController(plant, reference, network, adapt, alpha1, k_r, observer=obs, method="composite",
+                           excitation=mon)
 
 
 def tracking_controller(plant, reference, network, theta0, *, alpha1, k_r, k_theta, gamma0, theta_bar,
-                        proj_eps) -> LbDNNController:
-    """The tracking-error-based Lb-DNN baseline (constant Γ = γ0 I)."""
+                        proj_eps, excitation_window: float | None = 1.0,
+                        excitation_threshold: float = 1e-6) -> LbDNNController:
+    """The tracking-error-based Lb-DNN baseline (constant Γ = γ0 I).
+
+    ``excitation_window`` / ``excitation_threshold``: its regressor's excitation diagnostics, as for
+    :func:`composite_controller` (no Γ extremes: Γ = γ0 I is constant).
+    """
     adapt = TrackingAdaptation(theta0, gamma0, k_theta, BallProjection(theta_bar, proj_eps))
-    return LbDNNController(plant, reference, network, adapt, alpha1, k_r, observer=None, method="tracking")
+    mon = None if excitation_window is None else ExcitationMonitor(network.num_params, excitation_window,
+                                                                   excitation_threshold)
+    return LbDNNController(plant, reference, network, adapt, alpha1, k_r, observer=None, method="tracking",
+                           excitation=mon)

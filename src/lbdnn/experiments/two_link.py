@@ -26,7 +26,13 @@ COLORS = {"composite": "tab:blue", "tracking": "tab:orange", "observer": "tab:gr
 
 
 def metrics(res, cfg: ExperimentConfig, ctrl) -> dict:
-    return two_link_metrics(res, steady_start(cfg.sim.duration, cfg.metrics.steady_start))
+    """Table I columns, plus the excitation verdict of the Lb-DNN methods (``persistently_exciting`` and
+    the numbers behind it under ``excitation``; :func:`lbdnn.adaptation.diagnostics.excitation_summary`)."""
+    from ..adaptation.diagnostics import excitation_summary
+
+    out = two_link_metrics(res, steady_start(cfg.sim.duration, cfg.metrics.steady_start))
+    out.update(excitation_summary(res, ctrl, n=cfg.n))
+    return out
 
 
 def _fmt(v, digits=3):
@@ -133,4 +139,10 @@ def figures(cfg: ExperimentConfig, results: dict, out: Path, *, title: str | Non
         atomic_write_bytes(p, buf.getvalue())
         paths.append(p)
     plt.close(fig)
+    from ..adaptation.diagnostics import RANK_FACTOR
+    from ..plotting import diagnostics_figure
+
+    paths += diagnostics_figure(results, out, intervals=cfg.sim.feedback_loss, rank_required=RANK_FACTOR * cfg.n,
+                                title=(title or f"Two-link manipulator — preset {cfg.preset}, seed {cfg.seed}")
+                                + " — identification diagnostics")
     return paths

@@ -9,7 +9,12 @@ Metrics (SPEC §8), each an RMS over time of a Euclidean norm, on the true state
   ``Φ(X, θ̂)`` with feedback, ``Φ(X_d, θ̂)`` without (``f̂`` for the observer-based method), as the
   simulator logs it; ``None`` for methods without a model (PD, MPC);
 - ``e_pos_rms_lost`` / ``e_ang_rms_lost``: the tracking metrics over the feedback-denied samples only
-  (``None`` when the run has none).
+  (``None`` when the run has none);
+- ``e_pos_max`` / ``e_ang_max``: the peak ``‖e_{1:3}‖`` (m) and ``‖e_{4:6}‖`` (rad) over
+  ``[metrics.steady_start, end]`` (the whole run in the presets, ``steady_start = 0``; the outage study
+  sets it to the outage start, :mod:`lbdnn.experiments.outage`);
+- Lb-DNN methods only: ``persistently_exciting`` and ``excitation`` (the excitation verdict and the
+  numbers behind it, :func:`lbdnn.adaptation.diagnostics.excitation_summary`).
 """
 from __future__ import annotations
 
@@ -22,7 +27,7 @@ from ..config import ExperimentConfig
 from ..metrics import rms_norm
 
 METRIC_KEYS = ("e_pos_rms", "e_ang_rms", "u_lin_rms", "u_ang_rms", "f_lin_rms", "f_ang_rms",
-               "e_pos_rms_lost", "e_ang_rms_lost")
+               "e_pos_rms_lost", "e_ang_rms_lost", "e_pos_max", "e_ang_max")
 
 #: Table III as published (single runs; SPEC §9), in METRIC_KEYS order for the first six keys:
 #: position error (m), angular error (rad), linear / angular control norm (N, N·m; from a differently
@@ -89,6 +94,15 @@ def metrics(res, cfg: ExperimentConfig, ctrl) -> dict:
     lost = np.zeros(len(res.t), dtype=bool) if res.lost is None else np.asarray(res.lost, dtype=bool)
     out["e_pos_rms_lost"] = _rms(e[lost, :3])
     out["e_ang_rms_lost"] = _rms(e[lost, 3:])
+    start = cfg.metrics.steady_start or 0.0
+    w = np.asarray(res.t) >= start - 1e-9
+    if not w.any():
+        w[:] = True
+    out["e_pos_max"] = float(np.linalg.norm(e[w, :3], axis=1).max())
+    out["e_ang_max"] = float(np.linalg.norm(e[w, 3:], axis=1).max())
+    from ..adaptation.diagnostics import excitation_summary
+
+    out.update(excitation_summary(res, ctrl, n=cfg.n))
     return out
 
 
@@ -243,4 +257,11 @@ def figures(cfg: ExperimentConfig, results: dict, out: Path) -> list[Path]:
     fig.tight_layout()
     paths += _save(fig, out, "trajectory3d")
     plt.close(fig)
+
+    # ---- identification diagnostics (Lb-DNN methods) --------------------------------------------
+    from ..adaptation.diagnostics import RANK_FACTOR
+    from ..plotting import diagnostics_figure
+
+    paths += diagnostics_figure(results, out, intervals=intervals, rank_required=RANK_FACTOR * cfg.n,
+                                title=title + " — identification diagnostics (grey: feedback denied)")
     return paths

@@ -1,0 +1,216 @@
+"""Excitation and identification diagnostics (the paper's Limitations: PE is hard to verify online).
+
+The composite law identifies θ only along the directions its regressor ``Φ'(X, θ̂)`` excites; the
+paper's parameter-convergence result (Remark on the PE property) asks for uniform persistence of
+excitation, ``∫_t^{t+T} Φ'ᵀΦ' dτ ≥ φ1 I_p`` for all ``t``.  :class:`ExcitationMonitor` measures that
+online, cheaply:
+
+- per control step it adds the rank-``n`` term ``Δt Φ'ᵀΦ'`` to the window information matrix
+  ``W = ∫_window Φ'ᵀΦ' dt`` (the same ``Φ'ᵀΦ'`` that drives ``d/dt Γ⁻¹``) by storing its factor, the
+  ``n`` rows ``√Δt Φ'`` — O(n p) per step, well inside the step's O(n p²) budget;
+- once per window (tumbling windows of ``window`` seconds of closed-loop data, default 1 s) it
+  computes the exact spectrum of ``W = ZᵀZ`` (``eigvalsh`` of ``ZᵀZ``, or of the smaller Gram matrix
+  ``ZZᵀ`` when the window holds fewer than ``p`` rows) and, when it watches a least-squares
+  gain, the exact extreme eigenvalues of Γ (:meth:`LeastSquaresGain.exact_eigenvalues`); it then
+  starts a new window.  Between windows the last values are held, so every logged sample has a value
+  (NaN before the first window closes).
+
+Logged per sample (keys of :meth:`ExcitationMonitor.values`): ``excitation_min`` /
+``excitation_max`` (λ_min and λ_max of the last completed window's ``W``), ``excitation_rank`` (the
+number of eigenvalues of ``W`` above ``rel_threshold · λ_max(W)``: how many directions of θ the
+window excited appreciably), ``excitation_windows`` (windows completed so far: where it steps, a
+window closed) and, with a gain, ``gamma_min`` / ``gamma_max`` (exact λ_min(Γ), λ_max(Γ) at the last
+window end).  Samples without feedback never reach the monitor (adaptation is frozen then), so a
+window is ``window`` seconds of *closed-loop* data.
+
+:func:`excitation_summary` turns the log into the run verdict ``persistently_exciting`` and the
+numbers behind it (docs/diagnostics.md explains the criterion and what it can and cannot mean when
+``p ≫ n``).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+#: keys every LbDNN controller with a monitor logs each sample (with a gain: also gamma_min, gamma_max).
+EXCITATION_KEYS = ("excitation_min", "excitation_max", "excitation_rank", "excitation_windows")
+
+
+class ExcitationMonitor:
+    """Windowed excitation ``∫_window Φ'ᵀΦ' dt`` and exact Γ extremes, computed once per window.
+
+    Parameters
+    ----------
+    p : int
+        Number of network parameters.
+    window : float
+        Window length (s of closed-loop data); the windows tumble (do not overlap).
+    rel_threshold : float
+        An eigenvalue of the window matrix counts as an excited direction when it exceeds
+        ``rel_threshold · λ_max`` (default 1e-6: its sensitivity ``√λ`` — how much a unit parameter
+        error along it moves ``Φ`` over the window — is at least 0.1 % of the best-excited direction's).
+    gain : LeastSquaresGain, optional
+        Also report the exact λ_min(Γ), λ_max(Γ) of this gain at each window end.
+    """
+
+    def __init__(self, p: int, window: float = 1.0, rel_threshold: float = 1e-6, gain=None):
+        if not (isinstance(window, (int, float)) and math.isfinite(window) and window > 0):
+            raise ValueError(f"excitation window must be a positive number of seconds, got {window!r}")
+        if not (0 < rel_threshold < 1):
+            raise ValueError(f"rel_threshold must be in (0, 1), got {rel_threshold!r}")
+        self.p = int(p)
+        self.window = float(window)
+        self.rel_threshold = float(rel_threshold)
+        self.gain = gain
+        self._Z: np.ndarray | None = None     # rows √Δt·Φ' of the open window (allocated on first use)
+        self.reset()
+
+    def reset(self) -> None:
+        self._rows = 0
+        self._elapsed = 0.0
+        self.windows = 0
+        #: the last completed window's full spectrum of W (ascending), or None.
+        self.last_spectrum: np.ndarray | None = None
+        nan = float("nan")
+        self._values = {"excitation_min": nan, "excitation_max": nan, "excitation_rank": nan,
+                        "excitation_windows": 0.0}
+        if self.gain is not None:
+            ev = self._gamma_extremes()
+            self._values.update(gamma_min=ev[0], gamma_max=ev[1])
+
+    def _gamma_extremes(self) -> tuple[float, float]:
+        scalar = getattr(self.gain, "_scalar0", None)
+        if self.gain.updates == 0 and scalar is not None:      # Γ(0) = γ0 I: known spectrum, no O(p³)
+            return float(scalar), float(scalar)
+        ev = self.gain.exact_eigenvalues()
+        return float(ev[0]), float(ev[-1])
+
+    def add(self, H: np.ndarray, dt: float) -> bool:
+        """Add ``dt · HᵀH`` (``H = Φ'``, n×p) to the window; close it when it is full. True if it closed.
+
+        ``W = Σ dt HᵀH = ZᵀZ`` with ``Z`` the stacked rows ``√dt · H``: the step only stores those
+        ``n`` rows (O(n p)); the products are formed once per window, as one BLAS-3 call.
+        """
+        n = H.shape[0]
+        if self._Z is None or self._rows + n > self._Z.shape[0]:
+            cap = n * max(16, int(1.25 * self.window / dt) + 2) if self._Z is None else 2 * self._Z.shape[0]
+            Z = np.empty((cap, self.p))
+            if self._Z is not None:
+                Z[: self._rows] = self._Z[: self._rows]
+            self._Z = Z
+        np.multiply(H, math.sqrt(dt), out=self._Z[self._rows: self._rows + n])
+        self._rows += n
+        self._elapsed += dt
+        if self._elapsed >= self.window * (1.0 - 1e-9):
+            self._close()
+            return True
+        return False
+
+    def window_matrix(self) -> np.ndarray:
+        """The open window's ``∫ Φ'ᵀΦ' dt = ZᵀZ`` as a full ``(p, p)`` matrix (a new array)."""
+        if self._Z is None or self._rows == 0:
+            return np.zeros((self.p, self.p))
+        Z = self._Z[: self._rows]
+        return Z.T @ Z
+
+    def window_spectrum(self) -> np.ndarray:
+        """All ``p`` eigenvalues (ascending) of the open window's matrix, exactly.
+
+        With fewer stacked rows ``m`` than parameters, the nonzero eigenvalues of ``ZᵀZ`` are those of
+        the ``m × m`` Gram matrix ``ZZᵀ`` and the other ``p − m`` are exactly 0: the O(min(m, p)³)
+        route is taken.
+        """
+        m = self._rows
+        if m == 0:
+            return np.zeros(self.p)
+        Z = self._Z[:m]
+        if m < self.p:
+            ev = np.linalg.eigvalsh(Z @ Z.T)
+            return np.concatenate((np.zeros(self.p - m), np.maximum(ev, 0.0)))
+        return np.linalg.eigvalsh(Z.T @ Z)
+
+    def _close(self) -> None:
+        if not np.isfinite(self._Z[: self._rows]).all():       # non-finite data: no spectrum (never raise)
+            ev = np.full(self.p, np.nan)
+        else:
+            ev = self.window_spectrum()                        # exact, once per window
+        top = float(ev[-1])
+        self.last_spectrum = ev
+        self.windows += 1
+        self._values["excitation_min"] = float(ev[0])
+        self._values["excitation_max"] = top
+        self._values["excitation_rank"] = (float(np.count_nonzero(ev > self.rel_threshold * top)) if top > 0
+                                           else (0.0 if top == top else math.nan))
+        self._values["excitation_windows"] = float(self.windows)
+        if self.gain is not None:
+            lo, hi = self._gamma_extremes()
+            self._values["gamma_min"], self._values["gamma_max"] = lo, hi
+        self._rows = 0
+        self._elapsed = 0.0
+
+    def values(self) -> dict:
+        """The held diagnostics (the same keys at every sample)."""
+        return dict(self._values)
+
+
+# ----------------------------------------------------------------------------- run summary
+
+#: default of :func:`excitation_summary`'s ``rank_factor``: a window must excite more than this many
+#: times ``n`` directions (n is all that one sample, or a constant regressor, can excite).
+RANK_FACTOR = 2
+
+
+def _window_ends(diag: dict) -> np.ndarray:
+    """Sample indices at which a window closed (where ``excitation_windows`` steps up)."""
+    w = np.asarray(diag["excitation_windows"], dtype=float)
+    return np.flatnonzero(np.diff(np.concatenate(([0.0], w))) > 0)
+
+
+def excitation_summary(res, ctrl, n: int | None = None, rank_factor: float = RANK_FACTOR) -> dict:
+    """Run summary of the excitation diagnostics: ``{"persistently_exciting": bool|None, "excitation": {...}}``.
+
+    Empty (``{}``) when the controller has no excitation monitor (no network, or diagnostics off),
+    so methods without a model carry no such keys.
+
+    Criterion (docs/diagnostics.md).  Over the tumbling windows that start in the second half of the
+    run (the last window if none does), let ``r_w`` be the number of directions window ``w`` excited
+    (eigenvalues of ``∫_w Φ'ᵀΦ'`` above ``rel_threshold · λ_max``).  The run is called persistently
+    exciting when ``min_w r_w > rank_factor · n``: every window excited more directions of θ than
+    ``rank_factor`` times what a single sample — or a constant regressor, as at a set-point — can
+    excite (``rank Φ'ᵀΦ' ≤ n``).  This is PE *on a subspace* of dimension ``min_w r_w``, the directions
+    that matter for the trajectory; it is not the paper's full PE ``∫ Φ'ᵀΦ' ≥ φ1 I_p``, which the summary
+    reports separately as ``full_rank`` (``min_w λ_min/λ_max > rel_threshold``) and which a p ≫ n network
+    essentially never meets.
+    """
+    mon = getattr(ctrl, "excitation", None)
+    diag = getattr(res, "diagnostics", None) or {}
+    if mon is None or "excitation_windows" not in diag:
+        return {}
+    n = int(n if n is not None else getattr(ctrl, "n", 1))
+    t = np.asarray(res.t, dtype=float)
+    ends = _window_ends(diag)
+    info = {"window_s": mon.window, "rel_threshold": mon.rel_threshold, "rank_required": float(rank_factor * n),
+            "p": mon.p, "n": n, "windows": int(len(ends)), "windows_used": 0, "rank_min": None, "rank_median": None,
+            "rank_max": None, "level_min": None, "rel_level_min": None, "excitation_max_median": None,
+            "full_rank": None, "gamma_min_final": None, "gamma_max_final": None}
+    if "gamma_min" in diag:
+        info["gamma_min_final"] = float(np.asarray(diag["gamma_min"])[-1])
+        info["gamma_max_final"] = float(np.asarray(diag["gamma_max"])[-1])
+    if len(ends) == 0:
+        return {"persistently_exciting": None, "excitation": info}
+    half = 0.5 * (t[-1] + (t[1] - t[0] if len(t) > 1 else 0.0))
+    dt = t[1] - t[0] if len(t) > 1 else mon.window
+    # window closing at sample k holds the data of the preceding `window` s (closed-loop time)
+    starts = t[ends] - mon.window
+    use = ends[starts >= half - 0.5 * dt]
+    if len(use) == 0:
+        use = ends[-1:]
+    rank = np.asarray(diag["excitation_rank"], dtype=float)[use]
+    lo = np.asarray(diag["excitation_min"], dtype=float)[use]
+    hi = np.asarray(diag["excitation_max"], dtype=float)[use]
+    rel = np.where(hi > 0, lo / np.where(hi > 0, hi, 1.0), 0.0)
+    info.update(windows_used=int(len(use)), rank_min=float(rank.min()), rank_median=float(np.median(rank)),
+                rank_max=float(rank.max()), level_min=float(lo.min()), rel_level_min=float(rel.min()),
+                excitation_max_median=float(np.median(hi)), full_rank=bool(rel.min() > mon.rel_threshold))
+    return {"persistently_exciting": bool(rank.min() > rank_factor * n), "excitation": info}

@@ -1,0 +1,140 @@
+"""Excitation and identification diagnostics (issue 8): the windowed ∫Φ'ᵀΦ' monitor and the PE verdict."""
+import dataclasses
+
+import numpy as np
+import pytest
+
+from lbdnn.adaptation.diagnostics import EXCITATION_KEYS, ExcitationMonitor, excitation_summary
+from lbdnn.config import preset
+from lbdnn.experiments import common, two_link
+from lbdnn.references import ConstantReference
+from lbdnn.simulator import simulate
+
+
+def _two_link(duration):
+    cfg = preset("two-link")
+    return dataclasses.replace(cfg, sim=dataclasses.replace(cfg.sim, duration=duration))
+
+
+def _run(cfg, reference, method="composite", **kw):
+    plant = common.build_plant(cfg)
+    net = common.build_network(cfg)
+    theta0 = common.initial_weights(cfg, net)
+    ctrl = common.build_controller(cfg, method, plant, reference, network=net, theta0=theta0)
+    for k, v in kw.items():
+        setattr(ctrl, k, v)
+    res = simulate(plant, ctrl, reference, cfg.x0, cfg.xd0, common.sim_options(cfg),
+                   noise=common.noise_for(cfg, reference))
+    return res, ctrl
+
+
+def test_exciting_reference_and_set_point_are_told_apart():
+    cfg = _two_link(12.0)
+    res_pe, ctrl_pe = _run(cfg, common.build_reference(cfg))
+    res_sp, ctrl_sp = _run(cfg, ConstantReference([0.2, -0.3]))
+    met_pe = two_link.metrics(res_pe, cfg, ctrl_pe)
+    met_sp = two_link.metrics(res_sp, cfg, ctrl_sp)
+    assert met_pe["persistently_exciting"] is True
+    assert met_sp["persistently_exciting"] is False
+    ex_pe, ex_sp = met_pe["excitation"], met_sp["excitation"]
+    assert ex_pe["windows"] == ex_sp["windows"] == 11 and ex_pe["windows_used"] == 5
+    # The set-point excites only the n = 2 directions a constant regressor can; the helix-like reference more.
+    assert ex_sp["rank_median"] <= 3 < 2 * cfg.n < ex_pe["rank_min"]
+    # Neither is PE in all p = 157 directions (p ≫ n): reported, honestly, as not full rank.
+    assert ex_pe["full_rank"] is False and ex_sp["full_rank"] is False
+    assert 0 < ex_pe["gamma_min_final"] < ex_pe["gamma_max_final"] <= cfg.gains.gamma_max_value
+    # Methods without a network carry no verdict.
+    short = dataclasses.replace(cfg, sim=dataclasses.replace(cfg.sim, duration=1.0))
+    res_pd, ctrl_pd = _run(short, common.build_reference(cfg), method="pd")
+    assert "persistently_exciting" not in two_link.metrics(res_pd, short, ctrl_pd)
+
+
+def test_windowed_values_match_brute_force_and_change_nothing():
+    cfg = _two_link(3.0)
+    ref = common.build_reference(cfg)
+    plant, net = common.build_plant(cfg), common.build_network(cfg)
+    theta0 = common.initial_weights(cfg, net)
+    ctrl = common.build_controller(cfg, "composite", plant, ref, network=net, theta0=theta0)
+    ctrl.excitation = ExcitationMonitor(net.num_params, window=0.5, rel_threshold=1e-6,
+                                        gain=ctrl.adaptation.gain)
+    seen, at_close = [], []
+    update = ctrl.adaptation.update
+
+    def spy(dt, H, r, E):
+        seen.append((dt, H.copy()))
+        return update(dt, H, r, E)
+
+    ctrl.adaptation.update = spy
+    close = ctrl.excitation._close
+
+    def spy_close():
+        at_close.append(np.linalg.eigvalsh(ctrl.adaptation.gain.Gamma))
+        close()
+
+    ctrl.excitation._close = spy_close
+    res = simulate(plant, ctrl, ref, cfg.x0, cfg.xd0, common.sim_options(cfg), noise=common.noise_for(cfg, ref))
+    d = res.diagnostics
+    for k in EXCITATION_KEYS + ("gamma_min", "gamma_max", "beta", "theta_norm"):
+        assert d[k].shape == res.t.shape
+    # 299 closed-loop advances in 300 samples: windows of 50 close after advances 50, 100, …, 250.
+    per = 50
+    ends = np.flatnonzero(np.diff(np.concatenate(([0.0], d["excitation_windows"]))) > 0)
+    assert len(ends) == len(at_close) == 5
+    assert np.all(np.isnan(d["excitation_min"][: ends[0]]))
+    for w, k in enumerate(ends):
+        block = seen[w * per:(w + 1) * per]
+        W = sum(dt * H.T @ H for dt, H in block)
+        ev = np.linalg.eigvalsh(W)
+        scale = ev[-1]
+        assert d["excitation_max"][k] == pytest.approx(scale, rel=1e-10)
+        assert abs(d["excitation_min"][k] - ev[0]) <= 1e-10 * scale
+        rank_bf = np.count_nonzero(ev > 1e-6 * scale)
+        assert abs(d["excitation_rank"][k] - rank_bf) <= 1           # a borderline eigenvalue may flip by rounding
+        nxt = ends[w + 1] if w + 1 < len(ends) else len(res.t)
+        assert np.all(d["excitation_max"][k:nxt] == d["excitation_max"][k])   # held between windows
+        assert d["gamma_min"][k] == pytest.approx(at_close[w][0], rel=1e-8)
+        assert d["gamma_max"][k] == pytest.approx(at_close[w][-1], rel=1e-10)
+    # the last closed window's spectrum, exactly
+    W = sum(dt * H.T @ H for dt, H in seen[4 * per:5 * per])
+    np.testing.assert_allclose(ctrl.excitation.last_spectrum, np.linalg.eigvalsh(W), atol=1e-10 * scale)
+    # observing changes nothing: the same run without the monitor is identical bit for bit
+    ctrl2 = common.build_controller(cfg, "composite", plant, ref, network=net, theta0=theta0)
+    ctrl2.excitation = None
+    res2 = simulate(plant, ctrl2, ref, cfg.x0, cfg.xd0, common.sim_options(cfg), noise=common.noise_for(cfg, ref))
+    assert np.array_equal(res.u, res2.u) and np.array_equal(res.theta, res2.theta)
+    assert "excitation_rank" not in res2.diagnostics
+
+
+def test_monitor_gram_route_and_growth():
+    rng = np.random.default_rng(3)
+    p = 40
+    mon = ExcitationMonitor(p, window=1.0)
+    Hs = [rng.standard_normal((2, p)) for _ in range(7)]
+    for H in Hs[:6]:
+        assert not mon.add(H, 0.1)                                    # 12 rows < p: the Gram route
+    W = sum(0.1 * H.T @ H for H in Hs[:6])
+    np.testing.assert_allclose(mon.window_matrix(), W, atol=1e-12)
+    np.testing.assert_allclose(mon.window_spectrum(), np.linalg.eigvalsh(W), atol=1e-10)
+    mon2 = ExcitationMonitor(p, window=10.0)
+    for _ in range(60):                                                # far beyond the first buffer guess
+        mon2.add(rng.standard_normal((2, p)), 0.05)
+    assert mon2.window_matrix().shape == (p, p) and mon2._rows == 120
+    with pytest.raises(ValueError, match="window"):
+        ExcitationMonitor(p, window=0.0)
+
+
+def test_summary_needs_a_monitor_and_figure_is_drawn(tmp_path):
+    cfg = _two_link(2.5)
+    res, ctrl = _run(cfg, common.build_reference(cfg))
+    s = excitation_summary(res, ctrl, n=2)
+    assert s["excitation"]["windows"] == 2 and s["persistently_exciting"] in (True, False)
+
+    class NoMonitor:
+        excitation = None
+
+    assert excitation_summary(res, NoMonitor()) == {}
+    from lbdnn.plotting import diagnostics_figure
+
+    paths = diagnostics_figure({"composite": res, "pd": None}, tmp_path, title="t", rank_required=4)
+    assert (tmp_path / "diagnostics.png").read_bytes()[:4] == b"\x89PNG" and len(paths) == 2
+    assert diagnostics_figure({"pd": None}, tmp_path) == []
