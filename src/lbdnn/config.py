@@ -30,6 +30,7 @@ from pathlib import Path
 
 from .controllers.nmpc_settings import NMPCSettings
 from .errors import SettingsError
+from .faults import FaultConfig
 
 EXPERIMENTS = ("two-link", "uuv", "custom")
 ARCHITECTURES = ("mlp", "resnet")
@@ -235,6 +236,8 @@ class ExperimentConfig:
     sim: SimConfig = field(default_factory=SimConfig)
     metrics: MetricsConfig = field(default_factory=MetricsConfig)
     mpc: MPCConfig = field(default_factory=MPCConfig)
+    faults: FaultConfig = field(default_factory=FaultConfig)
+    """Injected faults: sensor dropout, spikes, a stuck sensor, actuator limits, plant drift (:mod:`lbdnn.faults`; default none)."""
 
     def __post_init__(self):
         self.validate()
@@ -262,11 +265,13 @@ class ExperimentConfig:
             if getattr(ref, "n", n) != n:
                 raise SettingsError("reference", f"{self.reference} has n = {ref.n}; the plant {self.plant} has n = {n}")
             object.__setattr__(self, "_n", n)
+            plant_obj = plant
         else:
             for name in ("plant", "reference"):
                 if getattr(self, name) is not None:
                     raise SettingsError(name, f"only for experiment = \"custom\" (this is {self.experiment!r})")
             n = 2 if self.experiment == "two-link" else 6
+            plant_obj = None
         for name in ("x0", "xd0"):
             v = getattr(self, name)
             if len(v) != n:
@@ -278,8 +283,31 @@ class ExperimentConfig:
         self.sim.validate()
         self.metrics.validate()
         self.mpc.validate()
+        self._validate_faults(n, plant_obj)
         if self.metrics.steady_start is not None and self.metrics.steady_start >= self.sim.duration:
             pass  # documented: a shorter run uses its second half (metrics.steady_start)
+
+    def _validate_faults(self, n: int, plant) -> None:
+        """``[faults]``: each model's own rules, then what depends on the plant (sizes, parameter names)."""
+        from .faults import plant_parameter_names
+
+        fc = self.faults
+        fc.validate()
+        fc.stuck.check_size(2 * n)
+        m = plant.m if plant is not None else n   # the built-in plants are square
+        fc.actuator.vector("limit", m)
+        fc.actuator.vector("rate", m)
+        if fc.drift.parameters:
+            if plant is None:
+                from .plants import TwoLinkParams, UUVParams
+
+                names = [f.name for f in fields(TwoLinkParams if self.experiment == "two-link" else UUVParams)]
+            else:
+                names = plant_parameter_names(plant)
+            fc.drift.check_plant(names)
+        if fc.spikes.active and fc.spikes.units == "std" and not math.isfinite(self.sim.effective_snr):
+            raise SettingsError("faults.spikes.units", "\"std\" needs measurement noise (its standard deviation is "
+                                "the unit); with noise off use units = \"absolute\"")
 
     @property
     def n(self) -> int:
@@ -288,8 +316,16 @@ class ExperimentConfig:
         return 2 if self.experiment == "two-link" else 6
 
     def to_dict(self) -> dict:
-        """Plain data for JSON (``inf`` written as the string ``"inf"``, which the loader accepts)."""
-        return _json_safe(dataclasses.asdict(self))
+        """Plain data for JSON (``inf`` written as the string ``"inf"``, which the loader accepts).
+
+        The ``faults`` section is left out when no fault is configured (the default), so the settings of
+        a fault-free run, and the sweep engine's run keys derived from them, are what they were before
+        fault injection existed.
+        """
+        d = dataclasses.asdict(self)
+        if self.faults == FaultConfig():
+            d.pop("faults")
+        return _json_safe(d)
 
     def replace(self, **changes) -> "ExperimentConfig":
         return replace(self, **changes)

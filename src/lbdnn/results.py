@@ -1,11 +1,12 @@
 """Labelled time-response results: arrays, ``.to_npz()``, ``.to_dataframe()``, ``.plot()``."""
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from .io import atomic_save_npz
+from .io import _json_default, atomic_save_npz
 
 
 @dataclass
@@ -42,32 +43,64 @@ class SimulationResult:
     """True ``[x, ẋ]`` at the end of the run (after the last sample's hold)."""
     theta: np.ndarray | None = None
     """Final weights θ̂ (Lb-DNN methods)."""
+    u_cmd: np.ndarray | None = None
+    """Commanded inputs before the actuator faults (saturation, rate limit), ``(N, m)``; ``None`` without them."""
+    y: np.ndarray | None = None
+    """Measurements the controller received (NaN where the sample was lost), ``(N, 2n)``; logged with measurement faults."""
+    faults: dict = field(default_factory=dict)
+    """Per-sample fault flags (``dropout``, ``spike``, ``stuck``, ``saturated``, ``rate_limited``: bool ``(N,)``;
+    ``drift_factor``: the drift multiplier ``(N,)``); empty without faults."""
+    metadata: dict = field(default_factory=dict)
+    """Provenance: ``settings`` (the run's settings as saved in ``metrics.json``), ``lbdnn_version``, … (JSON data)."""
 
     @property
     def e(self) -> np.ndarray:
         """Tracking error ``x − x_d``."""
         return self.x - self.x_ref
 
-    def to_npz(self, path) -> None:
-        """Save all arrays atomically to ``path`` (``.npz``)."""
+    def to_npz(self, path, metadata: dict | None = None) -> None:
+        """Save all arrays atomically to ``path`` (``.npz``), with the provenance as JSON (``meta_json``):
+        ``self.metadata`` updated by ``metadata``, plus the ``lbdnn_version`` that wrote the file."""
+        from . import __version__
+
         arrays = {k: v for k, v in self._arrays().items() if v is not None}
         arrays["method"] = np.array(self.method)
+        meta = {**self.metadata, **(metadata or {})}
+        meta.setdefault("lbdnn_version", __version__)
+        arrays["meta_json"] = np.array(json.dumps(meta, default=_json_default, allow_nan=False))
         atomic_save_npz(path, arrays)
 
     def _arrays(self) -> dict:
         out = {"t": self.t, "x": self.x, "xd": self.xd, "x_ref": self.x_ref, "xd_ref": self.xd_ref, "u": self.u,
                "f_true": self.f_true, "f_est": self.f_est, "lost": self.lost, "test_t": self.test_t,
-               "test_err": self.test_err, "final_state": self.final_state, "theta": self.theta}
+               "test_err": self.test_err, "final_state": self.final_state, "theta": self.theta,
+               "u_cmd": self.u_cmd, "y": self.y}
         out.update({f"diag_{k}": v for k, v in self.diagnostics.items()})
+        out.update({f"fault_{k}": v for k, v in self.faults.items()})
         return out
 
     @classmethod
     def from_npz(cls, path) -> "SimulationResult":
+        """Load a saved log (files written before provenance and fault logs load too, with empty ``metadata``)."""
         with np.load(path, allow_pickle=False) as z:
             d = {k: z[k] for k in z.files}
         diags = {k[5:]: d.pop(k) for k in list(d) if k.startswith("diag_")}
+        flags = {k[6:]: d.pop(k) for k in list(d) if k.startswith("fault_")}
         method = str(d.pop("method"))
-        return cls(method=method, diagnostics=diags, **d)
+        meta = json.loads(str(d.pop("meta_json"))) if "meta_json" in d else {}
+        known = set(cls.__dataclass_fields__)
+        d = {k: v for k, v in d.items() if k in known}   # a newer file's extra arrays are ignored
+        return cls(method=method, diagnostics=diags, faults=flags, metadata=meta, **d)
+
+    @property
+    def lbdnn_version(self) -> str | None:
+        """The lbdnn version that wrote this log (``None`` for files from before it was recorded)."""
+        return self.metadata.get("lbdnn_version")
+
+    @property
+    def settings(self) -> dict | None:
+        """The run's settings as saved with the log (``None`` if not recorded)."""
+        return self.metadata.get("settings")
 
     def to_dataframe(self):
         """A pandas view: one row per sample, columns ``t, x1.., xd1.., x_ref1.., u1.., e_norm, u_norm``."""
@@ -75,7 +108,7 @@ class SimulationResult:
 
         cols = {"t": self.t}
         for name, arr in (("x", self.x), ("xd", self.xd), ("x_ref", self.x_ref), ("xd_ref", self.xd_ref),
-                          ("u", self.u), ("f", self.f_true), ("f_est", self.f_est)):
+                          ("u", self.u), ("u_cmd", self.u_cmd), ("f", self.f_true), ("f_est", self.f_est)):
             if arr is not None:
                 for i in range(arr.shape[1]):
                     cols[f"{name}{i + 1}"] = arr[:, i]
@@ -85,6 +118,8 @@ class SimulationResult:
             cols["feedback_lost"] = self.lost
         for k, v in self.diagnostics.items():
             cols[k] = v
+        for k, v in self.faults.items():
+            cols[f"fault_{k}"] = v
         return pd.DataFrame(cols)
 
     def to_csv(self, path) -> None:

@@ -5,6 +5,11 @@ samples the plant is integrated with ``substeps`` RK4 steps (default), or with
 one forward-Euler step per period (``integrator="euler"``, as the authors'
 MATLAB code does).  Controllers see only measurements (true state + noise, or
 ``None`` while feedback is lost); the log keeps the true state for the metrics.
+
+Faults (:mod:`lbdnn.faults`, ``SimulationOptions.faults``) are injected between the true state and
+the controller (dropout, spikes, a stuck sensor), between the controller's ``u`` and the plant
+(saturation, rate limit; the log keeps the *applied* ``u`` and the command as ``u_cmd``), and in the
+plant itself (parameter drift).  Per-sample fault flags are logged in ``SimulationResult.faults``.
 """
 from __future__ import annotations
 
@@ -14,7 +19,8 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from .controllers.base import Controller
-from .errors import DivergenceError
+from .errors import DivergenceError, LbdnnError, SettingsError
+from .faults import FaultConfig, FaultInjector
 from .plants.base import Plant
 from .references import Reference
 from .results import SimulationResult
@@ -48,6 +54,14 @@ class SimulationOptions:
     """Period (s) at which the test-set function error is recorded."""
     feedback: FeedbackSchedule = field(default_factory=FeedbackSchedule)
     """When state feedback is lost."""
+    faults: FaultConfig = field(default_factory=FaultConfig)
+    """Injected faults (:mod:`lbdnn.faults`); the default injects none."""
+    fault_seed: object = None
+    """Seed of the random faults (an int or a ``numpy.random.SeedSequence``; ``None``: 0), independent of the noise."""
+    fault_scale: np.ndarray | None = None
+    """Noise standard deviation of each measurement entry ``(2n,)``: the unit of spikes with ``units = "std"``."""
+    metadata: dict = field(default_factory=dict)
+    """Provenance copied into the result (the experiments put the settings here; saved with ``to_npz``)."""
 
 
 def _rk4(plant: Plant, X: np.ndarray, u: np.ndarray, h: float, steps: int, fg0=None) -> np.ndarray:
@@ -86,14 +100,21 @@ def simulate(plant: Plant, controller: Controller, reference: Reference, x0, xd0
     n, m = plant.n, plant.m
     steps = int(round(opt.duration / opt.dt))
     dt = opt.dt
-    X = np.concatenate((np.asarray(x0, dtype=float), np.asarray(xd0, dtype=float)))
+    X = np.concatenate((np.asarray(x0, dtype=float).ravel(), np.asarray(xd0, dtype=float).ravel()))
     if X.shape != (2 * n,):
-        raise ValueError(f"initial state must have 2n = {2 * n} entries, got {X.shape}")
+        raise SettingsError("x0", f"initial state [x0, xd0] must have 2n = {2 * n} entries, got {X.shape}")
+    if not np.all(np.isfinite(X)):
+        raise SettingsError("x0", f"initial state must be finite, got {X.tolist()}")
     if noise is not None and noise.shape != (steps, 2 * n):
-        raise ValueError(f"noise must have shape ({steps}, {2 * n}), got {noise.shape}")
+        raise SettingsError("noise", f"must have shape ({steps}, {2 * n}), got {noise.shape}")
+    faults = opt.faults
+    inj = FaultInjector(faults, plant, steps, dt, seed=opt.fault_seed, scale=opt.fault_scale) if faults.active else None
+    meas_faults = inj is not None and faults.measurement_active
     t = np.arange(steps) * dt
     xs = np.empty((steps, 2 * n))
     us = np.empty((steps, m))
+    u_cmd = np.empty((steps, m)) if (inj is not None and faults.actuator.active) else None
+    ys = np.full((steps, 2 * n), np.nan) if meas_faults else None
     f_true = np.empty((steps, n))
     f_est = np.full((steps, n), np.nan) if controller.has_model else None
     lost = np.zeros(steps, dtype=bool)
@@ -106,36 +127,66 @@ def simulate(plant: Plant, controller: Controller, reference: Reference, x0, xd0
     h = dt / substeps
     bound = opt.divergence_bound
     controller.reset()
-    with threadpool_limits(limits=1, user_api="blas"):   # tiny matrices: threads only cost here
-        for k in range(steps):
-            tk = t[k]
-            is_lost = opt.feedback.lost(tk)
-            lost[k] = is_lost
-            meas = None if is_lost else (X if noise is None else X + noise[k])
-            u = controller.step(tk, meas)
-            xs[k] = X
-            us[k] = u
-            f, g = plant.fg(X[:n], X[n:])
-            f_true[k] = f
-            if f_est is not None:
-                f_est[k] = controller.f_estimate(X) if not is_lost else controller.f_estimate(
-                    np.concatenate(reference(tk)[:2]))
-            for key, val in controller.diagnostics().items():
-                diag_log.setdefault(key, []).append(val)
-            if has_net and f_test is not None and k % every == 0:
-                test_t.append(tk)
-                test_err.append(float(np.mean(np.linalg.norm(f_test - controller.model_estimate(test_points), axis=1))))
-            if opt.integrator == "euler":
-                X = X + dt * np.concatenate((X[n:], f + g @ u))
-            else:
-                X = _rk4(plant, X, u, h, substeps, fg0=(f, g))   # k1 from the f, g just logged
-            _check_divergence(tk + dt, X, u, controller, bound)
-            if progress is not None and (k + 1) % 200 == 0:
-                progress(200)
+    nan_mode = inj is not None and faults.dropout.active and faults.dropout.mode == "nan"
+    saved_nan_is_lost = controller.nan_is_lost
+    if nan_mode:   # a dropped sample arrives as NaN: the controller treats it as lost feedback
+        controller.nan_is_lost = True
+    P, f_test_plant = plant, plant
+    try:
+        with threadpool_limits(limits=1, user_api="blas"):   # tiny matrices: threads only cost here
+            for k in range(steps):
+                tk = t[k]
+                is_lost = opt.feedback.lost(tk)
+                if inj is None:
+                    meas = None if is_lost else (X if noise is None else X + noise[k])
+                else:
+                    P = inj.plant_at(k, tk)
+                    y = X if noise is None else X + noise[k]
+                    if meas_faults:
+                        y = inj.measure(k, tk, y)
+                    dropped = inj.dropped(k, tk)
+                    meas = None if is_lost else (inj.deliver(y) if dropped else y)
+                    is_lost = is_lost or dropped
+                    if ys is not None and not is_lost:
+                        ys[k] = y
+                lost[k] = is_lost
+                u = controller.step(tk, meas)
+                u = np.asarray(u, dtype=float)
+                if u.shape != (m,):
+                    raise LbdnnError(f"t = {tk:g} s: controller {controller.method!r} returned u of shape {u.shape}; "
+                                     f"the plant takes ({m},)")
+                if inj is not None and u_cmd is not None:
+                    u_cmd[k] = u
+                    u = inj.actuate(k, u)
+                xs[k] = X
+                us[k] = u
+                f, g = P.fg(X[:n], X[n:])
+                f_true[k] = f
+                if f_est is not None:
+                    f_est[k] = controller.f_estimate(X) if not is_lost else controller.f_estimate(
+                        np.concatenate(reference(tk)[:2]))
+                for key, val in controller.diagnostics().items():
+                    diag_log.setdefault(key, []).append(val)
+                if has_net and f_test is not None and k % every == 0:
+                    if P is not f_test_plant:   # drift: the test set's true f changes with the plant
+                        f_test, f_test_plant = P.f_batch(test_points), P
+                    test_t.append(tk)
+                    test_err.append(float(np.mean(np.linalg.norm(f_test - controller.model_estimate(test_points), axis=1))))
+                if opt.integrator == "euler":
+                    X = X + dt * np.concatenate((X[n:], f + g @ u))
+                else:
+                    X = _rk4(P, X, u, h, substeps, fg0=(f, g))   # k1 from the f, g just logged
+                _check_divergence(tk + dt, X, u, controller, bound)
+                if progress is not None and (k + 1) % 200 == 0:
+                    progress(200)
+    finally:
+        controller.nan_is_lost = saved_nan_is_lost
     if progress is not None:
         progress(steps % 200)
     xr, vr, _ = reference.sample(t)
     if has_net and f_test is not None:
+        if P is not f_test_plant:
+            f_test = P.f_batch(test_points)
         test_t.append(t[-1] + dt)
         test_err.append(float(np.mean(np.linalg.norm(f_test - controller.model_estimate(test_points), axis=1))))
     return SimulationResult(
@@ -144,6 +195,8 @@ def simulate(plant: Plant, controller: Controller, reference: Reference, x0, xd0
         test_t=np.array(test_t) if test_t else None, test_err=np.array(test_err) if test_err else None,
         diagnostics={k: np.asarray(v, dtype=float) for k, v in diag_log.items()},
         final_state=X, theta=getattr(controller, "theta", None),
+        u_cmd=u_cmd, y=ys, faults=dict(inj.flags) if inj is not None else {},
+        metadata=dict(opt.metadata),
     )
 
 

@@ -13,9 +13,13 @@ from abc import ABC, abstractmethod
 
 import numpy as np
 
-from ..errors import MeasurementError, SingularInputMatrixError
+from ..errors import LbdnnError, MeasurementError, SingularInputMatrixError
 from ..plants.base import Plant
 from ..references import Reference
+
+
+class ControllerError(LbdnnError, ArithmeticError):
+    """A controller's computation failed on its input (e.g. an absurd time step); names the step and the time."""
 
 
 def apply_g_pinv(g: np.ndarray, v: np.ndarray, t: float, cond_limit: float = 1e12) -> np.ndarray:
@@ -62,6 +66,16 @@ class Controller(ABC):
         self._t_prev = None
         self._k = 0
 
+    def _time(self, t) -> float:
+        """``t`` as a float; anything else (None, a string, an array, a complex) is a :class:`MeasurementError`."""
+        if isinstance(t, (bool, np.bool_)) or not isinstance(t, (int, float, np.integer, np.floating)) \
+                and not (isinstance(t, np.ndarray) and t.shape == () and t.dtype.kind in "iuf"):
+            raise MeasurementError(f"step {self._k}: time t must be a real number (s), got {type(t).__name__} {t!r}")
+        try:
+            return float(t)
+        except OverflowError:   # an int beyond the float range
+            raise MeasurementError(f"step {self._k}: time t = {t!r} is not finite as a float") from None
+
     def _validate(self, t: float, measurement):
         """Check time and measurement; returns ``(x, ẋ)`` or ``None`` if feedback is lost."""
         if not np.isfinite(t):
@@ -71,7 +85,11 @@ class Controller(ABC):
                 f"step {self._k}: time must increase between calls, got t = {t!r} after t = {self._t_prev!r}")
         if measurement is None:
             return None
-        y = np.asarray(measurement, dtype=float)
+        try:
+            y = np.asarray(measurement, dtype=float)
+        except (TypeError, ValueError) as exc:   # strings, dicts, ragged lists, complex numbers, …
+            raise MeasurementError(f"step {self._k} (t = {t:g}): measurement must be {2 * self.n} real numbers "
+                                   f"[x, ẋ], got {type(measurement).__name__} ({exc})") from None
         if y.shape != (2 * self.n,):
             raise MeasurementError(
                 f"step {self._k} (t = {t:g}): measurement must have shape ({2 * self.n},) = [x, ẋ], got {y.shape}")
@@ -88,14 +106,25 @@ class Controller(ABC):
 
     def step(self, t: float, measurement) -> np.ndarray:
         """Control input ``u(t)`` (shape ``(m,)``) for the measured ``[x, ẋ]``, or ``None`` if lost."""
-        t = float(t)
+        t = self._time(t)
         meas = self._validate(t, measurement)
         dt = None if self._t_prev is None else t - self._t_prev
-        if meas is None:
-            u = self._open_loop(t)
-            self._on_lost(t)
-        else:
-            u = self._closed_loop(t, dt, meas[0], meas[1])
+        if dt is not None and not (np.isfinite(dt) and dt > 0):
+            raise MeasurementError(f"step {self._k}: the time step t − t_prev = {t!r} − {self._t_prev!r} is not a "
+                                   "positive finite number")
+        try:
+            if meas is None:
+                u = self._open_loop(t)
+                self._on_lost(t)
+            else:
+                u = self._closed_loop(t, dt, meas[0], meas[1])
+        except LbdnnError:
+            raise
+        except (ArithmeticError, ValueError, TypeError, IndexError, MemoryError, np.linalg.LinAlgError) as exc:
+            # The contract of step(): only lbdnn errors escape, naming the step and the time; the original is
+            # chained (``--debug`` shows it).  The controller's state is undefined afterwards: call reset().
+            raise ControllerError(f"step {self._k} (t = {t:g} s, dt = {dt!r}): {self.method} controller failed: "
+                                  f"{type(exc).__name__}: {exc}") from exc
         self._t_prev = t
         self._k += 1
         return u

@@ -68,6 +68,27 @@ def seeds(cfg: ExperimentConfig):
     return np.random.default_rng(a), np.random.default_rng(b)
 
 
+def fault_seed(cfg: ExperimentConfig) -> np.random.SeedSequence:
+    """The seed of the random faults: the third child of ``SeedSequence(cfg.seed)``.
+
+    The first two children (θ̂(0), noise; :func:`seeds`) are unchanged by it, so adding a fault does not
+    change θ̂(0) or the noise realization.
+    """
+    return np.random.SeedSequence(cfg.seed).spawn(3)[2]
+
+
+def fault_scale(cfg: ExperimentConfig, reference) -> np.ndarray | None:
+    """Each measurement entry's noise standard deviation ``(2n,)`` (the unit of spikes in ``"std"``); ``None``
+    without noise."""
+    snr = cfg.sim.effective_snr
+    if not np.isfinite(snr):
+        return None
+    steps = int(round(cfg.sim.duration / cfg.sim.dt))
+    xr, vr, _ = reference.sample(np.arange(steps) * cfg.sim.dt)
+    sp, sv = noise_std(xr, vr, snr)
+    return np.concatenate((np.full(cfg.n, sp), np.full(cfg.n, sv)))
+
+
 def initial_weights(cfg: ExperimentConfig, network) -> np.ndarray:
     rng, _ = seeds(cfg)
     if cfg.network.theta0_file:
@@ -110,10 +131,18 @@ def noise_for(cfg: ExperimentConfig, reference) -> np.ndarray | None:
 
 
 def sim_options(cfg: ExperimentConfig) -> SimulationOptions:
+    """The simulator's options for ``cfg``: timing, feedback loss, faults (seeded from ``cfg.seed``) and the
+    settings as provenance for every saved log."""
+    from .. import __version__
+
     s = cfg.sim
+    fc = cfg.faults
+    scale = fault_scale(cfg, build_reference(cfg)) if (fc.spikes.active and fc.spikes.units == "std") else None
     return SimulationOptions(duration=s.duration, dt=s.dt, integrator=s.integrator, substeps=s.substeps,
                              divergence_bound=s.divergence_bound, test_every=s.test_every,
-                             feedback=FeedbackSchedule(tuple(tuple(iv) for iv in s.feedback_loss)))
+                             feedback=FeedbackSchedule(tuple(tuple(iv) for iv in s.feedback_loss)),
+                             faults=fc, fault_seed=fault_seed(cfg), fault_scale=scale,
+                             metadata={"settings": cfg.to_dict(), "lbdnn_version": __version__})
 
 
 def build_controller(cfg: ExperimentConfig, method: str, plant, reference, network=None, theta0=None):

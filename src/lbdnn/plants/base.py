@@ -63,6 +63,22 @@ class Plant(ABC):
         n = self.n
         return np.array([self.f(row[:n], row[n:]) for row in np.atleast_2d(X)])
 
+    def with_params(self, **changes) -> "Plant":
+        """A copy of this plant with some of its ``params`` (a dataclass) changed, e.g. ``f1=6.0``.
+
+        Used for plant-parameter drift (:mod:`lbdnn.faults`).  The default copies the plant and
+        replaces ``params``; a plant that caches values derived from its parameters overrides it.
+        """
+        import copy
+        import dataclasses
+
+        params = getattr(self, "params", None)
+        if params is None or not dataclasses.is_dataclass(params):
+            raise TypeError(f"{type(self).__name__} has no `params` dataclass; override with_params() to change it")
+        new = copy.copy(self)
+        new.params = dataclasses.replace(params, **changes)
+        return new
+
     def to_dict(self) -> dict:
         """Parameters, for saving with a run."""
         return {"name": self.name}

@@ -4,7 +4,7 @@
 """
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 
 from .base import Plant
 from .ops import NUMPY
@@ -51,6 +51,10 @@ class TwoLink(Plant):
         f = -ops.solve(M, ops.matmul(C, xd_vec) + ops.matmul(F, xd_vec))
         g = ops.solve(M, ops.eye(2))
         return f, g
+
+    def with_params(self, **changes) -> "TwoLink":
+        """A two-link with some parameters changed, e.g. ``with_params(f1=10.6, f2=2.2)``."""
+        return type(self)(replace(self.params, **changes))
 
     def to_dict(self) -> dict:
         return {"name": self.name, **asdict(self.params)}

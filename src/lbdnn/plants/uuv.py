@@ -22,7 +22,7 @@ element-wise derivative of ``J2``.  The model is singular at pitch ``θ = ±π/2
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -267,6 +267,10 @@ class UUV(Plant):
         minv = self._minv
         g = ops.matrix(_blkdiag(_scaled_gram(j1, minv[:3]), _scaled_gram(j2, minv[3:])))
         return f, g
+
+    def with_params(self, **changes) -> "UUV":
+        """A UUV with some parameters changed (6-tuples), e.g. ``with_params(d1=(...))``; ``M⁻¹`` is recomputed."""
+        return type(self)(replace(self.params, **changes))
 
     def to_dict(self) -> dict:
         p = self.params
