@@ -18,6 +18,10 @@ class MeasurementError(LbdnnError, ValueError):
     """A measurement passed to ``step()`` has the wrong shape or is not finite."""
 
 
+class ControllerError(LbdnnError, ArithmeticError):
+    """A controller's computation failed on its input (e.g. an absurd time step); names the step and the time."""
+
+
 class SingularInputMatrixError(LbdnnError, ArithmeticError):
     """``g`` is singular or too ill-conditioned to invert at time ``t``."""
 

@@ -13,13 +13,9 @@ from abc import ABC, abstractmethod
 
 import numpy as np
 
-from ..errors import LbdnnError, MeasurementError, SingularInputMatrixError
+from ..errors import ControllerError, LbdnnError, MeasurementError, SingularInputMatrixError  # noqa: F401
 from ..plants.base import Plant
 from ..references import Reference
-
-
-class ControllerError(LbdnnError, ArithmeticError):
-    """A controller's computation failed on its input (e.g. an absurd time step); names the step and the time."""
 
 
 def apply_g_pinv(g: np.ndarray, v: np.ndarray, t: float, cond_limit: float = 1e12) -> np.ndarray:
@@ -28,6 +24,9 @@ def apply_g_pinv(g: np.ndarray, v: np.ndarray, t: float, cond_limit: float = 1e1
     Raises :class:`SingularInputMatrixError` naming ``t`` and the condition
     number when ``g`` is singular or worse conditioned than ``cond_limit``.
     """
+    if not (np.all(np.isfinite(v)) and np.all(np.isfinite(g))):
+        what = "g" if not np.all(np.isfinite(g)) else "the commanded acceleration g u"
+        raise ControllerError(f"t = {t:g} s: {what} is not finite (state or reference out of range)")
     square = g.shape[0] == g.shape[1]
     a = g if square else g @ g.T
     try:

@@ -64,6 +64,8 @@ def run_experiment(cfg: ExperimentConfig, out: str | Path | None = None, progres
     """Run all of ``cfg.methods``; write results under ``out`` (if given); return the metrics dict."""
     mod = experiment_module(cfg.experiment)
     ctx = prepare(cfg)
+    if out is not None:   # a stale metrics.json beside new logs would pass for a complete run
+        Path(out, "metrics.json").unlink(missing_ok=True)
     steps = int(round(cfg.sim.duration / cfg.sim.dt))
     results, methods = {}, {}
     bar = tqdm(total=steps * len(cfg.methods), disable=not progress, unit="step", desc=cfg.experiment,

@@ -71,6 +71,8 @@ def table(cfg: ExperimentConfig, methods: dict, paper: dict | None = PAPER_TABLE
             f"{'off' if not np.isfinite(cfg.sim.effective_snr) else f'{cfg.sim.effective_snr:g} dB'}, "
             f"integrator {cfg.sim.integrator}. ‖e‖ and function errors over [{ss:g}, {cfg.sim.duration:g}] s, "
             f"‖u‖ over the whole run; test-set error over {cfg.metrics.test_count} fixed points at the end.\n")
+    if cfg.faults.active:
+        note += f"\n**Faults injected:** {cfg.faults.describe()} — not comparable with the paper's fault-free numbers.\n"
     return head + "\n".join(rows) + "\n" + note
 
 

@@ -138,6 +138,8 @@ def table(cfg: ExperimentConfig, methods: dict) -> str:
             "control-effort numbers come from a differently scaled model (SPEC §6, §10), so compare effort "
             "between methods, not with the paper's absolute values. Dynamics estimation errors use "
             "Φ(X, θ̂) with feedback and Φ(X_d, θ̂) without (f̂ for the observer-based method).\n")
+    if cfg.faults.active:
+        note += f"\n**Faults injected:** {cfg.faults.describe()} — not comparable with the paper's fault-free numbers.\n"
     return head + "\n".join(rows) + "\n" + note
 
 
