@@ -14,7 +14,16 @@ For three cases — two-link 5×5 (p = 157), UUV 5×5 (p = 221) and two-link 10�
   larger of the two (a roofline);
 * a full 100 s closed-loop simulation (controller + RK4 plant integration +
   logging, no measurement noise, no test-set logging).  For p = 1062 a 10 s run
-  is timed and scaled by 10 (reported as ``sim_scaled_from_s``).
+  is timed and scaled by 10 (reported as ``sim_scaled_from_s``);
+* where the optional compiled path (:mod:`lbdnn.compiled`, numba) supports the case
+  (the two-link cases), the same step replayed in compiled code (each step timed
+  inside the kernel) and the same simulation by
+  :func:`lbdnn.compiled.simulate_compiled` (``compiled_step_us_median``,
+  ``compiled_sim_100s_s``); the one-off compile time is reported separately
+  (``compiled.compile_s``); ``compiled_sim_100s_s_no_excitation`` is the same run
+  with the controller's excitation diagnostics (a windowed exact eigendecomposition
+  once per second, ``adaptation/diagnostics.py``) switched off.  Without numba, or
+  for an unsupported case, those fields are null and ``compiled_note`` says why.
 
 Step timings replay the measurements of a recorded closed-loop run, so every
 variant sees the same data.  ``--quick`` runs a handful of iterations: it checks
@@ -222,6 +231,44 @@ def _time_naive(cfg, T, Y, count):
     return out
 
 
+def _time_compiled(cfg, T, Y, sim_seconds, quick):
+    """Compiled step (µs, replaying ``T, Y``) and 100 s simulation (s); ``None``s and a note if unsupported."""
+    from . import compiled
+
+    plant, ref, ctrl = _controller(cfg)
+    try:
+        loop = compiled.CompiledLoop(ctrl, plant, ref)
+    except compiled.UnsupportedError as exc:
+        return {"compiled_step_us_median": None, "compiled_step_us_p95": None, "compiled_sim_100s_s": None,
+                "compiled_sim_100s_s_no_excitation": None, "compiled_note": str(exc)}
+    loop.replay(T, Y)                                          # warm-up (the kernels are already compiled)
+    meds, all_us = [], []
+    for _ in range(1 if quick else 3):
+        loop.reset()
+        _, t_us = loop.replay(T, Y)
+        t_us = t_us[1:]                                        # sample 0 has no adaptation step
+        meds.append(float(np.median(t_us)))
+        all_us.append(t_us)
+    all_us = np.concatenate(all_us)
+    opt = _sim_options(cfg, sim_seconds)
+    sims, bare = [], []
+    for _ in range(1 if quick else 3):
+        for sink in (sims, bare):
+            plant, ref, ctrl = _controller(cfg)
+            if sink is bare:                  # without the excitation diagnostics (they only observe)
+                ctrl.excitation = None
+            t0 = time.perf_counter()
+            compiled.simulate_compiled(plant, ctrl, ref, cfg.x0, cfg.xd0, opt)
+            sink.append(time.perf_counter() - t0)
+    note = None if np.all(np.isfinite(all_us)) else "no in-kernel clock: step times unavailable"
+    step_med = float(np.median(meds)) if note is None else None
+    return {"compiled_step_us_median": step_med,
+            "compiled_step_us_p95": float(np.percentile(all_us, 95)) if note is None else None,
+            "compiled_sim_100s_s": float(np.median(sims)) * (100.0 / sim_seconds),
+            "compiled_sim_100s_s_no_excitation": float(np.median(bare)) * (100.0 / sim_seconds),
+            "compiled_note": note}
+
+
 def _time_sim(cfg, seconds):
     from .simulator import simulate
 
@@ -277,7 +324,8 @@ def floor_us(p: int, n: int, machine: dict) -> tuple[float, float, float]:
 
 # ----------------------------------------------------------------------------- the command
 
-def bench_case(case: Case, machine: dict, quick: bool) -> dict:
+def bench_case(case: Case, machine: dict, quick: bool, compiled_ok: bool = False,
+               compiled_note: str | None = None) -> dict:
     cfg = _config(case)
     steps = 12 if quick else case.steps
     naive_steps = 3 if quick else case.naive_steps
@@ -292,6 +340,12 @@ def bench_case(case: Case, machine: dict, quick: bool) -> dict:
         naive = _time_naive(cfg, T, Y, naive_steps)
         fl, fl_mem, fl_flop = floor_us(p, n, machine)
     sim_s = _time_sim(cfg, sim_seconds) * (100.0 / sim_seconds)
+    if compiled_ok:
+        with threadpool_limits(limits=1, user_api="blas"):
+            comp = _time_compiled(cfg, T, Y, sim_seconds, quick)
+    else:
+        comp = {"compiled_step_us_median": None, "compiled_step_us_p95": None, "compiled_sim_100s_s": None,
+                "compiled_sim_100s_s_no_excitation": None, "compiled_note": compiled_note}
     st = _stats(total)
     return {
         "name": case.name, "p": p, "n": n,
@@ -303,21 +357,30 @@ def bench_case(case: Case, machine: dict, quick: bool) -> dict:
         "naive_step_us_median": float(np.median(naive)), "naive_count": len(naive),
         "floor_us": fl, "floor_memory_us": fl_mem, "floor_flops_us": fl_flop,
         "sim_100s_s": sim_s, "sim_scaled_from_s": sim_seconds,
+        **comp,
     }
 
 
 def format_table(cases: list[dict]) -> str:
     head = ("| case | p | step median (µs) | p95 | network | Γ | θ̂ | observer | control | naive step (µs) "
-            "| naive/step | floor (µs) | step/floor | 100 s sim (s) |\n" + "|---" * 14 + "|\n")
+            "| naive/step | floor (µs) | step/floor | 100 s sim (s) | compiled step (µs) | compiled 100 s sim (s) "
+            "| compiled sim, no excitation diag (s) |\n" + "|---" * 17 + "|\n")
     rows = []
     for c in cases:
         pm = c["parts_us_median"]
-        sim = f"{c['sim_100s_s']:.2f}" + ("" if c["sim_scaled_from_s"] == 100.0 else f" (×{100 / c['sim_scaled_from_s']:g})")
+        scaled = "" if c["sim_scaled_from_s"] == 100.0 else f" (×{100 / c['sim_scaled_from_s']:g})"
+        sim = f"{c['sim_100s_s']:.2f}" + scaled
+        cstep = c.get("compiled_step_us_median")
+        csim = c.get("compiled_sim_100s_s")
+        cstep = "—" if cstep is None else f"{cstep:.1f}"
+        csim = "—" if csim is None else f"{csim:.3f}" + scaled
+        cbare = c.get("compiled_sim_100s_s_no_excitation")
+        cbare = "—" if cbare is None else f"{cbare:.3f}" + scaled
         rows.append(
             f"| {c['name']} | {c['p']} | {c['step_us_median']:.1f} | {c['step_us_p95']:.1f} | {pm['network']:.1f} "
             f"| {pm['gamma']:.1f} | {pm['theta']:.1f} | {pm['observer']:.1f} | {pm['control']:.1f} "
             f"| {c['naive_step_us_median']:.0f} | {c['naive_step_us_median'] / c['step_us_median']:.1f}× "
-            f"| {c['floor_us']:.1f} | {c['step_us_median'] / c['floor_us']:.2f}× | {sim} |")
+            f"| {c['floor_us']:.1f} | {c['step_us_median'] / c['floor_us']:.2f}× | {sim} | {cstep} | {csim} | {cbare} |")
     return head + "\n".join(rows) + "\n"
 
 
@@ -339,8 +402,22 @@ def run(args) -> int:
         sizes.append((2 * n + 1) * L + (k - 1) * (L + 1) * L + (L + 1) * n)
     with threadpool_limits(limits=1, user_api="blas"):
         machine = machine_rates(sorted(set(sizes)), quick)
-    results = [bench_case(c, machine, quick) for c in selected]
+    from . import compiled
+
+    comp_info = {"available": compiled.available(), "numba": None, "compile_s": None, "note": None}
+    if comp_info["available"]:
+        comp_info["numba"] = compiled.numba_version()
+        with threadpool_limits(limits=1, user_api="blas"):
+            comp_info["compile_s"] = compiled.compile_kernels()   # the first compile in this process
+    else:
+        comp_info["note"] = "numba is not importable: compiled timings are null (install lbdnn[fast])"
+    results = [bench_case(c, machine, quick, comp_info["available"], comp_info["note"]) for c in selected]
     print(format_table(results))
+    if comp_info["available"]:
+        print(f"compiled path (numba {comp_info['numba']}): kernels compiled in {comp_info['compile_s']:.1f} s "
+              "(once per process, not included in the compiled timings); — = case not supported by it.")
+    else:
+        print(comp_info["note"] + ".")
     print(f"copy bandwidth (GB/s, at each Γ size): "
           + ", ".join(f"p={p}: {v:.1f}" for p, v in machine["copy_bandwidth_GBps"].items())
           + f"; dgemm {machine['matmul_size']}³: {machine['matmul_GFLOPs']:.1f} GFLOP/s; one BLAS thread."
@@ -348,7 +425,7 @@ def run(args) -> int:
     if args.json:
         from .io import atomic_write_bytes
 
-        payload = {"cases": results, "machine": machine, "quick": quick}
+        payload = {"cases": results, "machine": machine, "quick": quick, "compiled": comp_info}
         atomic_write_bytes(args.json, (json.dumps(payload, indent=2) + "\n").encode())
         print(f"written {args.json}")
     return 0
