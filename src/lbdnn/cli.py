@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import dataclasses
 import math
 import sys
 from pathlib import Path
@@ -66,7 +65,7 @@ PLUGINS = [
 
 
 def _config_from_args(args):
-    from .config import from_dict, load_toml, preset
+    from .config import load_toml, preset
 
     target = args.target
     if target.endswith(".toml") or Path(target).is_file():

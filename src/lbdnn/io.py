@@ -64,3 +64,17 @@ def _json_default(o):
     if isinstance(o, tuple):
         return list(o)
     raise TypeError(f"not JSON serializable: {type(o).__name__}")
+
+
+def save_figure(fig, out, stem: str, formats=("png", "pdf"), dpi: int = 150) -> list[Path]:
+    """Write ``fig`` as ``out/stem.<fmt>`` for each format, atomically; returns the paths (the figure stays open)."""
+    import io as _io
+
+    paths = []
+    for ext in formats:
+        buf = _io.BytesIO()
+        fig.savefig(buf, format=ext, dpi=dpi)
+        p = Path(out) / f"{stem}.{ext}"
+        atomic_write_bytes(p, buf.getvalue())
+        paths.append(p)
+    return paths

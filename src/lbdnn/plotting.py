@@ -83,7 +83,6 @@ def diagnostics_figure(results: dict, out, title: str = "", intervals=(), stem: 
     requires).  Drawn from the logged ``result.diagnostics``, so ``lbdnn plot DIR`` redraws it.
     Returns ``[]`` when no result carries the diagnostics (no Lb-DNN method, or diagnostics off).
     """
-    import io
 
     import matplotlib
 
@@ -91,7 +90,7 @@ def diagnostics_figure(results: dict, out, title: str = "", intervals=(), stem: 
     import matplotlib.pyplot as plt
     import numpy as np
 
-    from .io import atomic_write_bytes
+    from .io import save_figure
 
     ok = {m: r for m, r in results.items() if r is not None and "theta_norm" in (r.diagnostics or {})}
     if not ok:
@@ -142,12 +141,6 @@ def diagnostics_figure(results: dict, out, title: str = "", intervals=(), stem: 
         ax.set_xlabel("t (s)")
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()
-    paths = []
-    for ext in ("png", "pdf"):
-        buf = io.BytesIO()
-        fig.savefig(buf, format=ext, dpi=130)
-        p = Path(out) / f"{stem}.{ext}"
-        atomic_write_bytes(p, buf.getvalue())
-        paths.append(p)
+    paths = save_figure(fig, out, stem, dpi=130)
     plt.close(fig)
     return paths

@@ -8,13 +8,12 @@ numbers and ``ablation.png`` (per-architecture box plots with every seed).
 """
 from __future__ import annotations
 
-import io
 import math
 from pathlib import Path
 
 from . import __version__
 from .errors import SettingsError
-from .io import atomic_write_bytes, atomic_write_json, atomic_write_text
+from .io import atomic_write_json, atomic_write_text, save_figure
 from .sweep import aggregate, expand, fmt, fmt_stat, run_sweep, stats
 
 ARCHITECTURES = ((3, 3), (4, 3), (4, 4), (5, 5), (5, 10), (10, 10))
@@ -184,11 +183,8 @@ def ablation_figure(numbers: dict, out: Path) -> Path:
     fig.legend(handles, labels, loc="lower center", ncol=4, fontsize=8, frameon=False)
     fig.suptitle("Table II ablation, two-link: boxes and dots = our seeds, × = the paper's single run", fontsize=10)
     fig.tight_layout(rect=(0, 0.06, 1, 1))
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=130)
+    (p,) = save_figure(fig, out, "ablation", formats=("png",), dpi=130)
     plt.close(fig)
-    p = Path(out) / "ablation.png"
-    atomic_write_bytes(p, buf.getvalue())
     return p
 
 

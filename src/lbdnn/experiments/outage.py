@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import io
 import math
 from pathlib import Path
 
@@ -158,7 +157,7 @@ def figure(summary: dict, out, cfg) -> list[Path]:
     import matplotlib.pyplot as plt
     import numpy as np
 
-    from ..io import atomic_write_bytes
+    from ..io import save_figure
 
     lengths = summary["lengths_s"]
     fig, ax = plt.subplots(figsize=(7.5, 4.6))
@@ -177,13 +176,7 @@ def figure(summary: dict, out, cfg) -> list[Path]:
     ax.grid(alpha=0.3, which="both", lw=0.4)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    paths = []
-    for ext in ("png", "pdf"):
-        buf = io.BytesIO()
-        fig.savefig(buf, format=ext, dpi=150)
-        p = Path(out) / f"outage.{ext}"
-        atomic_write_bytes(p, buf.getvalue())
-        paths.append(p)
+    paths = save_figure(fig, out, "outage")
     plt.close(fig)
     return paths
 

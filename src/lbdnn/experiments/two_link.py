@@ -88,7 +88,7 @@ def figures(cfg: ExperimentConfig, results: dict, out: Path, *, title: str | Non
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from ..io import atomic_write_bytes
+    from ..io import save_figure
 
     order = ("pd", "mpc", "tracking", "observer", "composite")   # the composite drawn last, on top
     ok = {m: results[m] for m in sorted(results, key=lambda m: order.index(m) if m in order else -1)
@@ -131,15 +131,7 @@ def figures(cfg: ExperimentConfig, results: dict, out: Path, *, title: str | Non
         ax.legend(fontsize=7)
     fig.suptitle(title or f"Two-link manipulator — preset {cfg.preset}, seed {cfg.seed}", fontsize=10)
     fig.tight_layout(rect=(0, 0.07, 1, 1))
-    paths = []
-    import io
-
-    for ext in ("png", "pdf"):
-        buf = io.BytesIO()
-        fig.savefig(buf, format=ext, dpi=150)
-        p = out / f"{stem}.{ext}"
-        atomic_write_bytes(p, buf.getvalue())
-        paths.append(p)
+    paths = save_figure(fig, out, stem)
     plt.close(fig)
     from ..adaptation.diagnostics import RANK_FACTOR
     from ..plotting import diagnostics_figure

@@ -18,12 +18,12 @@ Metrics (SPEC §8), each an RMS over time of a Euclidean norm, on the true state
 """
 from __future__ import annotations
 
-import io
 from pathlib import Path
 
 import numpy as np
 
 from ..config import ExperimentConfig
+from ..io import save_figure
 from ..metrics import rms_norm
 
 METRIC_KEYS = ("e_pos_rms", "e_ang_rms", "u_lin_rms", "u_ang_rms", "f_lin_rms", "f_ang_rms",
@@ -148,17 +148,6 @@ def _shade(ax, intervals, label=False):
         ax.axvspan(a, b, color="0.85", zorder=0, lw=0, label="feedback denied" if (label and i == 0) else None)
 
 
-def _save(fig, out: Path, stem: str) -> list[Path]:
-    from ..io import atomic_write_bytes
-
-    paths = []
-    for ext in ("png", "pdf"):
-        buf = io.BytesIO()
-        fig.savefig(buf, format=ext, dpi=150)
-        p = Path(out) / f"{stem}.{ext}"
-        atomic_write_bytes(p, buf.getvalue())
-        paths.append(p)
-    return paths
 
 
 def figures(cfg: ExperimentConfig, results: dict, out: Path) -> list[Path]:
@@ -195,7 +184,7 @@ def figures(cfg: ExperimentConfig, results: dict, out: Path) -> list[Path]:
     fig.tight_layout(rect=(0, 0.06, 1, 1))
     if ok:
         fig.legend(*axes[0].get_legend_handles_labels(), loc="lower center", ncol=3, fontsize=7, frameon=False)
-    paths += _save(fig, out, "figure2")
+    paths += save_figure(fig, out, "figure2")
     plt.close(fig)
 
     # ---- Figure 3: estimation-error norms (left), control norms (right) ------------------------
@@ -236,7 +225,7 @@ def figures(cfg: ExperimentConfig, results: dict, out: Path) -> list[Path]:
     fig.suptitle(title + " — estimation error: Φ(X, θ̂) with feedback, Φ(X_d, θ̂) without (f̂ for the observer)",
                  fontsize=10)
     fig.tight_layout()
-    paths += _save(fig, out, "figure3")
+    paths += save_figure(fig, out, "figure3")
     plt.close(fig)
 
     # ---- 3D trajectories ------------------------------------------------------------------------
@@ -257,7 +246,7 @@ def figures(cfg: ExperimentConfig, results: dict, out: Path) -> list[Path]:
         h, lab = h[:1] + h[1:][::-1], lab[:1] + lab[1:][::-1]
         ax.legend(h, lab, fontsize=7, loc="upper left")
     fig.tight_layout()
-    paths += _save(fig, out, "trajectory3d")
+    paths += save_figure(fig, out, "trajectory3d")
     plt.close(fig)
 
     # ---- identification diagnostics (Lb-DNN methods) --------------------------------------------
