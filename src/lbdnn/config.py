@@ -494,17 +494,23 @@ def from_saved_dict(data: dict) -> ExperimentConfig:
     return from_dict(data)
 
 
-def load_toml(path) -> ExperimentConfig:
-    """Settings from a TOML file (see the module docstring)."""
+def read_toml(path, what: str = "settings file") -> dict:
+    """A TOML file as a dict; unreadable or invalid files raise :class:`SettingsError` naming the path."""
     path = Path(path)
     try:
         text = path.read_text()
     except OSError as exc:
-        raise SettingsError(str(path), f"cannot read settings file: {exc.strerror}") from None
+        raise SettingsError(str(path), f"cannot read {what}: {exc.strerror}") from None
     try:
-        data = tomllib.loads(text)
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise SettingsError(str(path), f"not valid TOML: {exc}") from None
+
+
+def load_toml(path) -> ExperimentConfig:
+    """Settings from a TOML file (see the module docstring)."""
+    path = Path(path)
+    data = read_toml(path)
     for key in ("plant", "reference"):   # a file path in a TOML file is relative to that file
         v = data.get(key)
         if isinstance(v, str) and _is_file_spec(v):

@@ -44,7 +44,6 @@ import os
 import sys
 import threading
 import time
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -181,16 +180,9 @@ def expand(spec: dict) -> list[Run]:
 
 def load_sweep(path) -> list[Run]:
     """Runs of a sweep TOML file."""
-    path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise SettingsError(str(path), f"cannot read sweep file: {exc.strerror}") from None
-    try:
-        spec = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise SettingsError(str(path), f"not valid TOML: {exc}") from None
-    return expand(spec)
+    from .config import read_toml
+
+    return expand(read_toml(path, "sweep file"))
 
 
 # ----------------------------------------------------------------------------- one run (any executor)
