@@ -284,8 +284,7 @@ class ExperimentConfig:
         self.metrics.validate()
         self.mpc.validate()
         self._validate_faults(n, plant_obj)
-        if self.metrics.steady_start is not None and self.metrics.steady_start >= self.sim.duration:
-            pass  # documented: a shorter run uses its second half (metrics.steady_start)
+        # metrics.steady_start ≥ sim.duration is allowed: a shorter run uses its second half (documented).
 
     def _validate_faults(self, n: int, plant) -> None:
         """``[faults]``: each model's own rules, then what depends on the plant (sizes, parameter names)."""
