@@ -6,6 +6,11 @@ import numpy as np
 from .results import SimulationResult
 
 
+def fmt_metric(v, digits: int = 3) -> str:
+    """A metric for a table: fixed digits, ``N/A`` where it does not apply."""
+    return "N/A" if v is None else f"{v:.{digits}f}"
+
+
 def rms_norm(v: np.ndarray) -> float:
     """RMS over time of the Euclidean norm of each row: ``sqrt(mean_k ‖v_k‖²)``."""
     return float(np.sqrt(np.mean(np.sum(np.asarray(v) ** 2, axis=1))))

@@ -74,6 +74,21 @@ class Network(ABC):
     def forward_and_jacobian(self, x, theta, out=None) -> tuple[np.ndarray, np.ndarray]:
         """``(Φ, Φ')`` in one pass; ``out`` is an optional ``(output_size, num_params)`` buffer."""
 
+    def _check(self, x, theta):
+        """``(x, θ)`` as float arrays of shapes ``(input_size,)`` and ``(num_params,)``, else a named error."""
+        x = np.asarray(x, dtype=float)
+        theta = np.asarray(theta, dtype=float)
+        name = type(self).__name__
+        if x.shape != (self.input_size,):
+            raise ValueError(f"{name}: input must have shape ({self.input_size},), got {x.shape}")
+        if theta.shape != (self.num_params,):
+            raise ValueError(f"{name}: theta must have shape ({self.num_params},), got {theta.shape}")
+        return x, theta
+
+    def weights(self, theta: np.ndarray) -> list[np.ndarray]:
+        """Column-major views of the layer matrices in ``theta`` (layered architectures with ``shapes``, ``offsets``)."""
+        return [theta[a:b].reshape(s, order="F") for a, b, s in zip(self.offsets[:-1], self.offsets[1:], self.shapes)]
+
     def jacobian(self, x: np.ndarray, theta: np.ndarray) -> np.ndarray:
         """Φ'(x, θ) = ∂Φ/∂θ, shape ``(output_size, num_params)``."""
         return self.forward_and_jacobian(x, theta)[1]
@@ -168,19 +183,6 @@ class MLP(Network):
                 self._out_views.clear()
             self._out_views[id(J)] = (J, blocks)                            # holds J: the id stays unique
         return blocks
-
-    def weights(self, theta: np.ndarray) -> list[np.ndarray]:
-        """Views ``V_0 … V_k`` into ``theta`` (column-major, no copy)."""
-        return [theta[a:b].reshape(s, order="F") for a, b, s in zip(self.offsets[:-1], self.offsets[1:], self.shapes)]
-
-    def _check(self, x, theta):
-        x = np.asarray(x, dtype=float)
-        theta = np.asarray(theta, dtype=float)
-        if x.shape != (self.input_size,):
-            raise ValueError(f"MLP: input must have shape ({self.input_size},), got {x.shape}")
-        if theta.shape != (self.num_params,):
-            raise ValueError(f"MLP: theta must have shape ({self.num_params},), got {theta.shape}")
-        return x, theta
 
     def forward(self, x, theta):
         x, theta = self._check(x, theta)

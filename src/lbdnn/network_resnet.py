@@ -58,20 +58,6 @@ class ResNet(Network):
 
     # ------------------------------------------------------------------ parameters
 
-    def weights(self, theta: np.ndarray) -> list[np.ndarray]:
-        """``[W_in, V_1, …, V_k, W_out]`` as (column-major) views of ``theta``."""
-        o = self.offsets
-        return [theta[o[i]:o[i + 1]].reshape(shape, order="F") for i, shape in enumerate(self.shapes)]
-
-    def _check(self, x, theta):
-        x = np.asarray(x, dtype=float)
-        theta = np.asarray(theta, dtype=float)
-        if x.shape != (self.input_size,):
-            raise ValueError(f"ResNet: input must have shape ({self.input_size},), got {x.shape}")
-        if theta.shape != (self.num_params,):
-            raise ValueError(f"ResNet: theta must have shape ({self.num_params},), got {theta.shape}")
-        return x, theta
-
     # ------------------------------------------------------------------ evaluation
 
     def forward(self, x, theta):

@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 
 from ..config import ExperimentConfig
-from ..metrics import steady_start, two_link_metrics
+from ..metrics import fmt_metric, steady_start, two_link_metrics
 
 METRIC_KEYS = ("e_rms_deg", "u_rms", "f_err_traj", "f_err_test")
 
@@ -35,10 +35,6 @@ def metrics(res, cfg: ExperimentConfig, ctrl) -> dict:
     return out
 
 
-def _fmt(v, digits=3):
-    if v is None:
-        return "N/A"
-    return f"{v:.{digits}f}"
 
 
 def table(cfg: ExperimentConfig, methods: dict, paper: dict | None = PAPER_TABLE_I, *, keys=METRIC_KEYS,
@@ -60,9 +56,9 @@ def table(cfg: ExperimentConfig, methods: dict, paper: dict | None = PAPER_TABLE
         if met.get("diverged"):
             cells = ["diverged"] * len(keys)
         else:
-            cells = [_fmt(met.get(k)) for k in keys]
+            cells = [fmt_metric(met.get(k)) for k in keys]
         if paper is not None:
-            cells = [f"{c} | {_fmt(pv)}" for c, pv in zip(cells, paper[m])]
+            cells = [f"{c} | {fmt_metric(pv)}" for c, pv in zip(cells, paper[m])]
         rows.append(f"| {LABELS[m]} | " + " | ".join(cells) + " |")
     net = cfg.network
     arch = "" if net.architecture == "mlp" else f" {net.architecture}"

@@ -24,7 +24,7 @@ import numpy as np
 
 from ..config import ExperimentConfig
 from ..io import save_figure
-from ..metrics import rms_norm
+from ..metrics import fmt_metric, rms_norm
 
 METRIC_KEYS = ("e_pos_rms", "e_ang_rms", "u_lin_rms", "u_ang_rms", "f_lin_rms", "f_ang_rms",
                "e_pos_rms_lost", "e_ang_rms_lost", "e_pos_max", "e_ang_max")
@@ -106,10 +106,6 @@ def metrics(res, cfg: ExperimentConfig, ctrl) -> dict:
     return out
 
 
-def _fmt(v, digits=3):
-    if v is None:
-        return "N/A"
-    return f"{v:.{digits}f}"
 
 
 def table(cfg: ExperimentConfig, methods: dict) -> str:
@@ -122,9 +118,9 @@ def table(cfg: ExperimentConfig, methods: dict) -> str:
         cells = []
         for m in cols:
             met = methods[m]
-            ours = "diverged" if met.get("diverged") else _fmt(met.get(key))
+            ours = "diverged" if met.get("diverged") else fmt_metric(met.get(key))
             paper = PAPER_TABLE_III.get(m)
-            p = "—" if (paper is None or i >= len(paper)) else _fmt(paper[i])
+            p = "—" if (paper is None or i >= len(paper)) else fmt_metric(paper[i])
             cells.append(f"{ours} | {p}")
         rows.append(f"| {label} | " + " | ".join(cells) + " |")
     snr = cfg.sim.effective_snr
