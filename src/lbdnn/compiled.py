@@ -28,10 +28,15 @@ The numpy classes stay the readable reference; this module mirrors them operatio
 (the arithmetic order differs only where a loop replaces a BLAS call), and
 ``tests/test_compiled.py`` requires agreement to 1e-10 over a 1,000-step noisy closed loop.
 
-Γ is kept as a full symmetric matrix and touched twice per step: one pass forms ``K = ΓHᵀ``,
-one fused pass applies the rank-n update and accumulates ``Γ⁺y`` and ``Γ⁺v`` (power step) from the
-rows it has just written (dot-shaped inner loops over contiguous rows; ``fastmath`` allows only
-reassociation and contraction, so LLVM vectorizes the reductions and NaN/inf semantics are kept).
+Γ is kept as a full symmetric matrix and streamed through once per step.  The rank-n update
+``Γ⁺ = (Γ − WWᵀ)/a`` accepted at step k is *deferred*: step k needs only ``Γ⁺y``, ``Γ⁺v`` and
+``Γ⁺Hᵀ``, which follow in O(np) from ``Γy``, ``Γv``, ``ΓHᵀ`` and ``W``; step k+1's single pass over
+Γ writes the update into each row and, while the row is in cache, accumulates that step's
+``ΓHᵀ``, ``Γy``, ``Γv`` (:func:`gamma_pass`; four rows at a time, dot-shaped inner loops over
+contiguous rows; ``fastmath`` allows only reassociation and contraction, so LLVM vectorizes the
+reductions and NaN/inf semantics are kept).  Whatever reads Γ itself — the exact eigenvalue
+check, the excitation monitor's spectrum, :meth:`CompiledLoop.write_back` — first writes the
+deferred update (:meth:`CompiledLoop.materialize`).
 
 numba is an optional dependency (extra ``fast``): it is imported when the kernels are first
 needed, never at import of this module. Kernels are compiled in memory (``cache=False``): nothing
@@ -54,10 +59,11 @@ _MODE = {"composite": 0, "tracking": 1}
 (_OK, _DIV_X, _DIV_U, _DIV_THETA, _SINGULAR, _BAD_MEAS, _BAD_TIME, _NOT_PD_GAMMA, _NOT_PD_THETA,
  _WINDOW_FULL) = range(10)
 
-# rows of the float state vector ``sc``
-_T_PREV, _UB_MAX, _UB_INV, _NORM, _BETA = range(5)
-# rows of the int state vector ``ist``
-_HAS_T, _PENDING, _STARTED, _FROZEN, _EXACT, _UPDATES, _ACTIVE, _KSTEP = range(8)
+# rows of the float state vector ``sc`` (_DEF_INV_A: 1/a of the deferred rank-n update of Γ)
+_T_PREV, _UB_MAX, _UB_INV, _NORM, _BETA, _DEF_INV_A = range(6)
+# rows of the int state vector ``ist`` (_PENDING: a stored sample awaits its adaptation step;
+# _DEFERRED: Γ's last rank-n update is held in ``Wt``/``sc[_DEF_INV_A]``, not yet written into G)
+_HAS_T, _PENDING, _STARTED, _FROZEN, _EXACT, _UPDATES, _ACTIVE, _KSTEP, _DEFERRED = range(9)
 # rows of the (9, n) observer / stored-sample array ``ob``
 _RHAT, _INTEG, _FHAT, _RT, _PE, _PR, _PGU, _PAR, _PEE = range(9)
 
@@ -250,59 +256,134 @@ def _build():  # noqa: C901 — the kernels, defined once numba is imported
             out[j] = s
 
     @jit
-    def gamma_times_Ht(G, H, Kt):
-        """Kt = (Γ Hᵀ)ᵀ (n×p), one pass over Γ."""
-        n, p = H.shape
-        if n == 2:
-            for j in range(p):
-                s0 = 0.0
-                s1 = 0.0
-                for l in range(p):
-                    g = G[j, l]
-                    s0 += g * H[0, l]
-                    s1 += g * H[1, l]
-                Kt[0, j] = s0
-                Kt[1, j] = s1
-            return
-        for j in range(p):
-            for i in range(n):
-                s = 0.0
-                for l in range(p):
-                    s += G[j, l] * H[i, l]
-                Kt[i, j] = s
+    def gamma_pass(G, Wt, inv_a, deferred, H, y, pv, Kt, Gy, Gv):
+        """The step's one pass over Γ.
 
-    @jit
-    def rank_update(G, Wt, inv_a, y, pv, Gy, Gv):
-        """Γ ← (Γ − WWᵀ)/a in place, fused with Γ⁺y and Γ⁺v from each row just written (one pass)."""
-        n, p = Wt.shape
-        if n == 2:
+        Each row first receives the deferred rank-n update of the previous step,
+        ``Γ ← (Γ − WWᵀ)/a`` (``W`` in ``Wt``), and is written back; the products ``K = ΓHᵀ`` (into
+        ``Kt``), ``Γy`` and ``Γv`` are then accumulated from the row while it is in cache.  Without a
+        deferred update ``W = 0, 1/a = 1`` (the rows are rewritten unchanged: one code path).  For
+        n = 2 four rows are processed together so that each element of ``Wt``, ``H``, ``y``, ``v``
+        loaded serves four rows (16 independent reductions: the loop is FMA-bound, not load-bound).
+        """
+        n, p = H.shape
+        if not deferred:
+            inv_a = 1.0
+            for i in range(n):
+                for l in range(p):
+                    Wt[i, l] = 0.0
+        if n != 2:
             for j in range(p):
-                w0 = Wt[0, j] * inv_a
-                w1 = Wt[1, j] * inv_a
+                row = G[j]
+                for l in range(p):
+                    row[l] *= inv_a
+                for i in range(n):
+                    w = Wt[i, j] * inv_a
+                    for l in range(p):
+                        row[l] -= w * Wt[i, l]
+                for i in range(n):
+                    s = 0.0
+                    for l in range(p):
+                        s += row[l] * H[i, l]
+                    Kt[i, j] = s
                 s0 = 0.0
                 s1 = 0.0
                 for l in range(p):
-                    g = G[j, l] * inv_a - w0 * Wt[0, l] - w1 * Wt[1, l]
-                    G[j, l] = g
-                    s0 += g * y[l]
-                    s1 += g * pv[l]
+                    s0 += row[l] * y[l]
+                    s1 += row[l] * pv[l]
                 Gy[j] = s0
                 Gv[j] = s1
             return
-        for j in range(p):
+        W0, W1, H0, H1 = Wt[0], Wt[1], H[0], H[1]
+        j = 0
+        while j + 3 < p:
+            a0, a1 = W0[j] * inv_a, W1[j] * inv_a
+            b0, b1 = W0[j + 1] * inv_a, W1[j + 1] * inv_a
+            c0, c1 = W0[j + 2] * inv_a, W1[j + 2] * inv_a
+            d0, d1 = W0[j + 3] * inv_a, W1[j + 3] * inv_a
+            ra, rb, rc, rd = G[j], G[j + 1], G[j + 2], G[j + 3]
+            sa0 = sa1 = sa2 = sa3 = 0.0
+            sb0 = sb1 = sb2 = sb3 = 0.0
+            sc0 = sc1 = sc2 = sc3 = 0.0
+            sd0 = sd1 = sd2 = sd3 = 0.0
             for l in range(p):
-                G[j, l] *= inv_a
+                x0, x1 = W0[l], W1[l]
+                ga = ra[l] * inv_a - a0 * x0 - a1 * x1
+                gb = rb[l] * inv_a - b0 * x0 - b1 * x1
+                gc = rc[l] * inv_a - c0 * x0 - c1 * x1
+                gd = rd[l] * inv_a - d0 * x0 - d1 * x1
+                ra[l] = ga
+                rb[l] = gb
+                rc[l] = gc
+                rd[l] = gd
+                h0, h1, yy, vv = H0[l], H1[l], y[l], pv[l]
+                sa0 += ga * h0
+                sa1 += ga * h1
+                sa2 += ga * yy
+                sa3 += ga * vv
+                sb0 += gb * h0
+                sb1 += gb * h1
+                sb2 += gb * yy
+                sb3 += gb * vv
+                sc0 += gc * h0
+                sc1 += gc * h1
+                sc2 += gc * yy
+                sc3 += gc * vv
+                sd0 += gd * h0
+                sd1 += gd * h1
+                sd2 += gd * yy
+                sd3 += gd * vv
+            Kt[0, j], Kt[1, j], Gy[j], Gv[j] = sa0, sa1, sa2, sa3
+            Kt[0, j + 1], Kt[1, j + 1], Gy[j + 1], Gv[j + 1] = sb0, sb1, sb2, sb3
+            Kt[0, j + 2], Kt[1, j + 2], Gy[j + 2], Gv[j + 2] = sc0, sc1, sc2, sc3
+            Kt[0, j + 3], Kt[1, j + 3], Gy[j + 3], Gv[j + 3] = sd0, sd1, sd2, sd3
+            j += 4
+        while j < p:
+            a0, a1 = W0[j] * inv_a, W1[j] * inv_a
+            ra = G[j]
+            sa0 = sa1 = sa2 = sa3 = 0.0
+            for l in range(p):
+                ga = ra[l] * inv_a - a0 * W0[l] - a1 * W1[l]
+                ra[l] = ga
+                sa0 += ga * H0[l]
+                sa1 += ga * H1[l]
+                sa2 += ga * y[l]
+                sa3 += ga * pv[l]
+            Kt[0, j], Kt[1, j], Gy[j], Gv[j] = sa0, sa1, sa2, sa3
+            j += 1
+
+    @jit
+    def materialize(G, Wt, sc, ist):
+        """Write a deferred rank-n update into G (Γ ← (Γ − WWᵀ)/a), so that G is Γ itself."""
+        if ist[8] == 0:
+            return
+        n, p = Wt.shape
+        inv_a = sc[5]
+        for j in range(p):
+            row = G[j]
+            for l in range(p):
+                row[l] *= inv_a
             for i in range(n):
                 w = Wt[i, j] * inv_a
                 for l in range(p):
-                    G[j, l] -= w * Wt[i, l]
-            s0 = 0.0
-            s1 = 0.0
+                    row[l] -= w * Wt[i, l]
+        ist[8] = 0
+
+    @jit
+    def gamma_times(G, Wt, sc, ist, v, out):
+        """out = Γ v for the current Γ, deferred update included: (G v − W (Wᵀv))/a."""
+        symv(G, v, out)
+        if ist[8] == 1:
+            n, p = Wt.shape
+            inv_a = sc[5]
+            for i in range(n):
+                c = 0.0
+                for l in range(p):
+                    c += Wt[i, l] * v[l]
+                for l in range(p):
+                    out[l] -= c * Wt[i, l]
             for l in range(p):
-                s0 += G[j, l] * y[l]
-                s1 += G[j, l] * pv[l]
-            Gy[j] = s0
-            Gv[j] = s1
+                out[l] *= inv_a
 
     # ------------------------------------------------------------------ two-link plant and reference
     @jit
@@ -390,8 +471,10 @@ def _build():  # noqa: C901 — the kernels, defined once numba is imported
                 for i in range(n):
                     s += H[i, l] * sm[0, i]
                 y[l] = s - k_theta * theta[l]
-            # ---- 1. Γ first: exact rank-n step with certified bounds
-            gamma_times_Ht(G, H, Kt)                       # Kt = (ΓHᵀ)ᵀ, with the Γ before the step
+            # ---- 1. Γ first: exact rank-n step with certified bounds.  One pass over Γ writes the
+            # previous step's deferred update and forms K = ΓHᵀ (Kt), Γy, Γv with the Γ before this step.
+            gamma_pass(G, Wt, sc[5], ist[8] == 1, H, y, pv, Kt, Gy, Gv)
+            ist[8] = 0
             applied = False
             if ist[3] == 0:
                 beta0, kappa0, lam_min, lam_max = prm[6], prm[7], prm[8], prm[9]
@@ -442,7 +525,7 @@ def _build():  # noqa: C901 — the kernels, defined once numba is imported
                     ev = np.linalg.eigvalsh(cand)
                     ist[4] += 1
                     if not (lam_min < ev[0] and ev[p - 1] < lam_max):
-                        ist[3] = 1                          # frozen from now on; Γ (and K) unchanged
+                        ist[3] = 1                          # frozen from now on; Γ, K, Γy unchanged
                     else:
                         ub_max, ub_inv = ev[p - 1], 1.0 / ev[0]
                         for j in range(p):
@@ -452,8 +535,22 @@ def _build():  # noqa: C901 — the kernels, defined once numba is imported
                         symv(G, pv, Gv)
                         applied = True
                 else:
-                    # Γ⁺ = (Γ − WWᵀ)/a in place, fused with Γ⁺y and Γ⁺v
-                    rank_update(G, Wt, inv_a, y, pv, Gy, Gv)
+                    # Γ⁺ = (Γ − WWᵀ)/a is deferred to the next step's pass over Γ; meanwhile
+                    # Γ⁺x = (Γx − W(Wᵀx))/a for the products this step needs (O(np)).
+                    ist[8] = 1
+                    sc[5] = inv_a
+                    for i in range(n):
+                        cy = 0.0
+                        cv = 0.0
+                        for l in range(p):
+                            cy += Wt[i, l] * y[l]
+                            cv += Wt[i, l] * pv[l]
+                        for l in range(p):
+                            Gy[l] -= cy * Wt[i, l]
+                            Gv[l] -= cv * Wt[i, l]
+                    for l in range(p):
+                        Gy[l] *= inv_a
+                        Gv[l] *= inv_a
                     applied = True
                 if applied:
                     sc[1], sc[2] = ub_max, ub_inv
@@ -481,8 +578,7 @@ def _build():  # noqa: C901 — the kernels, defined once numba is imported
                             pv[l] = Gv[l] / nw
                     sc[3] = min(nw, sc[1])
                     ist[5] += 1
-            if not applied:                                 # frozen: K = ΓHᵀ (already in Kt), Γy
-                symv(G, y, Gy)
+            # not applied (frozen): K = ΓHᵀ and Γy are the pass's, with the unchanged Γ
             # ---- 2. semi-implicit θ̂ step: Γ̃ v = Γ⁺v − K (I/(Δt α3) + HK)⁻¹ H Γ⁺v
             S2 = sm[1:1 + n, :n]
             L2 = sm[1 + n:1 + 2 * n, :n]
@@ -522,7 +618,7 @@ def _build():  # noqa: C901 — the kernels, defined once numba is imported
                     for l in range(p):
                         Gg[l] = gamma0 * theta[l]
                 else:
-                    symv(G, theta, Gg)
+                    gamma_times(G, Wt, sc, ist, theta, Gg)
                     hv = sm[1 + 2 * n, :n]
                     z = sm[2 + 2 * n, :n]
                     for i in range(n):
@@ -557,7 +653,7 @@ def _build():  # noqa: C901 — the kernels, defined once numba is imported
 
     # ------------------------------------------------------------------ excitation monitor
     @jit
-    def mon_close(Zb, exf, exi, G, ist):
+    def mon_close(Zb, exf, exi, G, Wt, sc, ist):
         """ExcitationMonitor._close: exact spectrum of the window's ∫Φ'ᵀΦ' and (with a gain) of Γ."""
         p = Zb.shape[1]
         m = exi[2]
@@ -586,6 +682,7 @@ def _build():  # noqa: C901 — the kernels, defined once numba is imported
                 exf[7] = exf[9]
                 exf[8] = exf[9]
             else:
+                materialize(G, Wt, sc, ist)         # eigvalsh needs Γ itself
                 eg = np.linalg.eigvalsh(G)
                 exf[7] = eg[0]
                 exf[8] = eg[p - 1]
@@ -593,7 +690,7 @@ def _build():  # noqa: C901 — the kernels, defined once numba is imported
         exf[2] = 0.0
 
     @jit
-    def mon_add(H, dt, Zb, exf, exi, G, ist):
+    def mon_add(H, dt, Zb, exf, exi, G, Wt, sc, ist):
         """ExcitationMonitor.add: store the rows √Δt Φ'; close the window when it is full."""
         n, p = H.shape
         rows = exi[2]
@@ -606,7 +703,7 @@ def _build():  # noqa: C901 — the kernels, defined once numba is imported
         exi[2] = rows + n
         exf[2] += dt
         if exf[2] >= exf[0] * (1.0 - 1e-9):
-            mon_close(Zb, exf, exi, G, ist)
+            mon_close(Zb, exf, exi, G, Wt, sc, ist)
         return _OK
 
     # ------------------------------------------------------------------ one controller step
@@ -655,7 +752,7 @@ def _build():  # noqa: C901 — the kernels, defined once numba is imported
                 if st != _OK:
                     return st
                 if exi[0] == 1:
-                    st = mon_add(H, dt, Zb, exf, exi, G, ist)
+                    st = mon_add(H, dt, Zb, exf, exi, G, Wt, sc, ist)
                     if st != _OK:
                         return st
             e, r = tmp[7, :n], tmp[8, :n]
@@ -873,7 +970,8 @@ def _build():  # noqa: C901 — the kernels, defined once numba is imported
                 us[kk, i] = u[i]
         return _OK, T.shape[0]
 
-    return {"run": run, "replay": replay, "has_clock": libc_clock is not None, "numba": numba.__version__}
+    return {"run": run, "replay": replay, "step": ctrl_step, "materialize": materialize, "has_clock": libc_clock is not None,
+            "numba": numba.__version__}
 
 
 # ====================================================================== Python side
@@ -984,7 +1082,11 @@ class CompiledLoop:
                 keys += ["gamma_min", "gamma_max"]
             self.diag_keys += keys
             self.diag_cols += list(range(5, 5 + len(keys)))
+        self._meas = np.zeros(2 * n)
+        self._u = np.zeros(n)
+        self._step_kernel = None
         self.reset()
+        self._step_kernel = _kernels()["step"]
 
     def reset(self) -> None:
         """Reset the controller (as ``simulate`` does) and copy its initial state."""
@@ -993,8 +1095,8 @@ class CompiledLoop:
         adapt = ctrl.adaptation
         self.theta = np.array(adapt.theta, dtype=float)
         n, p = self.n, self.p
-        self.sc = np.zeros(5)
-        self.ist = np.zeros(8, dtype=np.int64)
+        self.sc = np.zeros(6)
+        self.ist = np.zeros(9, dtype=np.int64)
         self.ob = np.zeros((9, n))
         if self.mode == 0:
             gain = adapt.gain
@@ -1035,8 +1137,14 @@ class CompiledLoop:
                 self.Phi, self.D, self.B, self.Bn, self.offs, self.rows, self.prm, self.ip, self.sc, self.ist,
                 self.tmp, self.Zb, self.exf, self.exi)
 
+    def materialize(self) -> None:
+        """Write Γ's deferred rank-n update into :attr:`G` (the kernels hold the last one back)."""
+        if self.mode == 0:
+            _kernels()["materialize"](self.G, self.Wt, self.sc, self.ist)
+
     def write_back(self) -> None:
         """Copy the final θ̂, Γ (with its certificates and counters) and observer states into the controller."""
+        self.materialize()
         ctrl = self.controller
         adapt = ctrl.adaptation
         adapt.theta = self.theta.copy()
@@ -1066,6 +1174,39 @@ class CompiledLoop:
             mon._rows = int(self.exi[2])
             mon._elapsed = float(self.exf[2])
 
+    def step(self, t: float, measurement) -> np.ndarray:
+        """``u = controller.step(t, measurement)`` in compiled code, one control period at a time.
+
+        For a real control loop: the same law, states and checks as
+        :meth:`LbDNNController.step` (``measurement`` is ``[x, ẋ]``, or ``None`` when feedback is
+        lost; ``t`` must increase), the controller's own state living in this object's arrays.
+        Returns a new ``(m,)`` array.  Call :meth:`write_back` to copy the state into the numpy
+        controller (it is not updated step by step).
+        """
+        n = self.n
+        lost = measurement is None
+        meas = self._meas
+        if not lost:
+            y = np.asarray(measurement, dtype=float)
+            if y.shape != (2 * n,):
+                from .errors import MeasurementError
+
+                raise MeasurementError(f"step {int(self.ist[_KSTEP])} (t = {t!r}): measurement must have shape "
+                                       f"({2 * n},) = [x, ẋ], got {y.shape}")
+            meas[:] = y
+            if self.monitor is not None and self.exi[2] + n > self.Zb.shape[0]:
+                self._grow_window()
+        st = self._step_kernel(float(t), lost, meas, self._u, *self._state())
+        if st != _OK:
+            raise _error(st, int(self.ist[_KSTEP]), float(t), None, None, self)
+        return self._u.copy()
+
+    def _grow_window(self) -> None:
+        rows = int(self.exi[2])
+        Z = np.zeros((max(2 * self.Zb.shape[0], 16 * self.n), self.p))
+        Z[:rows] = self.Zb[:rows]
+        self.Zb = Z
+
     def replay(self, T, Y):
         """Run ``controller.step(T[k], Y[k])`` for all k in compiled code; returns ``(u, step times in µs)``.
 
@@ -1080,6 +1221,7 @@ class CompiledLoop:
         times = np.zeros(T.shape[0], dtype=np.int64)
         us = np.zeros((T.shape[0], self.n))
         st, k = kern["replay"](T, Y, times, *self._state(), us)
+        self.materialize()
         if st != _OK:
             raise _error(st, k, float(T[k]) if k < len(T) else math.nan, None, None, self)
         t_us = times / 1e3 if kern["has_clock"] else np.full(T.shape[0], np.nan)
