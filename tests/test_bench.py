@@ -29,7 +29,16 @@ def test_bench_quick_writes_json(tmp_path, capsys):
     m = data["machine"]
     assert m["matmul_GFLOPs"] > 0 and all(v > 0 for v in m["copy_bandwidth_GBps"].values())
     printed = capsys.readouterr().out
-    assert "| two-link 10x10 | 1062 |" in printed and "naive/step" in printed
+    assert "| two-link 10x10 | 1062 |" in printed and "naive/numpy" in printed
+    for case in data["cases"]:
+        # CasADi is a dependency: the autodiff variant always runs
+        assert case["autodiff_step_us_median"]["casadi"] > 0
+    by_name = {c["name"]: c for c in data["cases"]}
+    if data["compiled"]["available"]:
+        for name in ("two-link 5x5", "two-link 10x10"):
+            assert by_name[name]["compiled_pystep_us_median"] > 0, name
+        assert by_name["uuv 5x5"]["compiled_pystep_us_median"] is None
+        assert "compiled step()/floor" in printed
 
 
 def test_bench_rejects_unknown_case(capsys):

@@ -170,3 +170,56 @@ def test_bench_reports_compiled_timings(tmp_path):
     assert tl["compiled_sim_100s_s_no_excitation"] > 0
     assert uuv["compiled_step_us_median"] is None and "two-link" in uuv["compiled_note"]
     assert data["compiled"]["available"] is True and data["compiled"]["compile_s"] >= 0
+
+
+@pytest.mark.parametrize("tight", [False, True], ids=["default", "exact-check-freeze-projection"])
+def test_compiled_step_matches_numpy_controller_step(tight):
+    """``CompiledLoop.step`` called sample by sample (noise, feedback loss) equals ``controller.step``.
+
+    The compiled kernel defers each accepted rank-n update of Γ into the next step's pass over Γ;
+    this checks u at every step and, after ``write_back``, Γ, θ̂, the certificates and the excitation
+    diagnostics (three windows close, each reading Γ itself) against the numpy controller.
+    """
+    gains = dict(gamma_min=0.2, gamma_max=2.2, theta_bar=4.0, proj_eps=0.5) if tight else {}
+    cfg = _cfg(350, **gains)
+    plant, ref = build_plant(cfg), build_reference(cfg)
+    opt = replace(sim_options(cfg), feedback=FeedbackSchedule(((1.2, 1.5),)))
+    res = simulate(plant, build_controller(cfg, "composite", plant, ref), ref, cfg.x0, cfg.xd0, opt,
+                   noise=noise_for(cfg, ref))
+    meas = [None if lost else np.r_[x, xd] for x, xd, lost in zip(res.x, res.xd, res.lost)]
+    assert sum(m is None for m in meas) == 30
+    c_np = build_controller(cfg, "composite", plant, ref)
+    c_nb = build_controller(cfg, "composite", plant, ref)
+    loop = compiled.CompiledLoop(c_nb, plant, ref)
+    u_np = np.array([c_np.step(t, y) for t, y in zip(res.t, meas)])
+    u_nb = np.array([loop.step(t, y) for t, y in zip(res.t, meas)])
+    _close(u_nb, u_np, what="u")
+    loop.write_back()
+    g_np, g_nb = c_np.adaptation.gain, c_nb.adaptation.gain
+    _close(g_nb.Gamma, g_np.Gamma, what="Γ")
+    _close(c_nb.adaptation.theta, c_np.adaptation.theta, what="θ̂")
+    _close([g_nb.norm_est, g_nb.ub_max, g_nb.ub_inv], [g_np.norm_est, g_np.ub_max, g_np.ub_inv], what="certificates")
+    assert (g_nb.updates, g_nb.exact_checks, g_nb.frozen) == (g_np.updates, g_np.exact_checks, g_np.frozen)
+    if tight:
+        assert g_np.exact_checks > 0 and g_np.frozen and c_np.adaptation.projection.active_steps > 0
+    v_np, v_nb = c_np.excitation.values(), c_nb.excitation.values()
+    assert v_np["excitation_windows"] == v_nb["excitation_windows"] == 3
+    for key in v_np:
+        _close(v_nb[key], v_np[key], what=key)
+
+
+def test_compiled_step_rejects_bad_measurements_with_clear_errors():
+    from lbdnn.errors import MeasurementError
+
+    cfg = _cfg(10)
+    plant, ref = build_plant(cfg), build_reference(cfg)
+    loop = compiled.CompiledLoop(build_controller(cfg, "composite", plant, ref), plant, ref)
+    y = np.r_[cfg.x0, cfg.xd0]
+    assert loop.step(0.0, y).shape == (2,)
+    with pytest.raises(MeasurementError, match=r"shape \(4,\)"):
+        loop.step(0.01, y[:3])
+    with pytest.raises(MeasurementError, match="not finite"):
+        loop.step(0.01, np.r_[np.nan, y[1:]])
+    with pytest.raises(MeasurementError, match="increase"):
+        loop.step(0.0, y)
+    assert np.all(np.isfinite(loop.step(0.01, y)))          # the loop is still usable

@@ -7,6 +7,9 @@ For three cases — two-link 5×5 (p = 157), UUV 5×5 (p = 221) and two-link 10�
   Φ', Γ update, θ̂ update, observer, control law), and of each of those parts;
 * the same step with the *naive* gain update — explicit Euler of
   ``Γ̇ = βΓ − Γ Φ'ᵀΦ' Γ`` evaluated in that order, O(p³) per step;
+* the same step with the network's Jacobian by automatic differentiation
+  (:mod:`lbdnn.autodiff`: CasADi always; torch.func and JAX when installed), keyed by backend
+  in ``autodiff_step_us_median``;
 * the machine's floor for the step: the memory traffic of reading and writing
   Γ once (16 p² bytes) at the measured copy bandwidth, and the step's
   O(p²) flops (``(4n + 4) p²``: ``K = ΓΦ'ᵀ``, the rank-n update, ``Γ⁺y`` and
@@ -17,7 +20,9 @@ For three cases — two-link 5×5 (p = 157), UUV 5×5 (p = 221) and two-link 10�
   is timed and scaled by 10 (reported as ``sim_scaled_from_s``);
 * where the optional compiled path (:mod:`lbdnn.compiled`, numba) supports the case
   (the two-link cases), the same step replayed in compiled code (each step timed
-  inside the kernel) and the same simulation by
+  inside the kernel), the same step called from Python one sample at a time through
+  :meth:`lbdnn.compiled.CompiledLoop.step` as a control loop would (``compiled_pystep_us_*``:
+  what a user's loop gets, dispatch included), and the same simulation by
   :func:`lbdnn.compiled.simulate_compiled` (``compiled_step_us_median``,
   ``compiled_sim_100s_s``); the one-off compile time is reported separately
   (``compiled.compile_s``); ``compiled_sim_100s_s_no_excitation`` is the same run
@@ -104,11 +109,16 @@ def _config(case: Case):
     return replace(cfg, network=replace(cfg.network, hidden_layers=case.hidden_layers, neurons=case.neurons))
 
 
-def _controller(cfg, naive=False):
-    from .experiments.common import build_controller, build_plant, build_reference
+def _controller(cfg, naive=False, autodiff=None):
+    from .experiments.common import build_controller, build_network, build_plant, build_reference
 
     plant, ref = build_plant(cfg), build_reference(cfg)
-    ctrl = build_controller(cfg, "composite", plant, ref)
+    network = None
+    if autodiff is not None:
+        from .autodiff import AutodiffNetwork
+
+        network = AutodiffNetwork(build_network(cfg), autodiff)
+    ctrl = build_controller(cfg, "composite", plant, ref, network=network)
     if naive:
         g = ctrl.adaptation.gain
         naive_gain = NaiveGain(g.p, g.Gamma0, g.beta0, g.kappa0, g.lambda_min, g.lambda_max)
@@ -231,6 +241,32 @@ def _time_naive(cfg, T, Y, count):
     return out
 
 
+def _time_autodiff(cfg, T, Y, count):
+    """Median step (µs) with the network's Jacobian by each installed autodiff backend (same θ(0), same data)."""
+    from .autodiff import available_backends
+
+    out = {}
+    for backend in available_backends():
+        _, _, ctrl = _controller(cfg, autodiff=backend)
+        _time_steps(ctrl, T, Y, min(count, 20))                # warm-up (jax compiles on its first call)
+        total, _, _ = _time_steps(ctrl, T, Y, count)
+        out[backend] = float(np.median(total))
+    return out
+
+
+def _time_pystep(loop, T, Y):
+    """Per-step wall time (µs) of :meth:`CompiledLoop.step` called from Python, as a control loop would."""
+    clock = time.perf_counter_ns
+    loop.reset()
+    out = []
+    for k in range(len(T)):
+        t0 = clock()
+        loop.step(T[k], Y[k])
+        if k:
+            out.append((clock() - t0) / 1e3)
+    return out
+
+
 def _time_compiled(cfg, T, Y, sim_seconds, quick):
     """Compiled step (µs, replaying ``T, Y``) and 100 s simulation (s); ``None``s and a note if unsupported."""
     from . import compiled
@@ -239,8 +275,7 @@ def _time_compiled(cfg, T, Y, sim_seconds, quick):
     try:
         loop = compiled.CompiledLoop(ctrl, plant, ref)
     except compiled.UnsupportedError as exc:
-        return {"compiled_step_us_median": None, "compiled_step_us_p95": None, "compiled_sim_100s_s": None,
-                "compiled_sim_100s_s_no_excitation": None, "compiled_note": str(exc)}
+        return {**_NO_COMPILED, "compiled_note": str(exc)}
     loop.replay(T, Y)                                          # warm-up (the kernels are already compiled)
     meds, all_us = [], []
     for _ in range(1 if quick else 3):
@@ -250,6 +285,8 @@ def _time_compiled(cfg, T, Y, sim_seconds, quick):
         meds.append(float(np.median(t_us)))
         all_us.append(t_us)
     all_us = np.concatenate(all_us)
+    _time_pystep(loop, T[: min(len(T), 50)], Y)              # warm-up of the Python-called step
+    py_us = _time_pystep(loop, T, Y)
     opt = _sim_options(cfg, sim_seconds)
     sims, bare = [], []
     for _ in range(1 if quick else 3):
@@ -264,9 +301,14 @@ def _time_compiled(cfg, T, Y, sim_seconds, quick):
     step_med = float(np.median(meds)) if note is None else None
     return {"compiled_step_us_median": step_med,
             "compiled_step_us_p95": float(np.percentile(all_us, 95)) if note is None else None,
+            "compiled_pystep_us_median": float(np.median(py_us)), "compiled_pystep_us_p95": float(np.percentile(py_us, 95)),
             "compiled_sim_100s_s": float(np.median(sims)) * (100.0 / sim_seconds),
             "compiled_sim_100s_s_no_excitation": float(np.median(bare)) * (100.0 / sim_seconds),
             "compiled_note": note}
+
+
+_NO_COMPILED = {"compiled_step_us_median": None, "compiled_step_us_p95": None, "compiled_pystep_us_median": None,
+                "compiled_pystep_us_p95": None, "compiled_sim_100s_s": None, "compiled_sim_100s_s_no_excitation": None}
 
 
 def _time_sim(cfg, seconds):
@@ -338,14 +380,14 @@ def bench_case(case: Case, machine: dict, quick: bool, compiled_ok: bool = False
         total, _, cpu_total = _time_steps(ctrl, T, Y, steps)
         _, split, _ = _time_steps(ctrl, T, Y, steps, parts=True)
         naive = _time_naive(cfg, T, Y, naive_steps)
+        autodiff = _time_autodiff(cfg, T, Y, steps)
         fl, fl_mem, fl_flop = floor_us(p, n, machine)
     sim_s = _time_sim(cfg, sim_seconds) * (100.0 / sim_seconds)
     if compiled_ok:
         with threadpool_limits(limits=1, user_api="blas"):
             comp = _time_compiled(cfg, T, Y, sim_seconds, quick)
     else:
-        comp = {"compiled_step_us_median": None, "compiled_step_us_p95": None, "compiled_sim_100s_s": None,
-                "compiled_sim_100s_s_no_excitation": None, "compiled_note": compiled_note}
+        comp = {**_NO_COMPILED, "compiled_note": compiled_note}
     st = _stats(total)
     return {
         "name": case.name, "p": p, "n": n,
@@ -355,33 +397,49 @@ def bench_case(case: Case, machine: dict, quick: bool, compiled_ok: bool = False
         "parts_us_median": {k: float(np.median(v)) for k, v in split.items()},
         "parts_us_p95": {k: float(np.percentile(v, 95)) for k, v in split.items()},
         "naive_step_us_median": float(np.median(naive)), "naive_count": len(naive),
+        "autodiff_step_us_median": autodiff,
         "floor_us": fl, "floor_memory_us": fl_mem, "floor_flops_us": fl_flop,
         "sim_100s_s": sim_s, "sim_scaled_from_s": sim_seconds,
         **comp,
     }
 
 
+def _fmt(v, spec=".1f", suffix=""):
+    return "—" if v is None else f"{v:{spec}}{suffix}"
+
+
 def format_table(cases: list[dict]) -> str:
-    head = ("| case | p | step median (µs) | p95 | network | Γ | θ̂ | observer | control | naive step (µs) "
-            "| naive/step | floor (µs) | step/floor | 100 s sim (s) | compiled step (µs) | compiled 100 s sim (s) "
-            "| compiled sim, no excitation diag (s) |\n" + "|---" * 17 + "|\n")
+    """Two markdown tables: the numpy reference step by part, then every variant against the floor."""
+    head = ("| case | p | step median (µs) | p95 | network | Γ | θ̂ | observer | control | floor (µs) "
+            "| step/floor | 100 s sim (s) |\n" + "|---" * 12 + "|\n")
     rows = []
     for c in cases:
         pm = c["parts_us_median"]
         scaled = "" if c["sim_scaled_from_s"] == 100.0 else f" (×{100 / c['sim_scaled_from_s']:g})"
-        sim = f"{c['sim_100s_s']:.2f}" + scaled
-        cstep = c.get("compiled_step_us_median")
-        csim = c.get("compiled_sim_100s_s")
-        cstep = "—" if cstep is None else f"{cstep:.1f}"
-        csim = "—" if csim is None else f"{csim:.3f}" + scaled
-        cbare = c.get("compiled_sim_100s_s_no_excitation")
-        cbare = "—" if cbare is None else f"{cbare:.3f}" + scaled
         rows.append(
             f"| {c['name']} | {c['p']} | {c['step_us_median']:.1f} | {c['step_us_p95']:.1f} | {pm['network']:.1f} "
             f"| {pm['gamma']:.1f} | {pm['theta']:.1f} | {pm['observer']:.1f} | {pm['control']:.1f} "
-            f"| {c['naive_step_us_median']:.0f} | {c['naive_step_us_median'] / c['step_us_median']:.1f}× "
-            f"| {c['floor_us']:.1f} | {c['step_us_median'] / c['floor_us']:.2f}× | {sim} | {cstep} | {csim} | {cbare} |")
-    return head + "\n".join(rows) + "\n"
+            f"| {c['floor_us']:.1f} | {c['step_us_median'] / c['floor_us']:.2f}× | {c['sim_100s_s']:.2f}{scaled} |")
+    backends = sorted({b for c in cases for b in c.get("autodiff_step_us_median", {})})
+    head2 = ("| case | floor (µs) | numpy step | compiled step() | compiled step()/floor | compiled, in-kernel "
+             "| naive step | naive/numpy | " + "".join(f"autodiff ({b}) step | " for b in backends)
+             + "numpy 100 s sim (s) | compiled 100 s sim (s) | compiled sim, no excitation diag (s) |\n"
+             + "|---" * (11 + len(backends)) + "|\n")
+    rows2 = []
+    for c in cases:
+        scaled = "" if c["sim_scaled_from_s"] == 100.0 else f" (×{100 / c['sim_scaled_from_s']:g})"
+        py = c.get("compiled_pystep_us_median")
+        ratio = None if py is None else py / c["floor_us"]
+        ad = c.get("autodiff_step_us_median", {})
+        rows2.append(
+            f"| {c['name']} | {c['floor_us']:.1f} | {c['step_us_median']:.1f} | {_fmt(py)} | {_fmt(ratio, '.2f', '×')} "
+            f"| {_fmt(c.get('compiled_step_us_median'))} | {c['naive_step_us_median']:.0f} "
+            f"| {c['naive_step_us_median'] / c['step_us_median']:.1f}× | "
+            + "".join(f"{_fmt(ad.get(b))} | " for b in backends)
+            + f"{c['sim_100s_s']:.2f}{scaled} | {_fmt(c.get('compiled_sim_100s_s'), '.3f', scaled)} "
+            f"| {_fmt(c.get('compiled_sim_100s_s_no_excitation'), '.3f', scaled)} |")
+    return (head + "\n".join(rows) + "\n\nAll variants, µs per step (medians):\n\n"
+            + head2 + "\n".join(rows2) + "\n")
 
 
 def run(args) -> int:
