@@ -138,3 +138,32 @@ def test_summary_needs_a_monitor_and_figure_is_drawn(tmp_path):
     paths = diagnostics_figure({"composite": res, "pd": None}, tmp_path, title="t", rank_required=4)
     assert (tmp_path / "diagnostics.png").read_bytes()[:4] == b"\x89PNG" and len(paths) == 2
     assert diagnostics_figure({"pd": None}, tmp_path) == []
+
+
+def test_composite_without_exact_gamma_spectrum_keeps_the_window_and_the_certificates():
+    """``excitation_gamma=False``: no per-window eigvalsh of Γ, same windowed excitation, same trajectory."""
+    from lbdnn.controllers.feedback import composite_controller
+
+    cfg = _two_link(2.0)
+    ref = common.build_reference(cfg)
+    plant, net = common.build_plant(cfg), common.build_network(cfg)
+    theta0 = common.initial_weights(cfg, net)
+    g = cfg.gains
+    kw = dict(alpha1=g.alpha1, alpha2=g.alpha2, alpha3=g.alpha3, k_r=g.k_r, k_f=g.k_f, k_theta=g.k_theta,
+              gamma0=g.gamma0, beta0=g.beta0, kappa0=g.kappa0, gamma_min=g.gamma_min, gamma_max=g.gamma_max_value,
+              theta_bar=g.theta_bar, proj_eps=g.proj_eps)
+    runs = []
+    for exact in (True, False):
+        ctrl = composite_controller(plant, ref, net, theta0, excitation_gamma=exact, **kw)
+        calls = []
+        gain = ctrl.adaptation.gain
+        exact_eig = gain.exact_eigenvalues
+        gain.exact_eigenvalues = lambda: calls.append(1) or exact_eig()
+        res = simulate(plant, ctrl, ref, cfg.x0, cfg.xd0, common.sim_options(cfg), noise=common.noise_for(cfg, ref))
+        runs.append((res, len(calls)))
+    (with_g, n_with), (without, n_without) = runs
+    assert n_with == 1 and n_without == 0                     # one window closed in 2 s (199 advances)
+    assert "gamma_min" in with_g.diagnostics and "gamma_min" not in without.diagnostics
+    for key in EXCITATION_KEYS + ("gamma_norm", "gamma_min_lb"):
+        np.testing.assert_array_equal(without.diagnostics[key], with_g.diagnostics[key])
+    assert np.array_equal(without.u, with_g.u)

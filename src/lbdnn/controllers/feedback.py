@@ -180,18 +180,21 @@ class LbDNNController(FeedbackController):
 def composite_controller(plant, reference, network, theta0, *, alpha1, alpha2, alpha3, k_r, k_f, k_theta,
                          gamma0, beta0, kappa0, gamma_min, gamma_max, theta_bar, proj_eps,
                          excitation_window: float | None = 1.0,
-                         excitation_threshold: float = 1e-6) -> LbDNNController:
+                         excitation_threshold: float = 1e-6,
+                         excitation_gamma: bool = True) -> LbDNNController:
     """The paper's composite Lb-DNN controller.
 
     ``excitation_window`` (s; ``None`` turns the diagnostics off) and ``excitation_threshold`` set up
     its :class:`~lbdnn.adaptation.diagnostics.ExcitationMonitor` (windowed ``∫ Φ'ᵀΦ'`` and exact
-    λ_min/λ_max(Γ), once per window; docs/diagnostics.md).
+    λ_min/λ_max(Γ), once per window; docs/diagnostics.md).  ``excitation_gamma=False`` leaves out
+    the exact λ(Γ) — an O(p³) ``eigvalsh`` per window, ≈ 80 ms at p = 1062, too long for a hard
+    real-time step — keeping the per-step certified bounds ``gamma_norm`` and ``gamma_min_lb``.
     """
     gain = LeastSquaresGain(network.num_params, gamma0, beta0, kappa0, gamma_min, gamma_max)
     adapt = CompositeAdaptation(theta0, gain, alpha3, k_theta, BallProjection(theta_bar, proj_eps))
     obs = StateDerivativeObserver(plant.n, alpha1, alpha2, k_f)
-    mon = None if excitation_window is None else ExcitationMonitor(network.num_params, excitation_window,
-                                                                   excitation_threshold, gain=gain)
+    mon = None if excitation_window is None else ExcitationMonitor(
+        network.num_params, excitation_window, excitation_threshold, gain=gain if excitation_gamma else None)
     return LbDNNController(plant, reference, network, adapt, alpha1, k_r, observer=obs, method="composite",
                            excitation=mon)
 
