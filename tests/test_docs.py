@@ -46,3 +46,19 @@ def test_every_cli_option_has_help():
             if action.dest in ("help",):
                 continue
             assert action.help, f"{p.prog}: option {action.option_strings or action.dest} has no help"
+
+
+def test_readme_python_examples_run():
+    """The README's Python blocks run as written, in order, in one namespace."""
+    import pathlib
+    import re
+
+    readme = (pathlib.Path(__file__).resolve().parents[1] / "README.md").read_text()
+    blocks = re.findall(r"```python\n(.*?)```", readme, flags=re.S)
+    assert len(blocks) >= 2
+    ns = {}
+    for block in blocks:
+        exec(compile(block, "README.md", "exec"), ns)        # noqa: S102 — our own documentation
+    u_numpy = ns["ctrl"].step(0.0, ns["np"].array([1.0, -1.0, 0.0, 0.0]))     # ctrl was reset by CompiledLoop
+    assert ns["u"].shape == (2,)
+    ns["np"].testing.assert_allclose(ns["u"], u_numpy, rtol=1e-12)
