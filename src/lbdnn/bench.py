@@ -248,8 +248,9 @@ def _time_autodiff(cfg, T, Y, count):
     out = {}
     for backend in available_backends():
         _, _, ctrl = _controller(cfg, autodiff=backend)
-        _time_steps(ctrl, T, Y, min(count, 20))                # warm-up (jax compiles on its first call)
-        total, _, _ = _time_steps(ctrl, T, Y, count)
+        with threadpool_limits(limits=1):                      # every pool, OpenMP too (torch): one thread
+            _time_steps(ctrl, T, Y, min(count, 20))            # warm-up (jax compiles on its first call)
+            total, _, _ = _time_steps(ctrl, T, Y, count)
         out[backend] = float(np.median(total))
     return out
 
