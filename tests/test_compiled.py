@@ -223,3 +223,24 @@ def test_compiled_step_rejects_bad_measurements_with_clear_errors():
     with pytest.raises(MeasurementError, match="increase"):
         loop.step(0.0, y)
     assert np.all(np.isfinite(loop.step(0.01, y)))          # the loop is still usable
+
+
+@pytest.mark.parametrize("n,p", [(2, 157), (2, 10), (2, 3), (1, 9), (3, 14)])
+@pytest.mark.parametrize("deferred", [True, False])
+def test_gamma_pass_kernel_against_numpy(n, p, deferred):
+    """The single pass over Γ: deferred update written, then ΓHᵀ, Γy, Γv of the updated Γ (any n, any p mod 4)."""
+    kern = compiled._kernels()["gamma_pass"]
+    rng = np.random.default_rng(p + 10 * n)
+    A = rng.standard_normal((p, p))
+    G = A @ A.T / p + np.eye(p)
+    Wt, H = rng.standard_normal((n, p)) * 0.1, rng.standard_normal((n, p))
+    y, v = rng.standard_normal(p), rng.standard_normal(p)
+    inv_a = 1.0 / 0.97
+    G_ref = (G - Wt.T @ Wt) * inv_a if deferred else G.copy()
+    Kt, Gy, Gv = np.empty((n, p)), np.empty(p), np.empty(p)
+    Gk, Wk = G.copy(), Wt.copy()
+    kern(Gk, Wk, inv_a, deferred, H, y, v, Kt, Gy, Gv)
+    _close(Gk, G_ref, tol=1e-13, what="Γ after the pass")
+    _close(Kt, (G_ref @ H.T).T, tol=1e-13, what="K")
+    _close(Gy, G_ref @ y, tol=1e-13, what="Γy")
+    _close(Gv, G_ref @ v, tol=1e-13, what="Γv")

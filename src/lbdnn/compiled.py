@@ -256,6 +256,19 @@ def _build():  # noqa: C901 — the kernels, defined once numba is imported
             out[j] = s
 
     @jit
+    def update_row(G, Wt, inv_a, j):
+        """Row j of the rank-n update Γ ← (Γ − WWᵀ)/a, in place; returns the row."""
+        n, p = Wt.shape
+        row = G[j]
+        for l in range(p):
+            row[l] *= inv_a
+        for i in range(n):
+            w = Wt[i, j] * inv_a
+            for l in range(p):
+                row[l] -= w * Wt[i, l]
+        return row
+
+    @jit
     def gamma_pass(G, Wt, inv_a, deferred, H, y, pv, Kt, Gy, Gv):
         """The step's one pass over Γ.
 
@@ -274,13 +287,7 @@ def _build():  # noqa: C901 — the kernels, defined once numba is imported
                     Wt[i, l] = 0.0
         if n != 2:
             for j in range(p):
-                row = G[j]
-                for l in range(p):
-                    row[l] *= inv_a
-                for i in range(n):
-                    w = Wt[i, j] * inv_a
-                    for l in range(p):
-                        row[l] -= w * Wt[i, l]
+                row = update_row(G, Wt, inv_a, j)
                 for i in range(n):
                     s = 0.0
                     for l in range(p):
@@ -357,16 +364,8 @@ def _build():  # noqa: C901 — the kernels, defined once numba is imported
         """Write a deferred rank-n update into G (Γ ← (Γ − WWᵀ)/a), so that G is Γ itself."""
         if ist[8] == 0:
             return
-        n, p = Wt.shape
-        inv_a = sc[5]
-        for j in range(p):
-            row = G[j]
-            for l in range(p):
-                row[l] *= inv_a
-            for i in range(n):
-                w = Wt[i, j] * inv_a
-                for l in range(p):
-                    row[l] -= w * Wt[i, l]
+        for j in range(G.shape[0]):
+            update_row(G, Wt, sc[5], j)
         ist[8] = 0
 
     @jit
@@ -970,7 +969,7 @@ def _build():  # noqa: C901 — the kernels, defined once numba is imported
                 us[kk, i] = u[i]
         return _OK, T.shape[0]
 
-    return {"run": run, "replay": replay, "step": ctrl_step, "materialize": materialize, "has_clock": libc_clock is not None,
+    return {"run": run, "replay": replay, "step": ctrl_step, "materialize": materialize, "gamma_pass": gamma_pass, "has_clock": libc_clock is not None,
             "numba": numba.__version__}
 
 
