@@ -39,6 +39,11 @@ def test_bench_quick_writes_json(tmp_path, capsys):
             assert by_name[name]["compiled_pystep_us_median"] > 0, name
         assert by_name["uuv 5x5"]["compiled_pystep_us_median"] is None
         assert "compiled step()/floor" in printed
+    for case in data["cases"]:
+        best = case["best_step_us_median"]
+        assert best == min(v for v in (case["step_us_median"], case["compiled_pystep_us_median"]) if v is not None)
+        assert case["best_step_path"] == ("numpy" if best == case["step_us_median"] else "compiled")
+        assert case["best_step_over_floor"] == pytest.approx(best / case["floor_us"])
 
 
 def test_bench_rejects_unknown_case(capsys):

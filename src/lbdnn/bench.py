@@ -10,6 +10,8 @@ For three cases — two-link 5×5 (p = 157), UUV 5×5 (p = 221) and two-link 10�
 * the same step with the network's Jacobian by automatic differentiation
   (:mod:`lbdnn.autodiff`: CasADi always; torch.func and JAX when installed), keyed by backend
   in ``autodiff_step_us_median``;
+* ``best_step_path`` / ``best_step_us_median`` / ``best_step_over_floor``: the faster of the two
+  ``step()`` a user can call — numpy's, or the compiled one from Python — and its ratio to the floor;
 * the machine's floor for the step: the memory traffic of reading and writing
   Γ once (16 p² bytes) at the measured copy bandwidth, and the step's
   O(p²) flops (``(4n + 4) p²``: ``K = ΓΦ'ᵀ``, the rank-n update, ``Γ⁺y`` and
@@ -390,8 +392,14 @@ def bench_case(case: Case, machine: dict, quick: bool, compiled_ok: bool = False
     else:
         comp = {**_NO_COMPILED, "compiled_note": compiled_note}
     st = _stats(total)
+    # the faster of the paths a user can call step() on: numpy, or the compiled step() from Python
+    best_path, best = "numpy", st["median"]
+    py = comp.get("compiled_pystep_us_median")
+    if py is not None and py < best:
+        best_path, best = "compiled", py
     return {
         "name": case.name, "p": p, "n": n,
+        "best_step_path": best_path, "best_step_us_median": best, "best_step_over_floor": best / fl,
         "step_us_median": st["median"], "step_us_p95": st["p95"], "step_count": st["count"],
         # thread CPU time of the same steps: unaffected by preemption on a shared machine
         "step_cpu_us_median": float(np.median(cpu_total)), "step_cpu_us_p95": float(np.percentile(cpu_total, 95)),
