@@ -208,24 +208,92 @@ def test_compiled_step_matches_numpy_controller_step(tight):
         _close(v_nb[key], v_np[key], what=key)
 
 
-def test_compiled_step_rejects_bad_measurements_with_clear_errors():
+def _loop_and_controller(steps=10, **gains):
+    cfg = _cfg(steps, **gains)
+    plant, ref = build_plant(cfg), build_reference(cfg)
+    return cfg, compiled.CompiledLoop(build_controller(cfg, "composite", plant, ref), plant, ref), \
+        build_controller(cfg, "composite", plant, ref)
+
+
+def test_compiled_step_rejects_bad_input_exactly_as_the_numpy_controller():
+    """Same error type and message as ``LbDNNController.step``, nothing changes, and the loop goes on."""
     from lbdnn.errors import MeasurementError
 
-    cfg = _cfg(10)
-    plant, ref = build_plant(cfg), build_reference(cfg)
-    loop = compiled.CompiledLoop(build_controller(cfg, "composite", plant, ref), plant, ref)
+    cfg, loop, c_np = _loop_and_controller()
     y = np.r_[cfg.x0, cfg.xd0]
-    assert loop.step(0.0, y).shape == (2,)
-    with pytest.raises(MeasurementError, match=r"shape \(4,\)"):
-        loop.step(0.01, y[:3])
-    with pytest.raises(MeasurementError, match="not finite"):
-        loop.step(0.01, np.r_[np.nan, y[1:]])
-    with pytest.raises(MeasurementError, match="increase"):
-        loop.step(0.0, y)
-    assert np.all(np.isfinite(loop.step(0.01, y)))          # the loop is still usable
+    np.testing.assert_allclose(loop.step(0.0, y), c_np.step(0.0, y), rtol=1e-12)
+    bad = [(0.01, y[:3]), (0.01, np.r_[np.nan, y[1:]]), (0.01, [1.0, "a", 0.0, 0.0]), (0.01, [[1.0], [2.0, 3.0]]),
+           (0.0, y), (float("nan"), y), ("0.01", y), (True, y), (None, y), (np.array([0.01]), y), (10 ** 400, y),
+           (0.01, np.r_[y, 0.0].astype(np.float32))]
+    for t, meas in bad:
+        with pytest.raises(MeasurementError) as e_np:
+            c_np.step(t, meas)
+        with pytest.raises(MeasurementError) as e_nb:
+            loop.step(t, meas)
+        assert str(e_nb.value) == str(e_np.value), (t, meas)
+    # nothing changed: both go on to the same u (a list and an int time take the slow path, same result)
+    np.testing.assert_allclose(loop.step(0.01, list(y)), c_np.step(0.01, list(y)), rtol=1e-10)
+    np.testing.assert_allclose(loop.step(1, y), c_np.step(1, y), rtol=1e-10)
 
 
-@pytest.mark.parametrize("n,p", [(2, 157), (2, 10), (2, 3), (1, 9), (3, 14)])
+def test_compiled_step_failure_needs_reset():
+    from lbdnn.errors import ControllerError, LbdnnError
+
+    cfg, loop, _ = _loop_and_controller()
+    y = np.r_[cfg.x0, cfg.xd0]
+    loop.step(0.0, y)
+    loop.theta[:] = np.nan                     # a broken state: the next step's computation fails
+    with pytest.raises(LbdnnError) as first:
+        loop.step(0.01, y)
+    assert "0.01" in str(first.value)
+    with pytest.raises(ControllerError, match="call reset"):
+        loop.step(0.02, y)
+    loop.reset()
+    assert np.all(np.isfinite(loop.step(0.0, y)))
+
+
+def test_compiled_step_hands_over_to_the_numpy_controller_and_write_back_is_idempotent():
+    """Compiled steps, write_back (twice), then controller.step: the same u as numpy all along."""
+    cfg, loop, c_ref = _loop_and_controller(gamma_min=0.2, gamma_max=2.2, theta_bar=4.0, proj_eps=0.5)
+    plant, ref = build_plant(cfg), build_reference(cfg)
+    res = simulate(plant, build_controller(cfg, "composite", plant, ref), ref, cfg.x0, cfg.xd0,
+                   replace(sim_options(cfg), duration=3.0, feedback=FeedbackSchedule(((1.0, 1.2),))))
+    meas = [None if lost else np.r_[x, xd] for x, xd, lost in zip(res.x, res.xd, res.lost)]
+    u_ref = np.array([c_ref.step(t, m) for t, m in zip(res.t, meas)])
+    for cut in (150, 110):                     # hand over after a closed-loop sample, and during the outage
+        loop.reset()
+        u1 = [loop.step(t, m) for t, m in zip(res.t[:cut], meas[:cut])]
+        loop.write_back()
+        loop.write_back()
+        ctrl = loop.controller
+        assert ctrl.adaptation.projection.active_steps == loop._active0 + int(loop.ist[6]) > 0
+        u2 = [ctrl.step(t, m) for t, m in zip(res.t[cut:], meas[cut:])]
+        _close(np.array(u1 + u2), u_ref, what=f"u, handover at sample {cut}")
+        _close(ctrl.adaptation.gain.Gamma, c_ref.adaptation.gain.Gamma, what="Γ")
+        with pytest.raises(Exception, match="increase"):
+            ctrl.step(float(res.t[cut - 1]), meas[0])
+
+
+def test_compiled_replay_after_step_keeps_the_open_excitation_window():
+    cfg, loop, c_np = _loop_and_controller()
+    plant, ref = build_plant(cfg), build_reference(cfg)
+    res = simulate(plant, build_controller(cfg, "composite", plant, ref), ref, cfg.x0, cfg.xd0,
+                   replace(sim_options(cfg), duration=1.5))
+    T, Y = res.t, np.hstack([res.x, res.xd])
+    for k in range(20):
+        loop.step(T[k], Y[k])
+        c_np.step(T[k], Y[k])
+    loop.replay(T[20:], Y[20:])
+    for k in range(20, len(T)):
+        c_np.step(T[k], Y[k])
+    loop.write_back()
+    v_np, v_nb = c_np.excitation.values(), loop.controller.excitation.values()
+    assert v_np["excitation_windows"] == 1
+    for key in v_np:
+        _close(v_nb[key], v_np[key], what=key)
+
+
+@pytest.mark.parametrize("n,p", [(2, 157), (2, 10), (2, 3), (2, 12), (1, 9), (3, 14)])
 @pytest.mark.parametrize("deferred", [True, False])
 def test_gamma_pass_kernel_against_numpy(n, p, deferred):
     """The single pass over Γ: deferred update written, then ΓHᵀ, Γy, Γv of the updated Γ (any n, any p mod 4)."""

@@ -68,6 +68,10 @@ _HAS_T, _PENDING, _STARTED, _FROZEN, _EXACT, _UPDATES, _ACTIVE, _KSTEP, _DEFERRE
 _RHAT, _INTEG, _FHAT, _RT, _PE, _PR, _PGU, _PAR, _PEE = range(9)
 
 
+#: time types that skip the Python-side checks in CompiledLoop.step (the kernel checks finiteness and order)
+_FAST_TIME = (float, np.float64)
+
+
 class UnsupportedError(ValueError):
     """The controller/plant/reference combination has no compiled path (use the numpy simulator)."""
 
@@ -1093,6 +1097,8 @@ class CompiledLoop:
         ctrl.reset()
         adapt = ctrl.adaptation
         self.theta = np.array(adapt.theta, dtype=float)
+        self._active0 = adapt.projection.active_steps   # write_back adds this loop's count to it
+        self._failed = None                              # the error that left the state undefined
         n, p = self.n, self.p
         self.sc = np.zeros(6)
         self.ist = np.zeros(9, dtype=np.int64)
@@ -1125,11 +1131,17 @@ class CompiledLoop:
                 self.exf[7:10] = math.nan
 
     def _window_buffer(self, dt: float) -> None:
-        """Room for one excitation window of rows √Δt Φ' at the control period ``dt``."""
-        if self.monitor is not None:
+        """Room for one excitation window of rows √Δt Φ' at the control period ``dt`` (keeps stored rows)."""
+        if self.monitor is not None and dt > 0:
             cap = self.n * (int(1.25 * self.monitor.window / dt) + 3)
             if self.Zb.shape[0] < cap:
-                self.Zb = np.zeros((cap, self.p))
+                self._resize_window(cap)
+
+    def _resize_window(self, rows_cap: int) -> None:
+        rows = int(self.exi[2])
+        Z = np.zeros((rows_cap, self.p))
+        Z[:rows] = self.Zb[:rows]
+        self.Zb = Z
 
     def _state(self):
         return (self.theta, self.G, self.pv, self.cand, self.H, self.Kt, self.Wt, self.wk, self.sm, self.ob,
@@ -1147,7 +1159,7 @@ class CompiledLoop:
         ctrl = self.controller
         adapt = ctrl.adaptation
         adapt.theta = self.theta.copy()
-        adapt.projection.active_steps += int(self.ist[_ACTIVE])
+        adapt.projection.active_steps = self._active0 + int(self.ist[_ACTIVE])
         if self.mode == 0:
             gain = adapt.gain
             gain.Gamma = self.G.copy()
@@ -1162,6 +1174,16 @@ class CompiledLoop:
             obs.integral = self.ob[_INTEG].copy()
             obs.f_hat = self.ob[_FHAT].copy()
             obs.started = bool(self.ist[_STARTED])
+            obs._r_tilde = self.ob[_RT].copy()
+        # the step state, so that ctrl.step can take over at the next sample
+        ctrl._t_prev = float(self.sc[_T_PREV]) if self.ist[_HAS_T] else None
+        ctrl._k = int(self.ist[_KSTEP])
+        ctrl._pending = bool(self.ist[_PENDING])
+        if ctrl._pending:
+            H = ctrl._H[ctrl._slot]
+            H[...] = self.H                                   # Φ' of the stored sample
+            E = self.ob[_PEE].copy() if self.mode == 0 else None
+            ctrl._prev = (self.ob[_PE].copy(), self.ob[_PR].copy(), self.ob[_PGU].copy(), self.ob[_PAR].copy(), H, E)
         mon = self.monitor
         if mon is not None:
             keys = ("excitation_min", "excitation_max", "excitation_rank", "excitation_windows", "gamma_min",
@@ -1177,34 +1199,51 @@ class CompiledLoop:
         """``u = controller.step(t, measurement)`` in compiled code, one control period at a time.
 
         For a real control loop: the same law, states and checks as
-        :meth:`LbDNNController.step` (``measurement`` is ``[x, ẋ]``, or ``None`` when feedback is
-        lost; ``t`` must increase), the controller's own state living in this object's arrays.
-        Returns a new ``(m,)`` array.  Call :meth:`write_back` to copy the state into the numpy
-        controller (it is not updated step by step).
-        """
-        n = self.n
-        lost = measurement is None
-        meas = self._meas
-        if not lost:
-            y = np.asarray(measurement, dtype=float)
-            if y.shape != (2 * n,):
-                from .errors import MeasurementError
+        :meth:`LbDNNController.step` — ``measurement`` is ``[x, ẋ]`` (``None`` when feedback is lost),
+        ``t`` must increase, and a bad time or measurement raises the same
+        :class:`~lbdnn.errors.MeasurementError` (nothing changes; the loop stays usable).  A failure
+        inside the step (singular ``g``, a non-positive-definite solve) leaves the state undefined, as
+        for the numpy controller: later calls raise until :meth:`reset`.  Returns a new ``(m,)`` array.
 
-                raise MeasurementError(f"step {int(self.ist[_KSTEP])} (t = {t!r}): measurement must have shape "
-                                       f"({2 * n},) = [x, ẋ], got {y.shape}")
-            meas[:] = y
+        The state lives in this object's arrays; the numpy controller is not updated step by step —
+        :meth:`write_back` copies everything into it, after which ``controller.step`` can take over.
+        The first call in a process compiles the kernels (≈ 10–30 s): call
+        :func:`compile_kernels` before the loop starts.
+        """
+        if self._failed is not None:
+            from .errors import ControllerError
+
+            raise ControllerError(f"step {int(self.ist[_KSTEP])}: an earlier step failed ({self._failed}); "
+                                  "the compiled controller's state is undefined: call reset()")
+        n = self.n
+        if type(t) not in _FAST_TIME or measurement is not None and not (
+                type(measurement) is np.ndarray and measurement.dtype == np.float64 and measurement.shape == (2 * n,)):
+            t, measurement = self._checked(t, measurement)       # anything but the fast path: numpy's own checks
+        lost = measurement is None
+        if not lost:
+            self._meas[:] = measurement
             if self.monitor is not None and self.exi[2] + n > self.Zb.shape[0]:
-                self._grow_window()
-        st = self._step_kernel(float(t), lost, meas, self._u, *self._state())
+                # first closed-loop advance: size the window from this period, else double it
+                self._window_buffer(t - self.sc[_T_PREV] if self.ist[_HAS_T] else 0.0)
+                if self.exi[2] + n > self.Zb.shape[0]:
+                    self._resize_window(max(2 * self.Zb.shape[0], 16 * n))
+        st = self._step_kernel(float(t), lost, self._meas, self._u, *self._state())
         if st != _OK:
-            raise _error(st, int(self.ist[_KSTEP]), float(t), None, None, self)
+            if st in (_BAD_MEAS, _BAD_TIME):
+                self._checked(t, measurement)                    # raises numpy's message; nothing has changed
+            err = _error(st, int(self.ist[_KSTEP]), t, None, None, self)
+            self._failed = str(err)
+            raise err
         return self._u.copy()
 
-    def _grow_window(self) -> None:
-        rows = int(self.exi[2])
-        Z = np.zeros((max(2 * self.Zb.shape[0], 16 * self.n), self.p))
-        Z[:rows] = self.Zb[:rows]
-        self.Zb = Z
+    def _checked(self, t, measurement):
+        """The numpy controller's time and measurement checks (same errors, same messages)."""
+        ctrl = self.controller
+        ctrl._k = int(self.ist[_KSTEP])
+        ctrl._t_prev = float(self.sc[_T_PREV]) if self.ist[_HAS_T] else None
+        t = ctrl._time(t)
+        meas = ctrl._validate(t, measurement)
+        return t, None if meas is None else np.concatenate(meas)
 
     def replay(self, T, Y):
         """Run ``controller.step(T[k], Y[k])`` for all k in compiled code; returns ``(u, step times in µs)``.
