@@ -59,6 +59,10 @@ def test_readme_python_examples_run():
     ns = {}
     for block in blocks:
         exec(compile(block, "README.md", "exec"), ns)        # noqa: S102 — our own documentation
-    u_numpy = ns["ctrl"].step(0.0, ns["np"].array([1.0, -1.0, 0.0, 0.0]))     # ctrl was reset by CompiledLoop
+    np = ns["np"]
     assert ns["u"].shape == (2,)
-    ns["np"].testing.assert_allclose(ns["u"], u_numpy, rtol=1e-12)
+    # after write_back, ctrl goes on from the loop's state: a later sample gives the loop's next u
+    y = np.array([0.99, -0.98, 0.1, 0.2])
+    u_ctrl = ns["ctrl"].step(0.01, y)
+    u_loop = ns["loop"].step(0.01, y)
+    np.testing.assert_allclose(u_ctrl, u_loop, rtol=1e-10)

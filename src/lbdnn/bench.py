@@ -21,12 +21,11 @@ For three cases — two-link 5×5 (p = 157), UUV 5×5 (p = 221) and two-link 10�
   logging, no measurement noise, no test-set logging).  For p = 1062 a 10 s run
   is timed and scaled by 10 (reported as ``sim_scaled_from_s``);
 * where the optional compiled path (:mod:`lbdnn.compiled`, numba) supports the case
-  (the two-link cases), the same step replayed in compiled code (each step timed
-  inside the kernel), the same step called from Python one sample at a time through
-  :meth:`lbdnn.compiled.CompiledLoop.step` as a control loop would (``compiled_pystep_us_*``:
-  what a user's loop gets, dispatch included), and the same simulation by
-  :func:`lbdnn.compiled.simulate_compiled` (``compiled_step_us_median``,
-  ``compiled_sim_100s_s``); the one-off compile time is reported separately
+  (the two-link cases): the same step replayed in compiled code, each step timed inside the
+  kernel (``compiled_step_us_*``); the same step called from Python one sample at a time
+  through :meth:`lbdnn.compiled.CompiledLoop.step`, as a control loop would
+  (``compiled_pystep_us_*``: what a user's loop gets, dispatch included); and the same
+  simulation by :func:`lbdnn.compiled.simulate_compiled` (``compiled_sim_100s_s``); the one-off compile time is reported separately
   (``compiled.compile_s``); ``compiled_sim_100s_s_no_excitation`` is the same run
   with the controller's excitation diagnostics (a windowed exact eigendecomposition
   once per second, ``adaptation/diagnostics.py``) switched off.  Without numba, or
