@@ -239,6 +239,44 @@ def test_rate_limit_bounds_du_dt():
     assert res.faults["rate_limited"].any()
 
 
+def test_reporting_an_applied_input_equal_to_the_command_changes_nothing():
+    """report_applied(u) with u = the command is the paper's setting, bit for bit, for every method."""
+    loose = FaultConfig(actuator=Actuator(limit=1e9, report_applied=True))
+    for method in ("composite", "tracking", "observer", "pd", "mpc"):
+        a = run(method, FaultConfig(actuator=Actuator(limit=1e9)), duration=1.0)[0]
+        b = run(method, loose, duration=1.0)[0]
+        np.testing.assert_array_equal(a.u, b.u, err_msg=method)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_anti_windup_under_saturation_and_rate_limit(seed):
+    """The applied input reported back: the observer-based and composite controllers stop winding up."""
+    for fault in (Actuator(limit=5.0), Actuator(rate=50.0)):
+        for method in ("observer", "composite"):
+            errs = []
+            for report in (False, True):
+                cfg = dataclasses.replace(cfg_with(FaultConfig(actuator=dataclasses.replace(fault, report_applied=report)),
+                                                   duration=10.0), seed=seed)
+                errs.append(run_method(cfg, method, context=prepare(cfg))[1]["e_rms_deg"])
+            windup, aw = errs
+            assert aw < windup / 5, (fault, method, errs)
+            assert aw < 3.0, (fault, method, errs)             # PD, which has no state to wind up: ≈ 4.4°
+
+
+def test_report_applied_rejects_bad_input():
+    from lbdnn.errors import MeasurementError
+
+    cfg = cfg_with()
+    ctx = prepare(cfg)
+    ctrl = common.build_controller(cfg, "composite", ctx["plant"], ctx["reference"])
+    ctrl.step(0.0, np.r_[cfg.x0, cfg.xd0])
+    for bad in ([1.0], [np.nan, 0.0], "ab", [[1.0, 2.0]]):
+        with pytest.raises(MeasurementError, match="applied input"):
+            ctrl.report_applied(bad)
+    ctrl.report_applied([0.5, -0.5])                           # fine, and for PD too
+    FeedbackController(ctx["plant"], ctx["reference"], 5.0, 5.0).report_applied([0.0, 0.0])
+
+
 def test_drift_changes_the_plant_friction():
     res = run("pd", FaultConfig(drift=Drift(parameters=("f1", "f2"), factor=2.0, t_start=1.0, t_end=2.0)))[0]
     nominal = TwoLink()
@@ -440,7 +478,8 @@ def test_faults_cli_small(tmp_path, capsys):
     assert main(["run", "faults", "--duration", "1", "--methods", "pd,composite", "--out", str(out),
                  "--no-progress"]) == 0
     m = json.loads((out / "metrics.json").read_text())
-    assert set(m["methods"]) == {"none", "dropout", "spikes", "stuck", "saturation", "rate_limit", "drift"}
+    assert set(m["methods"]) == {"none", "dropout", "spikes", "stuck", "saturation", "saturation_aw", "rate_limit",
+                                 "rate_limit_aw", "drift"}
     assert m["methods"]["none"]["pd"]["e_rms_deg_ratio"] == 1.0
     assert m["methods"]["saturation"]["composite"]["saturated"] > 0
     table = (out / "table.md").read_text()

@@ -15,7 +15,9 @@ measurement path (true state → controller)
 actuator path (controller → plant)
     the commanded ``u`` → **saturation** ``|u_i| ≤ actuator.limit`` → **rate limit**
     ``|Δu_i| ≤ actuator.rate · Δt`` (the actuator starts at rest, ``u = 0``).  The plant gets, and
-    the log records, the *applied* ``u``; the command is logged as ``u_cmd``.
+    the log records, the *applied* ``u``; the command is logged as ``u_cmd``.  With
+    ``actuator.report_applied`` the controller is told the applied ``u`` after each step
+    (anti-windup, :meth:`lbdnn.controllers.base.Controller.report_applied`).
 plant
     **drift**: the named plant parameters are multiplied by a factor ramping linearly from 1 at
     ``drift.t_start`` to ``drift.factor`` at ``drift.t_end`` and held after it (the plant is rebuilt
@@ -149,6 +151,10 @@ class Actuator:
     rate: float | tuple[float, ...] | None = None
     """Rate limit ``|Δu_i|/Δt ≤ rate`` (per second; one value or one per input); ``None``: none.
     The actuator starts at rest (``u = 0`` before the first sample)."""
+    report_applied: bool = False
+    """Anti-windup: after each step the simulator tells the controller the input actually applied
+    (:meth:`lbdnn.controllers.base.Controller.report_applied`), so the observer integrates what the
+    plant got.  ``false``: the controller knows only its command (the paper's setting)."""
 
     def validate(self, prefix: str = "faults.actuator.") -> None:
         for name in ("limit", "rate"):
@@ -273,6 +279,8 @@ class FaultConfig:
             parts.append(f"|u_i| ≤ {a.limit}")
         if a.rate is not None:
             parts.append(f"|du_i/dt| ≤ {a.rate} /s")
+        if a.active and a.report_applied:
+            parts.append("applied u reported (anti-windup)")
         if r.active:
             parts.append(f"{', '.join(r.parameters)} × 1 → {r.factor:g} over [{r.t_start:g}, {r.t_end:g}] s")
         return "; ".join(parts) or "none"

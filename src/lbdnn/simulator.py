@@ -158,6 +158,8 @@ def simulate(plant: Plant, controller: Controller, reference: Reference, x0, xd0
                 if inj is not None and u_cmd is not None:
                     u_cmd[k] = u
                     u = inj.actuate(k, u)
+                    if faults.actuator.report_applied:
+                        controller.report_applied(u)      # anti-windup: states advance with the applied u
                 xs[k] = X
                 us[k] = u
                 f, g = P.fg(X[:n], X[n:])

@@ -128,6 +128,29 @@ class Controller(ABC):
         self._k += 1
         return u
 
+    def report_applied(self, u_applied) -> None:
+        """Tell the controller the input the actuator actually applied since the last :meth:`step`.
+
+        The anti-windup path: where the actuator saturates or rate-limits the command, a controller
+        with an internal model (the observer, and through it the composite law) would otherwise
+        integrate the *commanded* ``g u`` and mistake the gap for a disturbance.  Call it after each
+        :meth:`step` with the applied ``u`` (shape ``(m,)``); the states advance with it at the next
+        sample.  Optional: without it the commanded input is used (the paper's setting).  Controllers
+        without such states accept and ignore it.
+        """
+        try:
+            u = np.asarray(u_applied, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise MeasurementError(f"step {self._k}: applied input must be {self.plant.m} real numbers, got "
+                                   f"{type(u_applied).__name__} ({exc})") from None
+        if u.shape != (self.plant.m,) or not np.all(np.isfinite(u)):
+            raise MeasurementError(f"step {self._k}: applied input must be {self.plant.m} finite numbers (shape "
+                                   f"({self.plant.m},)), got shape {u.shape}: {u.tolist()}")
+        self._applied(u)
+
+    def _applied(self, u: np.ndarray) -> None:
+        """Use the validated applied input (default: nothing to correct)."""
+
     @abstractmethod
     def _closed_loop(self, t: float, dt: float | None, x: np.ndarray, xd: np.ndarray) -> np.ndarray:
         """``dt`` is the time since the previous call (``None`` on the first)."""

@@ -60,9 +60,16 @@ class FeedbackController(Controller):
             v -= w
         g = self.plant.g(x, xd)
         u = apply_g_pinv(g, v, t)
+        self._g = g
         self._store(e, r, g @ u, ar)
         self._pending = True
         return u
+
+    def _applied(self, u):
+        # anti-windup: the stored sample's g u becomes g u_applied (index 2 of every _prev tuple)
+        prev = getattr(self, "_prev", None)
+        if self._pending and prev is not None:
+            self._prev = (*prev[:2], self._g @ u, *prev[3:])
 
     def _on_lost(self, t):
         self._pending = False   # freeze: the outage's samples never advance the states

@@ -41,8 +41,12 @@ def fault_cases(duration: float) -> dict[str, FaultConfig]:
         "stuck": FaultConfig(stuck=StuckSensor(start=0.6 * T, duration=0.02 * T, entries=(1,))),
         # |u_i| ≤ 5 N·m (steady-state peaks ≈ 6.1 and 1.5 N·m; the initial transient needs ≈ 77)
         "saturation": FaultConfig(actuator=Actuator(limit=5.0)),
+        # the same saturation, the controller told the applied u after each step (anti-windup)
+        "saturation_aw": FaultConfig(actuator=Actuator(limit=5.0, report_applied=True)),
         # |du_i/dt| ≤ 50 N·m/s (above the steady-state peaks ≈ 44 N·m/s; the start needs ≈ 680), from u = 0
         "rate_limit": FaultConfig(actuator=Actuator(rate=50.0)),
+        # the same rate limit with the applied u reported (anti-windup)
+        "rate_limit_aw": FaultConfig(actuator=Actuator(rate=50.0, report_applied=True)),
         # both joints' viscous friction doubles, ramped over [0.3 T, 0.6 T]
         "drift": FaultConfig(drift=Drift(parameters=("f1", "f2"), factor=2.0, t_start=0.3 * T, t_end=0.6 * T)),
     }
