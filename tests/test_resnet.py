@@ -5,7 +5,8 @@ import json
 import numpy as np
 import pytest
 from hypothesis import given, strategies as st
-from jacobian_checks import assert_matches_complex_step, assert_matches_finite_differences
+from jacobian_checks import (assert_forward_matches_reference, assert_matches_complex_step,
+                             assert_matches_finite_differences, random_point)
 
 from lbdnn.cli import main
 from lbdnn.config import SettingsError, from_dict
@@ -48,23 +49,15 @@ CASES = [(2, 1, 3, "tanh"), (2, 3, 3, "sigmoid"), (2, 5, 5, "tanh"), (3, 4, 2, "
 @pytest.mark.parametrize("n,k,L,act", CASES)
 def test_forward_matches_independent_reference(n, k, L, act):
     net = ResNet(2 * n, n, k, L, act)
-    rng = np.random.default_rng(k * 100 + L)
-    theta = net.init_params(rng)
-    x = rng.normal(size=2 * n)
-    ref = reference_forward(x, theta, 2 * n, n, k, L, act)
-    np.testing.assert_allclose(net.forward(x, theta), ref, rtol=1e-12, atol=1e-12)
-    y, _ = net.forward_and_jacobian(x, theta)
-    np.testing.assert_allclose(y, ref, rtol=1e-12, atol=1e-12)
-    np.testing.assert_allclose(net.forward_batch(np.stack([x, x]), theta)[1], ref, rtol=1e-12, atol=1e-12)
+    assert_forward_matches_reference(net, lambda s, th: reference_forward(s, th, 2 * n, n, k, L, act),
+                                     seed=k * 100 + L, tol=1e-12)
 
 
 @pytest.mark.parametrize("n,k,L,act", CASES)
 def test_jacobian_matches_complex_step(n, k, L, act):
     """Complex-step derivative of the independent reference: exact to rounding, no step-size error."""
     net = ResNet(2 * n, n, k, L, act)
-    rng = np.random.default_rng(7 + k + L)
-    theta = net.init_params(rng)
-    x = rng.uniform(-1, 1, size=2 * n)
+    x, theta = random_point(net, seed=7 + k + L, bound=1.0)
     assert_matches_complex_step(net, lambda s, th: reference_forward(s, th, 2 * n, n, k, L, act), x, theta)
 
 
@@ -72,9 +65,7 @@ def test_jacobian_matches_complex_step(n, k, L, act):
        k=st.integers(1, 4), L=st.integers(1, 6))
 def test_jacobian_matches_finite_differences(seed, act, k, L):
     net = ResNet(4, 2, k, L, act)
-    rng = np.random.default_rng(seed)
-    theta = net.init_params(rng)
-    x = rng.uniform(-2, 2, size=4)
+    x, theta = random_point(net, seed, bound=2.0)
     assert_matches_finite_differences(net, x, theta)
 
 

@@ -132,34 +132,8 @@ def _build():  # noqa: C901 — the kernels, defined once numba is imported
 
     # ------------------------------------------------------------------ network
     @jit
-    def net_forward(X, theta, offs, rows, k, L, n, kind, Phi, out):
-        """Φ(X, θ) into ``out``; Phi[j] holds φ_j = [ς(Φ_{j−1}); 1] (Phi[0] = [X; 1])."""
-        ni = X.shape[0]
-        for a in range(ni):
-            Phi[0, a] = X[a]
-        Phi[0, ni] = 1.0
-        for j in range(k):
-            rj = rows[j]
-            off = offs[j]
-            for b in range(L):
-                base = off + b * rj
-                s = 0.0
-                for a in range(rj):
-                    s += Phi[j, a] * theta[base + a]
-                Phi[j + 1, b] = act(s, kind)
-            Phi[j + 1, L] = 1.0
-        off = offs[k]
-        rk = L + 1
-        for i in range(n):
-            base = off + i * rk
-            s = 0.0
-            for a in range(rk):
-                s += Phi[k, a] * theta[base + a]
-            out[i] = s
-
-    @jit
-    def net_forward_jac(X, theta, offs, rows, k, L, n, kind, Phi, D, B, Bn, out, J):
-        """Φ and Φ' = ∂Φ/∂θ (``J``, n×p): block j is ``B_j[i, b] φ_j[a]`` at column ``o_j + a + b·rows_j``."""
+    def net_forward(X, theta, offs, rows, k, L, n, kind, Phi, D, out):
+        """Φ(X, θ) into ``out``; Phi[j] holds φ_j = [ς(Φ_{j−1}); 1] (Phi[0] = [X; 1]), D[j] ς' of layer j."""
         ni = X.shape[0]
         for a in range(ni):
             Phi[0, a] = X[a]
@@ -184,6 +158,13 @@ def _build():  # noqa: C901 — the kernels, defined once numba is imported
             for a in range(rk):
                 s += Phi[k, a] * theta[base + a]
             out[i] = s
+
+    @jit
+    def net_forward_jac(X, theta, offs, rows, k, L, n, kind, Phi, D, B, Bn, out, J):
+        """Φ and Φ' = ∂Φ/∂θ (``J``, n×p): block j is ``B_j[i, b] φ_j[a]`` at column ``o_j + a + b·rows_j``."""
+        net_forward(X, theta, offs, rows, k, L, n, kind, Phi, D, out)
+        off = offs[k]
+        rk = L + 1
         # output block: ∂Φ_i/∂V_k[a, b] = δ_ib φ_k[a]
         for i in range(n):
             for c in range(off, offs[k + 1]):
@@ -452,6 +433,22 @@ def _build():  # noqa: C901 — the kernels, defined once numba is imported
 
     # ------------------------------------------------------------------ adaptation
     @jit
+    def gamma_tilde(H, Kt, L2, hv, z, Gv, out):
+        """out = Γ̃ v = Γ⁺v − K (I/(Δt α3) + HK)⁻¹ H Γ⁺v from ``Gv = Γ⁺v``, ``L2`` the factor (out may be Gv)."""
+        n, p = H.shape
+        for i in range(n):
+            s = 0.0
+            for l in range(p):
+                s += H[i, l] * Gv[l]
+            hv[i] = s
+        chol_solve(L2, hv, z)
+        for l in range(p):
+            s = Gv[l]
+            for i in range(n):
+                s -= Kt[i, l] * z[i]
+            out[l] = s
+
+    @jit
     def adapt_update(dt, H, r, E, theta, G, pv, cand, Kt, Wt, wk, sm, prm, ip, sc, ist):
         """One adaptation step (composite: Γ first, then the semi-implicit θ̂ step; tracking: Γ0 I)."""
         n, p = H.shape
@@ -594,19 +591,7 @@ def _build():  # noqa: C901 — the kernels, defined once numba is imported
                 S2[i, i] += 1.0 / (dt * alpha3)
             if not cholesky(S2, L2):
                 return _NOT_PD_THETA
-            hv = sm[1 + 2 * n, :n]
-            z = sm[2 + 2 * n, :n]
-            for i in range(n):
-                s = 0.0
-                for l in range(p):
-                    s += H[i, l] * Gy[l]
-                hv[i] = s
-            chol_solve(L2, hv, z)
-            for l in range(p):
-                s = Gy[l]
-                for i in range(n):
-                    s -= Kt[i, l] * z[i]
-                dirv[l] = s
+            gamma_tilde(H, Kt, L2, sm[1 + 2 * n, :n], sm[2 + 2 * n, :n], Gy, dirv)
         # ---- projection (Krstić et al., App. E), Γ-weighted
         sq = 0.0
         for l in range(p):
@@ -622,19 +607,7 @@ def _build():  # noqa: C901 — the kernels, defined once numba is imported
                         Gg[l] = gamma0 * theta[l]
                 else:
                     gamma_times(G, Wt, sc, ist, theta, Gg)
-                    hv = sm[1 + 2 * n, :n]
-                    z = sm[2 + 2 * n, :n]
-                    for i in range(n):
-                        s = 0.0
-                        for l in range(p):
-                            s += H[i, l] * Gg[l]
-                        hv[i] = s
-                    chol_solve(sm[1 + n:1 + 2 * n, :n], hv, z)
-                    for l in range(p):
-                        s = Gg[l]
-                        for i in range(n):
-                            s -= Kt[i, l] * z[i]
-                        Gg[l] = s
+                    gamma_tilde(H, Kt, sm[1 + n:1 + 2 * n, :n], sm[1 + 2 * n, :n], sm[2 + 2 * n, :n], Gg, Gg)
                 tg = 0.0
                 for l in range(p):
                     tg += theta[l] * Gg[l]
@@ -731,7 +704,7 @@ def _build():  # noqa: C901 — the kernels, defined once numba is imported
             for i in range(n):
                 X[i] = xr[i]
                 X[n + i] = vr[i]
-            net_forward(X, theta, offs, rows, k, L, n, kind, Phi, phi)
+            net_forward(X, theta, offs, rows, k, L, n, kind, Phi, D, phi)
             for i in range(n):
                 v[i] = ar[i] - phi[i]
             if not fg(xr[0], xr[1], vr[0], vr[1], prm, fv, gm):
@@ -863,9 +836,9 @@ def _build():  # noqa: C901 — the kernels, defined once numba is imported
                 for i in range(n):
                     Xe[i] = xr[i]
                     Xe[n + i] = vr[i]
-                net_forward(Xe, theta, offs, rows, k, L, n, kind, Phi, phi)
+                net_forward(Xe, theta, offs, rows, k, L, n, kind, Phi, D, phi)
             else:
-                net_forward(Xs, theta, offs, rows, k, L, n, kind, Phi, phi)
+                net_forward(Xs, theta, offs, rows, k, L, n, kind, Phi, D, phi)
             for i in range(n):
                 f_est[kk, i] = phi[i]
             sq = 0.0
