@@ -20,6 +20,7 @@ import numpy as np
 from lbdnn.controllers.nmpc import NMPC, NMPCSettings
 from lbdnn.plants import TwoLink
 from lbdnn.references import TwoLinkReference
+from lbdnn.simulator import _rk4
 
 #: name -> NMPCSettings overrides (on top of the paper's two-link MPC defaults).
 VARIANTS: dict[str, dict] = {
@@ -35,18 +36,6 @@ VARIANTS: dict[str, dict] = {
     "ipopt-noexpand": dict(solver="ipopt", expand=False),
     "ipopt-nowarmdual": dict(solver="ipopt", warm_start_dual=False),
 }
-
-
-def rk4_step(plant, x, v, u, h):
-    def acc(x, v):
-        return plant.accel(x, v, u)
-
-    k1x, k1v = v, acc(x, v)
-    k2x, k2v = v + 0.5 * h * k1v, acc(x + 0.5 * h * k1x, v + 0.5 * h * k1v)
-    k3x, k3v = v + 0.5 * h * k2v, acc(x + 0.5 * h * k2x, v + 0.5 * h * k2v)
-    k4x, k4v = v + h * k3v, acc(x + h * k3x, v + h * k3v)
-    return (x + h / 6 * (k1x + 2 * k2x + 2 * k3x + k4x),
-            v + h / 6 * (k1v + 2 * k2v + 2 * k3v + k4v))
 
 
 def closed_loop(ctrl, plant, ref, duration=10.0, dt=0.01, substeps=4, x0=(1.0, -1.0)):
@@ -70,8 +59,8 @@ def closed_loop(ctrl, plant, ref, duration=10.0, dt=0.01, substeps=4, x0=(1.0, -
         u = ctrl.step(t, np.concatenate([x, v]))
         step_times.append(time.perf_counter() - t0)
         U[k] = u
-        for _ in range(substeps):
-            x, v = rk4_step(plant, x, v, u, dt / substeps)
+        X_next = _rk4(plant, np.concatenate([x, v]), u, dt / substeps, substeps)   # the simulator's integrator
+        x, v = X_next[:plant.n], X_next[plant.n:]
     closed_loop.step_times = step_times
     return T, X, XR, U
 

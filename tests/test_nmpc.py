@@ -15,6 +15,7 @@ from lbdnn.controllers.nmpc import NMPC, NMPCSettings
 from lbdnn.errors import SettingsError
 from lbdnn.plants import TwoLink
 from lbdnn.references import TwoLinkReference
+from lbdnn.simulator import _rk4
 
 PLANT = TwoLink()
 REF = TwoLinkReference()
@@ -33,17 +34,6 @@ def shared(**kw) -> NMPC:
     return c
 
 
-def rk4_step(x, v, u, h):
-    def acc(x, v):
-        return PLANT.accel(x, v, u)
-
-    k1x, k1v = v, acc(x, v)
-    k2x, k2v = v + 0.5 * h * k1v, acc(x + 0.5 * h * k1x, v + 0.5 * h * k1v)
-    k3x, k3v = v + 0.5 * h * k2v, acc(x + 0.5 * h * k2x, v + 0.5 * h * k2v)
-    k4x, k4v = v + h * k3v, acc(x + h * k3x, v + h * k3v)
-    return x + h / 6 * (k1x + 2 * k2x + 2 * k3x + k4x), v + h / 6 * (k1v + 2 * k2v + 2 * k3v + k4v)
-
-
 def simulate(ctrl, x0, duration, substeps=4):
     x, v = np.array(x0, dtype=float), np.zeros(2)
     T, E, U = [], [], []
@@ -53,8 +43,8 @@ def simulate(ctrl, x0, duration, substeps=4):
         T.append(t)
         E.append(x - REF(t)[0])
         U.append(u)
-        for _ in range(substeps):
-            x, v = rk4_step(x, v, u, DT / substeps)
+        X = _rk4(PLANT, np.concatenate([x, v]), u, DT / substeps, substeps)   # the simulator's integrator
+        x, v = X[:2], X[2:]
     return np.array(T), np.array(E), np.array(U)
 
 
