@@ -81,7 +81,11 @@ def main(argv=None):
     plant, ref = TwoLink(), TwoLinkReference()
     print(f"{'variant':20s} {'median ms':>10s} {'p95 ms':>8s} {'max ms':>8s} {'fail':>5s} {'solves':>6s}"
           f" {'e_RMS deg':>10s} {'step ms':>8s} {'build s':>8s}")
-    for name in args.variants.split(","):
+    names = [v for v in args.variants.split(",") if v]
+    unknown = [v for v in names if v not in VARIANTS]
+    if unknown:
+        ap.error(f"--variants: unknown {', '.join(unknown)}; choose from {', '.join(VARIANTS)}")
+    for name in names:
         kw = VARIANTS[name]
         tb = time.perf_counter()
         ctrl = NMPC(plant, ref, NMPCSettings(**kw))
