@@ -1,9 +1,10 @@
 """Closed-loop simulation: a digital controller with zero-order hold on a continuous plant.
 
 The control period ``dt`` and the plant integrator are separate: between two
-samples the plant is integrated with ``substeps`` RK4 steps (default), or with
+samples the plant is integrated with ``substeps`` RK4 steps (default), with
 one forward-Euler step per period (``integrator="euler"``, as the authors'
-MATLAB code does).  Controllers see only measurements (true state + noise, or
+MATLAB code does), or by an engine handed the period (``integrator=`` an :class:`Integrator`,
+e.g. MuJoCo, :class:`lbdnn.plants.mujoco_engine.MujocoIntegrator`).  Controllers see only measurements (true state + noise, or
 ``None`` while feedback is lost); the log keeps the true state for the metrics.
 
 Faults (:mod:`lbdnn.faults`, ``SimulationOptions.faults``) are injected between the true state and
@@ -14,6 +15,7 @@ plant itself (parameter drift).  Per-sample fault flags are logged in ``Simulati
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 from threadpoolctl import threadpool_limits
@@ -36,6 +38,20 @@ class FeedbackSchedule:
         return any(a <= t < b for a, b in self.intervals)
 
 
+@runtime_checkable
+class Integrator(Protocol):
+    """An engine that advances the true state over one control period (the simulator's integrator slot).
+
+    ``advance(plant, X, u, dt, fg)`` returns ``[x, ẋ]`` at ``t + dt`` from ``X = [x, ẋ]`` at ``t`` with ``u``
+    held; ``fg`` is ``plant.fg`` at ``X`` (the simulator has it already; an engine with its own model may
+    ignore both).  ``reset()`` is called at the start of every run.
+    """
+
+    def advance(self, plant: Plant, X: np.ndarray, u: np.ndarray, dt: float, fg) -> np.ndarray: ...
+
+    def reset(self) -> None: ...
+
+
 @dataclass
 class SimulationOptions:
     """How to simulate (the numerical side of :class:`lbdnn.config.SimConfig`)."""
@@ -44,8 +60,9 @@ class SimulationOptions:
     """Length of the run (s)."""
     dt: float = 0.01
     """Control period Δt (s); the controller is called once per period."""
-    integrator: str = "rk4"
-    """``"rk4"`` (``substeps`` RK4 steps per period) or ``"euler"`` (one Euler step per period)."""
+    integrator: "str | Integrator" = "rk4"
+    """``"rk4"`` (``substeps`` RK4 steps per period), ``"euler"`` (one Euler step per period), or an
+    :class:`Integrator` that owns the truth (e.g. MuJoCo); the logged ``f`` is still ``plant.f``."""
     substeps: int = 4
     """RK4 steps per control period."""
     divergence_bound: float = 1e6
@@ -123,6 +140,7 @@ def simulate(plant: Plant, controller: Controller, reference: Reference, x0, xd0
     test_t, test_err = [], []
     f_test = plant.f_batch(test_points) if (test_points is not None and hasattr(controller, "model_estimate")) else None
     has_net = controller.model_estimate(np.zeros(2 * n)) is not None
+    engine = _engine(opt, inj)
     substeps = 1 if opt.integrator == "euler" else opt.substeps
     h = dt / substeps
     bound = opt.divergence_bound
@@ -174,7 +192,9 @@ def simulate(plant: Plant, controller: Controller, reference: Reference, x0, xd0
                         f_test, f_test_plant = P.f_batch(test_points), P
                     test_t.append(tk)
                     test_err.append(float(np.mean(np.linalg.norm(f_test - controller.model_estimate(test_points), axis=1))))
-                if opt.integrator == "euler":
+                if engine is not None:
+                    X = np.asarray(engine.advance(P, X, u, dt, (f, g)), dtype=float).reshape(2 * n)
+                elif opt.integrator == "euler":
                     X = X + dt * np.concatenate((X[n:], f + g @ u))
                 else:
                     X = _rk4(P, X, u, h, substeps, fg0=(f, g))   # k1 from the f, g just logged
@@ -200,6 +220,22 @@ def simulate(plant: Plant, controller: Controller, reference: Reference, x0, xd0
         u_cmd=u_cmd, y=ys, faults=dict(inj.flags) if inj is not None else {},
         metadata=dict(opt.metadata),
     )
+
+
+def _engine(opt: SimulationOptions, inj) -> Integrator | None:
+    """The engine in the integrator slot (reset for this run), or ``None`` for the built-in RK4/Euler."""
+    integ = opt.integrator
+    if isinstance(integ, str):
+        if integ not in ("rk4", "euler"):
+            raise SettingsError("integrator", f"must be 'rk4', 'euler' or an Integrator, got {integ!r}")
+        return None
+    if not isinstance(integ, Integrator):
+        raise SettingsError("integrator", f"{type(integ).__name__} has no advance(plant, X, u, dt, fg) and reset()")
+    if inj is not None and opt.faults.drift.active:
+        raise SettingsError("faults.drift", "plant drift changes the model's parameters; an engine in the integrator "
+                            "slot integrates its own model, which the drift cannot reach")
+    integ.reset()
+    return integ
 
 
 def _check_divergence(t, X, u, controller, bound):

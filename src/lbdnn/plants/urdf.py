@@ -1,0 +1,169 @@
+"""A plant from any URDF arm, simulated by Pinocchio: ``M(q) q̈ + nle(q, q̇) + B q̇ = u``.
+
+So ``f = −M⁻¹ (nle + B q̇)`` and ``g = M⁻¹`` (``nle`` holds the Coriolis, centrifugal and gravity
+terms; ``B = diag(damping)`` from each joint's URDF ``<dynamics damping=…>``, applied here
+explicitly because Pinocchio's ``aba`` leaves it out).  Only the ``<inertial>`` elements matter:
+visual and collision geometry is stripped before parsing (MuJoCo cannot resolve ``package://``
+mesh paths).  Joints named in ``lock`` (a gripper's fingers) are turned into fixed joints at
+``q = 0``, in the text both engines read, so Pinocchio and MuJoCo see the same arm.
+
+The numeric model is Pinocchio's; the symbolic one the NMPC needs
+(``dynamics(x, ẋ, casadi_ops())``) is a recursive Newton–Euler in CasADi built from the same
+parsed joint placements and inertias (:mod:`lbdnn.plants.rnea_casadi`), tested against Pinocchio.
+
+Needs the ``robots`` extra: ``pip install 'lbdnn[robots]'`` (Pinocchio, MuJoCo, the URDFs of
+``example-robot-data``).
+"""
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import SettingsError
+from .base import Plant
+from .ops import NUMPY
+
+#: Robots of example-robot-data with a preset here: URDF path inside the package's ``robots``
+#: folder and the joints locked by default.
+ROBOTS = {
+    "panda": ("panda_description/urdf/panda.urdf", ("panda_finger_joint1", "panda_finger_joint2")),
+    "ur5": ("ur_description/urdf/ur5_robot.urdf", ()),
+}
+
+
+def _require(module: str):
+    import importlib
+
+    try:
+        return importlib.import_module(module)
+    except ImportError:
+        raise SettingsError("plant", f"the URDF plants need the `robots` extra ({module} is not installed): "
+                            "pip install 'lbdnn[robots]'") from None
+
+
+def example_robot_data_dir() -> Path:
+    """The ``robots`` folder of the installed ``example-robot-data`` (found by its files, not its
+    ``load()`` helper, whose package pins an older Pinocchio)."""
+    import importlib.metadata as md
+
+    try:
+        dist = md.distribution("example-robot-data")
+    except md.PackageNotFoundError:
+        raise SettingsError("plant", "example-robot-data is not installed: pip install 'lbdnn[robots]'") from None
+    path = Path(dist.locate_file("cmeel.prefix/share/example-robot-data/robots"))
+    if not path.is_dir():
+        raise SettingsError("plant", f"example-robot-data has no robots folder at {path}")
+    return path
+
+
+def robot_urdf(name: str) -> Path:
+    """The URDF file of a named robot of example-robot-data (``panda``, ``ur5``)."""
+    if name not in ROBOTS:
+        raise SettingsError("robot", f"unknown robot {name!r}; known: {sorted(ROBOTS)}")
+    return example_robot_data_dir() / ROBOTS[name][0]
+
+
+def dynamics_urdf(text: str, lock: tuple[str, ...] = ()) -> str:
+    """The URDF ``text`` with visual/collision geometry removed and the ``lock`` joints made fixed."""
+    text = re.sub(r"<(visual|collision)\b.*?</\1>", "", text, flags=re.S)
+    text = re.sub(r"<(visual|collision)\b[^>]*/>", "", text)
+    for name in lock:
+        pat = re.compile(r'(<joint\b[^>]*\bname="' + re.escape(name) + r'"[^>]*\btype=")[a-z]+(")')
+        pat2 = re.compile(r'(<joint\b[^>]*\btype=")[a-z]+("[^>]*\bname="' + re.escape(name) + r'")')
+        text, k = pat.subn(r"\1fixed\2", text)
+        if k == 0:
+            text, k = pat2.subn(r"\1fixed\2", text)
+        if k != 1:
+            raise SettingsError("lock", f"no joint named {name!r} in the URDF")
+    return text
+
+
+class URDFArm(Plant):
+    """A fixed-base serial arm from a URDF, ``n = m =`` its number of 1-DOF joints.
+
+    Parameters
+    ----------
+    urdf : str or Path
+        Path of the URDF file.
+    lock : sequence of str
+        Joints to fix at ``q = 0`` (e.g. a gripper's fingers).
+    name : str
+        Short identifier for results (default: the file's stem).
+    damping : array-like, optional
+        Viscous joint damping ``B`` (N·m·s/rad); default: the URDF's ``<dynamics damping>``.
+    """
+
+    def __init__(self, urdf, lock=(), name: str | None = None, damping=None):
+        pin = _require("pinocchio")
+        path = Path(urdf)
+        if not path.is_file():
+            raise SettingsError("urdf", f"no such file: {urdf}")
+        self.urdf_path = str(path)
+        self.lock = tuple(lock)
+        self.urdf_text = dynamics_urdf(path.read_text(), self.lock)
+        try:
+            self.model = pin.buildModelFromXML(self.urdf_text)
+        except Exception as exc:   # pinocchio raises a bare ValueError/RuntimeError on bad URDF
+            raise SettingsError("urdf", f"cannot parse {urdf}: {exc}") from None
+        model = self.model
+        if model.nq != model.nv or model.nv != model.njoints - 1:
+            kinds = [j.shortname() for j in model.joints[1:]]
+            raise SettingsError("urdf", f"{urdf}: only revolute and prismatic joints are supported, got {kinds}")
+        self.data = model.createData()
+        self.n = self.m = int(model.nv)
+        self.name = name or path.stem
+        self.joint_names = tuple(model.names[1:])
+        B = np.asarray(model.damping if damping is None else damping, dtype=float).ravel()
+        if B.shape != (self.n,) or not np.all(np.isfinite(B)) or np.any(B < 0):
+            raise SettingsError("damping", f"must be {self.n} finite values ≥ 0, got {B.tolist()}")
+        self.damping = B
+        self._pin = pin
+        self._casadi_fg = None
+
+    @classmethod
+    def from_robot(cls, name: str, lock=None) -> "URDFArm":
+        """A robot of example-robot-data by name (``panda``: fingers locked; ``ur5``)."""
+        path = robot_urdf(name)
+        return cls(path, lock=ROBOTS[name][1] if lock is None else lock, name=name)
+
+    # ------------------------------------------------------------------ numeric (Pinocchio)
+    def mass_matrix(self, q) -> np.ndarray:
+        M = self._pin.crba(self.model, self.data, np.asarray(q, dtype=float))
+        return np.triu(M) + np.triu(M, 1).T     # crba fills the upper triangle only
+
+    def bias(self, q, qd) -> np.ndarray:
+        """``nle(q, q̇) + B q̇``: every joint torque that is not inertial."""
+        qd = np.asarray(qd, dtype=float)
+        return self._pin.nonLinearEffects(self.model, self.data, np.asarray(q, dtype=float), qd) + self.damping * qd
+
+    def fg(self, x, xd):
+        pin, model, data = self._pin, self.model, self.data
+        q = np.asarray(x, dtype=float).reshape(self.n)
+        v = np.asarray(xd, dtype=float).reshape(self.n)
+        # aba(q, v, τ) = M⁻¹(τ − nle): with τ = −B v it is the drift, damping included.
+        f = pin.aba(model, data, q, v, -self.damping * v).copy()
+        Minv = pin.computeMinverse(model, data, q)
+        g = np.triu(Minv) + np.triu(Minv, 1).T  # computeMinverse fills the upper triangle only
+        return f, g
+
+    # ------------------------------------------------------------------ both
+    def dynamics(self, x, xd, ops=NUMPY):
+        if ops is NUMPY or getattr(ops, "name", "") == "numpy":
+            return self.fg(x, xd)
+        if self._casadi_fg is None:   # built once: the RNEA from the parsed placements and inertias
+            from .rnea_casadi import casadi_fg
+
+            self._casadi_fg = casadi_fg(self.model, self.damping)
+        return self._casadi_fg(x, xd)
+
+    def to_dict(self) -> dict:
+        return {"name": self.name, "urdf": self.urdf_path, "lock": list(self.lock), "n": self.n,
+                "damping": self.damping.tolist()}
+
+    def __getstate__(self):   # Pinocchio objects do not pickle: rebuild from the file
+        return {"urdf": self.urdf_path, "lock": self.lock, "name": self.name, "damping": self.damping}
+
+    def __setstate__(self, state):
+        self.__init__(state["urdf"], lock=state["lock"], name=state["name"], damping=state["damping"])

@@ -1,0 +1,160 @@
+"""URDF arms: the CasADi RNEA against Pinocchio, Pinocchio against MuJoCo, the plant's f, g against the
+engine's forward dynamics, and MuJoCo in the simulator's integrator slot.  Needs the ``robots`` extra
+(``make test`` installs it)."""
+import numpy as np
+import pytest
+
+from lbdnn.errors import SettingsError
+from lbdnn.plants.mujoco_engine import MujocoIntegrator, MujocoOptions
+from lbdnn.plants.urdf import URDFArm, dynamics_urdf, robot_urdf
+
+ROBOTS = ("panda", "ur5")
+
+
+@pytest.fixture(scope="module", params=ROBOTS)
+def arm(request):
+    return URDFArm.from_robot(request.param)
+
+
+def _states(arm, k=8, seed=0):
+    rng = np.random.default_rng(seed)
+    return rng.uniform(-2.0, 2.0, size=(k, 3, arm.n))
+
+
+def test_panda_model_from_its_urdf():
+    arm = URDFArm.from_robot("panda")
+    assert arm.n == arm.m == 7
+    assert arm.joint_names == tuple(f"panda_joint{i}" for i in range(1, 8))
+    np.testing.assert_allclose(arm.damping, 0.003)        # the URDF's <dynamics damping="0.003">
+    full = URDFArm(robot_urdf("panda"))                     # fingers free: two prismatic joints more
+    assert full.n == 9 and full.joint_names[-2:] == ("panda_finger_joint1", "panda_finger_joint2")
+    np.testing.assert_allclose(full.damping[-2:], 0.3)
+    with pytest.raises(SettingsError, match="no joint named 'nope'"):
+        URDFArm(robot_urdf("panda"), lock=("nope",))
+    with pytest.raises(SettingsError, match="no such file"):
+        URDFArm("/nonexistent/arm.urdf")
+
+
+def test_dynamics_urdf_strips_geometry_and_locks():
+    text = robot_urdf("panda").read_text()
+    assert "package://" in text
+    out = dynamics_urdf(text, ("panda_finger_joint1",))
+    assert "package://" not in out and "<visual" not in out and "<collision" not in out
+    assert '<joint name="panda_finger_joint1" type="fixed"' in out
+    assert '<joint name="panda_finger_joint2" type="prismatic"' in out
+
+
+def test_casadi_rnea_matches_pinocchio(arm):
+    import casadi as ca
+    import pinocchio as pin
+
+    from lbdnn.plants.ops import casadi_ops
+    from lbdnn.plants.rnea_casadi import mass_bias_function, rnea_function
+
+    rnea, mb = rnea_function(arm.model), mass_bias_function(arm.model)
+    x, xd = ca.SX.sym("x", arm.n), ca.SX.sym("xd", arm.n)
+    fg = ca.Function("fg", [x, xd], list(arm.dynamics(x, xd, casadi_ops())))   # what the NMPC builds
+    for q, v, a in _states(arm):
+        tau = np.asarray(rnea(q, v, a)).ravel()
+        np.testing.assert_allclose(tau, pin.rnea(arm.model, arm.data, q, v, a), rtol=1e-10, atol=1e-10)
+        M, nle = (np.asarray(z) for z in mb(q, v))
+        np.testing.assert_allclose(M, arm.mass_matrix(q), rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(nle.ravel(), pin.nonLinearEffects(arm.model, arm.data, q, v), rtol=1e-10, atol=1e-10)
+        f, g = (np.asarray(z) for z in fg(q, v))
+        f0, g0 = arm.fg(q, v)
+        np.testing.assert_allclose(f.ravel(), f0, rtol=1e-8, atol=1e-8)
+        np.testing.assert_allclose(g, g0, rtol=1e-8, atol=1e-8)
+
+
+def test_plant_includes_urdf_damping_explicitly(arm):
+    """``f = −M⁻¹(nle + B q̇)``: Pinocchio's aba alone would leave ``B`` out."""
+    import pinocchio as pin
+
+    B = np.linspace(0.5, 2.0, arm.n)
+    damped = URDFArm(arm.urdf_path, lock=arm.lock, damping=B)
+    for q, v, _ in _states(arm, 4):
+        M = arm.mass_matrix(q)
+        nle = pin.nonLinearEffects(arm.model, arm.data, q, v)
+        np.testing.assert_allclose(damped.f(q, v), -np.linalg.solve(M, nle + B * v), rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(damped.g(q, v), np.linalg.inv(M), rtol=1e-9, atol=1e-9)
+        assert np.linalg.norm(damped.f(q, v) - arm.f(q, v)) > 1e-3
+
+
+def test_pinocchio_and_mujoco_agree_on_mass_matrix_and_bias(arm):
+    eng = MujocoIntegrator(arm.urdf_text, joint_names=arm.joint_names)
+    for q, v, _ in _states(arm, 6, seed=1):
+        M, bias = eng.mass_bias(q, v)
+        M0 = arm.mass_matrix(q)
+        np.testing.assert_allclose(M, M0, rtol=0, atol=1e-12 * max(1.0, np.abs(M0).max()))
+        b0 = arm.bias(q, v)
+        np.testing.assert_allclose(bias, b0, rtol=0, atol=1e-11 * max(1.0, np.abs(b0).max()))
+
+
+def test_plant_f_g_match_finite_differences_of_mujoco_forward_dynamics(arm):
+    """``q̈ = f + g u``: f is MuJoCo's q̈ at u = 0, g its central difference in u (exact: q̈ is affine in u)."""
+    eng = MujocoIntegrator(arm.urdf_text, joint_names=arm.joint_names)
+    h = 1e-3
+    for q, v, _ in _states(arm, 4, seed=2):
+        f, g = arm.fg(q, v)
+        np.testing.assert_allclose(eng.forward(q, v), f, rtol=1e-9, atol=1e-9 * max(1.0, np.abs(f).max()))
+        G = np.column_stack([(eng.forward(q, v, h * e) - eng.forward(q, v, -h * e)) / (2 * h)
+                             for e in np.eye(arm.n)])
+        np.testing.assert_allclose(G, g, rtol=1e-6, atol=1e-6 * np.abs(g).max())
+
+
+def test_mujoco_mismatch_switches():
+    arm = URDFArm.from_robot("panda")
+    q = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])
+    v = np.full(7, 0.2)
+    plain = MujocoIntegrator(arm.urdf_text)
+    rough = MujocoIntegrator(arm.urdf_text, MujocoOptions(friction_loss=0.5))
+    assert np.all(plain.model.dof_frictionloss == 0) and np.all(rough.model.dof_frictionloss == 0.5)
+    assert np.all(plain.model.jnt_limited == 0)
+    assert np.all(MujocoIntegrator(arm.urdf_text, MujocoOptions(joint_limits=True)).model.jnt_limited == 1)
+    # dry friction opposes the motion: it changes q̈ by a bounded, non-zero amount
+    dq = rough.forward(q, v) - plain.forward(q, v)
+    assert 1e-3 < np.linalg.norm(dq) < 1e3
+    with pytest.raises(SettingsError, match="mujoco.integrator"):
+        MujocoOptions(integrator="leapfrog").validate()
+    with pytest.raises(SettingsError, match="mujoco.timestep"):
+        MujocoOptions(timestep=0.0).validate()
+    with pytest.raises(SettingsError, match="differ from the plant"):
+        MujocoIntegrator(arm.urdf_text, joint_names=("a",) * 7)
+
+
+def test_mujoco_in_the_simulators_integrator_slot():
+    """The same closed loop integrated by the built-in RK4 on Pinocchio and by MuJoCo agrees closely without
+    mismatch; with friction loss the trajectories part."""
+    from lbdnn.controllers import FeedbackController
+    from lbdnn.references import ConstantReference
+    from lbdnn.simulator import SimulationOptions, simulate
+
+    arm = URDFArm.from_robot("panda")
+    q0 = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])
+    ref = ConstantReference(q0 + 0.1)
+
+    def run(integrator):
+        ctrl = FeedbackController(arm, ref, alpha1=10.0, k_r=10.0)
+        return simulate(arm, ctrl, ref, q0, np.zeros(7),
+                        SimulationOptions(duration=1.0, dt=0.01, integrator=integrator))
+
+    pin_rk4 = run("rk4")
+    muj = run(MujocoIntegrator(arm.urdf_text, MujocoOptions(timestep=0.001)))
+    rough = run(MujocoIntegrator(arm.urdf_text, MujocoOptions(timestep=0.001, friction_loss=2.0)))
+    assert np.abs(muj.x - pin_rk4.x).max() < 1e-5
+    assert np.abs(rough.x - pin_rk4.x).max() > 1e-3
+    # the log keeps the controller's model's f (Pinocchio), whatever integrates the truth
+    np.testing.assert_allclose(muj.f_true[0], arm.f(q0, np.zeros(7)))
+    with pytest.raises(SettingsError, match="integrator"):
+        run("verlet")
+    with pytest.raises(SettingsError, match="integrator"):
+        run(object())
+
+
+def test_urdf_arm_pickles():
+    import pickle
+
+    arm = URDFArm.from_robot("panda")
+    arm2 = pickle.loads(pickle.dumps(arm))
+    q = np.linspace(-1, 1, 7)
+    np.testing.assert_array_equal(arm2.f(q, q), arm.f(q, q))
