@@ -56,6 +56,15 @@ def test_min_chi_by_hand_and_it_is_the_feasibility_threshold():
         min_feedback_dwell_time(L1, L2, L3, C, chi * 0.99, 1.0)
 
 
+def test_chi_below_its_minimum_is_rejected_not_a_negative_time():
+    # χ = 0.6 < min_chi = 0.7071: the numerator 0.5·0.36 + 1 − 0.05 = 1.13 > 0, so the bare formula would
+    # return ln(1.13/1.5)/4 = −0.071 s; the paper's analysis needs χ > min_chi
+    assert math.log((0.5 * 0.36 + 1 - 0.05) / 1.5) < 0
+    with pytest.raises(ValueError, match=r"max dwell time.*χ = 0\.6 must exceed 0\.70710"):
+        max_feedback_loss_time(L1, L2, L3, C, 0.6, 4.0, 1.0, 0.5)
+    assert max_feedback_loss_time(L1, L2, L3, C, math.sqrt(0.5) * 1.01, 4.0, 1.0, 0.0) > 0
+
+
 def test_log_argument_not_positive_is_a_clear_error():
     # numerator of (max dwell time): λ1/λ2 χ² + 2Δ_U/(λ1λ_U) − c/λ3 = 0.5·0.01 + 0 − 0.05 < 0
     with pytest.raises(ValueError, match=r"max dwell time.*numerator.*not positive"):

@@ -12,7 +12,7 @@ From constants you derive for your system and gains (none of them is computed he
 which ``z`` is back in the set of Theorem 1; :func:`min_feedback_dwell_time` is eq. (min dwell time),
 the shortest interval with feedback before it may be lost again (a negative value means no minimum:
 the guarantee holds even if feedback stays unavailable).  :func:`min_chi` is the size of ``𝒟`` the
-paper requires for the latter's denominator to be positive.
+paper requires (for the latter's denominator to be positive); both functions reject a smaller χ.
 
 Each formula is ``(1/rate) · ln(N / D)``; where ``N / D`` is not positive the logarithm is undefined
 and a :class:`ValueError` says which quantity is not positive and what it means.
@@ -59,6 +59,10 @@ def max_feedback_loss_time(lambda1: float, lambda2: float, lambda3: float, c: fl
         raise ValueError(f"eq. (max dwell time): the numerator λ1/λ2 χ² + 2Δ_U/(λ1 λ_U) − c/λ3 = {num:.6g} is not "
                          "positive, so the logarithm is undefined: the ultimate bound c/λ3 does not fit in 𝒟; "
                          "choose a larger χ (or gains with a smaller c/λ3)")
+    chi_min = min_chi(lambda1, lambda2, lambda3, c)
+    if not chi > chi_min:   # below it the guaranteed set of Theorem 1 does not fit in 𝒟: no dwell time exists
+        raise ValueError(f"eq. (max dwell time): χ = {chi:g} must exceed {chi_min:.6g} (min_chi, Appendix X); "
+                         "below it the ultimate bound does not fit in 𝒟 and the formula's value means nothing")
     if not den > 0:
         raise ValueError("eq. (max dwell time): the denominator λ2/λ1 ‖z‖² + 2Δ_U/(λ1 λ_U) is 0 (z_loss = 0 and "
                          "delta_u = 0), so the logarithm is undefined: without growth (Δ_U = 0) from z = 0 the "
