@@ -124,9 +124,20 @@ def test_metrics_and_table_on_a_synthetic_log():
     assert met["u_lin_rms"] == pytest.approx(5.0) and met["u_ang_rms"] == pytest.approx(1.0)   # J = I at η = 0
     assert met["f_lin_rms"] == pytest.approx(1.0) and met["f_ang_rms"] == pytest.approx(2.0)
     assert met["e_pos_rms_lost"] == pytest.approx(1.0) and met["e_ang_rms_lost"] == pytest.approx(0.4)
+    # while feedback is denied (samples 1, 2) the estimate is off by 5 (linear) and 3 (angular)
+    res.f_est = f_est.copy()
+    res.f_est[1:3] = [0, 0, 5.0, 3.0, 0, 0]
+    met = metrics(res, preset("uuv"), C())
+    assert met["f_lin_rms_lost"] == pytest.approx(5.0) and met["f_ang_rms_lost"] == pytest.approx(3.0)
+    assert met["f_lin_rms"] == pytest.approx(np.sqrt((1 + 25 + 25 + 1) / 4))
+    assert "RMS linear estimation error norm, feedback denied (m/s²) | 5.000" in table(preset("uuv"), {"composite": met})
+    res.lost = None
+    met = metrics(res, preset("uuv"), C())
+    assert met["f_lin_rms_lost"] is None and met["f_ang_rms_lost"] is None
+    res.lost = lost
     res.f_est = None
     met = metrics(res, preset("uuv"), C())
-    assert met["f_lin_rms"] is None and met["f_ang_rms"] is None
+    assert met["f_lin_rms"] is None and met["f_ang_rms"] is None and met["f_lin_rms_lost"] is None
     md = table(preset("uuv"), {"composite": met, "mpc": {"diverged": True}})
     assert "0.152" in md and "diverged" in md and "differently scaled" in md
     assert set(PAPER_TABLE_III) == {"composite", "tracking", "observer", "pd", "mpc"}

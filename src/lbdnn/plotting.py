@@ -74,7 +74,7 @@ _DIAG_COLORS = {"composite": "tab:blue", "tracking": "tab:orange"}
 
 
 def diagnostics_figure(results: dict, out, title: str = "", intervals=(), stem: str = "diagnostics",
-                       rank_required: float | None = None) -> list[Path]:
+                       rank_required: float | None = None, opts=None) -> list[Path]:
     """``<stem>.png``/``.pdf``: the identification diagnostics of the Lb-DNN methods against time.
 
     Panels: exact λ_min(Γ), λ_max(Γ) (once per window, held) with the per-step ‖Γ‖ estimate; the
@@ -82,6 +82,10 @@ def diagnostics_figure(results: dict, out, title: str = "", intervals=(), stem: 
     λ_min/λ_max (log, left) and the number of excited directions (right, with the rank the PE verdict
     requires).  Drawn from the logged ``result.diagnostics``, so ``lbdnn plot DIR`` redraws it.
     Returns ``[]`` when no result carries the diagnostics (no Lb-DNN method, or diagnostics off).
+
+    λ_min/λ_max of W is only resolved down to the eigensolver's rounding, ≈ p·ε (p parameters, ε the
+    machine epsilon): smaller values are rounding noise, drawn on that floor inside a hatched band
+    marked "not resolved", never as numbers.
     """
 
     import matplotlib
@@ -90,17 +94,20 @@ def diagnostics_figure(results: dict, out, title: str = "", intervals=(), stem: 
     import matplotlib.pyplot as plt
     import numpy as np
 
+    from .figure_options import DEFAULT, shade
     from .io import save_figure
 
-    ok = {m: r for m, r in results.items() if r is not None and "theta_norm" in (r.diagnostics or {})}
+    opts = opts or DEFAULT
+    ok = {m: r for m, r in results.items() if (opts.methods is None or m in opts.methods)
+          and r is not None and "theta_norm" in (r.diagnostics or {})}
     if not ok:
         return []
-    fig, axes = plt.subplots(2, 3, figsize=(16, 7.5), sharex=True)
+    fig, axes = plt.subplots(2, 3, figsize=(16, 8), sharex=True)
     (a_g, a_b, a_t), (a_e, a_l, a_r) = axes
     for ax in axes.flat:
-        for a, b in intervals:
-            ax.axvspan(a, b, color="0.88", lw=0, zorder=0)
-    tiny = 1e-18
+        shade(ax, intervals, label=ax is a_b)
+    p = max(int(np.size(r.theta)) if r.theta is not None else 1 for r in ok.values())
+    tiny = 10.0 * p * np.finfo(float).eps          # below it, λ_min/λ_max of W is rounding, not excitation
     for m, r in ok.items():
         d, t, c = r.diagnostics, r.t, _DIAG_COLORS.get(m)
         if "gamma_min" in d:
@@ -125,7 +132,7 @@ def diagnostics_figure(results: dict, out, title: str = "", intervals=(), stem: 
               (a_b, "β (1/s)", "Forgetting factor β = β0 (1 − ‖Γ‖/κ0)", False),
               (a_t, "‖θ̂‖", "Weight norm ‖θ̂‖", False),
               (a_e, "λ_max(W)", "Window information W = ∫_window Φ'ᵀΦ' dt: λ_max", True),
-              (a_l, "λ_min(W) / λ_max(W)", f"Full-rank excitation level λ_min/λ_max (clipped at {tiny:g})", True),
+              (a_l, "λ_min(W) / λ_max(W)", "Full-rank excitation level λ_min/λ_max", True),
               (a_r, "count", "Excited directions: eigenvalues of W > threshold·λ_max", False))
     for ax, ylabel, ttl, logy in panels:
         ax.set_ylabel(ylabel)
@@ -134,13 +141,27 @@ def diagnostics_figure(results: dict, out, title: str = "", intervals=(), stem: 
                         (np.asarray(ln.get_ydata(), dtype=float) for ln in ax.get_lines())):
             ax.set_yscale("log")          # (a run shorter than one window has nothing to put on a log axis)
         if ax.get_legend_handles_labels()[0]:
-            ax.legend(fontsize=6, loc="best")
+            ax.legend(fontsize=8, loc="best", framealpha=0.85)
         ax.grid(alpha=0.3, lw=0.4, which="both")
+    if a_l.get_yscale() == "log":
+        lo_lim, hi_lim = a_l.get_ylim()
+        a_l.set_ylim(tiny / 3, max(hi_lim, tiny * 10))
+        a_l.axhspan(tiny / 3, tiny, facecolor="none", edgecolor="0.6", hatch="///", lw=0, zorder=0)
+        if all(np.nanmax(np.asarray(ln.get_ydata(), dtype=float), initial=0) <= tiny for ln in a_l.get_lines()):
+            a_l.set_title("Full-rank excitation level λ_min/λ_max: below resolution in every window "
+                          "(some direction of θ̂ is never excited)", fontsize=9)
+        a_l.text(0.01, 0.02, f"not resolved: below ≈ 10·p·ε = {tiny:.1g} (rounding)", transform=a_l.transAxes,
+                 fontsize=8, va="bottom", bbox={"fc": "white", "ec": "none", "alpha": 0.85, "pad": 1})
     a_r.set_ylim(bottom=0)
+    for ax in axes.flat:
+        ax.tick_params(labelsize=8)
+        if opts.tmin is not None or opts.tmax is not None:
+            t_end = max(float(r.t[-1]) for r in ok.values())
+            opts.xlim(ax, t_end)
     for ax in axes[1]:
         ax.set_xlabel("t (s)")
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()
-    paths = save_figure(fig, out, stem, dpi=130)
+    paths = save_figure(fig, out, stem, formats=opts.formats, dpi=opts.dpi)
     plt.close(fig)
     return paths

@@ -21,6 +21,7 @@ PAPER_TABLE_I = {
 
 LABELS = {"tracking": "Tracking-error-based Lb-DNN", "composite": "Composite Lb-DNN (this paper)",
           "observer": "Observer-based", "pd": "Nonlinear PD", "mpc": "Nonlinear MPC"}
+SHORT = {"tracking": "tracking", "composite": "composite", "observer": "observer", "pd": "PD", "mpc": "MPC"}
 COLORS = {"composite": "tab:blue", "tracking": "tab:orange", "observer": "tab:green", "pd": "tab:red",
           "mpc": "tab:purple"}
 
@@ -73,66 +74,147 @@ def table(cfg: ExperimentConfig, methods: dict, paper: dict | None = PAPER_TABLE
 
 
 def figures(cfg: ExperimentConfig, results: dict, out: Path, *, title: str | None = None, degrees: bool = True,
-            u_label: str = "‖u‖ (N·m)", stem: str = "figure1") -> list[Path]:
-    """Figure 1: tracking-error and control norms (with a zoomed [10, 20] s inset) and the test-set error.
+            u_label: str = "‖u‖ (N·m)", f_unit: str = "rad/s²", stem: str = "figure1", opts=None) -> list[Path]:
+    """Figure 1 and the identification diagnostics.
 
-    The keywords serve a custom experiment: its ``title``, ``‖e‖`` in plant units (``degrees=False``),
-    its input's label and the file name ``<stem>.png``/``.pdf``.
+    Figure 1, two rows: (a) ‖e‖(t), (b) ‖u‖(t) over the run, (c) the test-set function error; (d) ‖e‖ and
+    (e) ‖u‖ zoomed on [10, 20] s — ‖u‖ as one strip per method, so that each method's chattering is seen
+    apart (the mean |Δ‖u‖| per control period is written in each strip) — and (f) ‖u‖ over the first
+    second, where the start-up peaks differ.  Feedback-denied intervals are shaded grey.  The keywords
+    serve a custom experiment: its ``title``, ``‖e‖`` in plant units (``degrees=False``), its input's and
+    function's units and the file name ``<stem>.png``/``.pdf``; ``opts`` (:class:`lbdnn.figure_options.FigureOptions`)
+    selects methods, the y scale, a time window, formats and dpi.
     """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from ..figure_options import DEFAULT, LINESTYLES, ZORDER, fit_ylim, shade
     from ..io import save_figure
 
+    opts = opts or DEFAULT
+    results = opts.select(results)
     order = ("pd", "mpc", "tracking", "observer", "composite")   # the composite drawn last, on top
     ok = {m: results[m] for m in sorted(results, key=lambda m: order.index(m) if m in order else -1)
           if results[m] is not None}
-    fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
-    zoom = (10.0, 20.0) if cfg.sim.duration > 20 else (0.1 * cfg.sim.duration, 0.2 * cfg.sim.duration)
-    for ax, key, ylabel in ((axes[0], "e", "‖e‖ (deg)" if degrees else "‖e‖"), (axes[1], "u", u_label)):
-        ins = ax.inset_axes([0.42, 0.56, 0.55, 0.4])
-        top, bottom = 0.0, np.inf
+    T = cfg.sim.duration
+    intervals = cfg.sim.feedback_loss
+    zoom = (10.0, 20.0) if T > 20 else (0.1 * T, 0.2 * T)
+    start = (0.0, min(1.0, 0.1 * T))
+    e_unit = "deg" if degrees else "plant units"
+    u_name = u_label.split(" (")[0]
+    u_unit = u_label[len(u_name):].strip()
+
+    def style(m):
+        return {"color": COLORS.get(m), "ls": LINESTYLES.get(m, "-"), "zorder": ZORDER.get(m, 2),
+                "label": LABELS.get(m, m)}
+
+    norms = {}
+    for m, r in ok.items():
+        e = np.linalg.norm(r.e, axis=1)
+        norms[m] = (np.degrees(e) if degrees else e, np.linalg.norm(r.u, axis=1))
+
+    fig = plt.figure(figsize=(16, 8.6))
+    outer = fig.add_gridspec(2, 3, hspace=0.34, wspace=0.26, left=0.05, right=0.99, top=0.92, bottom=0.11)
+    a_e, a_u, a_f = (fig.add_subplot(outer[0, i]) for i in range(3))
+    a_ez = fig.add_subplot(outer[1, 0])
+    strips = outer[1, 1].subgridspec(max(1, len(ok)), 1, hspace=0.08)
+    a_us = [fig.add_subplot(strips[i]) for i in range(max(1, len(ok)))]
+    a_start = fig.add_subplot(outer[1, 2])
+
+    for ax, j, ylabel, ttl in ((a_e, 0, f"‖e‖ ({e_unit})", "(a) Tracking error norm"),
+                               (a_u, 1, u_label, f"(b) Control input norm {u_name}")):
+        shade(ax, intervals, label=ax is a_e)
         for m, r in ok.items():
-            y = np.linalg.norm(r.e if key == "e" else r.u, axis=1)
-            if key == "e" and degrees:
-                y = np.degrees(y)
-            ax.plot(r.t, y, color=COLORS.get(m), lw=0.9, label=LABELS.get(m, m))
-            w = (r.t >= zoom[0]) & (r.t <= zoom[1])
-            ins.plot(r.t[w], y[w], color=COLORS.get(m), lw=0.8)
-            top, bottom = max(top, y.max()), min(bottom, np.percentile(y, 1))
+            w = opts.window(r.t)
+            ax.plot(r.t[w], norms[m][j][w], lw=0.8, **style(m))
+        fit_ylim(ax, [norms[m][j][opts.window(ok[m].t)] for m in ok], opts.yscale)
+        opts.xlim(ax, T)
+        ax.axvspan(*zoom, fill=False, ec="0.35", lw=0.8, ls=":", zorder=3)
         ax.set_xlabel("t (s)")
         ax.set_ylabel(ylabel)
-        ax.set_yscale("log")
-        if ok:   # headroom above the curves for the inset (log scale)
-            ax.set_ylim(max(bottom, 1e-12) * 0.5, top * (top / max(bottom, 1e-12)) ** 0.8)
-        ins.set_yscale("log")
-        ins.text(0.02, 0.04, f"zoom [{zoom[0]:g}, {zoom[1]:g}] s", transform=ins.transAxes, fontsize=7)
-        ins.tick_params(labelsize=7)
-        ax.indicate_inset_zoom(ins, edgecolor="0.5")
-    axes[0].set_title("Tracking error norm")
-    axes[1].set_title("Control input norm")
-    if ok:
-        handles, labels = axes[0].get_legend_handles_labels()
-        fig.legend(handles[::-1], labels[::-1], loc="lower center", ncol=len(ok), fontsize=8, frameon=False)
-    ax = axes[2]
+        ax.set_title(ttl + f" (dotted box: the zoom [{zoom[0]:g}, {zoom[1]:g}] s below)", fontsize=9)
+        ax.grid(alpha=0.3, which="both", lw=0.4)
+
+    # (d) ‖e‖ zoomed: the observer dashed over the composite law
+    shade(a_ez, [iv for iv in intervals if iv[1] > zoom[0] and iv[0] < zoom[1]])
     for m, r in ok.items():
-        if r.test_err is not None:
-            ax.plot(r.test_t, r.test_err, color=COLORS.get(m), label=LABELS.get(m, m))
-    ax.set_xlabel("t (s)")
-    ax.set_ylabel("mean ‖f(X_i) − Φ(X_i, θ̂)‖")
-    ax.set_title("Test-set function error")
-    if ax.get_legend_handles_labels()[0]:
-        ax.legend(fontsize=7)
-    fig.suptitle(title or f"Two-link manipulator — preset {cfg.preset}, seed {cfg.seed}", fontsize=10)
-    fig.tight_layout(rect=(0, 0.07, 1, 1))
-    paths = save_figure(fig, out, stem)
+        w = (r.t >= zoom[0]) & (r.t <= zoom[1])
+        a_ez.plot(r.t[w], norms[m][0][w], lw=1.0, **style(m))
+    fit_ylim(a_ez, [norms[m][0][(ok[m].t >= zoom[0]) & (ok[m].t <= zoom[1])] for m in ok], opts.yscale)
+    a_ez.set_xlim(*zoom)
+    a_ez.set_xlabel("t (s)")
+    a_ez.set_ylabel(f"‖e‖ ({e_unit})")
+    a_ez.set_title(f"(d) Tracking error norm, zoom [{zoom[0]:g}, {zoom[1]:g}] s", fontsize=9)
+    a_ez.grid(alpha=0.3, which="both", lw=0.4)
+
+    # (e) ‖u‖ zoomed, one strip per method (same y axis), the chattering measured
+    top = max([norms[m][1][(ok[m].t >= zoom[0]) & (ok[m].t <= zoom[1])].max() for m in ok] or [1.0])
+    for ax, m in zip(a_us, reversed(list(ok))):
+        r = ok[m]
+        w = (r.t >= zoom[0]) & (r.t <= zoom[1])
+        shade(ax, [iv for iv in intervals if iv[1] > zoom[0] and iv[0] < zoom[1]])
+        un = norms[m][1][w]
+        ax.plot(r.t[w], un, color=COLORS.get(m), lw=0.6)
+        ax.set_xlim(*zoom)
+        ax.set_ylim(0, 1.45 * top)             # room for the label above the curve
+        chatter = float(np.mean(np.abs(np.diff(un)))) if len(un) > 1 else float("nan")
+        ax.text(0.005, 0.93, f"{LABELS.get(m, m)}: mean |Δ{u_name}| per step {chatter:.3g} {u_unit.strip('()')}",
+                transform=ax.transAxes, fontsize=7, va="top", color=COLORS.get(m),
+                bbox={"fc": "white", "ec": "none", "alpha": 0.8, "pad": 1})
+        ax.tick_params(labelsize=7)
+        ax.grid(alpha=0.3, lw=0.4)
+        if ax is not a_us[-1]:
+            ax.tick_params(labelbottom=False)
+    a_us[0].set_title(f"(e) {u_name} {u_unit}, zoom [{zoom[0]:g}, {zoom[1]:g}] s, one strip per method "
+                      "(same y axis)", fontsize=9)
+    a_us[-1].set_xlabel("t (s)")
+
+    # (f) start-up: ‖u‖ over the first second
+    for m, r in ok.items():
+        w = r.t <= start[1]
+        a_start.plot(r.t[w], norms[m][1][w], lw=1.0, **style(m))
+    a_start.set_xlim(*start)
+    fit_ylim(a_start, [norms[m][1][ok[m].t <= start[1]] for m in ok], opts.yscale)
+    a_start.set_xlabel("t (s)")
+    a_start.set_ylabel(u_label)
+    peaks = ", ".join(f"{SHORT.get(m, m)} {norms[m][1].max():.3g}" for m in reversed(list(ok)))
+    a_start.set_title(f"(f) {u_name} at start-up [{start[0]:g}, {start[1]:g}] s", fontsize=9)
+    a_start.text(0.98, 0.97, f"peaks {u_unit.strip('()')}: {peaks}", transform=a_start.transAxes, ha="right",
+                 va="top", fontsize=7, wrap=True, bbox={"fc": "white", "ec": "none", "alpha": 0.8, "pad": 1})
+    a_start.grid(alpha=0.3, which="both", lw=0.4)
+
+    # (c) test-set function error (log: the start-up spike does not flatten the rest)
+    shade(a_f, intervals)
+    tests = [(m, r) for m, r in ok.items() if r.test_err is not None]
+    for m, r in tests:
+        w = opts.window(r.test_t)
+        a_f.plot(r.test_t[w], r.test_err[w], lw=1.0, **style(m))
+    if tests:
+        fit_ylim(a_f, [r.test_err[opts.window(r.test_t)] for _, r in tests], opts.yscale)
+        a_f.text(0.98, 0.97, "final: " + ", ".join(f"{SHORT.get(m, m)} {r.test_err[-1]:.3g}" for m, r in tests),
+                 transform=a_f.transAxes, ha="right", va="top", fontsize=7,
+                 bbox={"fc": "white", "ec": "none", "alpha": 0.8, "pad": 1})
+    else:
+        a_f.text(0.5, 0.5, "no Lb-DNN method in this run", ha="center", transform=a_f.transAxes)
+    opts.xlim(a_f, T)
+    a_f.set_xlabel("t (s)")
+    a_f.set_ylabel(f"mean_i ‖f(X_i) − Φ(X_i, θ̂)‖ ({f_unit})")
+    a_f.set_title(f"(c) Test-set function error ({cfg.metrics.test_count} fixed points)", fontsize=9)
+    a_f.grid(alpha=0.3, which="both", lw=0.4)
+
+    if ok:
+        handles, labels = a_e.get_legend_handles_labels()
+        fig.legend(handles[::-1], labels[::-1], loc="lower center", ncol=len(handles), fontsize=9, frameon=False,
+                   handlelength=3)
+    head = title or f"Two-link manipulator — preset {cfg.preset}, seed {cfg.seed}"
+    fig.suptitle(head + (" (grey: feedback denied)" if intervals else ""), fontsize=11)
+    paths = save_figure(fig, out, stem, formats=opts.formats, dpi=opts.dpi)
     plt.close(fig)
     from ..adaptation.diagnostics import RANK_FACTOR
     from ..plotting import diagnostics_figure
 
-    paths += diagnostics_figure(results, out, intervals=cfg.sim.feedback_loss, rank_required=RANK_FACTOR * cfg.n,
-                                title=(title or f"Two-link manipulator — preset {cfg.preset}, seed {cfg.seed}")
-                                + " — identification diagnostics")
+    paths += diagnostics_figure(results, out, intervals=intervals, rank_required=RANK_FACTOR * cfg.n,
+                                title=head + " — identification diagnostics", opts=opts)
     return paths

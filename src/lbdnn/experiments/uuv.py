@@ -10,6 +10,8 @@ Metrics (SPEC §8), each an RMS over time of a Euclidean norm, on the true state
   simulator logs it; ``None`` for methods without a model (PD, MPC);
 - ``e_pos_rms_lost`` / ``e_ang_rms_lost``: the tracking metrics over the feedback-denied samples only
   (``None`` when the run has none);
+- ``f_lin_rms_lost`` / ``f_ang_rms_lost``: the estimation-error metrics over the feedback-denied samples
+  only (there ``f_est = Φ(X_d, θ̂)``, or ``f̂`` for the observer); ``None`` without a model or without loss;
 - ``e_pos_max`` / ``e_ang_max``: the peak ``‖e_{1:3}‖`` (m) and ``‖e_{4:6}‖`` (rad) over
   ``[metrics.steady_start, end]`` (the whole run in the presets, ``steady_start = 0``; the outage study
   sets it to the outage start, :mod:`lbdnn.experiments.outage`);
@@ -27,7 +29,7 @@ from ..io import save_figure
 from ..metrics import fmt_metric, rms_norm
 
 METRIC_KEYS = ("e_pos_rms", "e_ang_rms", "u_lin_rms", "u_ang_rms", "f_lin_rms", "f_ang_rms",
-               "e_pos_rms_lost", "e_ang_rms_lost", "e_pos_max", "e_ang_max")
+               "e_pos_rms_lost", "e_ang_rms_lost", "f_lin_rms_lost", "f_ang_rms_lost", "e_pos_max", "e_ang_max")
 
 #: Table III as published (single runs; SPEC §9), in METRIC_KEYS order for the first six keys:
 #: position error (m), angular error (rad), linear / angular control norm (N, N·m; from a differently
@@ -61,6 +63,8 @@ ROWS = (
     ("f_ang_rms", "RMS angular dynamics estimation error norm (rad/s²)"),
     ("e_pos_rms_lost", "RMS position error norm, feedback denied (m)"),
     ("e_ang_rms_lost", "RMS angular error norm, feedback denied (rad)"),
+    ("f_lin_rms_lost", "RMS linear estimation error norm, feedback denied (m/s²)"),
+    ("f_ang_rms_lost", "RMS angular estimation error norm, feedback denied (rad/s²)"),
 )
 
 
@@ -94,6 +98,10 @@ def metrics(res, cfg: ExperimentConfig, ctrl) -> dict:
     lost = np.zeros(len(res.t), dtype=bool) if res.lost is None else np.asarray(res.lost, dtype=bool)
     out["e_pos_rms_lost"] = _rms(e[lost, :3])
     out["e_ang_rms_lost"] = _rms(e[lost, 3:])
+    out["f_lin_rms_lost"] = out["f_ang_rms_lost"] = None
+    if res.f_est is not None:
+        out["f_lin_rms_lost"] = _rms(df[lost, :3])
+        out["f_ang_rms_lost"] = _rms(df[lost, 3:])
     start = cfg.metrics.steady_start or 0.0
     w = np.asarray(res.t) >= start - 1e-9
     if not w.any():
@@ -129,7 +137,7 @@ def table(cfg: ExperimentConfig, methods: dict) -> str:
             f"{cfg.network.activation} network, {cfg.sim.duration:g} s, SNR "
             f"{'off' if not np.isfinite(snr) else f'{snr:g} dB'}, integrator {cfg.sim.integrator}, "
             f"feedback denied on {len(cfg.sim.feedback_loss)} intervals ({lost:g} s in all). All RMS values over the "
-            "whole run except the last two rows (feedback-denied samples only; not in the paper). "
+            "whole run except the last four rows (feedback-denied samples only; not in the paper). "
             "Control norms are of the body-frame force τ_b = Jᵀ τ_n on the correct physical model; the paper's "
             "control-effort numbers come from a differently scaled model (SPEC §6, §10), so compare effort "
             "between methods, not with the paper's absolute values. Dynamics estimation errors use "
@@ -139,110 +147,138 @@ def table(cfg: ExperimentConfig, methods: dict) -> str:
     return head + "\n".join(rows) + "\n" + note
 
 
-def _shade(ax, intervals, label=False):
-    for i, (a, b) in enumerate(intervals):
-        ax.axvspan(a, b, color="0.85", zorder=0, lw=0, label="feedback denied" if (label and i == 0) else None)
-
-
-
-
-def figures(cfg: ExperimentConfig, results: dict, out: Path) -> list[Path]:
-    """Figure 2 (tracking-error norms, feedback-denied intervals shaded), Figure 3 (dynamics-estimation
-    error and control norms with a zoomed [0, 0.2] s inset) and a 3D view of the trajectories."""
+def figures(cfg: ExperimentConfig, results: dict, out: Path, opts=None) -> list[Path]:
+    """Figure 2 (tracking-error norms), Figure 3 (dynamics-estimation error and control norms, each beside
+    its own zoom on [0, 0.2] s), a 3D view of the trajectories and the identification diagnostics;
+    feedback-denied intervals grey in every time plot.  ``opts``: :class:`lbdnn.figure_options.FigureOptions`."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from ..figure_options import DEFAULT, LINESTYLES, fit_ylim, shade
     from . import common
 
-    ok = {m: r for m, r in results.items() if r is not None}
+    opts = opts or DEFAULT
+    ok = {m: r for m, r in opts.select(results).items() if r is not None}
     order = [m for m in ORDER if m in ok] + [m for m in ok if m not in ORDER]
     intervals = [iv for iv in cfg.sim.feedback_loss]
+    T = cfg.sim.duration
     title = f"UUV — preset {cfg.preset}, seed {cfg.seed}"
     paths: list[Path] = []
 
+    def style(m, lw):
+        return {"color": COLORS.get(m), "ls": LINESTYLES.get(m, "-"), "lw": lw, "zorder": ZORDER.get(m, 2),
+                "label": LABELS.get(m, m)}
+
     # ---- Figure 2: tracking-error norms ------------------------------------------------------
-    fig, axes = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
+    fig, axes = plt.subplots(2, 1, figsize=(9, 6.4), sharex=True)
     for ax, sl, ylabel in ((axes[0], slice(0, 3), "‖e₁:₃‖ (m)"), (axes[1], slice(3, 6), "‖e₄:₆‖ (rad)")):
-        _shade(ax, intervals, label=ax is axes[0])
+        shade(ax, intervals, label=ax is axes[0])
+        ys = []
         for m in order:
             r = ok[m]
-            ax.plot(r.t, np.linalg.norm(r.e[:, sl], axis=1), color=COLORS.get(m), lw=0.9, label=LABELS.get(m, m),
-                    zorder=ZORDER.get(m, 2))
+            w = opts.window(r.t)
+            y = np.linalg.norm(r.e[w, sl], axis=1)
+            ys.append(y)
+            ax.plot(r.t[w], y, **style(m, 0.9))
         ax.set_ylabel(ylabel)
-        ax.set_yscale("log")
+        fit_ylim(ax, ys, opts.yscale)
+        opts.xlim(ax, T)
         ax.grid(alpha=0.3, which="both", lw=0.4)
-    axes[0].set_title("Linear tracking error norm")
-    axes[1].set_title("Angular tracking error norm")
+    axes[0].set_title("Linear tracking error norm", fontsize=10)
+    axes[1].set_title("Angular tracking error norm", fontsize=10)
     axes[1].set_xlabel("t (s)")
     fig.suptitle(title + " (grey: feedback denied)", fontsize=10)
-    fig.tight_layout(rect=(0, 0.06, 1, 1))
+    fig.tight_layout(rect=(0, 0.08, 1, 1))
     if ok:
-        fig.legend(*axes[0].get_legend_handles_labels(), loc="lower center", ncol=3, fontsize=7, frameon=False)
-    paths += save_figure(fig, out, "figure2")
+        fig.legend(*axes[0].get_legend_handles_labels(), loc="lower center", ncol=3, fontsize=8, frameon=False,
+                   handlelength=3)
+    paths += save_figure(fig, out, "figure2", formats=opts.formats, dpi=opts.dpi)
     plt.close(fig)
 
-    # ---- Figure 3: estimation-error norms (left), control norms (right) ------------------------
+    # ---- Figure 3: estimation-error norms (left), control norms (right), each beside its zoom -------------
     plant = common.build_plant(cfg)
     tau = {m: body_forces(plant, r.x, r.u) for m, r in ok.items()}
     ferr = {m: r.f_true - r.f_est for m, r in ok.items() if r.f_est is not None}
-    zoom = (0.0, min(0.2, cfg.sim.duration))
-    fig, axes = plt.subplots(2, 2, figsize=(14, 7), sharex=True)
+    zoom = (0.0, min(0.2, T))
+    fig = plt.figure(figsize=(16, 7.6))
+    gs = fig.add_gridspec(2, 4, width_ratios=(3.2, 1, 3.2, 1), hspace=0.3, wspace=0.32, left=0.05, right=0.99,
+                          top=0.9, bottom=0.13)
     panels = (
-        (axes[0, 0], ferr, slice(0, 3), "‖f − Φ‖ linear (m/s²)", "Linear dynamics estimation error norm"),
-        (axes[1, 0], ferr, slice(3, 6), "‖f − Φ‖ angular (rad/s²)", "Angular dynamics estimation error norm"),
-        (axes[0, 1], tau, slice(0, 3), "‖τ_b,1:3‖ (N)", "Linear control input norm (body frame)"),
-        (axes[1, 1], tau, slice(3, 6), "‖τ_b,4:6‖ (N·m)", "Angular control input norm (body frame)"),
+        (0, 0, ferr, slice(0, 3), "‖f − Φ‖ linear (m/s²)", "Linear dynamics estimation error norm"),
+        (1, 0, ferr, slice(3, 6), "‖f − Φ‖ angular (rad/s²)", "Angular dynamics estimation error norm"),
+        (0, 2, tau, slice(0, 3), "‖τ_b,1:3‖ (N)", "Linear control input norm (body frame)"),
+        (1, 2, tau, slice(3, 6), "‖τ_b,4:6‖ (N·m)", "Angular control input norm (body frame)"),
     )
-    for ax, data, sl, ylabel, ttl in panels:
-        _shade(ax, intervals, label=ax is axes[0, 0])
-        ins = ax.inset_axes([0.55, 0.55, 0.42, 0.4])
+    first = None
+    for row, col, data, sl, ylabel, ttl in panels:
+        ax = fig.add_subplot(gs[row, col])
+        ins = fig.add_subplot(gs[row, col + 1])
+        first = first or ax
+        shade(ax, intervals, label=True)
+        ys, zs = [], []
         for m in order:
             if m not in data:
                 continue
             r = ok[m]
             y = np.linalg.norm(data[m][:, sl], axis=1)
-            ax.plot(r.t, y, color=COLORS.get(m), lw=0.6, label=LABELS.get(m, m), zorder=ZORDER.get(m, 2))
-            w = (r.t >= zoom[0]) & (r.t <= zoom[1] + 1e-9)
-            ins.plot(r.t[w], y[w], color=COLORS.get(m), lw=0.8, zorder=ZORDER.get(m, 2))
+            w = opts.window(r.t)
+            ys.append(y[w])
+            # PD is drawn thin and on top: its curve would otherwise vanish under the others
+            ax.plot(r.t[w], y[w], **{**style(m, 0.6), **({"zorder": 2.6, "lw": 0.5} if m == "pd" else {})})
+            z = (r.t >= zoom[0]) & (r.t <= zoom[1] + 1e-9)
+            zs.append(y[z])
+            ins.plot(r.t[z], y[z], **{**style(m, 0.9), **({"zorder": 2.6} if m == "pd" else {})})
         ax.set_ylabel(ylabel)
-        ax.set_yscale("log")
+        fit_ylim(ax, ys, opts.yscale)
+        opts.xlim(ax, T)
         ax.set_title(ttl, fontsize=10)
         ax.grid(alpha=0.3, which="both", lw=0.4)
-        ins.set_yscale("log")
+        fit_ylim(ins, zs, opts.yscale)
         ins.set_xlim(*zoom)
-        ins.set_title(f"zoom [{zoom[0]:g}, {zoom[1]:g}] s", fontsize=7)
-        ins.tick_params(labelsize=6, which="both")
-        if ax.get_legend_handles_labels()[0]:
-            ax.legend(fontsize=6, loc="lower left")
-    for ax in axes[1]:
-        ax.set_xlabel("t (s)")
-    fig.suptitle(title + " — estimation error: Φ(X, θ̂) with feedback, Φ(X_d, θ̂) without (f̂ for the observer)",
-                 fontsize=10)
-    fig.tight_layout()
-    paths += save_figure(fig, out, "figure3")
+        ins.set_title(f"zoom [{zoom[0]:g}, {zoom[1]:g}] s", fontsize=9)
+        ins.tick_params(labelsize=8, which="both")
+        ins.grid(alpha=0.3, which="both", lw=0.4)
+        if row == 1:
+            ax.set_xlabel("t (s)")
+            ins.set_xlabel("t (s)")
+    if ok:
+        h, lab = first.get_legend_handles_labels()
+        for m in order:                      # methods without an estimate (PD, MPC) are in the control panels only
+            if m not in ferr:
+                h.append(plt.Line2D([], [], **style(m, 1.2)))
+                lab.append(LABELS.get(m, m) + " (no estimate of f)")
+        fig.legend(h, lab, loc="lower center", ncol=min(len(h), 4), fontsize=9, frameon=False, handlelength=3)
+    fig.suptitle(title + " — estimation error: Φ(X, θ̂) with feedback, Φ(X_d, θ̂) without (f̂ for the observer); "
+                 "grey: feedback denied", fontsize=10)
+    paths += save_figure(fig, out, "figure3", formats=opts.formats, dpi=opts.dpi)
     plt.close(fig)
 
     # ---- 3D trajectories ------------------------------------------------------------------------
-    fig = plt.figure(figsize=(7, 6))
+    fig = plt.figure(figsize=(7.5, 6.5))
     ax = fig.add_subplot(projection="3d")
     ref = next(iter(ok.values()), None)
-    if ref is not None:
-        ax.plot(ref.x_ref[:, 0], ref.x_ref[:, 1], ref.x_ref[:, 2], "k--", lw=1.2, label="reference x_d")
     for m in reversed(order):   # mplot3d ignores zorder: the last drawn is on top
         r = ok[m]
         ax.plot(r.x[:, 0], r.x[:, 1], r.x[:, 2], color=COLORS.get(m), lw=0.8, label=LABELS.get(m, m))
+    if ref is not None:
+        lost = np.zeros(len(ref.t), bool) if ref.lost is None else np.asarray(ref.lost, bool)
+        xr = ref.x_ref
+        seg = np.where(lost[:, None], xr[:, :3], np.nan)          # the reference where feedback was denied
+        ax.plot(seg[:, 0], seg[:, 1], seg[:, 2], color="0.45", lw=5, alpha=0.45, solid_capstyle="butt",
+                label="feedback denied (along x_d)")
+        ax.plot(xr[:, 0], xr[:, 1], xr[:, 2], color="k", ls=(0, (3, 2)), lw=1.3, label="reference x_d")  # last: on top
+        ax.scatter(*ref.x[0, :3], color="k", marker="o", s=18, label="start x(0)")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     ax.set_zlabel("z (m)")
     ax.set_title(title + ": reference and trajectories", fontsize=9)
     if ok:
         h, lab = ax.get_legend_handles_labels()
-        h, lab = h[:1] + h[1:][::-1], lab[:1] + lab[1:][::-1]
-        ax.legend(h, lab, fontsize=7, loc="upper left")
+        ax.legend(h[::-1], lab[::-1], fontsize=7, loc="upper left")
     fig.tight_layout()
-    paths += save_figure(fig, out, "trajectory3d")
+    paths += save_figure(fig, out, "trajectory3d", formats=opts.formats, dpi=opts.dpi)
     plt.close(fig)
 
     # ---- identification diagnostics (Lb-DNN methods) --------------------------------------------
@@ -250,5 +286,5 @@ def figures(cfg: ExperimentConfig, results: dict, out: Path) -> list[Path]:
     from ..plotting import diagnostics_figure
 
     paths += diagnostics_figure(results, out, intervals=intervals, rank_required=RANK_FACTOR * cfg.n,
-                                title=title + " — identification diagnostics (grey: feedback denied)")
+                                title=title + " — identification diagnostics (grey: feedback denied)", opts=opts)
     return paths
