@@ -18,8 +18,8 @@ the preset and the overrides are applied), so the same run is never computed twi
 asks for it.  Each finished run is written atomically, as soon as it finishes, to
 ``DIR/runs/<sha256>.json`` with its settings, metrics, the lbdnn version and a checksum of its own
 content; a file that fails any check (partial, corrupted, for another run) is recomputed, never read.
-The aggregate goes to ``DIR/metrics.json`` and ``DIR/table.md`` (mean ± std and a 95 % t-interval per
-metric, per group of runs that differ only by seed).
+The aggregate goes to ``DIR/metrics.json`` and ``DIR/table.md`` (mean ± std and a 95 % bootstrap interval
+of the mean per metric, per group of runs that differ only by seed; :mod:`lbdnn.seed_table`).
 
 Executors: a local :class:`concurrent.futures.ProcessPoolExecutor` (default; workers pinned to one BLAS
 thread with threadpoolctl), or Dask distributed (``dask="tcp://host:port"`` for an existing scheduler,
@@ -50,6 +50,7 @@ from pathlib import Path
 from . import __version__
 from .errors import SettingsError
 from .io import atomic_write_json, atomic_write_text
+from .seed_table import fmt, fmt_stat, stats, table_md  # noqa: F401 - the aggregate's statistics and table
 
 FORMAT = "lbdnn-sweep-run/1"
 SWEEP_KEYS = ("base", "grid", "runs")
@@ -435,26 +436,6 @@ def metric_keys(records) -> list[str]:
     return keys
 
 
-def stats(values) -> dict:
-    """n, mean, std (ddof 1), and the 95 % Student-t interval of the mean, over the finite values."""
-    vals = [float(v) for v in values if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)]
-    n = len(vals)
-    out = {"n": n, "mean": None, "std": None, "ci95": None, "values": vals}
-    if n == 0:
-        return out
-    import numpy as np
-    from scipy import stats as st
-
-    a = np.asarray(vals)
-    out["mean"] = float(a.mean())
-    if n > 1:
-        s = float(a.std(ddof=1))
-        h = float(st.t.ppf(0.975, n - 1)) * s / math.sqrt(n)
-        out["std"] = s
-        out["ci95"] = [out["mean"] - h, out["mean"] + h]
-    return out
-
-
 def group_runs(records) -> tuple[list[str], list[dict]]:
     """Group records that differ only by seed. Returns (the varying setting paths, groups)."""
     flats = [_flatten(r["settings"]) for r in records]
@@ -474,54 +455,22 @@ def group_runs(records) -> tuple[list[str], list[dict]]:
     return paths, list(groups.values())
 
 
-def fmt(v) -> str:
-    if v is None:
-        return "N/A"
-    a = abs(v)
-    return f"{v:.3g}" if (a != 0 and (a < 0.01 or a >= 1e4)) else f"{v:.3f}"
-
-
-def fmt_stat(s: dict) -> str:
-    if s["mean"] is None:
-        return "N/A"
-    if s["std"] is None:
-        return fmt(s["mean"])
-    lo, hi = s["ci95"]
-    return f"{fmt(s['mean'])} ± {fmt(s['std'])} [{fmt(lo)}, {fmt(hi)}]"
-
-
 def aggregate(records) -> dict:
     keys = metric_keys(records)
     paths, groups = group_runs(records)
     out = []
     for g in groups:
         recs = sorted(g["records"], key=lambda r: r["settings"]["seed"])
+        from .provenance import overrides
+
+        ov = overrides(recs[0]["settings"])
         out.append({"settings": g["settings"], "seeds": [r["settings"]["seed"] for r in recs],
+                    "experiment": recs[0]["settings"].get("experiment"), "overrides": ov,
+                    "paper_comparable": ov == [],
                     "keys": [r["key"] for r in recs],
                     "n_diverged": sum(1 for r in recs if r["metrics"].get("diverged")),
                     "metrics": {k: stats([r["metrics"].get(k) for r in recs]) for k in keys}})
     return {"varying": paths, "metric_keys": keys, "groups": out}
-
-
-def _label(path, value) -> str:
-    if path == "methods" and isinstance(value, list) and len(value) == 1:
-        return str(value[0])
-    return json.dumps(value) if not isinstance(value, str) else value
-
-
-def table_md(agg: dict) -> str:
-    paths, keys = agg["varying"], agg["metric_keys"]
-    head = ["method" if p == "methods" else p for p in paths] + ["seeds"] + keys
-    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    for g in agg["groups"]:
-        cells = [_label(p, g["settings"][p]) for p in paths]
-        seeds = f"{len(g['seeds'])}" + (f" ({g['n_diverged']} diverged)" if g["n_diverged"] else "")
-        cells.append(seeds)
-        cells += [fmt_stat(g["metrics"][k]) for k in keys]
-        lines.append("| " + " | ".join(cells) + " |")
-    note = ("\nEach cell: mean ± sample std [95 % Student-t interval of the mean] over the seeds of the group "
-            "(diverged runs excluded from the statistics).\n")
-    return "\n".join(lines) + "\n" + note
 
 
 def write_aggregate(records, out, expected: int | None = None) -> dict:

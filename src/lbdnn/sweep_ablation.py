@@ -2,7 +2,7 @@
 
 Two-link, paper preset gains for every run; architectures (3,3), (4,3), (4,4), (5,5), (5,10), (10,10)
 as (hidden layers, neurons) × {tracking, composite} × N seeds.  Writes ``table.md`` in Table II's layout
-(mean ± std [95 % t-interval] per metric, the "% decrease" row, a paired Wilcoxon signed-rank test of
+(mean ± std [95 % bootstrap interval of the mean] per metric, the "% decrease" row, a paired Wilcoxon signed-rank test of
 composite vs tracking across seeds, the paper's numbers beside ours), ``metrics.json`` with the same
 numbers and ``ablation.png`` (per-architecture box plots with every seed).
 """
@@ -14,7 +14,8 @@ from pathlib import Path
 from . import __version__
 from .errors import SettingsError
 from .io import atomic_write_json, atomic_write_text, save_figure
-from .sweep import aggregate, expand, fmt, fmt_stat, run_sweep, stats
+from .seed_table import INTERVAL_NOTE, fmt, fmt_stat, stats
+from .sweep import aggregate, expand, run_sweep
 
 ARCHITECTURES = ((3, 3), (4, 3), (4, 4), (5, 5), (5, 10), (10, 10))
 METHODS = ("tracking", "composite")
@@ -138,8 +139,8 @@ def ablation_table(numbers: dict, settings: dict) -> str:
     note = (f"\nTwo-link, preset `paper` gains for every run, {n} seeds (0..{n - 1}; a seed fixes θ̂(0) and the "
             f"noise, the same for both laws), {settings['duration']:g} s runs, ‖e‖ and the on-trajectory function "
             f"error over [{settings['steady_start']:g}, {settings['duration']:g}] s, ‖u‖ over the whole run, test-set "
-            "error over the 100 fixed test points at the end. Cells: mean ± sample std [95 % Student-t interval "
-            "of the mean]; \"paper\": Table II of the paper (single runs, MATLAB, Euler at 0.01 s). "
+            "error over the 100 fixed test points at the end. Cells: " + INTERVAL_NOTE
+            + "; \"paper\": Table II of the paper (single runs, MATLAB, Euler at 0.01 s). "
             "% decrease = 100 (tracking − composite) / tracking of the means (negative: composite higher). "
             "Wilcoxon: paired signed-rank test (scipy.stats.wilcoxon, exact) of composite vs tracking across "
             f"seeds; with {n} pairs the smallest possible p is {2 / 2 ** n:.3g} two-sided, {1 / 2 ** n:.3g} "

@@ -20,6 +20,9 @@ from . import two_link
 
 METRIC_KEYS = ("e_rms", "u_rms", "f_err_traj", "f_err_test")
 HEADERS = ("‖e‖ RMS", "‖u‖ RMS", "on-traj. f err", "test-set f err")
+#: each metric's name (in the plant's own units), for tables over seeds.
+METRIC_LABELS = dict(zip(METRIC_KEYS, (h + " (plant units)" for h in HEADERS)))
+PAPER: dict = {}
 
 
 def _name(cfg: ExperimentConfig) -> str:

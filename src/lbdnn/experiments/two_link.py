@@ -19,6 +19,12 @@ PAPER_TABLE_I = {
     "mpc": (1.101, 8.275, None, None),
 }
 
+#: each metric's name with its unit, for tables over seeds.
+METRIC_LABELS = {"e_rms_deg": "‖e‖ RMS (deg)", "u_rms": "‖u‖ RMS (N·m)", "f_err_traj": "on-traj. f err (rad/s²)",
+                 "f_err_test": "test-set f err (rad/s²)"}
+#: the paper's value of each (method, metric), for tables over seeds.
+PAPER = {m: dict(zip(METRIC_KEYS, v)) for m, v in PAPER_TABLE_I.items()}
+
 LABELS = {"tracking": "Tracking-error-based Lb-DNN", "composite": "Composite Lb-DNN (this paper)",
           "observer": "Observer-based", "pd": "Nonlinear PD", "mpc": "Nonlinear MPC"}
 SHORT = {"tracking": "tracking", "composite": "composite", "observer": "observer", "pd": "PD", "mpc": "MPC"}
@@ -41,11 +47,16 @@ def metrics(res, cfg: ExperimentConfig, ctrl) -> dict:
 def table(cfg: ExperimentConfig, methods: dict, paper: dict | None = PAPER_TABLE_I, *, keys=METRIC_KEYS,
           headers=("‖e‖ RMS (deg)", "‖u‖ RMS (N·m)", "on-traj. f err", "test-set f err"),
           system: str = "Two-link") -> str:
-    """Table I layout, our numbers beside the paper's (``paper=None``: our numbers only).
+    """Table I layout, our numbers beside the paper's (``paper=None``, or settings changed from the preset
+    in more than seed and methods: our numbers only, the changes named in the footer).
 
     Also the table of a custom experiment (:mod:`lbdnn.experiments.custom`), with its own ``keys``,
     ``headers`` and ``system`` name and no paper columns.
     """
+    from ..provenance import describe, paper_comparable
+
+    if paper is not None and not paper_comparable(cfg.to_dict()):
+        paper = None                                 # a changed run is not the paper's experiment
     ss = steady_start(cfg.sim.duration, cfg.metrics.steady_start)
     cols = [c for h in headers for c in ((h, "paper") if paper is not None else (h,))]
     head = "| Method | " + " | ".join(cols) + " |\n|---|" + "---|" * len(cols) + "\n"
@@ -63,7 +74,7 @@ def table(cfg: ExperimentConfig, methods: dict, paper: dict | None = PAPER_TABLE
         rows.append(f"| {LABELS[m]} | " + " | ".join(cells) + " |")
     net = cfg.network
     arch = "" if net.architecture == "mlp" else f" {net.architecture}"
-    note = (f"\n{system}, preset `{cfg.preset}`, seed {cfg.seed}, {net.hidden_layers}×{net.neurons} "
+    note = (f"\n{system}, {describe(cfg.to_dict())}, seed {cfg.seed}, {net.hidden_layers}×{net.neurons} "
             f"{net.activation}{arch} network, {cfg.sim.duration:g} s, SNR "
             f"{'off' if not np.isfinite(cfg.sim.effective_snr) else f'{cfg.sim.effective_snr:g} dB'}, "
             f"integrator {cfg.sim.integrator}. ‖e‖ and function errors over [{ss:g}, {cfg.sim.duration:g}] s, "

@@ -67,6 +67,11 @@ ROWS = (
     ("f_ang_rms_lost", "RMS angular estimation error norm, feedback denied (rad/s²)"),
 )
 
+#: each metric's name with its unit, for tables over seeds.
+METRIC_LABELS = {**dict(ROWS), "e_pos_max": "peak position error norm (m)", "e_ang_max": "peak angular error norm (rad)"}
+#: the paper's value of each (method, metric), for tables over seeds.
+PAPER = {m: dict(zip(METRIC_KEYS, v)) for m, v in PAPER_TABLE_III.items()}
+
 
 def body_forces(plant, x: np.ndarray, u: np.ndarray) -> np.ndarray:
     """``τ_b = J(η_k)ᵀ τ_n,k`` for every logged sample (``(N, 6)``)."""
@@ -118,9 +123,12 @@ def metrics(res, cfg: ExperimentConfig, ctrl) -> dict:
 
 def table(cfg: ExperimentConfig, methods: dict) -> str:
     """Table III layout (metrics as rows, methods as columns), each of our numbers beside the paper's."""
+    from ..provenance import describe, paper_comparable
+
+    with_paper = paper_comparable(cfg.to_dict())     # a changed run is not the paper's experiment
     cols = [m for m in ORDER if m in methods] + [m for m in methods if m not in ORDER]
-    head = "| | " + " | ".join(f"{SHORT.get(m, m)} | paper" for m in cols) + " |\n"
-    head += "|---|" + "---|---|" * len(cols) + "\n"
+    head = "| | " + " | ".join(f"{SHORT.get(m, m)}" + (" | paper" if with_paper else "") for m in cols) + " |\n"
+    head += "|---|" + ("---|---|" if with_paper else "---|") * len(cols) + "\n"
     rows = []
     for i, (key, label) in enumerate(ROWS):
         cells = []
@@ -129,17 +137,17 @@ def table(cfg: ExperimentConfig, methods: dict) -> str:
             ours = "diverged" if met.get("diverged") else fmt_metric(met.get(key))
             paper = PAPER_TABLE_III.get(m)
             p = "—" if (paper is None or i >= len(paper)) else fmt_metric(paper[i])
-            cells.append(f"{ours} | {p}")
+            cells.append(f"{ours} | {p}" if with_paper else ours)
         rows.append(f"| {label} | " + " | ".join(cells) + " |")
     snr = cfg.sim.effective_snr
     lost = sum(b - a for a, b in cfg.sim.feedback_loss)
-    note = (f"\nUUV, preset `{cfg.preset}`, seed {cfg.seed}, {cfg.network.hidden_layers}×{cfg.network.neurons} "
+    note = (f"\nUUV, {describe(cfg.to_dict())}, seed {cfg.seed}, {cfg.network.hidden_layers}×{cfg.network.neurons} "
             f"{cfg.network.activation} network, {cfg.sim.duration:g} s, SNR "
             f"{'off' if not np.isfinite(snr) else f'{snr:g} dB'}, integrator {cfg.sim.integrator}, "
             f"feedback denied on {len(cfg.sim.feedback_loss)} intervals ({lost:g} s in all). All RMS values over the "
             "whole run except the last four rows (feedback-denied samples only; not in the paper). "
             "Control norms are of the body-frame force τ_b = Jᵀ τ_n on the correct physical model; the paper's "
-            "control-effort numbers come from a differently scaled model (SPEC §6, §10), so compare effort "
+            "control-effort numbers come from a differently scaled model (docs/uuv.md), so compare effort "
             "between methods, not with the paper's absolute values. Dynamics estimation errors use "
             "Φ(X, θ̂) with feedback and Φ(X_d, θ̂) without (f̂ for the observer-based method).\n")
     if cfg.faults.active:

@@ -1,0 +1,63 @@
+"""What a run changed from its named preset, and whether the paper's numbers apply to it.
+
+A table prints the paper's column only for the paper's experiments: a built-in experiment (two-link,
+UUV) run with its preset's settings, changed at most in the seed and the selection of methods.  Any
+other change (gains, duration, noise, network, faults, …) is named instead, so a reader never compares
+a changed run with the paper's numbers.
+"""
+from __future__ import annotations
+
+import json
+
+#: changes that keep a run comparable with the paper (the paper reports single runs of every method).
+COMPARABLE = ("seed", "methods")
+
+
+def _flatten(d, prefix=""):
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(_flatten(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+def _norm(v):
+    return json.dumps(v, sort_keys=True, default=str).replace("[", "(").replace("]", ")")
+
+
+def overrides(settings: dict) -> list[str] | None:
+    """``["gains.k_f = 50.0", …]``: the settings that differ from their preset (``settings`` as
+    ``cfg.to_dict()`` saves them), seed and methods left out; ``None`` for a custom experiment (no preset
+    to compare with)."""
+    from .config import preset
+
+    exp = settings.get("experiment")
+    if exp not in ("two-link", "uuv"):
+        return None
+    base = _flatten(preset(exp, settings.get("preset", "paper")).to_dict())
+    got = _flatten(settings)
+    out = []
+    for path in sorted(set(base) | set(got)):
+        if path.split(".")[0] in COMPARABLE:
+            continue
+        if _norm(base.get(path)) != _norm(got.get(path)):
+            out.append(f"{path} = {json.dumps(got.get(path))}")
+    return out
+
+
+def paper_comparable(settings: dict) -> bool:
+    """True when the paper's numbers apply: a built-in experiment with its preset's settings."""
+    return overrides(settings) == []
+
+
+def describe(settings: dict) -> str:
+    """``preset `paper``` or ``preset `paper` with overrides: …`` for a table's footer."""
+    ov = overrides(settings)
+    name = f"preset `{settings.get('preset', 'paper')}`"
+    if ov is None:
+        return f"settings file on {name}'s gains"
+    if not ov:
+        return name
+    return f"{name} with overrides {', '.join(f'`{o}`' for o in ov)} (not the paper's settings: no paper column)"
