@@ -22,7 +22,8 @@ def test_run_two_link_short(tmp_path, capsys):
     assert m["methods"]["observer"]["f_err_test"] is None
     assert m["methods"]["pd"]["f_err_traj"] is None and m["methods"]["pd"]["f_err_test"] is None
     table = (out / "table.md").read_text()
-    assert "Composite" in table and "0.308" in table
+    # a 2 s run is not the paper's experiment: no paper column, the change named
+    assert "Composite" in table and "0.308" not in table and "`sim.duration = 2.0`" in table
     assert table in capsys.readouterr().out
     for f in ("figure1.png", "figure1.pdf", "composite.npz"):
         assert (out / f).stat().st_size > 1000
