@@ -1,6 +1,7 @@
 """`lbdnn plot DIR` redraws a saved run's figures without rerunning; saved settings round-trip."""
 import json
 
+import numpy as np
 import pytest
 
 from lbdnn.cli import main
@@ -55,5 +56,94 @@ def test_plot_redraws_the_figures(tmp_path, capsys):
 
 def test_plot_of_a_folder_without_a_run_exits_2(tmp_path, capsys):
     assert main(["plot", str(tmp_path)]) == 2
-    assert "no metrics.json" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "neither metrics.json nor <method>.npz" in err and "invalid settings" not in err
     assert main(["plot", str(tmp_path / "nope")]) == 2
+    err = capsys.readouterr().err
+    assert f"no such folder: {tmp_path / 'nope'}" in err and "invalid settings" not in err
+
+
+def _pngs(paths):
+    got = {p.name: p for p in paths if p.suffix == ".png"}
+    for p in got.values():
+        assert p.stat().st_size > 5000 and p.read_bytes()[:4] == b"\x89PNG"
+    return got
+
+
+def test_plot_of_a_seeds_folder_draws_the_cross_seed_figures(tmp_path, capsys):
+    """The issue's check: ``lbdnn run two-link --seeds 3 --duration 10 --out D`` then ``lbdnn plot D``."""
+    from lbdnn.plotting import redraw
+    from lbdnn.seed_figures import MAX_SAMPLES
+
+    d = tmp_path / "D"
+    assert main(["run", "two-link", "--seeds", "3", "--duration", "10", "--methods", "composite,tracking,pd",
+                 "--out", str(d), "--no-progress", "--workers", "1"]) == 0
+    traces = sorted((d / "runs").glob("*.npz"))
+    assert len(traces) == 9
+    with np.load(traces[0]) as z:
+        assert z["e"].shape == (1000, 2) and len(z["t"]) <= MAX_SAMPLES
+    capsys.readouterr()
+    assert main(["plot", str(d)]) == 0
+    out = capsys.readouterr().out
+    for name in ("seeds.png", "seeds.pdf", "seeds_metrics.png", "seeds_metrics.pdf"):
+        assert str(d / name) in out and (d / name).stat().st_size > 5000
+    # the options: methods, linear axes, a time window, one format, dpi
+    got = redraw(d, tmp_path / "lin", _opts(methods=("composite",), yscale="linear", tmin=2.0, tmax=8.0,
+                                             formats=("svg",), dpi=80))
+    assert sorted(p.name for p in got) == ["seeds.svg", "seeds_metrics.svg"]
+    assert "tracking" not in (tmp_path / "lin" / "seeds.svg").read_text()
+    assert main(["plot", str(d), "--methods", "observer"]) == 2     # not in this run: said so
+    assert "observer not in this run" in capsys.readouterr().err
+
+
+def _opts(**kw):
+    from lbdnn.figure_options import FigureOptions
+
+    return FigureOptions(**kw)
+
+
+def test_plot_redraws_a_sweep_the_ablation_and_the_outage_study(tmp_path):
+    from lbdnn.config import preset
+    from lbdnn.experiments.outage import run_outage
+    from lbdnn.plotting import redraw
+    from lbdnn.sweep import expand, run_sweep
+    from lbdnn.sweep_ablation import run_ablation
+
+    sweep = tmp_path / "sweep"
+    runs = expand({"base": {"experiment": "two-link", "sim": {"duration": 1.0}, "methods": ["composite", "pd"]},
+                   "grid": {"network.neurons": [3, 5], "seed": [0, 1]}})
+    run_sweep(runs, sweep, workers=0, progress=False, echo=lambda *a: None)
+    got = _pngs(redraw(sweep))
+    assert set(got) == {"seeds.png", "seeds_metrics.png"}
+
+    abl = tmp_path / "ablation"
+    run_ablation(abl, seeds=2, duration=1.0, workers=0, progress=False, echo=lambda *a: None,
+                 architectures=((3, 3), (4, 3)))
+    (abl / "ablation.png").unlink()
+    got = _pngs(redraw(abl))
+    assert {"seeds.png", "seeds_metrics.png", "ablation.png"} <= set(got)
+
+    outage = tmp_path / "outage"
+    run_outage(outage, base=preset("uuv"), methods=("pd",), lengths=(0.0, 0.2), t0=0.5, recovery=0.3,
+               workers=0, progress=False, echo=lambda *a: None)
+    (outage / "outage.png").unlink()
+    got = _pngs(redraw(outage))
+    assert {"seeds.png", "seeds_metrics.png", "outage.png"} <= set(got)
+
+
+def test_plot_redraws_the_faults_folder_and_each_fault_case(tmp_path):
+    from lbdnn.config import preset
+    from lbdnn.experiments.faults import fault_cases, run_faults
+    from lbdnn.plotting import redraw
+    import dataclasses
+
+    cfg = preset("two-link")
+    cfg = dataclasses.replace(cfg, methods=("composite", "pd"), sim=dataclasses.replace(cfg.sim, duration=1.0))
+    cases = {k: v for k, v in fault_cases(1.0).items() if k in ("none", "dropout", "saturation")}
+    out = tmp_path / "faults"
+    run_faults(cfg, out, progress=False, echo=lambda *a: None, cases=cases)
+    got = _pngs(redraw(out / "dropout"))                       # a fault case: settings from its logs
+    assert "figure1.png" in got and "diagnostics.png" in got
+    got = _pngs(redraw(out, tmp_path / "faults_fig"))
+    assert {"faults.png", "faults_metrics.png"} <= set(got)
+    assert (tmp_path / "faults_fig" / "saturation" / "figure1.png").is_file()

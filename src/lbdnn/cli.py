@@ -11,7 +11,7 @@ import math
 import sys
 from pathlib import Path
 
-from .errors import LbdnnError, SettingsError
+from .errors import InputError, LbdnnError, SettingsError
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -178,6 +178,11 @@ def main(argv=None) -> int:
         if debug:
             raise
         print(f"lbdnn: invalid settings: {exc}", file=sys.stderr)
+        return 2
+    except InputError as exc:
+        if debug:
+            raise
+        print(f"lbdnn: {exc}", file=sys.stderr)
         return 2
     except LbdnnError as exc:
         if debug:

@@ -14,6 +14,10 @@ class SettingsError(LbdnnError, ValueError):
         super().__init__(f"{field}: {message}")
 
 
+class InputError(LbdnnError, ValueError):
+    """A file or folder named on the command line is missing or is not one lbdnn wrote; the message says which."""
+
+
 class MeasurementError(LbdnnError, ValueError):
     """A measurement passed to ``step()`` has the wrong shape or is not finite."""
 

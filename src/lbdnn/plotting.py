@@ -1,11 +1,20 @@
-"""``lbdnn plot DIR``: redraw every figure of a saved run without rerunning it.
+"""``lbdnn plot DIR``: redraw the figures of any folder lbdnn writes, without rerunning anything.
 
-A run folder (written by ``lbdnn run``) holds ``metrics.json`` with the full settings and one
-``<method>.npz`` log per method.  This rebuilds the settings from ``metrics.json``
-(:func:`lbdnn.config.from_saved_dict`), loads the logs
-(:meth:`lbdnn.results.SimulationResult.from_npz`) and calls the experiment's own
-``figures(cfg, results, out)``, so the figures are the ones the run drew (after a change to the
-plotting code, the new ones).
+What the folder holds decides what is drawn:
+
+- a run of ``lbdnn run two-link|uuv|FILE.toml`` (``metrics.json`` with the settings, ``<method>.npz``):
+  the experiment's own figures (Figure 1, or Figures 2, 3 and the 3-D view; the diagnostics);
+- a folder of ``<method>.npz`` logs without ``metrics.json`` (a fault case of ``lbdnn run faults``): the
+  same figures, the settings read from the logs;
+- a folder of the sweep engine (``sweep.json``, ``runs/``: ``--seeds N``, ``lbdnn sweep``, ``lbdnn run
+  ablation``, ``lbdnn run outage``): the cross-seed figures ``seeds`` and ``seeds_metrics``
+  (:mod:`lbdnn.seed_figures`), plus ``ablation.png`` or ``outage.png`` for those studies;
+- the folder of ``lbdnn run faults``: every fault case's figures in its sub-folder, ``faults`` and
+  ``faults_metrics``.
+
+Options: ``--methods a,b`` (only these), ``--yscale log|linear``, ``--tmin/--tmax`` (s), ``--format
+png,pdf,svg``, ``--dpi N``, ``--out DIR2`` (default: the folder itself).  A missing folder, or one lbdnn
+did not write, is an error saying so (exit 2).
 """
 from __future__ import annotations
 
@@ -13,55 +22,160 @@ import argparse
 import json
 from pathlib import Path
 
-from .errors import SettingsError
+from .errors import InputError
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("run_dir", metavar="DIR", help="folder of a saved run (with metrics.json and <method>.npz)")
+    parser.add_argument("run_dir", metavar="DIR", help="a folder lbdnn wrote (a run, --seeds, sweep, ablation, "
+                                                       "outage, faults or one of its fault cases)")
     parser.add_argument("--out", default=None, help="write the figures here instead of DIR")
+    parser.add_argument("--methods", default=None, help="comma-separated: draw only these methods")
+    parser.add_argument("--yscale", choices=["log", "linear"], default="log", help="y axes of the time plots")
+    parser.add_argument("--tmin", type=float, default=None, help="left end of the time axes (s)")
+    parser.add_argument("--tmax", type=float, default=None, help="right end of the time axes (s)")
+    parser.add_argument("--format", default="png,pdf", help="comma-separated file formats: png, pdf, svg")
+    parser.add_argument("--dpi", type=int, default=150, help="resolution of raster formats")
 
 
-def load_run(run_dir):
-    """``(cfg, results)`` of a saved run: settings from ``metrics.json``, logs from ``<method>.npz``.
+def options_from_args(args):
+    from .figure_options import FigureOptions
 
-    A method without a log (it diverged) maps to ``None``, as in :func:`lbdnn.experiments.runner.run_experiment`.
-    """
-    from .config import from_saved_dict
+    methods = None if args.methods is None else tuple(m.strip() for m in args.methods.split(",") if m.strip())
+    return FigureOptions(methods=methods, yscale=args.yscale, tmin=args.tmin, tmax=args.tmax,
+                         formats=tuple(f.strip() for f in args.format.split(",") if f.strip()), dpi=args.dpi)
+
+
+def _read_json(path: Path) -> dict:
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise InputError(f"{path}: cannot read: {exc}") from None
+    if not isinstance(data, dict):
+        raise InputError(f"{path}: not a file lbdnn wrote")
+    return data
+
+
+def _load_logs(run_dir: Path, methods) -> dict:
     from .results import SimulationResult
 
-    run_dir = Path(run_dir)
-    meta = run_dir / "metrics.json"
-    if not run_dir.is_dir():
-        raise SettingsError("DIR", f"no such folder: {run_dir}")
-    if not meta.is_file():
-        raise SettingsError("DIR", f"{run_dir} holds no metrics.json (not a finished run of `lbdnn run`)")
-    try:
-        summary = json.loads(meta.read_text())
-    except (OSError, ValueError) as exc:
-        raise SettingsError(str(meta), f"cannot read: {exc}") from None
-    cfg = from_saved_dict(summary)
     results = {}
-    for method in cfg.methods:
+    for method in methods:
         log = run_dir / f"{method}.npz"
         try:
             results[method] = SimulationResult.from_npz(log) if log.is_file() else None
         except (OSError, ValueError, KeyError, TypeError) as exc:
-            raise SettingsError(str(log), f"cannot read the log: {exc}") from None
-    return cfg, results
+            raise InputError(f"{log}: cannot read the log: {exc}") from None
+    return results
 
 
-def redraw(run_dir, out=None) -> list[Path]:
-    """Redraw the figures of the run in ``run_dir`` into ``out`` (default ``run_dir``); returns their paths."""
+def load_run(run_dir):
+    """``(cfg, results)`` of a saved run: settings from ``metrics.json`` (or, without it, from the logs'
+    own provenance), logs from ``<method>.npz``.  A method without a log (it diverged) maps to ``None``."""
+    from .config import from_saved_dict
+    from .results import SimulationResult
+
+    run_dir = Path(run_dir)
+    if not run_dir.is_dir():
+        raise InputError(f"no such folder: {run_dir}")
+    meta = run_dir / "metrics.json"
+    if meta.is_file():
+        summary = _read_json(meta)
+        if "config" not in summary:
+            raise InputError(f"{meta}: not the metrics.json of a single run of `lbdnn run`")
+        cfg = from_saved_dict(summary)
+        return cfg, _load_logs(run_dir, cfg.methods)
+    logs = sorted(run_dir.glob("*.npz"))
+    if not logs:
+        raise InputError(f"{run_dir} holds neither metrics.json nor <method>.npz logs: not a folder lbdnn wrote")
+    try:
+        first = SimulationResult.from_npz(logs[0])
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise InputError(f"{logs[0]}: cannot read the log: {exc}") from None
+    if not first.settings:
+        raise InputError(f"{logs[0]} records no settings (written before lbdnn saved them): cannot redraw")
+    cfg = from_saved_dict(first.settings)
+    import dataclasses
+
+    cfg = dataclasses.replace(cfg, methods=tuple(p.stem for p in logs))
+    return cfg, _load_logs(run_dir, cfg.methods)
+
+
+def _single(run_dir, out, opts) -> list[Path]:
     from .experiments.runner import experiment_module
 
     cfg, results = load_run(run_dir)
-    out = Path(out or run_dir)
     out.mkdir(parents=True, exist_ok=True)
-    return list(experiment_module(cfg.experiment).figures(cfg, results, out) or [])
+    return list(experiment_module(cfg.experiment).figures(cfg, results, out, opts=opts) or [])
+
+
+def _sweep(run_dir: Path, out: Path, opts) -> list[Path]:
+    from .seed_figures import load_trace, seed_figures
+    from .sweep import aggregate, read_record
+
+    records = [rec for p in sorted((run_dir / "runs").glob("*.json")) if (rec := read_record(p)) is not None]
+    if not records:
+        raise InputError(f"{run_dir}/runs holds no finished run: nothing to draw")
+    agg = aggregate(records)
+    traces = {}
+    for rec in records:
+        tr = load_trace(run_dir / "runs" / f"{rec['key']}.npz")
+        if tr is not None:
+            traces[rec["key"]] = tr
+    meta = _read_json(run_dir / "metrics.json") if (run_dir / "metrics.json").is_file() else {}
+    out.mkdir(parents=True, exist_ok=True)
+    title = {"outage": "UUV outage study", }.get(meta.get("experiment"), "")
+    if "ablation" in meta:
+        title = "Table II ablation, two-link"
+    paths = seed_figures(agg, out, traces, opts, title=title)
+    if "ablation" in meta and meta["ablation"]:
+        from .sweep_ablation import ablation_figure
+
+        paths.append(ablation_figure(meta["ablation"], out))
+    if meta.get("experiment") == "outage":
+        from .config import from_saved_dict
+        from .experiments.outage import figure
+
+        paths += figure(meta, out, from_saved_dict(meta["config"]))
+    return paths
+
+
+def _faults(run_dir: Path, out: Path, summary: dict, opts) -> list[Path]:
+    from .seed_figures import faults_figures
+
+    paths, results = [], {}
+    for case in summary.get("faults", {}):
+        sub = run_dir / case
+        if not sub.is_dir():
+            continue
+        paths += _single(sub, out / case, opts)
+        results[case] = load_run(sub)[1]
+    out.mkdir(parents=True, exist_ok=True)
+    return paths + faults_figures(summary, results, out, opts)
+
+
+def redraw(run_dir, out=None, opts=None) -> list[Path]:
+    """Redraw the figures of the folder ``run_dir`` into ``out`` (default ``run_dir``); returns their paths."""
+    from .figure_options import DEFAULT
+
+    opts = opts or DEFAULT
+    run_dir = Path(run_dir)
+    if not run_dir.exists():
+        raise InputError(f"no such folder: {run_dir}")
+    if not run_dir.is_dir():
+        raise InputError(f"{run_dir} is a file; give the folder lbdnn wrote")
+    out = Path(out or run_dir)
+    if (run_dir / "sweep.json").is_file() and (run_dir / "runs").is_dir():
+        return _sweep(run_dir, out, opts)
+    meta = run_dir / "metrics.json"
+    if meta.is_file():
+        summary = _read_json(meta)
+        if summary.get("experiment") == "faults":
+            return _faults(run_dir, out, summary, opts)
+    return _single(run_dir, out, opts)
 
 
 def run(args) -> int:
-    paths = redraw(args.run_dir, args.out)
+    paths = redraw(args.run_dir, args.out, options_from_args(args))
     for p in paths:
         print(p)
     return 0

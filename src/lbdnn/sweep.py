@@ -18,6 +18,8 @@ the preset and the overrides are applied), so the same run is never computed twi
 asks for it.  Each finished run is written atomically, as soon as it finishes, to
 ``DIR/runs/<sha256>.json`` with its settings, metrics, the lbdnn version and a checksum of its own
 content; a file that fails any check (partial, corrupted, for another run) is recomputed, never read.
+Beside it, ``DIR/runs/<sha256>.npz`` keeps the run's time series, thinned to at most 5,000 samples
+(:func:`lbdnn.seed_figures.compact_trace`), for the cross-seed figures of ``lbdnn plot DIR``.
 The aggregate goes to ``DIR/metrics.json`` and ``DIR/table.md`` (mean ± std and a 95 % bootstrap interval
 of the mean per metric, per group of runs that differ only by seed; :mod:`lbdnn.seed_table`).
 
@@ -49,7 +51,7 @@ from pathlib import Path
 
 from . import __version__
 from .errors import SettingsError
-from .io import atomic_write_json, atomic_write_text
+from .io import atomic_save_npz, atomic_write_json, atomic_write_text
 from .seed_table import fmt, fmt_stat, stats, table_md  # noqa: F401 - the aggregate's statistics and table
 
 FORMAT = "lbdnn-sweep-run/1"
@@ -202,12 +204,15 @@ def execute_run(settings: dict) -> dict:
     (method,) = cfg.methods
     with threadpool_limits(limits=1):
         t0 = time.perf_counter()
-        _, met = run_method(cfg, method)
+        res, met = run_method(cfg, method)
         wall = time.perf_counter() - t0
     met = dict(met)
     met.pop("wall_s", None)      # timing is not a result: kept apart so results compare bit for bit
+    from .seed_figures import compact_trace
+
     return {"metrics": _jsonable(met), "wall_s": round(wall, 3),
-            "worker": {"host": os.uname().nodename, "pid": os.getpid()}}
+            "worker": {"host": os.uname().nodename, "pid": os.getpid()},
+            "trace": None if res is None else compact_trace(res)}
 
 
 def _checksum(record: dict) -> str:
@@ -392,6 +397,8 @@ def run_sweep(runs, out, workers: int | None = None, dask: str | None = None, pr
                                file=sys.stderr)
                 else:
                     rec = make_record(run, output)
+                    if output.get("trace") is not None:   # the time series for the cross-seed figures, first
+                        atomic_save_npz(run_path(out, run.key).with_suffix(".npz"), output["trace"])
                     atomic_write_json(run_path(out, run.key), rec)   # as soon as it finishes
                     records[run.key] = rec
                     computed.append(run.key)

@@ -42,7 +42,7 @@ def table(cfg: ExperimentConfig, methods: dict) -> str:
                           system=f"Custom system `{_name(cfg)}` ({cfg.plant})")
 
 
-def figures(cfg: ExperimentConfig, results: dict, out: Path) -> list[Path]:
+def figures(cfg: ExperimentConfig, results: dict, out: Path, opts=None) -> list[Path]:
     """``figure.png``/``.pdf``: tracking-error and input norms with a zoomed inset, and the test-set error."""
     return two_link.figures(cfg, results, Path(out), title=f"{_name(cfg)} — preset {cfg.preset}, seed {cfg.seed}",
-                            degrees=False, u_label="‖u‖", stem="figure")
+                            degrees=False, u_label="‖u‖", f_unit="plant units", stem="figure", opts=opts)

@@ -1,0 +1,276 @@
+"""Figures across seeds: every claim drawn over the seeds that make it.
+
+For a directory of the sweep engine (``lbdnn run … --seeds N``, ``lbdnn sweep``, the ablation, the outage
+study) :func:`seed_figures` writes
+
+- ``seeds.png``/``.pdf``: ‖e‖(t), ‖u‖(t) (UUV: ‖e₁:₃‖, ‖e₄:₆‖) and the test-set function error over time,
+  per method, as the **median over the seeds with a band** (the seeds' range; the 10–90 % quantiles
+  above 10 seeds) and, up to 5 seeds, each seed as a thin line; one row of panels per group of
+  settings other than the method (e.g. per architecture of the ablation);
+- ``seeds_metrics.png``/``.pdf``: the final metrics per method and group as box plots with every seed
+  as a dot, the paper's single run as a cross where the run is the paper's experiment.
+
+The time series come from ``runs/<key>.npz`` (:func:`compact_trace`), written by the sweep engine beside
+each run's record; runs without one (from before they were kept) are left out of ``seeds.png`` only.
+:func:`faults_figures` draws the faults driver's directory (one panel per fault).
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+#: the most samples a trace keeps (every k-th sample of the run).
+MAX_SAMPLES = 5000
+#: up to this many seeds each is also drawn as a thin line.
+FEW = 5
+COLORS = {"composite": "tab:blue", "tracking": "tab:orange", "observer": "tab:green", "pd": "tab:red",
+          "mpc": "tab:purple"}
+
+
+def compact_trace(res) -> dict:
+    """The arrays of a run the cross-seed figures need, thinned to at most :data:`MAX_SAMPLES` samples
+    (float32): ``t``, ``e`` (x − x_d), ``u``, ``lost``, and ``test_t``/``test_err`` where logged."""
+    k = max(1, int(np.ceil(len(res.t) / MAX_SAMPLES)))
+    out = {"t": np.asarray(res.t[::k], dtype=np.float64), "e": np.asarray(res.e[::k], dtype=np.float32),
+           "u": np.asarray(res.u[::k], dtype=np.float32), "stride": np.array(k)}
+    if res.lost is not None:
+        out["lost"] = np.asarray(res.lost[::k], dtype=bool)
+    if res.test_err is not None:
+        out["test_t"] = np.asarray(res.test_t, dtype=np.float64)
+        out["test_err"] = np.asarray(res.test_err, dtype=np.float64)
+    return out
+
+
+def load_trace(path) -> dict | None:
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return {k: z[k] for k in z.files}
+    except (OSError, ValueError):
+        return None
+
+
+def _quantities(experiment: str | None):
+    """(label, function of a trace → (t, y)) of the time panels."""
+    def norm(key, sl=slice(None), deg=False):
+        def f(tr):
+            y = np.linalg.norm(np.asarray(tr[key], dtype=float)[:, sl], axis=1)
+            return tr["t"], (np.degrees(y) if deg else y)
+        return f
+
+    def test(tr):
+        return (tr["test_t"], tr["test_err"]) if "test_err" in tr else None
+
+    if experiment == "uuv":
+        return (("‖e₁:₃‖ (m)", norm("e", slice(0, 3))), ("‖e₄:₆‖ (rad)", norm("e", slice(3, 6))),
+                ("test-set f error (m/s², rad/s²)", test))
+    if experiment == "two-link":
+        return (("‖e‖ (deg)", norm("e", deg=True)), ("‖u‖ (N·m)", norm("u")), ("test-set f error (rad/s²)", test))
+    return (("‖e‖", norm("e")), ("‖u‖", norm("u")), ("test-set f error", test))
+
+
+def _facet_label(settings: dict, paths) -> str:
+    parts = [f"{p} = {json.dumps(settings[p])}" for p in paths if p != "methods"]
+    return ", ".join(parts) or "all runs"
+
+
+def _method(settings: dict) -> str:
+    ms = settings.get("methods")
+    return ms[0] if isinstance(ms, (list, tuple)) and len(ms) == 1 else json.dumps(ms)
+
+
+def _band(ax, t, rows, color, label, lw=1.6):
+    a = np.vstack(rows)
+    lo, hi = (a.min(axis=0), a.max(axis=0)) if len(rows) <= 10 else np.percentile(a, (10, 90), axis=0)
+    ax.fill_between(t, lo, hi, color=color, alpha=0.22, lw=0)
+    if len(rows) <= FEW:
+        for r in rows:
+            ax.plot(t, r, color=color, lw=0.45, alpha=0.55)
+    ax.plot(t, np.median(a, axis=0), color=color, lw=lw, label=label)
+
+
+def seed_figures(agg: dict, out, traces: dict, opts=None, title: str = "") -> list[Path]:
+    """``seeds`` and ``seeds_metrics`` figures of an aggregate (:func:`lbdnn.sweep.aggregate`);
+    ``traces``: run key → trace (:func:`compact_trace`)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from .figure_options import DEFAULT, fit_ylim
+    from .io import save_figure
+    from .seed_table import experiment_info
+
+    opts = opts or DEFAULT
+    order = list(COLORS)
+    groups = sorted(agg["groups"], key=lambda g: order.index(_method(g["settings"])) if _method(g["settings"]) in order
+                    else len(order))
+    if opts.methods is not None:
+        opts.select({_method(g["settings"]): None for g in groups})   # a method not in the folder is an error
+        groups = [g for g in groups if _method(g["settings"]) in opts.methods]
+    exps = {g.get("experiment") for g in groups}
+    exp = exps.pop() if len(exps) == 1 else None
+    facets: dict = {}
+    for g in groups:
+        facets.setdefault(_facet_label(g["settings"], agg["varying"]), []).append(g)
+    quantities = _quantities(exp)
+    paths: list[Path] = []
+
+    if any(k in traces for g in groups for k in g["keys"]):
+        nrow = len(facets)
+        fig, axes = plt.subplots(nrow, len(quantities), figsize=(5.2 * len(quantities), 2.9 * nrow + 1.2),
+                                 squeeze=False)
+        for i, (flabel, gs) in enumerate(facets.items()):
+            for j, (qlabel, fn) in enumerate(quantities):
+                ax = axes[i, j]
+                ys = []
+                for g in gs:
+                    m = _method(g["settings"])
+                    got = [fn(traces[k]) for k in g["keys"] if k in traces]
+                    got = [x for x in got if x is not None]
+                    if not got:
+                        continue
+                    n = min(len(y) for _, y in got)
+                    t = got[0][0][:n]
+                    w = opts.window(t)
+                    rows = [y[:n][w] for _, y in got]
+                    ys += rows
+                    _band(ax, t[w], rows, COLORS.get(m), f"{m} ({len(rows)} seeds)")
+                if not ys:
+                    ax.text(0.5, 0.5, "not logged for these methods", ha="center", va="center",
+                            transform=ax.transAxes, fontsize=9, color="0.4")
+                else:
+                    fit_ylim(ax, ys, opts.yscale)
+                    ax.legend(fontsize=8, loc="upper right", framealpha=0.85)
+                if opts.tmin is not None or opts.tmax is not None:
+                    ax.set_xlim(opts.tmin, opts.tmax)
+                ax.set_ylabel(qlabel)
+                ax.grid(alpha=0.3, which="both", lw=0.4)
+                if i == nrow - 1:
+                    ax.set_xlabel("t (s)")
+                if j == 0 and nrow > 1:
+                    ax.set_title(flabel, fontsize=9, loc="left")
+        n_seeds = max(len(g["seeds"]) for g in groups)
+        band = "seeds' range" if n_seeds <= 10 else "10–90 % of the seeds"
+        fig.suptitle((title + " — " if title else "") + f"median over the seeds (thick), band = {band}"
+                     + (", thin = each seed" if n_seeds <= FEW else ""), fontsize=10)
+        fig.tight_layout()
+        paths += save_figure(fig, out, "seeds", formats=opts.formats, dpi=opts.dpi)
+        plt.close(fig)
+
+    # final metrics: boxes and dots per group, the paper's run as a cross
+    keys, labels, paper = experiment_info(exp)
+    keys = [k for k in keys if k in agg["metric_keys"]] or list(agg["metric_keys"])[:4]
+    keys = [k for k in keys if any(g["metrics"].get(k, {}).get("n") for g in groups)]
+    if keys and groups:
+        ncol = min(4, len(keys))
+        nrow = -(-len(keys) // ncol)
+        fig, axes = plt.subplots(nrow, ncol, figsize=(4.4 * ncol, 3.6 * nrow + 0.8), squeeze=False)
+        names = [(_method(g["settings"]) + ("" if len(facets) == 1 else "\n" + _facet_label(g["settings"], agg["varying"])))
+                 for g in groups]
+        rng = np.random.default_rng(0)
+        any_paper = False
+        for ax, k in zip(axes.flat, keys):
+            drew_paper = False
+            for x, g in enumerate(groups):
+                vals = g["metrics"].get(k, {}).get("values") or []
+                m = _method(g["settings"])
+                if vals:
+                    bp = ax.boxplot([vals], positions=[x], widths=0.5, patch_artist=True, showfliers=False,
+                                    medianprops={"color": "k"})
+                    bp["boxes"][0].set_facecolor(COLORS.get(m, "0.7"))
+                    bp["boxes"][0].set_alpha(0.35)
+                    ax.scatter(x + rng.uniform(-0.12, 0.12, len(vals)), vals, s=14, color=COLORS.get(m, "0.3"),
+                               zorder=3)
+                pv = paper.get(m, {}).get(k) if g.get("paper_comparable") else None
+                if pv is not None:
+                    ax.scatter([x], [pv], marker="x", s=60, color="k", zorder=4,
+                               label=None if drew_paper else "paper (single run)")
+                    drew_paper = True
+            ax.set_xticks(range(len(groups)))
+            ax.set_xticklabels(names, fontsize=7, rotation=30 if len(groups) > 4 else 0, ha="right" if len(groups) > 4 else "center")
+            ax.set_title(labels.get(k, k), fontsize=10)
+            ax.grid(alpha=0.3, axis="y", lw=0.4)
+            if drew_paper:
+                ax.legend(fontsize=7, loc="best")
+                any_paper = True
+        for ax in list(axes.flat)[len(keys):]:
+            ax.set_visible(False)
+        n_seeds = max(len(g["seeds"]) for g in groups)
+        fig.suptitle((title + " — " if title else "") + f"final metrics over {n_seeds} seed{'s' * (n_seeds != 1)}: box = quartiles, "
+                     "dots = seeds" + (", × = the paper's single run" if any_paper else ""), fontsize=10)
+        fig.tight_layout()
+        paths += save_figure(fig, out, "seeds_metrics", formats=opts.formats, dpi=opts.dpi)
+        plt.close(fig)
+    return paths
+
+
+def faults_figures(summary: dict, results: dict, out, opts=None) -> list[Path]:
+    """``faults.png``: ‖e‖(t) per method, one panel per fault case; ``faults_metrics.png``: ‖e‖ RMS and
+    ‖u‖ RMS of each method under each fault as the ratio to its no-fault run.  ``results``: case → method →
+    :class:`~lbdnn.results.SimulationResult` (or ``None``)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from .figure_options import DEFAULT, LINESTYLES, fit_ylim
+    from .io import save_figure
+
+    opts = opts or DEFAULT
+    cases = list(results)
+    ncol = 3
+    nrow = -(-len(cases) // ncol)
+    fig, axes = plt.subplots(nrow, ncol, figsize=(16, 3.0 * nrow + 1.0), squeeze=False, sharex=True)
+    for ax, case in zip(axes.flat, cases):
+        ys = []
+        for m, r in opts.select(results[case]).items():
+            if r is None:
+                continue
+            w = opts.window(r.t)
+            y = np.degrees(np.linalg.norm(r.e[w], axis=1))
+            ys.append(y)
+            ax.plot(r.t[w], y, color=COLORS.get(m), ls=LINESTYLES.get(m, "-"), lw=0.7, label=m)
+        fit_ylim(ax, ys, opts.yscale)
+        desc = summary.get("faults", {}).get(case, {}).get("description", "")
+        ax.set_title(f"{case}: {desc}" if len(desc) < 70 else f"{case}: {desc[:67]}…", fontsize=8)
+        ax.set_ylabel("‖e‖ (deg)")
+        ax.grid(alpha=0.3, which="both", lw=0.4)
+    for ax in list(axes.flat)[len(cases):]:
+        ax.set_visible(False)
+    for ax in axes[-1]:
+        ax.set_xlabel("t (s)")
+    h, lab = axes[0, 0].get_legend_handles_labels()
+    fig.legend(h, lab, loc="lower center", ncol=len(h), fontsize=9, frameon=False)
+    fig.suptitle(f"Two-link under injected faults — preset {summary.get('preset')}, seed {summary.get('seed')}",
+                 fontsize=10)
+    fig.tight_layout(rect=(0, 0.04, 1, 1))
+    paths = save_figure(fig, out, "faults", formats=opts.formats, dpi=opts.dpi)
+    plt.close(fig)
+
+    methods = [m for m in COLORS if any(m in per for per in summary["methods"].values())]
+    if opts.methods is not None:
+        methods = [m for m in methods if m in opts.methods]
+    fig, axes = plt.subplots(1, 2, figsize=(15, 4.6))
+    for ax, key, ttl in ((axes[0], "e_rms_deg", "‖e‖ RMS over the steady window"),
+                         (axes[1], "u_rms", "‖u‖ RMS over the run")):
+        names = [c for c in summary["methods"] if c != "none"]
+        width = 0.8 / max(1, len(methods))
+        for j, m in enumerate(methods):
+            vals = [summary["methods"][c].get(m, {}).get(f"{key}_ratio") for c in names]
+            x = np.arange(len(names)) + (j - (len(methods) - 1) / 2) * width
+            ax.bar(x, [np.nan if v is None else v for v in vals], width=width, color=COLORS.get(m), label=m)
+        ax.axhline(1.0, color="k", lw=0.8)
+        ax.set_yscale("log")
+        ax.set_xticks(range(len(names)))
+        ax.set_xticklabels(names, rotation=25, ha="right", fontsize=8)
+        ax.set_ylabel("ratio to the method's no-fault run")
+        ax.set_title(ttl, fontsize=10)
+        ax.grid(alpha=0.3, axis="y", which="both", lw=0.4)
+    axes[0].legend(fontsize=8)
+    fig.suptitle("Degradation under each fault (1 = no change; log scale)", fontsize=10)
+    fig.tight_layout()
+    paths += save_figure(fig, out, "faults_metrics", formats=opts.formats, dpi=opts.dpi)
+    plt.close(fig)
+    return paths
