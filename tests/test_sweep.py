@@ -116,7 +116,8 @@ def test_killed_sweep_resumes_without_recomputing(tmp_path):
     assert len(summary["computed"]) + len(summary["reused"]) == len(expected)
     assert not summary["failed"]
     after = _files(out)
-    assert set(after) == {f"{k}.json" for k in expected}        # every run exactly once, no temp files
+    # every run exactly once (its record and its time series), no temp files
+    assert set(after) == {f"{k}.json" for k in expected} | {f"{k}.npz" for k in expected}
     for n, v in before.items():
         assert after[n] == v                                     # untouched: same mtime, same bytes
     # a third run has nothing to do
@@ -170,7 +171,8 @@ def test_corrupt_or_partial_result_is_recomputed(tmp_path):
     assert "3 unreadable" in msgs[0]
     for r in runs:
         assert read_record(run_path(out, r.key), r)["metrics"] == good[r.key]["metrics"]
-    assert sorted(p.name for p in (out / "runs").iterdir()) == sorted(f"{k}.json" for k in good)
+    assert sorted(p.name for p in (out / "runs").iterdir()) == sorted([f"{k}.json" for k in good]
+                                                                      + [f"{k}.npz" for k in good])
 
 
 def test_cli_sweep_errors_and_ablation_small(tmp_path, capsys):
