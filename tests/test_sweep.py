@@ -201,10 +201,10 @@ def test_failed_run_is_reported_not_written_and_retried(tmp_path, monkeypatch):
                             "methods": ["tracking"]}, "grid": {"seed": [0, 1]}})
     real = sw.execute_run
 
-    def flaky(settings):
+    def flaky(settings, sources=None):
         if settings["seed"] == 1:
             raise RuntimeError("boom")
-        return real(settings)
+        return real(settings, sources)
 
     monkeypatch.setattr(sw, "execute_run", flaky)
     s = run_sweep(runs, tmp_path, workers=0, progress=False, echo=lambda *a: None)

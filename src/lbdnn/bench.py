@@ -460,12 +460,17 @@ def run(args) -> int:
 
             raise SettingsError("--cases", f"none of {sorted(want)} is a case")
     quick = bool(args.quick)
-    # p of each case without building a controller twice: the MLP formula (SPEC §2).
+    if args.json:   # before the benchmark, not after it: a bad path wastes no minute of timing
+        from .io import check_output_file
+
+        check_output_file(args.json, "--json")
+    # p of each case without building a controller twice.
+    from .network import MLP
+
     sizes = []
     for c in selected:
         n = 2 if c.experiment == "two-link" else 6
-        L, k = c.neurons, c.hidden_layers
-        sizes.append((2 * n + 1) * L + (k - 1) * (L + 1) * L + (L + 1) * n)
+        sizes.append(MLP.count_params(2 * n, n, c.hidden_layers, c.neurons))
     with threadpool_limits(limits=1, user_api="blas"):
         machine = machine_rates(sorted(set(sizes)), quick)
     from . import compiled

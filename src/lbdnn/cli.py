@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import math
 import sys
 from pathlib import Path
 
@@ -36,6 +35,8 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--dask", default=None, metavar="ADDRESS|local", help="with --seeds or ablation: run on Dask")
     r.add_argument("--out", default=None, help="output folder (default results/<experiment>)")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
+    r.add_argument("--wait", action="store_true",
+                   help="if another lbdnn process is writing into --out, wait for it instead of refusing")
     r.add_argument("--debug", action="store_true", help="show tracebacks")
     # Further commands live in their own modules, each with add_arguments(parser) and run(args) -> int.
     for name, module, help_ in PLUGINS:
@@ -86,7 +87,7 @@ def _config_from_args(args):
     if args.integrator is not None:
         sim["integrator"] = args.integrator
     if args.snr_db is not None:
-        sim["snr_db"] = args.snr_db if math.isfinite(args.snr_db) else "inf"
+        sim["snr_db"] = args.snr_db   # validated: only +inf means "no noise"; nan and -inf are refused
     if args.no_noise:
         sim["noise"] = False
     if args.theta0_file is not None:
@@ -120,12 +121,13 @@ def _run(args) -> int:
     for flag in ("workers", "dask"):
         if getattr(args, flag) is not None:
             raise SettingsError(f"--{flag}", "only applies with --seeds or `lbdnn run ablation`")
-    summary = run_experiment(cfg, out, progress=not args.no_progress)
+    summary = run_experiment(cfg, out, progress=not args.no_progress, wait=args.wait)
     print((out / "table.md").read_text())
     print(f"results written to {out}/ (metrics.json, table.md, figures, per-method .npz)")
-    failed = [m for m, v in summary["methods"].items() if v.get("diverged")]
+    failed = {m: v.get("error", "") for m, v in summary["methods"].items() if v.get("diverged") or v.get("failed")}
     if failed:
-        print(f"failed runs: {', '.join(failed)}", file=sys.stderr)
+        print("failed runs (marked in metrics.json; the other methods' results are written):\n"
+              + "\n".join(f"  {m}: {e}" for m, e in failed.items()), file=sys.stderr)
         return 1
     return 0
 
@@ -154,26 +156,51 @@ def _seeds(args, cfg, out) -> int:
 
     if args.seeds < 1:
         raise SettingsError("--seeds", f"must be ≥ 1, got {args.seeds}")
+    from .limits import check_count
+
+    check_count("--seeds", args.seeds, "seeds")
     runs = [r for s in range(cfg.seed, cfg.seed + args.seeds)
             for r in runs_from_config(dataclasses.replace(cfg, seed=s))]
-    summary = run_sweep(runs, out, workers=args.workers, dask=args.dask, progress=not args.no_progress)
+    summary = run_sweep(runs, out, workers=args.workers, dask=args.dask, progress=not args.no_progress,
+                        wait=args.wait)
     print((out / "table.md").read_text())
     return 1 if summary["failed"] else 0
 
 
+def _dispatch(args) -> int:
+    if args.command == "run":
+        return _run(args)
+    plugin = getattr(args, "_plugin", None)
+    if plugin is None:
+        print(f"lbdnn: command {args.command!r} is not available in this installation", file=sys.stderr)
+        return 2
+    return int(plugin.run(args) or 0)
+
+
+def _silence_stdout() -> None:
+    """The reader of stdout went away (``lbdnn run … | head``): send what is left to /dev/null, so the
+    interpreter's final flush does not print a BrokenPipeError of its own."""
+    import os
+
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError):
+        pass
+
+
 def main(argv=None) -> int:
+    """The ``lbdnn`` command.  Every error ends here as one line on stderr and an exit code: 2 for bad
+    input (settings, flags, files, output paths), 1 for a run that failed (divergence, a full disk, an
+    unexpected error), 130 for Ctrl-C.  ``--debug`` re-raises to show the traceback."""
     argv = sys.argv[1:] if argv is None else argv
     parser = _parser()
     args = parser.parse_args(argv)
     debug = args.debug
     try:
-        if args.command == "run":
-            return _run(args)
-        plugin = getattr(args, "_plugin", None)
-        if plugin is None:
-            print(f"lbdnn: command {args.command!r} is not available in this installation", file=sys.stderr)
-            return 2
-        return int(plugin.run(args) or 0)
+        rc = _dispatch(args)
+        sys.stdout.flush()   # a closed pipe shows up here, inside the handlers below
+        return rc
     except SettingsError as exc:
         if debug:
             raise
@@ -192,7 +219,27 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print("lbdnn: interrupted", file=sys.stderr)
         return 130
-    return 0
+    except BrokenPipeError:
+        _silence_stdout()
+        print("lbdnn: stopped: the output pipe was closed (results already written stay valid)", file=sys.stderr)
+        return 1
+    except RecursionError:
+        if debug:
+            raise
+        print("lbdnn: invalid input: nested too deeply to read (a settings, sweep or results file?)", file=sys.stderr)
+        return 2
+    except MemoryError:
+        if debug:
+            raise
+        print("lbdnn: run failed: out of memory (the run needs more than this machine has; "
+              "docs/settings.md, resource limits)", file=sys.stderr)
+        return 1
+    except Exception as exc:  # noqa: BLE001 - the boundary: no traceback reaches the user
+        if debug:
+            raise
+        where = f" ({exc.filename})" if isinstance(exc, OSError) and exc.filename else ""
+        print(f"lbdnn: run failed: {type(exc).__name__}{where}: {exc} (--debug shows the traceback)", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

@@ -158,8 +158,15 @@ class SimConfig:
             raise SettingsError(f"{prefix}integrator", f"must be 'rk4' or 'euler', got {self.integrator!r}")
         if self.substeps < 1:
             raise SettingsError(f"{prefix}substeps", f"must be ≥ 1, got {self.substeps}")
-        if math.isnan(self.snr_db):
-            raise SettingsError(f"{prefix}snr_db", "must be a number (inf for no noise), got nan")
+        from .limits import check_count
+
+        check_count(f"{prefix}substeps", self.substeps, "substeps", "RK4 steps per control period")
+        steps = self.duration / self.dt
+        check_count(f"{prefix}duration" if self.dt >= 0.01 else f"{prefix}dt", math.ceil(steps), "steps",
+                    f"control periods of one run (duration / dt = {self.duration:g} / {self.dt:g})")
+        if not (math.isfinite(self.snr_db) or self.snr_db == math.inf):
+            raise SettingsError(f"{prefix}snr_db", f"must be a finite number of dB, or inf for no noise "
+                                f"(noise = false does the same), got {self.snr_db!r}")
         _positive(prefix, "divergence_bound", self.divergence_bound)
         _positive(prefix, "test_every", self.test_every)
         last = -math.inf
@@ -200,6 +207,9 @@ class MetricsConfig:
             _positive(prefix, "steady_start", self.steady_start, allow_zero=True)
         if self.test_count < 1:
             raise SettingsError(f"{prefix}test_count", f"must be ≥ 1, got {self.test_count}")
+        from .limits import check_count
+
+        check_count(f"{prefix}test_count", self.test_count, "test_count", "test points")
         _positive(prefix, "test_half_width", self.test_half_width)
         if self.test_points_file is not None and not Path(self.test_points_file).is_file():
             raise SettingsError(f"{prefix}test_points_file", f"no such file: {self.test_points_file}")
@@ -278,6 +288,8 @@ class ExperimentConfig:
                 raise SettingsError(name, f"must have {n} entries for {self.experiment}, got {len(v)}")
             if not all(math.isfinite(a) for a in v):
                 raise SettingsError(name, f"must be finite, got {list(v)}")
+        if plant_obj is not None:
+            check_plant(plant_obj, self.plant, self.x0, self.xd0)
         self.gains.validate()
         self.network.validate()
         self.sim.validate()
@@ -496,27 +508,41 @@ def from_saved_dict(data: dict) -> ExperimentConfig:
 def read_toml(path, what: str = "settings file") -> dict:
     """A TOML file as a dict; unreadable or invalid files raise :class:`SettingsError` naming the path."""
     path = Path(path)
+    from .limits import check_file_size
+
+    check_file_size(path, what)
     try:
-        text = path.read_text()
+        text = path.read_text(encoding="utf-8")
     except OSError as exc:
-        raise SettingsError(str(path), f"cannot read {what}: {exc.strerror}") from None
+        raise SettingsError(str(path), f"cannot read {what}: {exc.strerror or exc}") from None
+    except UnicodeDecodeError as exc:
+        raise SettingsError(str(path), f"{what} is not UTF-8 text (byte {exc.start}: {exc.reason}); "
+                            "TOML files are UTF-8") from None
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise SettingsError(str(path), f"not valid TOML: {exc}") from None
+    except RecursionError:
+        raise SettingsError(str(path), "not valid TOML here: arrays or tables nested too deeply") from None
+
+
+def resolve_file_specs(data: dict, folder) -> dict:
+    """``data`` with a relative ``plant``/``reference`` file path made absolute against ``folder`` (the folder
+    of the settings or sweep file that holds it, not the current one)."""
+    data = dict(data)
+    for key in ("plant", "reference"):
+        v = data.get(key)
+        if isinstance(v, str) and _is_file_spec(v):
+            file, _, cls = v.rpartition(":")
+            if not Path(file).is_absolute():
+                data[key] = f"{(Path(folder) / file).resolve()}:{cls}"
+    return data
 
 
 def load_toml(path) -> ExperimentConfig:
     """Settings from a TOML file (see the module docstring)."""
     path = Path(path)
-    data = read_toml(path)
-    for key in ("plant", "reference"):   # a file path in a TOML file is relative to that file
-        v = data.get(key)
-        if isinstance(v, str) and _is_file_spec(v):
-            file, _, cls = v.rpartition(":")
-            if not Path(file).is_absolute():
-                data[key] = f"{(path.parent / file).resolve()}:{cls}"
-    return from_dict(data)
+    return from_dict(resolve_file_specs(read_toml(path), path.parent))
 
 
 # ----------------------------------------------------------------------------- your own plant and reference
@@ -591,6 +617,29 @@ def load_plant(spec):
         if isinstance(v, bool) or not isinstance(v, int) or v < 1:
             raise SettingsError("plant", f"{spec}: attribute {attr} must be a positive integer, got {v!r}")
     return plant
+
+
+def check_plant(plant, spec, x0, xd0) -> None:
+    """Evaluate a user plant once, at ``(x0, ẋ0)``: ``dynamics`` must run and give a finite ``f`` of ``n`` and
+    a finite ``g`` of ``n × m`` entries (caught here, at load, rather than as a reshape error mid-run)."""
+    import numpy as np
+
+    from .plants.ops import NUMPY
+
+    n, m = plant.n, plant.m
+    try:
+        f, g = plant.dynamics(np.asarray(x0, dtype=float), np.asarray(xd0, dtype=float), NUMPY)
+        f = np.asarray(f, dtype=float)
+        g = np.asarray(g, dtype=float)
+    except Exception as exc:  # noqa: BLE001 - the user's code: any failure is a settings error naming it
+        raise SettingsError("plant", f"{spec}: dynamics(x0, xd0) failed: {type(exc).__name__}: {exc}") from None
+    if f.size != n or f.ndim > 2 or (f.ndim == 2 and 1 not in f.shape):
+        raise SettingsError("plant", f"{spec}: dynamics must return f with n = {n} entries, got shape {f.shape}")
+    if g.size != n * m or not (g.shape == (n, m) or (g.ndim <= 1 and min(n, m) == 1)):
+        raise SettingsError("plant", f"{spec}: dynamics must return g of shape (n, m) = ({n}, {m}), got {g.shape}")
+    if not (np.all(np.isfinite(f)) and np.all(np.isfinite(g))):
+        raise SettingsError("plant", f"{spec}: dynamics(x0, xd0) is not finite: f = {f.ravel().tolist()}, "
+                            f"g = {g.tolist()}")
 
 
 def load_reference(spec):

@@ -1,15 +1,83 @@
 """Atomic file writes: a temp file in the same folder, fsync, then rename.
 
-A reader never sees a partial file: either the old content or the new one.
+A reader never sees a partial file: either the old content or the new one.  The writer replaces
+only regular files: a target that exists and is anything else (a device, a FIFO, a socket, a folder)
+is refused, so an output path can never turn a device node into a file.  Output paths are checked
+before any work (:func:`check_output_file`, :func:`check_output_dir`); a write that fails later
+(a full disk) raises :class:`OutputError` naming the file.
 """
 from __future__ import annotations
 
 import json
 import os
 import tempfile
+import stat
 from pathlib import Path
 
 import numpy as np
+
+from .errors import LbdnnError, SettingsError
+
+
+class OutputError(LbdnnError, OSError):
+    """Writing a result failed (disk full, permissions changed during the run); names the file."""
+
+
+def _why(exc: OSError) -> str:
+    return exc.strerror or type(exc).__name__
+
+
+def _existing_kind(path: Path) -> str | None:
+    """``None`` when ``path`` does not exist or is a regular file (or a link to one), else what it is."""
+    try:
+        st = os.stat(path)
+    except FileNotFoundError:
+        return None
+    except NotADirectoryError:
+        return "under a file, not a folder"
+    mode = st.st_mode
+    if stat.S_ISREG(mode):
+        return None
+    for test, name in ((stat.S_ISDIR, "a folder"), (stat.S_ISCHR, "a character device"),
+                       (stat.S_ISBLK, "a block device"), (stat.S_ISFIFO, "a FIFO"), (stat.S_ISSOCK, "a socket")):
+        if test(mode):
+            return name
+    return "not a regular file"
+
+
+def _check_folder(folder: Path, field: str) -> None:
+    """``folder`` exists or can be made, is a folder, and accepts a new file."""
+    for parent in (folder, *folder.parents):
+        if parent.exists() or parent.is_symlink():
+            if not parent.is_dir():
+                where = "is" if parent == folder else f"is under {parent}, which is"
+                raise SettingsError(field, f"{folder} {where} not a folder")
+            break
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(prefix=".lbdnn-write-check.", dir=folder)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        raise SettingsError(field, f"cannot write in {folder}: {_why(exc)}") from None
+
+
+def check_output_file(path, field: str) -> Path:
+    """Check, before any work, that ``path`` can be written atomically; raise :class:`SettingsError` naming
+    ``field`` if not (its folder cannot be made or written, or it exists and is not a regular file)."""
+    path = Path(path)
+    kind = _existing_kind(path)
+    if kind is not None:
+        raise SettingsError(field, f"{path} is {kind}; give a path for a regular file")
+    _check_folder(path.parent, field)
+    return path
+
+
+def check_output_dir(path, field: str = "--out") -> Path:
+    """Check, before any work, that ``path`` is (or can become) a writable folder."""
+    path = Path(path)
+    _check_folder(path, field)
+    return path
 
 
 def _current_umask() -> int:
@@ -23,8 +91,14 @@ _UMASK = _current_umask()
 
 def _atomic(path, write, mode: str):
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    kind = _existing_kind(path)
+    if kind is not None:   # os.replace would put a file where a device, FIFO or folder was
+        raise OutputError(f"cannot write {path}: it is {kind}, not a regular file")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    except OSError as exc:
+        raise OutputError(f"cannot write {path}: {_why(exc)}") from None
     try:
         os.fchmod(fd, 0o666 & ~_UMASK)   # mkstemp makes 0600; results are ordinary files
         with os.fdopen(fd, mode) as fh:
@@ -32,11 +106,13 @@ def _atomic(path, write, mode: str):
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as exc:
         try:
             os.unlink(tmp)
         except FileNotFoundError:
             pass
+        if isinstance(exc, OSError) and not isinstance(exc, OutputError):
+            raise OutputError(f"cannot write {path}: {_why(exc)}") from exc
         raise
 
 

@@ -122,6 +122,12 @@ class MLP(Network):
         ``"tanh"`` (default), ``"sigmoid"`` or ``"swish"``.
     """
 
+    @staticmethod
+    def count_params(input_size: int, output_size: int, hidden_layers: int, neurons: int) -> int:
+        """p of this architecture without building it: the sizes of :attr:`shapes` summed in closed form."""
+        L, k = neurons, hidden_layers
+        return (input_size + 1) * L + (k - 1) * (L + 1) * L + (L + 1) * output_size
+
     def __init__(self, input_size: int, output_size: int, hidden_layers: int, neurons: int, activation: str = "tanh"):
         check_architecture("MLP", activation, input_size=input_size, output_size=output_size,
                            hidden_layers=hidden_layers, neurons=neurons)

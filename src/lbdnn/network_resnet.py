@@ -41,6 +41,12 @@ class ResNet(Network):
         ``"tanh"`` (default), ``"sigmoid"`` or ``"swish"``.
     """
 
+    @staticmethod
+    def count_params(input_size: int, output_size: int, blocks: int, width: int) -> int:
+        """p of this architecture without building it: the sizes of :attr:`shapes` summed in closed form."""
+        L, k = width, blocks
+        return (input_size + 1) * L + k * (L + 1) * L + (L + 1) * output_size
+
     def __init__(self, input_size: int, output_size: int, blocks: int, width: int, activation: str = "tanh"):
         check_architecture("ResNet", activation, input_size=input_size, output_size=output_size, blocks=blocks,
                            width=width)

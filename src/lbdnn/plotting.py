@@ -20,6 +20,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import zipfile
+import zlib
 from pathlib import Path
 
 from .errors import InputError
@@ -45,11 +47,18 @@ def options_from_args(args):
                          formats=tuple(f.strip() for f in args.format.split(",") if f.strip()), dpi=args.dpi)
 
 
+#: what a truncated, corrupted or foreign .npz raises from numpy's loader
+_NPZ_ERRORS = (OSError, ValueError, KeyError, TypeError, EOFError, zipfile.BadZipFile, zlib.error)
+
+
 def _read_json(path: Path) -> dict:
+    from .limits import check_file_size
+
+    check_file_size(path, "results file")
     try:
         data = json.loads(path.read_text())
-    except (OSError, ValueError) as exc:
-        raise InputError(f"{path}: cannot read: {exc}") from None
+    except (OSError, ValueError, RecursionError) as exc:   # ValueError: invalid JSON or not UTF-8
+        raise InputError(f"{path}: cannot read: {type(exc).__name__}: {exc}") from None
     if not isinstance(data, dict):
         raise InputError(f"{path}: not a file lbdnn wrote")
     return data
@@ -61,10 +70,14 @@ def _load_logs(run_dir: Path, methods) -> dict:
     results = {}
     for method in methods:
         log = run_dir / f"{method}.npz"
+        from .limits import check_file_size
+
+        check_file_size(log, "log")
         try:
             results[method] = SimulationResult.from_npz(log) if log.is_file() else None
-        except (OSError, ValueError, KeyError, TypeError) as exc:
-            raise InputError(f"{log}: cannot read the log: {exc}") from None
+        except _NPZ_ERRORS as exc:
+            raise InputError(f"{log}: cannot read the log (truncated or not an lbdnn log?): "
+                             f"{type(exc).__name__}: {exc}") from None
     return results
 
 
@@ -89,8 +102,9 @@ def load_run(run_dir):
         raise InputError(f"{run_dir} holds neither metrics.json nor <method>.npz logs: not a folder lbdnn wrote")
     try:
         first = SimulationResult.from_npz(logs[0])
-    except (OSError, ValueError, KeyError, TypeError) as exc:
-        raise InputError(f"{logs[0]}: cannot read the log: {exc}") from None
+    except _NPZ_ERRORS as exc:
+        raise InputError(f"{logs[0]}: cannot read the log (truncated or not an lbdnn log?): "
+                         f"{type(exc).__name__}: {exc}") from None
     if not first.settings:
         raise InputError(f"{logs[0]} records no settings (written before lbdnn saved them): cannot redraw")
     cfg = from_saved_dict(first.settings)
@@ -163,15 +177,17 @@ def redraw(run_dir, out=None, opts=None) -> list[Path]:
         raise InputError(f"no such folder: {run_dir}")
     if not run_dir.is_dir():
         raise InputError(f"{run_dir} is a file; give the folder lbdnn wrote")
-    out = Path(out or run_dir)
-    if (run_dir / "sweep.json").is_file() and (run_dir / "runs").is_dir():
-        return _sweep(run_dir, out, opts)
-    meta = run_dir / "metrics.json"
-    if meta.is_file():
-        summary = _read_json(meta)
-        if summary.get("experiment") == "faults":
-            return _faults(run_dir, out, summary, opts)
-    return _single(run_dir, out, opts)
+    from .folder_lock import locked_folder
+
+    with locked_folder(out or run_dir) as out:   # checked and held: no run writes there meanwhile
+        if (run_dir / "sweep.json").is_file() and (run_dir / "runs").is_dir():
+            return _sweep(run_dir, out, opts)
+        meta = run_dir / "metrics.json"
+        if meta.is_file():
+            summary = _read_json(meta)
+            if summary.get("experiment") == "faults":
+                return _faults(run_dir, out, summary, opts)
+        return _single(run_dir, out, opts)
 
 
 def run(args) -> int:

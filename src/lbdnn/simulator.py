@@ -151,7 +151,10 @@ def simulate(plant: Plant, controller: Controller, reference: Reference, x0, xd0
         controller.nan_is_lost = True
     P, f_test_plant = plant, plant
     try:
-        with threadpool_limits(limits=1, user_api="blas"):   # tiny matrices: threads only cost here
+        # Tiny matrices: threads only cost here.  Overflow/NaN inside a step is not warned about: the
+        # divergence check after the step stops the run and names the quantity that left its bound.
+        with threadpool_limits(limits=1, user_api="blas"), np.errstate(over="ignore", invalid="ignore",
+                                                                        divide="ignore"):
             for k in range(steps):
                 tk = t[k]
                 is_lost = opt.feedback.lost(tk)

@@ -46,11 +46,12 @@ import os
 import sys
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from . import __version__
-from .errors import SettingsError
+from .errors import LbdnnError, SettingsError
+from .folder_lock import locked_folder
 from .io import atomic_save_npz, atomic_write_json, atomic_write_text
 from .seed_table import fmt, fmt_stat, stats, table_md  # noqa: F401 - the aggregate's statistics and table
 
@@ -92,9 +93,12 @@ class Run:
     """One method of one configuration."""
 
     key: str
-    """SHA-256 of :func:`canonical_json` of ``settings``; the result file's name."""
+    """SHA-256 of the run's identity (:func:`run_key`); the result file's name."""
     settings: dict
     """The full settings (``cfg.to_dict()`` in JSON types) with ``methods = [method]``."""
+    sources: dict = field(default_factory=dict)
+    """A custom run's plant and reference files: absolute path → source text.  They travel with the run
+    (a Dask worker needs no copy of them) and their content is part of the key."""
 
     @property
     def method(self) -> str:
@@ -105,14 +109,39 @@ class Run:
         return self.settings["seed"]
 
 
+def run_key(settings: dict, sources: dict | None = None) -> str:
+    """A run's key: the SHA-256 of its canonical settings, and of its source files' content when it has any
+    (two plant files of the same name in different folders, or an edited one, never share results)."""
+    if not sources:
+        return sha256_hex(canonical_json(settings))
+    digests = {path: sha256_hex(text) for path, text in sources.items()}
+    return sha256_hex(canonical_json({"settings": settings, "sources": digests}))
+
+
+def _sources(cfg) -> dict:
+    """``path → text`` of a custom experiment's plant/reference files (``"file.py:Class"`` specs)."""
+    from .config import _is_file_spec
+
+    out = {}
+    for spec in (cfg.plant, cfg.reference):
+        if isinstance(spec, str) and _is_file_spec(spec):
+            path = str(Path(spec.rpartition(":")[0]).resolve())
+            try:
+                out[path] = Path(path).read_text()
+            except (OSError, UnicodeDecodeError) as exc:
+                raise SettingsError("plant" if spec == cfg.plant else "reference", f"cannot read {path}: {exc}") from None
+    return out
+
+
 def runs_from_config(cfg) -> list[Run]:
     """Split an :class:`~lbdnn.config.ExperimentConfig` into one :class:`Run` per method."""
     from dataclasses import replace
 
+    sources = _sources(cfg) if cfg.experiment == "custom" else {}
     out = []
     for m in cfg.methods:
         settings = _jsonable(replace(cfg, methods=(m,)).to_dict())
-        out.append(Run(sha256_hex(canonical_json(settings)), settings))
+        out.append(Run(run_key(settings, sources), settings, sources))
     return out
 
 
@@ -160,8 +189,12 @@ def expand(spec: dict) -> list[Run]:
     overrides = spec.get("runs", [{}])
     if not isinstance(overrides, list) or not overrides or not all(isinstance(o, dict) for o in overrides):
         raise SettingsError("runs", "must be a non-empty list of override tables")
-    runs, seen = [], set()
+    from .limits import check_count
+
     paths = list(grid)
+    check_count("grid", len(overrides) * math.prod(len(grid[p]) for p in paths), "runs",
+                "sweep points (override tables × grid points)")
+    runs, seen = [], set()
     for i, over in enumerate(overrides):
         for combo in itertools.product(*(grid[p] for p in paths)):
             data = _merge(base, over)
@@ -182,30 +215,75 @@ def expand(spec: dict) -> list[Run]:
 
 
 def load_sweep(path) -> list[Run]:
-    """Runs of a sweep TOML file."""
-    from .config import read_toml
+    """Runs of a sweep TOML file; a relative ``plant``/``reference`` file path is relative to the sweep file."""
+    from .config import read_toml, resolve_file_specs
 
-    return expand(read_toml(path, "sweep file"))
+    spec = read_toml(path, "sweep file")
+    folder = Path(path).parent
+    if isinstance(spec.get("base"), dict):
+        spec["base"] = resolve_file_specs(spec["base"], folder)
+    if isinstance(spec.get("runs"), list):
+        spec["runs"] = [resolve_file_specs(o, folder) if isinstance(o, dict) else o for o in spec["runs"]]
+    grid = spec.get("grid")
+    if isinstance(grid, dict):
+        for key in ("plant", "reference"):
+            if isinstance(grid.get(key), list):
+                grid[key] = [resolve_file_specs({key: v}, folder)[key] for v in grid[key]]
+    return expand(spec)
 
 
 # ----------------------------------------------------------------------------- one run (any executor)
 
-def execute_run(settings: dict) -> dict:
-    """Compute one run from its settings, with one BLAS thread; returns metrics and timing.
+def _materialize(settings: dict, sources: dict) -> dict:
+    """``settings`` with each source file that is missing here, or differs, replaced by a copy of the run's
+    own text in a content-addressed folder (what a Dask worker on another machine or folder needs)."""
+    import tempfile
+
+    settings = copy.deepcopy(settings)
+    for key in ("plant", "reference"):
+        spec = settings.get(key)
+        if not isinstance(spec, str):
+            continue
+        file, _, name = spec.rpartition(":")
+        text = sources.get(file)
+        if text is None:
+            continue
+        try:
+            same = Path(file).read_text() == text
+        except (OSError, UnicodeDecodeError):
+            same = False
+        if not same:
+            folder = Path(tempfile.gettempdir()) / "lbdnn-sources" / sha256_hex(text)[:32]
+            copy_path = folder / Path(file).name
+            if not copy_path.is_file():
+                atomic_write_text(copy_path, text)
+            settings[key] = f"{copy_path}:{name}"
+    return settings
+
+
+def execute_run(settings: dict, sources: dict | None = None) -> dict:
+    """Compute one run from its settings (and its plant/reference sources), with one BLAS thread; returns
+    metrics and timing.  A method that fails raises :class:`~lbdnn.errors.LbdnnError` (reported by the
+    sweep, not written, retried by the next sweep).
 
     This is the only function any executor calls, so every executor gives the same numbers.
     """
     from threadpoolctl import threadpool_limits
 
     from .config import from_dict
+    from .errors import LbdnnError
     from .experiments.runner import run_method
+    from .limits import check_run_resources
 
-    cfg = from_dict(settings)
+    cfg = from_dict(_materialize(settings, sources) if sources else settings)
+    check_run_resources(cfg)
     (method,) = cfg.methods
     with threadpool_limits(limits=1):
         t0 = time.perf_counter()
         res, met = run_method(cfg, method)
         wall = time.perf_counter() - t0
+    if met.get("failed"):
+        raise LbdnnError(met["error"])
     met = dict(met)
     met.pop("wall_s", None)      # timing is not a result: kept apart so results compare bit for bit
     from .seed_figures import compact_trace
@@ -221,7 +299,8 @@ def _checksum(record: dict) -> str:
 
 def make_record(run: Run, output: dict) -> dict:
     rec = {"format": FORMAT, "key": run.key, "lbdnn_version": __version__, "method": run.method,
-           "settings": run.settings, "metrics": output["metrics"], "wall_s": output.get("wall_s"),
+           "settings": run.settings, "metrics": output["metrics"],
+           **({"sources": {p: sha256_hex(t) for p, t in run.sources.items()}} if run.sources else {}), "wall_s": output.get("wall_s"),
            "worker": output.get("worker"),
            "finished_at": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")}
     rec = _jsonable(rec)
@@ -243,7 +322,11 @@ def read_record(path, run: Run | None = None) -> dict | None:
         return None
     if rec.get("checksum") != _checksum(rec):
         return None
-    if sha256_hex(canonical_json(rec["settings"])) != rec.get("key"):
+    sources = rec.get("sources")
+    digests = sources if isinstance(sources, dict) else {}
+    expected = (sha256_hex(canonical_json(rec["settings"])) if not digests else
+                sha256_hex(canonical_json({"settings": rec["settings"], "sources": digests})))
+    if expected != rec.get("key"):
         return None
     if run is not None and rec["key"] != run.key:
         return None
@@ -276,7 +359,7 @@ def _iter_pool(pending, workers):
     if workers == 0:   # in this process (debugging); Ctrl-C still interrupts
         for run in pending:
             try:
-                output = execute_run(run.settings)
+                output = execute_run(run.settings, run.sources)
             except Exception as exc:  # noqa: BLE001 - reported per run
                 yield run, None, exc
             else:
@@ -286,9 +369,15 @@ def _iter_pool(pending, workers):
                                 initializer=_worker_init, initargs=(os.getpid(),))
     finished = False
     try:
-        futures = {ex.submit(execute_run, run.settings): run for run in pending}
+        futures = {ex.submit(execute_run, run.settings, run.sources): run for run in pending}
         for f in cf.as_completed(futures):
             exc = f.exception()
+            if isinstance(exc, cf.process.BrokenProcessPool):
+                raise LbdnnError(
+                    "the sweep's worker processes died (BrokenProcessPool). Workers are started with 'spawn' and "
+                    "import the calling script again: a script that calls run_sweep must do so under "
+                    "`if __name__ == \"__main__\":` (docs/sweeps.md), or pass workers=0. Otherwise a worker was "
+                    "killed (out of memory?); results finished so far are kept.") from None
             yield futures[f], (None if exc else f.result()), exc
         finished = True
     finally:
@@ -317,7 +406,7 @@ def _iter_dask(pending, workers, address):
     futures = {}
     try:
         for run in pending:
-            f = client.submit(execute_run, run.settings, key=f"lbdnn-run-{run.key}", pure=False)
+            f = client.submit(execute_run, run.settings, run.sources, key=f"lbdnn-run-{run.key}", pure=False)
             futures[f.key] = (f, run)
         for f in as_completed([f for f, _ in futures.values()]):
             run = futures[f.key][1]
@@ -345,39 +434,54 @@ def _clean_tmp(runs_dir: Path) -> None:
 # ----------------------------------------------------------------------------- the sweep
 
 def run_sweep(runs, out, workers: int | None = None, dask: str | None = None, progress: bool = True,
-              echo=print, report=None) -> dict:
+              echo=print, report=None, wait: bool = False) -> dict:
     """Compute every run of ``runs`` not already in ``out/runs/``; write the aggregate; return the summary.
 
     ``workers``: processes (default: the CPU count; ``0`` runs in this process). ``dask``: ``None``,
     ``"local"`` or a scheduler address. ``report(records, out)`` replaces the default aggregate writer.
     The summary holds ``computed`` (keys computed now), ``reused``, ``recomputed_corrupt`` and ``failed``.
+    ``out`` is checked and locked first (one writer per folder; ``wait=True`` waits for another writer
+    instead of refusing), and its ``metrics.json``/``table.md`` removed until this sweep's are written,
+    so a killed sweep never leaves the aggregate of an earlier one beside its own ``sweep.json``.
     """
-    from tqdm.auto import tqdm
-
     runs = list(runs)
     if len({r.key for r in runs}) != len(runs):
         runs = list({r.key: r for r in runs}.values())
-    out = Path(out)
-    runs_dir = out / "runs"
-    runs_dir.mkdir(parents=True, exist_ok=True)
-    _clean_tmp(runs_dir)
     if workers is None:
         workers = max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1))
     if workers < 0:
         raise SettingsError("--workers", f"must be ≥ 0, got {workers}")
-    atomic_write_json(out / "sweep.json", {"lbdnn_version": __version__,
-                                           "runs": [{"key": r.key, "method": r.method, "seed": r.seed}
-                                                    for r in runs]})
-    records, pending, corrupt = {}, [], []
-    for r in runs:
-        p = run_path(out, r.key)
-        rec = read_record(p, r) if p.exists() else None
-        if rec is not None:
-            records[r.key] = rec
-        else:
-            if p.exists():
-                corrupt.append(r.key)
-            pending.append(r)
+    from .limits import check_count, check_sweep_resources
+
+    check_count("--workers", workers, "workers")
+    check_count("runs", len(runs), "runs", "runs of one sweep")
+    with locked_folder(out, wait=wait) as folder:
+        for stale in ("metrics.json", "table.md"):
+            (folder / stale).unlink(missing_ok=True)
+        runs_dir = folder / "runs"
+        runs_dir.mkdir(parents=True, exist_ok=True)
+        _clean_tmp(runs_dir)   # safe: no other writer holds this folder
+        atomic_write_json(folder / "sweep.json", {"lbdnn_version": __version__,
+                                                  "runs": [{"key": r.key, "method": r.method, "seed": r.seed}
+                                                           for r in runs]})
+        records, pending, corrupt = {}, [], []
+        for r in runs:
+            p = run_path(folder, r.key)
+            rec = read_record(p, r) if p.exists() else None
+            if rec is not None:
+                records[r.key] = rec
+            else:
+                if p.exists():
+                    corrupt.append(r.key)
+                pending.append(r)
+        local = dask in (None, "local")
+        check_sweep_resources([r.settings for r in pending], concurrent=(max(1, workers) if local else 1))
+        return _compute(runs, folder, records, pending, corrupt, workers, dask, progress, echo, report)
+
+
+def _compute(runs, out, records, pending, corrupt, workers, dask, progress, echo, report) -> dict:
+    from tqdm.auto import tqdm
+
     reused = list(records)
     echo(f"sweep: {len(runs)} runs, {len(reused)} already done, {len(pending)} to run"
          + (f" ({len(corrupt)} unreadable result files to recompute)" if corrupt else "")
@@ -410,7 +514,7 @@ def run_sweep(runs, out, workers: int | None = None, dask: str | None = None, pr
     wall = time.perf_counter() - t0
     done = [records[r.key] for r in runs if r.key in records]
     if report is None:
-        aggregate = write_aggregate(done, out, expected=len(runs))
+        aggregate = write_aggregate(done, out, expected=len(runs), failed=failed)
     else:
         aggregate = report(done, out)
     summary = {"runs": len(runs), "computed": computed, "reused": reused, "recomputed_corrupt": corrupt,
@@ -480,9 +584,10 @@ def aggregate(records) -> dict:
     return {"varying": paths, "metric_keys": keys, "groups": out}
 
 
-def write_aggregate(records, out, expected: int | None = None) -> dict:
+def write_aggregate(records, out, expected: int | None = None, failed: dict | None = None) -> dict:
     agg = aggregate(records)
-    agg = {"lbdnn_version": __version__, "runs_done": len(records), "runs_expected": expected, **agg}
+    agg = {"lbdnn_version": __version__, "runs_done": len(records), "runs_expected": expected,
+           "runs_failed": dict(failed or {}), **agg}
     text = table_md(agg)
     if expected is not None and len(records) < expected:
         text += f"\n**Incomplete:** {len(records)} of {expected} runs done; rerun the sweep to finish.\n"
@@ -502,6 +607,8 @@ def add_arguments(p) -> None:
     p.add_argument("--dask", default=None, metavar="ADDRESS|local",
                    help="run on Dask: a scheduler address (tcp://host:port) or 'local' for a LocalCluster on 127.0.0.1")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--wait", action="store_true",
+                   help="if another lbdnn process is writing into --out, wait for it instead of refusing")
     p.add_argument("--ablation", action="store_true",
                    help="run the paper's Table II ablation (6 architectures × tracking, composite × seeds)")
     p.add_argument("--seeds", type=int, default=None, help="--ablation: number of seeds (default 5)")
@@ -525,7 +632,8 @@ def run(args) -> int:
             if v is not None:
                 raise SettingsError(flag, "only applies with --ablation; set it in the sweep file instead")
         runs = load_sweep(args.config)
-        summary = run_sweep(runs, args.out, workers=args.workers, dask=args.dask, progress=not args.no_progress)
+        summary = run_sweep(runs, args.out, workers=args.workers, dask=args.dask, progress=not args.no_progress,
+                            wait=args.wait)
     print(Path(args.out, "table.md").read_text())
     if summary["failed"]:
         print(f"sweep: {len(summary['failed'])} runs failed; rerun to retry them", file=sys.stderr)

@@ -44,6 +44,9 @@ def ablation_spec(seeds: int = 5, duration: float | None = None, architectures=A
     """The sweep mapping of the ablation (``base``, ``runs`` = architectures, ``grid`` = methods × seeds)."""
     if seeds < 1:
         raise SettingsError("--seeds", f"must be ≥ 1, got {seeds}")
+    from .limits import check_count
+
+    check_count("--seeds", seeds, "seeds")
     base = {"experiment": "two-link", "preset": "paper"}
     if duration is not None:
         if not (duration > 0 and math.isfinite(duration)):

@@ -67,6 +67,9 @@ class NMPCSettings:
     def __post_init__(self):
         if isinstance(self.horizon, bool) or not isinstance(self.horizon, (int, np.integer)) or self.horizon < 1:
             raise SettingsError("horizon", f"must be an integer ≥ 1, got {self.horizon!r}")
+        from ..limits import check_count
+
+        check_count("horizon", int(self.horizon), "horizon", "NMPC prediction stages")
         _finite_positive("dt_model", self.dt_model)
         _finite_positive("q_e", self.q_e, allow_zero=True)
         _finite_positive("q_r", self.q_r, allow_zero=True)

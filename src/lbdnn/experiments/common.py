@@ -52,13 +52,26 @@ def build_network(cfg: ExperimentConfig) -> Network:
 
 
 def load_vector_file(path: str, field: str) -> np.ndarray:
-    """A vector from ``.npy`` or a text file with one value per line."""
+    """Numbers from ``.npy`` or a text file: one value (or one row of values) per line, separated by
+    whitespace or commas (CSV); ``#`` starts a comment."""
+    from ..limits import check_file_size
+
     p = Path(path)
+    check_file_size(p, f"file of {field}")
     try:
-        arr = np.load(p) if p.suffix == ".npy" else np.loadtxt(p, ndmin=1)
-    except (OSError, ValueError) as exc:
-        raise SettingsError(field, f"cannot read {path}: {exc}") from None
-    return np.asarray(arr, dtype=float)
+        if p.suffix == ".npy":
+            arr = np.load(p, allow_pickle=False)
+        else:
+            with open(p, "rb") as fh:
+                head = fh.read(65536)
+            comma = b"," in head
+            arr = np.loadtxt(p, ndmin=1, delimiter="," if comma else None)
+        arr = np.asarray(arr, dtype=float)
+    except (OSError, ValueError, TypeError, EOFError) as exc:
+        raise SettingsError(field, f"cannot read {path}: {type(exc).__name__}: {exc}") from None
+    if not np.all(np.isfinite(arr)):
+        raise SettingsError(field, f"{path} holds values that are not finite (nan or inf)")
+    return arr
 
 
 def seeds(cfg: ExperimentConfig):
@@ -96,8 +109,6 @@ def initial_weights(cfg: ExperimentConfig, network) -> np.ndarray:
         if theta0.shape != (network.num_params,):
             raise SettingsError("network.theta0_file",
                                 f"holds {theta0.size} values; the network has p = {network.num_params} parameters")
-        if not np.all(np.isfinite(theta0)):
-            raise SettingsError("network.theta0_file", "holds non-finite values")
     else:
         r = cfg.network.init_range
         theta0 = network.init_params(rng, -r, r)
@@ -112,6 +123,12 @@ def test_set(cfg: ExperimentConfig) -> np.ndarray:
     if m.test_points_file:
         pts = load_vector_file(m.test_points_file, "metrics.test_points_file")
         pts = np.atleast_2d(pts)
+        if pts.ndim != 2 or pts.shape[1] != 2 * cfg.n:
+            raise SettingsError("metrics.test_points_file", f"must hold rows of 2n = {2 * cfg.n} numbers, got shape "
+                                f"{pts.shape}")
+        from ..limits import check_count
+
+        check_count("metrics.test_points_file", pts.shape[0], "test_count", "test points")
         if pts.shape[1] != 2 * cfg.n:
             raise SettingsError("metrics.test_points_file", f"rows must have 2n = {2 * cfg.n} entries, got {pts.shape[1]}")
         return pts

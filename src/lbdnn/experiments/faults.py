@@ -71,7 +71,17 @@ def _config(args) -> ExperimentConfig:
 
 def run_faults(cfg: ExperimentConfig, out: str | Path | None = None, progress: bool = True, echo=print,
                cases: dict[str, FaultConfig] | None = None) -> dict:
-    """Run ``cfg.methods`` under every fault case; write ``out`` (if given); return the summary."""
+    """Run ``cfg.methods`` under every fault case; write ``out`` (if given, held with the folder's write
+    lock, :mod:`lbdnn.folder_lock`); return the summary."""
+    if out is None:
+        return _run_faults(cfg, None, progress, echo, cases)
+    from ..folder_lock import locked_folder
+
+    with locked_folder(out) as folder:
+        return _run_faults(cfg, folder, progress, echo, cases)
+
+
+def _run_faults(cfg, out, progress, echo, cases) -> dict:
     from tqdm.auto import tqdm
 
     from .runner import prepare, run_method
@@ -80,8 +90,6 @@ def run_faults(cfg: ExperimentConfig, out: str | Path | None = None, progress: b
     if "none" not in cases:
         raise SettingsError("faults", "the cases must include the no-fault run \"none\" (the ratios' baseline)")
     if out is not None:
-        out = Path(out)
-        out.mkdir(parents=True, exist_ok=True)
         (out / "metrics.json").unlink(missing_ok=True)   # never leave a stale "complete" marker beside new logs
     steps = int(round(cfg.sim.duration / cfg.sim.dt))
     bar = tqdm(total=steps * len(cfg.methods) * len(cases), disable=not progress, unit="step", desc="faults",
@@ -164,7 +172,7 @@ def run_cli(args) -> int:
     summary = run_faults(cfg, out, progress=not args.no_progress)
     print((out / "table.md").read_text())
     print(f"results written to {out}/ (metrics.json, table.md, <fault>/<method>.npz)")
-    failed = [f"{f}/{m}" for f, per in summary["methods"].items() for m, v in per.items() if v.get("diverged")]
+    failed = [f"{f}/{m}" for f, per in summary["methods"].items() for m, v in per.items() if v.get("diverged") or v.get("failed")]
     if failed:
         print(f"failed runs: {', '.join(failed)}", file=sys.stderr)
         return 1

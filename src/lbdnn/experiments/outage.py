@@ -240,6 +240,10 @@ def run_cli(args) -> int:
     n = getattr(args, "seeds", None)
     if n is not None and n < 1:
         raise SettingsError("--seeds", f"must be ≥ 1, got {n}")
+    if n is not None:
+        from ..limits import check_count
+
+        check_count("--seeds", n, "seeds")
     seeds = tuple(range(seed, seed + (n or 1)))
     out = Path(args.out or "results/outage")
     res = run_outage(out, base=base, methods=base.methods, duration=duration, seeds=seeds,

@@ -13,8 +13,10 @@ from tqdm.auto import tqdm
 
 from .. import __version__
 from ..config import ExperimentConfig
-from ..errors import DivergenceError
+from ..errors import DivergenceError, SettingsError
+from ..folder_lock import locked_folder
 from ..io import atomic_write_json, atomic_write_text
+from ..limits import check_run_resources
 from ..simulator import simulate
 from . import common
 
@@ -28,19 +30,34 @@ def experiment_module(name: str):
 
 
 def run_method(cfg: ExperimentConfig, method: str, progress=None, context=None):
-    """Simulate one method; returns ``(result or None, metrics dict)``."""
+    """Simulate one method; returns ``(result or None, metrics dict)``.
+
+    A diverged run, or a method that fails on this plant (e.g. the MPC on a plant whose dynamics
+    CasADi cannot trace), gives ``None`` and metrics of ``None`` with ``diverged``/``failed`` and the
+    error; bad settings (:class:`SettingsError`) and Ctrl-C still stop the whole run.
+    """
     mod = experiment_module(cfg.experiment)
     ctx = context or prepare(cfg)
     plant, reference = ctx["plant"], ctx["reference"]
-    ctrl = common.build_controller(cfg, method, plant, reference, theta0=ctx["theta0"], network=ctx["network"])
     t0 = time.perf_counter()
+
+    def failure(kind: str, error: str):
+        out = {k: None for k in mod.METRIC_KEYS}
+        out.update({"diverged": kind == "diverged", "error": error, "wall_s": round(time.perf_counter() - t0, 3)})
+        if kind == "failed":
+            out["failed"] = True
+        return None, out
+
     try:
+        ctrl = common.build_controller(cfg, method, plant, reference, theta0=ctx["theta0"], network=ctx["network"])
         res = simulate(plant, ctrl, reference, cfg.x0, cfg.xd0, common.sim_options(cfg), noise=ctx["noise"],
                        test_points=ctx["test_points"], progress=progress)
     except DivergenceError as exc:
-        out = {k: None for k in mod.METRIC_KEYS}
-        out.update({"diverged": True, "error": str(exc), "wall_s": time.perf_counter() - t0})
-        return None, out
+        return failure("diverged", str(exc))
+    except (SettingsError, KeyboardInterrupt, MemoryError):
+        raise
+    except Exception as exc:  # noqa: BLE001 - one method's failure must not lose the others' results
+        return failure("failed", f"{method} failed: {type(exc).__name__}: {exc}")
     out = mod.metrics(res, cfg, ctrl)
     out["diverged"] = False
     out["wall_s"] = round(time.perf_counter() - t0, 3)
@@ -60,12 +77,26 @@ def prepare(cfg: ExperimentConfig) -> dict:
 
 
 def run_experiment(cfg: ExperimentConfig, out: str | Path | None = None, progress: bool = True,
-                   echo=print) -> dict:
-    """Run all of ``cfg.methods``; write results under ``out`` (if given); return the metrics dict."""
+                   echo=print, wait: bool = False) -> dict:
+    """Run all of ``cfg.methods``; write results under ``out`` (if given); return the metrics dict.
+
+    ``out`` is checked and locked before any work (one writer per folder, :mod:`lbdnn.folder_lock`;
+    ``wait=True`` waits for another writer instead of refusing).  A method that fails (diverges, or
+    its controller cannot be built for this plant) is marked in ``metrics.json`` with its error; the
+    other methods' results are written all the same.
+    """
+    check_run_resources(cfg)
+    if out is None:
+        return _run_all(cfg, None, progress, echo)
+    with locked_folder(out, wait=wait) as folder:
+        for stale in ("metrics.json", "table.md"):   # a stale metrics.json beside new logs would pass for a complete run
+            (folder / stale).unlink(missing_ok=True)
+        return _run_all(cfg, folder, progress, echo)
+
+
+def _run_all(cfg: ExperimentConfig, out: Path | None, progress: bool, echo) -> dict:
     mod = experiment_module(cfg.experiment)
     ctx = prepare(cfg)
-    if out is not None:   # a stale metrics.json beside new logs would pass for a complete run
-        Path(out, "metrics.json").unlink(missing_ok=True)
     steps = int(round(cfg.sim.duration / cfg.sim.dt))
     results, methods = {}, {}
     bar = tqdm(total=steps * len(cfg.methods), disable=not progress, unit="step", desc=cfg.experiment,
@@ -83,8 +114,6 @@ def run_experiment(cfg: ExperimentConfig, out: str | Path | None = None, progres
     summary = {"experiment": cfg.experiment, "seed": cfg.seed, "preset": cfg.preset, "lbdnn_version": __version__,
                "config": cfg.to_dict(), "methods": methods}
     if out is not None:
-        out = Path(out)
-        out.mkdir(parents=True, exist_ok=True)
         for method, res in results.items():
             if res is not None:
                 res.to_npz(out / f"{method}.npz")

@@ -65,8 +65,8 @@ def table(cfg: ExperimentConfig, methods: dict, paper: dict | None = PAPER_TABLE
         if m not in methods:
             continue
         met = methods[m]
-        if met.get("diverged"):
-            cells = ["diverged"] * len(keys)
+        if met.get("diverged") or met.get("failed"):
+            cells = ["diverged" if met.get("diverged") else "failed"] * len(keys)
         else:
             cells = [fmt_metric(met.get(k)) for k in keys]
         if paper is not None:

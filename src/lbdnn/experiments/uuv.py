@@ -134,7 +134,7 @@ def table(cfg: ExperimentConfig, methods: dict) -> str:
         cells = []
         for m in cols:
             met = methods[m]
-            ours = "diverged" if met.get("diverged") else fmt_metric(met.get(key))
+            ours = ("diverged" if met.get("diverged") else "failed" if met.get("failed") else fmt_metric(met.get(key)))
             paper = PAPER_TABLE_III.get(m)
             p = "—" if (paper is None or i >= len(paper)) else fmt_metric(paper[i])
             cells.append(f"{ours} | {p}" if with_paper else ours)
