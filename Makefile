@@ -1,5 +1,7 @@
 # lbdnn — the two commands a fresh machine needs.
-PYTHON ?= python3.11
+# The first supported interpreter on PATH (pyproject: requires-python >=3.11,<3.14); PYTHON=... overrides.
+SUPPORTED := python3.11 python3.12 python3.13
+PYTHON ?= $(firstword $(foreach p,$(SUPPORTED),$(shell command -v $(p) 2>/dev/null)))
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
@@ -7,6 +9,9 @@ STAMP := $(VENV)/.installed
 .PHONY: demo test install bench clean
 
 $(BIN)/python:
+	@if [ -z "$(PYTHON)" ]; then \
+	  echo "make: no supported Python found: lbdnn needs Python 3.11, 3.12 or 3.13 (none of $(SUPPORTED) is on PATH);" \
+	       "install one, or name it: make PYTHON=/path/to/python3.12 ..." >&2; exit 1; fi
 	$(PYTHON) -m venv $(VENV)
 
 $(STAMP): $(BIN)/python pyproject.toml

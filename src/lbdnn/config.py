@@ -578,7 +578,11 @@ def load_object(spec, field: str):
                 ispec = importlib.util.spec_from_file_location(mod_name, file)
                 module = importlib.util.module_from_spec(ispec)
                 sys.modules[mod_name] = module   # dataclasses and pickling look the module up by name
-                ispec.loader.exec_module(module)
+                saved, sys.dont_write_bytecode = sys.dont_write_bytecode, True   # no __pycache__ beside the user's file
+                try:
+                    ispec.loader.exec_module(module)
+                finally:
+                    sys.dont_write_bytecode = saved
             except Exception as exc:
                 sys.modules.pop(mod_name, None)
                 raise SettingsError(field, f"cannot import {where}: {type(exc).__name__}: {exc}") from None

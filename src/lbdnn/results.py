@@ -82,7 +82,7 @@ class SimulationResult:
     @classmethod
     def from_npz(cls, path) -> "SimulationResult":
         """Load a saved log (files written before provenance and fault logs load too, with empty ``metadata``)."""
-        with np.load(path, allow_pickle=False) as z:
+        with open(path, "rb") as fh, np.load(fh, allow_pickle=False) as z:   # the file closes even if np.load fails
             d = {k: z[k] for k in z.files}
         diags = {k[5:]: d.pop(k) for k in list(d) if k.startswith("diag_")}
         flags = {k[6:]: d.pop(k) for k in list(d) if k.startswith("fault_")}
