@@ -31,4 +31,25 @@ for title, cls in SECTIONS:
         default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
         out.append(f"| `{f.name}` | `{default!r}` | {docs.get(f.name, '')} |")
     out.append("")
+
+from lbdnn import limits  # noqa: E402
+
+out += ["## Resource limits", "",
+        "Every run is checked before any work. Counts are capped at the maxima below, far above any",
+        "experiment in these docs; a larger value is refused naming the field. If you mean it, raise the cap",
+        "for one command with its environment variable, e.g. `LBDNN_MAX_STEPS=50000000 lbdnn run big.toml`.", "",
+        "| cap | default | counts | raise with |", "|---|---|---|---|"]
+for name, m in limits.MAXIMA.items():
+    out.append(f"| `{name}` | {m.default:,} | {m.what} | `{m.env(name)}=N` |")
+out += ["",
+        "Memory is estimated from the settings before any array is made: Γ is p² doubles (p the network's",
+        "parameter count; the estimate takes four such matrices for the composite law, which peaked at 3.1 p²",
+        "above the interpreter in a 1.2 s run at p = 5 287), each method's",
+        "log is steps × its width, plus the noise and the test set with the network's activations over it.",
+        "A run whose estimate exceeds the memory available — the least of the machine's free memory",
+        "(MemAvailable), the container's limit (cgroup `memory.max`) and the process's `ulimit -v` — is",
+        "refused naming the field that dominates it, the estimate and the limit; a sweep counts its largest",
+        "run once per worker process. A 5×100 two-link network (p = 41 102) needs about 50 GiB, so",
+        f"`neurons = 100` is refused on a smaller machine. `{limits.MEMORY_ENV}=64G` replaces the detected amount",
+        "(say, where swap makes a larger run worth its time).", ""]
 Path("docs/settings.md").write_text("\n".join(out))

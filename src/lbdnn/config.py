@@ -141,7 +141,7 @@ class SimConfig:
     noise: bool = True
     """Add measurement noise."""
     snr_db: float = 50.0
-    """Signal-to-noise ratio (dB) per state group; ``inf`` means no noise."""
+    """Signal-to-noise ratio (dB) per state group; ``inf`` means no noise (nan and -inf are refused)."""
     feedback_loss: tuple[tuple[float, float], ...] = ()
     """Intervals ``[start, end)`` (s) without state feedback."""
     divergence_bound: float = 1e6
@@ -200,7 +200,7 @@ class MetricsConfig:
     test_seed: int = 12345
     """Seed of the test points (fixed across runs and seeds, so runs are comparable)."""
     test_points_file: str | None = None
-    """Load the test points from this file instead (``.npy`` or text, one point per row)."""
+    """Load the test points from this file instead (``.npy`` or text, one point per row, numbers separated by spaces or commas)."""
 
     def validate(self, prefix="metrics.") -> None:
         if self.steady_start is not None:
