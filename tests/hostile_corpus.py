@@ -197,7 +197,7 @@ CASES = [
     dict(id="bench-json-under-file", argv=["bench", "--quick", "--json", "{d}/f/b.json"], files={"f": "x"},
          expect=(2,), culprit=["--json"]),
     dict(id="plot-out-is-a-file", argv=["plot", "{d}/run", "--out", "{d}/f"],
-         files={**_saved_run(b"not a zip"), "f": "x"}, expect=(2,), culprit=["run/pd.npz"]),
+         files={**_saved_run(b"not a zip"), "f": "x"}, expect=(2,), culprit=["--out", "not a folder"]),
     # ---------------------------------------------------------------- plants
     dict(id="plant-f-wrong-shape", argv=RUN + ["{d}/c.toml", "--out", "{d}/out"],
          files=_custom("        return ops.vector([0.0, 0.0, 0.0]), ops.matrix([[1.0, 0.0], [0.0, 1.0]])"),
@@ -262,7 +262,7 @@ CASES = [
     dict(id="plot-metrics-not-utf8", argv=["plot", "{d}/run", "--out", "{d}/out"], files={"run/metrics.json": b"{\xff}"},
          expect=(2,), culprit=["metrics.json"]),
     dict(id="plot-metrics-not-a-run", argv=["plot", "{d}/run", "--out", "{d}/out"], files={"run/metrics.json": "[1, 2]"},
-         expect=(2,), culprit=["<root>"]),
+         expect=(2,), culprit=["metrics.json"]),
     # ---------------------------------------------------------------- runs that fail
     dict(id="divergence-no-warnings", argv=RUN + ["{d}/c.toml", "--out", "{d}/out", "--no-progress"],
          files={"c.toml": 'methods = ["composite", "pd"]\n[sim]\nduration = 0.2\ndivergence_bound = 1e-3\n'},
