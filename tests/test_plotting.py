@@ -147,3 +147,31 @@ def test_plot_redraws_the_faults_folder_and_each_fault_case(tmp_path):
     got = _pngs(redraw(out, tmp_path / "faults_fig"))
     assert {"faults.png", "faults_metrics.png"} <= set(got)
     assert (tmp_path / "faults_fig" / "saturation" / "figure1.png").is_file()
+
+
+def test_mat_export_loads_in_scipy_with_the_documented_names(tmp_path):
+    from scipy.io import loadmat
+
+    from lbdnn.results import SimulationResult
+
+    rng = np.random.default_rng(1)
+    N = 50
+    res = SimulationResult(method="composite", t=np.arange(N) * 0.01, x=rng.normal(size=(N, 2)),
+                           xd=rng.normal(size=(N, 2)), x_ref=rng.normal(size=(N, 2)), xd_ref=rng.normal(size=(N, 2)),
+                           u=rng.normal(size=(N, 2)), f_true=rng.normal(size=(N, 2)), f_est=rng.normal(size=(N, 2)),
+                           lost=np.arange(N) % 7 == 0, test_t=np.array([0.0, 0.5]), test_err=np.array([2.0, 1.0]),
+                           diagnostics={"theta_norm": np.linspace(1, 2, N)}, theta=np.arange(5.0),
+                           metadata={"settings": {"seed": 3}})
+    res.to_mat(tmp_path / "r.mat")
+    S = loadmat(tmp_path / "r.mat")
+    for name, field in SimulationResult.MAT_NAMES.items():
+        v = getattr(res, field)
+        if v is None:
+            assert name not in S
+            continue
+        v = np.asarray(v)
+        np.testing.assert_array_equal(S[name], v.reshape(-1, 1) if v.ndim == 1 else v)
+    assert S["xdot"].shape == (N, 2) and S["t"].shape == (N, 1) and S["lost"].dtype == np.uint8   # MAT-5 logical: 1 where lost
+    np.testing.assert_array_equal(S["diag_theta_norm"].ravel(), res.diagnostics["theta_norm"])
+    assert str(S["method"][0]) == "composite"
+    assert json.loads(str(S["meta_json"][0]))["settings"] == {"seed": 3}

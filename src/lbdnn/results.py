@@ -123,9 +123,52 @@ class SimulationResult:
         return pd.DataFrame(cols)
 
     def to_csv(self, path) -> None:
+        """Write :meth:`to_dataframe` as CSV (one row per sample, a header row), atomically."""
         from .io import atomic_write_text
 
         atomic_write_text(path, self.to_dataframe().to_csv(index=False))
+
+    #: MATLAB variable name → field, in :meth:`to_mat` (``xd`` is ẋ, ``xdot`` in MATLAB to avoid the clash
+    #: with the reference's ``x_d``).
+    MAT_NAMES = {"t": "t", "x": "x", "xdot": "xd", "x_ref": "x_ref", "xdot_ref": "xd_ref", "u": "u",
+                 "u_cmd": "u_cmd", "f": "f_true", "f_est": "f_est", "lost": "lost", "test_t": "test_t",
+                 "test_err": "test_err", "theta": "theta", "final_state": "final_state", "y": "y"}
+
+    def to_mat(self, path) -> None:
+        """Save as a MATLAB ``.mat`` file (``scipy.io.savemat``, format 5, compressed), atomically.
+
+        Variables (``N`` samples; absent ones are left out): ``t`` (N×1), ``x``, ``xdot``, ``x_ref``,
+        ``xdot_ref`` (N×n), ``u`` (N×m), ``u_cmd`` (N×m, with actuator faults), ``f`` (true drift, N×n),
+        ``f_est`` (the controller's estimate, N×n), ``lost`` (N×1, 1 where feedback was lost; uint8), ``test_t``,
+        ``test_err`` (test-set function error history), ``theta`` (final θ̂, p×1), ``final_state``
+        (2n×1), ``y`` (measurements, N×2n); ``diag_<name>`` and ``fault_<name>`` for each diagnostic and
+        fault flag; ``method`` (char) and ``meta_json`` (char: the provenance, settings included, as JSON).
+        In MATLAB: ``S = load('composite.mat'); plot(S.t, vecnorm(S.x - S.x_ref, 2, 2))``.
+        """
+        import io as _io
+
+        from scipy.io import savemat
+
+        from . import __version__
+        from .io import atomic_write_bytes
+
+        fields = self._arrays()
+        out = {}
+        for name, field_ in self.MAT_NAMES.items():
+            v = fields.get(field_)
+            if v is not None:
+                v = np.asarray(v)
+                out[name] = v.reshape(-1, 1) if v.ndim == 1 else v
+        for k, v in fields.items():
+            if (k.startswith("diag_") or k.startswith("fault_")) and v is not None:
+                out[k] = np.asarray(v).reshape(-1, 1)
+        out["method"] = self.method
+        meta = dict(self.metadata)
+        meta.setdefault("lbdnn_version", __version__)
+        out["meta_json"] = json.dumps(meta, default=_json_default, allow_nan=False)
+        buf = _io.BytesIO()
+        savemat(buf, out, do_compression=True, oned_as="column")
+        atomic_write_bytes(path, buf.getvalue())
 
     def plot(self, ax=None):
         """Tracking-error and control norms against time; returns the figure."""
