@@ -100,13 +100,13 @@ def figure_long(runs, out: Path, seeds) -> list[Path]:
         ax.text(102, 0.95, "end of the paper's run", transform=ax.get_xaxis_transform(), fontsize=8, color="0.3",
                 va="top")
         ax.set_yscale("log")
-        ax.set_xlabel("window centre t (s); each point: ‖e‖ RMS over [50, 100] s, then each 100 s window")
+        ax.set_xlabel("t (s), centre of the window")
         ax.set_title(f"preset {name}", fontsize=10)
         ax.grid(alpha=0.3, which="both", lw=0.4)
     axes[0].set_ylabel("‖e‖ RMS per window (deg)")
     axes[0].legend(fontsize=8, loc="lower left")
-    fig.suptitle(f"Two-link, 1000 s runs: median (dots), range (band) and each seed (thin) over seeds "
-                 f"{seeds[0]}–{seeds[-1]}", fontsize=10)
+    fig.suptitle(f"Two-link, 1000 s runs: ‖e‖ RMS over [50, 100] s, then over each 100 s window; median (dots), "
+                 f"range (band) and each seed (thin) over seeds {seeds[0]}–{seeds[-1]}", fontsize=10)
     fig.tight_layout()
     paths = save_figure(fig, out, "claims_over_time")
     plt.close(fig)
@@ -153,9 +153,15 @@ def main(argv=None) -> int:
     p.add_argument("--duration", type=float, default=1000.0)
     p.add_argument("--seeds", type=int, default=5, help="seeds of part 1 (0..N-1)")
     p.add_argument("--sweep-seeds", type=int, default=3, help="seeds of part 2 (0..N-1)")
+    p.add_argument("--redraw", action="store_true", help="only redraw the figures from OUT/claims_over_time.json")
     args = p.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    if args.redraw:
+        data = json.loads((out / "claims_over_time.json").read_text())
+        figure_long(data["long"], out, sorted({r["seed"] for r in data["long"]}))
+        figure_sweep(data["sweep"], out, (ALPHA3_ZERO, 5.0, 20.0), (10.0, 20.0, 50.0))
+        return 0
     print(f"compiling the kernels: {compile_kernels():.1f} s", file=sys.stderr)
     seeds = list(range(args.seeds))
     long_runs = []
