@@ -278,8 +278,8 @@ def diagnostics_figure(results: dict, out, title: str = "", intervals=(), stem: 
         a_l.set_ylim(tiny / 3, max(hi_lim, tiny * 10))
         a_l.axhspan(tiny / 3, tiny, facecolor="none", edgecolor="0.6", hatch="///", lw=0, zorder=0)
         if all(np.nanmax(np.asarray(ln.get_ydata(), dtype=float), initial=0) <= tiny for ln in a_l.get_lines()):
-            a_l.set_title("Full-rank excitation level λ_min/λ_max: below resolution in every window "
-                          "(some direction of θ̂ is never excited)", fontsize=9)
+            a_l.set_title("λ_min/λ_max of W: below resolution in every window\n(some direction of θ̂ is never "
+                          "excited)", fontsize=9)
         a_l.text(0.01, 0.02, f"not resolved: below ≈ 10·p·ε = {tiny:.1g} (rounding)", transform=a_l.transAxes,
                  fontsize=8, va="bottom", bbox={"fc": "white", "ec": "none", "alpha": 0.85, "pad": 1})
     a_r.set_ylim(bottom=0)
