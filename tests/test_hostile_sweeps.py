@@ -192,7 +192,7 @@ def _free_port() -> int:
 def test_custom_plant_sweep_on_a_separately_started_dask_cluster(tmp_path):
     """``dask scheduler`` and ``dask worker`` as separate processes on loopback, the worker in another
     working folder: a custom-plant sweep runs there and matches the in-process numbers."""
-    pytest.importorskip("distributed")
+    import distributed  # noqa: F401 - in the test extra: a missing install fails here rather than skipping
     dask = str(Path(sys.executable).parent / "dask")
     sweep_file = _custom_sweep(tmp_path / "proj", a=-1.0)
     runs = load_sweep(sweep_file)

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import logging
 import os
+import shutil
 import tempfile
 
 import numpy as np
@@ -302,8 +303,9 @@ def test_jit_same_result_and_leaves_nothing_behind(tmp_path, monkeypatch):
     monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
     before = set(os.listdir(os.getcwd()))
     c = NMPC(PLANT, REF, NMPCSettings(jit=True))
-    if not c.jit_active:
-        pytest.skip("no working C compiler")
+    # with a C compiler on PATH the JIT must work (no skip that would hide its failure); without one the
+    # controller falls back to the interpreted solver, which the rest of the test checks the same way
+    assert c.jit_active == bool(shutil.which("cc") or shutil.which("gcc"))
     assert list(tmp_path.iterdir()) == [] and set(os.listdir(os.getcwd())) == before
     y = np.array([0.4, -0.3, 0.2, 0.0])
     np.testing.assert_allclose(c.step(0.0, y), shared().step(0.0, y), atol=1e-9)

@@ -133,7 +133,7 @@ def test_killed_sweep_resumes_without_recomputing(tmp_path):
 
 
 def test_dask_local_cluster_matches_process_pool(tmp_path):
-    pytest.importorskip("distributed")
+    import distributed  # noqa: F401 - in the test extra: a missing install fails here rather than skipping
     runs = expand({"base": {"sim": {"duration": 1.0}, "network": {"hidden_layers": 3, "neurons": 3},
                             "methods": ["composite", "tracking"]}, "grid": {"seed": [0, 1]}})
     a = run_sweep(runs, tmp_path / "pool", workers=2, progress=False, echo=lambda *a: None)

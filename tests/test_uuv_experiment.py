@@ -156,7 +156,8 @@ def _check_run(out, methods):
             else:
                 assert isinstance(got[k], float) and np.isfinite(got[k])
     table_md = (out / "table.md").read_text()
-    assert "Composite" in table_md and "0.152" in table_md
+    # a 6 s run is not the paper's experiment: no paper column, the changed settings named instead
+    assert "Composite" in table_md and "0.152" not in table_md and "`sim.duration = 6.0`" in table_md
     for stem in ("figure2", "figure3", "trajectory3d"):
         assert (out / f"{stem}.png").read_bytes()[:4] == b"\x89PNG"
         assert (out / f"{stem}.pdf").read_bytes()[:4] == b"%PDF"
@@ -166,21 +167,8 @@ def _check_run(out, methods):
 METHODS = ["composite", "tracking", "observer", "pd"]
 
 
-def _duration_cli_supported() -> bool:
-    """``--duration`` shorter than the last feedback-loss interval (SPEC §7 intervals end at 27 s)."""
-    from lbdnn.cli import _config_from_args, _parser
-
-    try:
-        _config_from_args(_parser().parse_args(["run", "uuv", "--duration", "6"]))
-    except Exception:
-        return False
-    return True
-
-
-@pytest.mark.skipif(not _duration_cli_supported(),
-                    reason="`lbdnn run uuv --duration 6` rejects the preset's feedback-loss intervals beyond 6 s "
-                           "(config.SimConfig.validate / cli._config_from_args); see the TOML variant below")
 def test_cli_run_uuv_duration(tmp_path):
+    """``--duration 6`` keeps the preset's loss intervals inside the run (cut at its end); no skip if it does not."""
     out = tmp_path / "o"
     rc = main(["run", "uuv", "--duration", "6", "--methods", ",".join(METHODS), "--out", str(out), "--no-progress"])
     assert rc == 0

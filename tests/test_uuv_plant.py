@@ -181,7 +181,7 @@ def test_damping_dissipates():
 
 
 def test_casadi_matches_numpy():
-    ca = pytest.importorskip("casadi")
+    import casadi as ca   # a dependency: never skipped
     ops = casadi_ops()
     rng = np.random.default_rng(7)
     for sym in (ca.SX, ca.MX):
