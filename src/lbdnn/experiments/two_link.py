@@ -61,17 +61,18 @@ def table(cfg: ExperimentConfig, methods: dict, paper: dict | None = PAPER_TABLE
     cols = [c for h in headers for c in ((h, "paper") if paper is not None else (h,))]
     head = "| Method | " + " | ".join(cols) + " |\n|---|" + "---|" * len(cols) + "\n"
     rows = []
-    for m in ("tracking", "composite", "observer", "pd", "mpc"):
-        if m not in methods:
-            continue
+    order = ("tracking", "composite", "observer", "pd", "mpc")        # the paper's rows first, then any other
+    for m in [m for m in order if m in methods] + [m for m in methods if m not in order]:
         met = methods[m]
         if met.get("diverged") or met.get("failed"):
             cells = ["diverged" if met.get("diverged") else "failed"] * len(keys)
         else:
             cells = [fmt_metric(met.get(k)) for k in keys]
         if paper is not None:
-            cells = [f"{c} | {fmt_metric(pv)}" for c, pv in zip(cells, paper[m])]
-        rows.append(f"| {LABELS[m]} | " + " | ".join(cells) + " |")
+            published = paper.get(m)                   # a method the paper did not run: no value to compare
+            cells = [f"{c} | {'—' if published is None else fmt_metric(pv)}"
+                     for c, pv in zip(cells, published or [None] * len(cells))]
+        rows.append(f"| {LABELS.get(m, m)} | " + " | ".join(cells) + " |")
     net = cfg.network
     arch = "" if net.architecture == "mlp" else f" {net.architecture}"
     note = (f"\n{system}, {describe(cfg.to_dict())}, seed {cfg.seed}, {net.hidden_layers}×{net.neurons} "
