@@ -8,8 +8,25 @@ import pytest
 from lbdnn.adaptation import BallProjection, CompositeAdaptation, LeastSquaresGain
 from lbdnn.cli import main
 
-CASE_KEYS = {"name": str, "p": int, "step_us_median": float, "step_us_p95": float, "naive_step_us_median": float,
-             "floor_us": float, "sim_100s_s": float}
+CASE_KEYS = {"name": str, "p": int, "step_us_median": float, "step_us_p95": float, "floor_us": float,
+             "sim_100s_s": float}
+
+
+def test_naive_gain_benchmark_quick():
+    """benchmarks/bench_naive_gain.py (outside the package) runs and reports both steps."""
+    import pathlib
+    import subprocess
+    import sys
+
+    script = pathlib.Path(__file__).resolve().parents[1] / "benchmarks" / "bench_naive_gain.py"
+    proc = subprocess.run([sys.executable, str(script), "--quick", "--cases", "two-link-5x5"], capture_output=True,
+                          text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    (row,) = [r for r in proc.stdout.splitlines() if r.startswith("| two-link 5x5 |")]
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    assert cells[1] == "157" and float(cells[2]) > 0 and float(cells[3]) > 0
+    bad = subprocess.run([sys.executable, str(script), "--cases", "nope"], capture_output=True, text=True, timeout=300)
+    assert bad.returncode == 2 and "unknown case" in bad.stderr
 
 
 def test_bench_quick_writes_json(tmp_path, capsys):
@@ -22,14 +39,14 @@ def test_bench_quick_writes_json(tmp_path, capsys):
     for case in data["cases"]:
         for key, tp in CASE_KEYS.items():
             assert isinstance(case[key], tp), (key, case[key])
-        for key in ("step_us_median", "step_us_p95", "naive_step_us_median", "floor_us", "sim_100s_s"):
+        for key in ("step_us_median", "step_us_p95", "floor_us", "sim_100s_s"):
             assert np.isfinite(case[key]) and case[key] > 0, key
         assert case["step_us_p95"] >= case["step_us_median"]
         assert set(case["parts_us_median"]) == {"network", "gamma", "theta", "observer", "control"}
     m = data["machine"]
     assert m["matmul_GFLOPs"] > 0 and all(v > 0 for v in m["copy_bandwidth_GBps"].values())
     printed = capsys.readouterr().out
-    assert "| two-link 10x10 | 1062 |" in printed and "naive/numpy" in printed
+    assert "| two-link 10x10 | 1062 |" in printed and "naive" not in printed   # benchmarks/bench_naive_gain.py
     for case in data["cases"]:
         # CasADi is a dependency: the autodiff variant always runs
         assert case["autodiff_step_us_median"]["casadi"] > 0

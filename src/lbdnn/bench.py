@@ -5,8 +5,6 @@ For three cases — two-link 5×5 (p = 157), UUV 5×5 (p = 221) and two-link 10�
 
 * the median and p95 wall time of one full composite ``step()`` (network Φ and
   Φ', Γ update, θ̂ update, observer, control law), and of each of those parts;
-* the same step with the *naive* gain update — explicit Euler of
-  ``Γ̇ = βΓ − Γ Φ'ᵀΦ' Γ`` evaluated in that order, O(p³) per step;
 * the same step with the network's Jacobian by automatic differentiation
   (:mod:`lbdnn.autodiff`: CasADi always; torch.func and JAX when installed), keyed by backend
   in ``autodiff_step_us_median``;
@@ -39,7 +37,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import platform
 import time
@@ -48,7 +45,6 @@ from dataclasses import dataclass, replace
 import numpy as np
 from threadpoolctl import threadpool_info, threadpool_limits
 
-from .adaptation.least_squares import LeastSquaresGain
 
 
 @dataclass(frozen=True)
@@ -61,37 +57,13 @@ class Case:
     sim_seconds: float
     #: control samples recorded and replayed for the step timings.
     steps: int
-    naive_steps: int
 
 
 CASES = (
-    Case("two-link 5x5", "two-link", 5, 5, 100.0, 3000, 300),
-    Case("uuv 5x5", "uuv", 5, 5, 100.0, 3000, 300),
-    Case("two-link 10x10", "two-link", 10, 10, 10.0, 600, 8),
+    Case("two-link 5x5", "two-link", 5, 5, 100.0, 3000),
+    Case("uuv 5x5", "uuv", 5, 5, 100.0, 3000),
+    Case("two-link 10x10", "two-link", 10, 10, 10.0, 600),
 )
-
-
-class NaiveGain(LeastSquaresGain):
-    """Explicit Euler of ``Γ̇ = βΓ − Γ Φ'ᵀΦ' Γ`` in the naive order (benchmark only).
-
-    ``Γ (Φ'ᵀΦ') Γ`` forms the p×p matrix ``Φ'ᵀΦ'`` and multiplies two p×p
-    matrices: O(p³) per step, against O(n p²) for the rank-n update.  It is not
-    a correct discretization (it can lose definiteness, see
-    ``tests/test_adaptation.py``) and exists to be timed.
-    """
-
-    def update(self, H, dt):
-        self.last_gain_Ht = None          # the composite law then forms Γ⁺Hᵀ itself
-        G = self.Gamma
-        beta = self.beta = self.forgetting(self.norm_est)
-        G += dt * (beta * G - G @ (H.T @ H) @ G)
-        w = G @ self._v
-        nw = math.sqrt(float(w @ w))
-        if nw > 0 and math.isfinite(nw):
-            self._v = w / nw
-        self.norm_est = min(nw, self.kappa0) if math.isfinite(nw) else self.kappa0
-        self.updates += 1
-        return True
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -110,7 +82,7 @@ def _config(case: Case):
     return replace(cfg, network=replace(cfg.network, hidden_layers=case.hidden_layers, neurons=case.neurons))
 
 
-def _controller(cfg, naive=False, autodiff=None):
+def _controller(cfg, autodiff=None):
     from .experiments.common import build_controller, build_network, build_plant, build_reference
 
     plant, ref = build_plant(cfg), build_reference(cfg)
@@ -120,11 +92,6 @@ def _controller(cfg, naive=False, autodiff=None):
 
         network = AutodiffNetwork(build_network(cfg), autodiff)
     ctrl = build_controller(cfg, "composite", plant, ref, network=network)
-    if naive:
-        g = ctrl.adaptation.gain
-        naive_gain = NaiveGain(g.p, g.Gamma0, g.beta0, g.kappa0, g.lambda_min, g.lambda_max)
-        ctrl.adaptation.gain = naive_gain
-        ctrl.adaptation.reset()
     return plant, ref, ctrl
 
 
@@ -215,31 +182,6 @@ def _time_steps(ctrl, T, Y, count, parts=False):
         for tm in reversed(timers):
             tm.__exit__()
     return total, split, cpu_total
-
-
-def _time_naive(cfg, T, Y, count):
-    """Per-step time (µs) with :class:`NaiveGain`; restarts if the naive Euler step breaks down."""
-    _, _, ctrl = _controller(cfg, naive=True)
-    out = []
-    k = 0
-    ctrl.reset()
-    clock = time.perf_counter_ns
-    first = True
-    while len(out) < count and k < len(T):
-        t0 = clock()
-        try:
-            with np.errstate(all="ignore"):
-                ctrl.step(T[k], Y[k])
-        except Exception:          # noqa: BLE001 — an indefinite Γ may break the solve; start over
-            ctrl.reset()
-            first = True
-            k += 1
-            continue
-        if not first:
-            out.append((clock() - t0) / 1e3)
-        first = False
-        k += 1
-    return out
 
 
 def _time_autodiff(cfg, T, Y, count):
@@ -372,7 +314,6 @@ def bench_case(case: Case, machine: dict, quick: bool, compiled_ok: bool = False
                compiled_note: str | None = None) -> dict:
     cfg = _config(case)
     steps = 12 if quick else case.steps
-    naive_steps = 3 if quick else case.naive_steps
     sim_seconds = 0.2 if quick else case.sim_seconds
     with threadpool_limits(limits=1, user_api="blas"):
         T, Y = _record(cfg, steps)
@@ -381,7 +322,6 @@ def bench_case(case: Case, machine: dict, quick: bool, compiled_ok: bool = False
         _time_steps(ctrl, T, Y, min(steps, 50))                 # warm-up
         total, _, cpu_total = _time_steps(ctrl, T, Y, steps)
         _, split, _ = _time_steps(ctrl, T, Y, steps, parts=True)
-        naive = _time_naive(cfg, T, Y, naive_steps)
         autodiff = _time_autodiff(cfg, T, Y, steps)
         fl, fl_mem, fl_flop = floor_us(p, n, machine)
     sim_s = _time_sim(cfg, sim_seconds) * (100.0 / sim_seconds)
@@ -404,7 +344,6 @@ def bench_case(case: Case, machine: dict, quick: bool, compiled_ok: bool = False
         "step_cpu_us_median": float(np.median(cpu_total)), "step_cpu_us_p95": float(np.percentile(cpu_total, 95)),
         "parts_us_median": {k: float(np.median(v)) for k, v in split.items()},
         "parts_us_p95": {k: float(np.percentile(v, 95)) for k, v in split.items()},
-        "naive_step_us_median": float(np.median(naive)), "naive_count": len(naive),
         "autodiff_step_us_median": autodiff,
         "floor_us": fl, "floor_memory_us": fl_mem, "floor_flops_us": fl_flop,
         "sim_100s_s": sim_s, "sim_scaled_from_s": sim_seconds,
@@ -430,9 +369,9 @@ def format_table(cases: list[dict]) -> str:
             f"| {c['floor_us']:.1f} | {c['step_us_median'] / c['floor_us']:.2f}× | {c['sim_100s_s']:.2f}{scaled} |")
     backends = sorted({b for c in cases for b in c.get("autodiff_step_us_median", {})})
     head2 = ("| case | floor (µs) | numpy step | compiled step() | compiled step()/floor | compiled, in-kernel "
-             "| naive step | naive/numpy | " + "".join(f"autodiff ({b}) step | " for b in backends)
+             "| " + "".join(f"autodiff ({b}) step | " for b in backends)
              + "numpy 100 s sim (s) | compiled 100 s sim (s) | compiled sim, no excitation diag (s) |\n"
-             + "|---" * (11 + len(backends)) + "|\n")
+             + "|---" * (9 + len(backends)) + "|\n")
     rows2 = []
     for c in cases:
         scaled = "" if c["sim_scaled_from_s"] == 100.0 else f" (×{100 / c['sim_scaled_from_s']:g})"
@@ -441,8 +380,7 @@ def format_table(cases: list[dict]) -> str:
         ad = c.get("autodiff_step_us_median", {})
         rows2.append(
             f"| {c['name']} | {c['floor_us']:.1f} | {c['step_us_median']:.1f} | {_fmt(py)} | {_fmt(ratio, '.2f', '×')} "
-            f"| {_fmt(c.get('compiled_step_us_median'))} | {c['naive_step_us_median']:.0f} "
-            f"| {c['naive_step_us_median'] / c['step_us_median']:.1f}× | "
+            f"| {_fmt(c.get('compiled_step_us_median'))} | "
             + "".join(f"{_fmt(ad.get(b))} | " for b in backends)
             + f"{c['sim_100s_s']:.2f}{scaled} | {_fmt(c.get('compiled_sim_100s_s'), '.3f', scaled)} "
             f"| {_fmt(c.get('compiled_sim_100s_s_no_excitation'), '.3f', scaled)} |")
