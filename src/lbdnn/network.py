@@ -68,11 +68,11 @@ class Network(ABC):
 
     @abstractmethod
     def forward(self, x: np.ndarray, theta: np.ndarray) -> np.ndarray:
-        """Φ(x, θ), shape ``(output_size,)``."""
+        """Φ(x, θ) for the input ``x`` and the weights ``theta``, shape ``(output_size,)``."""
 
     @abstractmethod
     def forward_and_jacobian(self, x, theta, out=None) -> tuple[np.ndarray, np.ndarray]:
-        """``(Φ, Φ')`` in one pass; ``out`` is an optional ``(output_size, num_params)`` buffer."""
+        """``(Φ, Φ')`` at ``x`` and ``theta`` in one pass; ``out`` is an optional ``(output_size, num_params)`` buffer."""
 
     def _check(self, x, theta):
         """``(x, θ)`` as float arrays of shapes ``(input_size,)`` and ``(num_params,)``, else a named error."""
@@ -90,15 +90,15 @@ class Network(ABC):
         return [theta[a:b].reshape(s, order="F") for a, b, s in zip(self.offsets[:-1], self.offsets[1:], self.shapes)]
 
     def jacobian(self, x: np.ndarray, theta: np.ndarray) -> np.ndarray:
-        """Φ'(x, θ) = ∂Φ/∂θ, shape ``(output_size, num_params)``."""
+        """Φ'(x, θ) = ∂Φ/∂θ at ``x`` and ``theta``, shape ``(output_size, num_params)``."""
         return self.forward_and_jacobian(x, theta)[1]
 
     def forward_batch(self, X: np.ndarray, theta: np.ndarray) -> np.ndarray:
-        """Φ at each row of ``X`` (``(N, input_size)``) → ``(N, output_size)``."""
+        """Φ at each row of ``X`` (``(N, input_size)``) with the weights ``theta`` → ``(N, output_size)``."""
         return np.array([self.forward(x, theta) for x in np.atleast_2d(X)])
 
     def init_params(self, rng: np.random.Generator, low: float = -0.5, high: float = 0.5) -> np.ndarray:
-        """``θ̂(0) ~ U(low, high)`` element-wise (paper: U(−0.5, 0.5))."""
+        """``θ̂(0) ~ U(low, high)`` element-wise from the generator ``rng`` (paper: U(−0.5, 0.5))."""
         return rng.uniform(low, high, size=self.num_params)
 
     def describe(self) -> dict:

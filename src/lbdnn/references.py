@@ -13,7 +13,7 @@ class Reference(ABC):
 
     @abstractmethod
     def __call__(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        ...
+        """``(x_d, ẋ_d, ẍ_d)`` at time ``t`` (s), each of shape ``(n,)``."""
 
     def sample(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Arrays of shape ``(len(times), n)`` for ``x_d``, ``ẋ_d``, ``ẍ_d``."""
@@ -22,7 +22,7 @@ class Reference(ABC):
 
 
 class TwoLinkReference(Reference):
-    """``x_d = a·exp(−sin t)·[sin t, cos t]`` rad (paper Appendix IX.1, ``a = 0.25``)."""
+    """``x_d = a·exp(−sin t)·[sin t, cos t]`` rad (paper Appendix IX.1, ``a = amplitude = 0.25``)."""
 
     n = 2
 

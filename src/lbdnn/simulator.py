@@ -35,6 +35,7 @@ class FeedbackSchedule:
     intervals: tuple[tuple[float, float], ...] = ()
 
     def lost(self, t: float) -> bool:
+        """True when feedback is lost at time ``t`` (inside one of the intervals ``[start, end)``)."""
         return any(a <= t < b for a, b in self.intervals)
 
 
@@ -106,6 +107,16 @@ def simulate(plant: Plant, controller: Controller, reference: Reference, x0, xd0
 
     Parameters
     ----------
+    plant : Plant
+        The system (its true dynamics; the controller holds its own model of ``g``).
+    controller : Controller
+        Called once per control period, ``u = controller.step(t, measurement)``.
+    reference : Reference
+        The desired trajectory (logged with the state).
+    x0, xd0 : (n,) arrays
+        The initial state x(0) and its derivative ẋ(0).
+    options : SimulationOptions, optional
+        Timing, integrator, feedback loss, faults and provenance (default: ``SimulationOptions()``).
     noise : (steps, 2n) array, optional
         Additive measurement noise per sample (see :mod:`lbdnn.noise`).
     test_points : (N, 2n) array, optional

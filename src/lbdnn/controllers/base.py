@@ -104,7 +104,8 @@ class Controller(ABC):
     nan_is_lost: bool = False
 
     def step(self, t: float, measurement) -> np.ndarray:
-        """Control input ``u(t)`` (shape ``(m,)``) for the measured ``[x, ẋ]``, or ``None`` if lost."""
+        """Control input ``u(t)`` (shape ``(m,)``) at time ``t`` for the ``measurement`` ``[x, ẋ]`` (length ``2n``),
+        or ``None`` when feedback is lost at this sample."""
         t = self._time(t)
         meas = self._validate(t, measurement)
         dt = None if self._t_prev is None else t - self._t_prev
@@ -129,7 +130,7 @@ class Controller(ABC):
         return u
 
     def report_applied(self, u_applied) -> None:
-        """Tell the controller the input the actuator actually applied since the last :meth:`step`.
+        """Tell the controller the input ``u_applied`` the actuator actually applied since the last :meth:`step`.
 
         The anti-windup path: where the actuator saturates or rate-limits the command, a controller
         with an internal model (the observer, and through it the composite law) would otherwise

@@ -19,7 +19,11 @@ from .base import Controller, apply_g_pinv
 
 
 class FeedbackController(Controller):
-    """Nonlinear PD: ``w = 0``. Subclasses add a compensation term and internal states."""
+    """Nonlinear PD: ``w = 0``. Subclasses add a compensation term and internal states.
+
+    ``plant`` provides ``g`` (and ``n``), ``reference`` the desired trajectory; ``alpha1`` is α1 in
+    ``r = ė + α1 e`` and ``k_r`` the gain on ``r``.
+    """
 
     method = "pd"
 
@@ -34,7 +38,7 @@ class FeedbackController(Controller):
         self._pending = False
 
     def errors(self, t, x, xd):
-        """``e, r`` and the reference at ``t``."""
+        """``e, r`` and the reference ``(x_d, ẋ_d, ẍ_d)`` at ``t`` for the state ``x`` and its derivative ``xd``."""
         xr, vr, ar = self.reference(t)
         e = x - xr
         r = (xd - vr) + self.alpha1 * e
@@ -76,7 +80,11 @@ class FeedbackController(Controller):
 
 
 class ObserverBasedController(FeedbackController):
-    """Observer-based disturbance rejection (Han 2009): ``w = f̂`` from the observer."""
+    """Observer-based disturbance rejection (Han 2009): ``w = f̂`` from the observer.
+
+    ``plant``, ``reference``, ``alpha1``, ``k_r``: as for :class:`FeedbackController`; ``alpha2`` and ``k_f``:
+    the state-derivative observer's gains α2 and k_f.
+    """
 
     method = "observer"
     has_model = True
@@ -112,6 +120,10 @@ class LbDNNController(FeedbackController):
     :class:`~lbdnn.adaptation.diagnostics.ExcitationMonitor`, fed the same ``Φ'`` and ``Δt`` as the
     adaptation at every closed-loop step; its held values join :meth:`diagnostics`.  It only
     observes: the control and adaptation are identical with or without it.
+    
+    ``plant``, ``reference``, ``alpha1``, ``k_r``: as for :class:`FeedbackController`; ``network`` is Φ,
+    ``adaptation`` the law that updates θ̂, ``observer`` the state-derivative observer (composite law),
+    ``method`` the name in the results.
     """
 
     has_model = True
@@ -175,6 +187,7 @@ class LbDNNController(FeedbackController):
         return self.network.forward(X, self.adaptation.theta)
 
     def f_estimate(self, X):
+        """On-trajectory estimate of ``f`` at ``X = [x, ẋ]``: ``Φ(X, θ̂)``."""
         return self.model_estimate(X)
 
     def diagnostics(self):
@@ -190,6 +203,13 @@ def composite_controller(plant, reference, network, theta0, *, alpha1, alpha2, a
                          excitation_threshold: float = 1e-6,
                          excitation_gamma: bool = True) -> LbDNNController:
     """The paper's composite Lb-DNN controller.
+
+    ``plant`` and ``reference``: the system and its desired trajectory; ``network`` is Φ and ``theta0`` θ̂(0).
+    Gains (lbdnn.config.Gains documents each): ``alpha1`` (r = ė + α1 e), ``alpha2`` and ``k_f`` (the
+    observer), ``alpha3`` (weight of the prediction error), ``k_r`` (feedback on r), ``k_theta`` (leakage),
+    ``gamma0`` (Γ(0) = γ0 I), ``beta0`` and ``kappa0`` (the forgetting factor β = β0 (1 − ‖Γ‖/κ0)),
+    ``gamma_min`` and ``gamma_max`` (the bounds imposed on the eigenvalues of Γ), ``theta_bar`` and
+    ``proj_eps`` (the projection ball ‖θ̂‖ ≤ θ̄ and its boundary layer).
 
     ``excitation_window`` (s; ``None`` turns the diagnostics off) and ``excitation_threshold`` set up
     its :class:`~lbdnn.adaptation.diagnostics.ExcitationMonitor` (windowed ``∫ Φ'ᵀΦ'`` and exact
@@ -210,6 +230,9 @@ def tracking_controller(plant, reference, network, theta0, *, alpha1, k_r, k_the
                         proj_eps, excitation_window: float | None = 1.0,
                         excitation_threshold: float = 1e-6) -> LbDNNController:
     """The tracking-error-based Lb-DNN baseline (constant Γ = γ0 I).
+
+    ``plant``, ``reference``, ``network``, ``theta0``, ``alpha1``, ``k_r``, ``k_theta``, ``gamma0``,
+    ``theta_bar``, ``proj_eps``: as for :func:`composite_controller` (``gamma0`` is the constant Γ's scale).
 
     ``excitation_window`` / ``excitation_threshold``: its regressor's excitation diagnostics, as for
     :func:`composite_controller` (no Γ extremes: Γ = γ0 I is constant).

@@ -41,20 +41,20 @@ class Plant(ABC):
         """
 
     def f(self, x, xd) -> np.ndarray:
-        """Drift ``f(x, ẋ)``, shape ``(n,)``."""
+        """Drift ``f(x, ẋ)`` at the state ``x`` and its derivative ``xd``, shape ``(n,)``."""
         return self.fg(x, xd)[0]
 
     def g(self, x, xd) -> np.ndarray:
-        """Input matrix ``g(x, ẋ)``, shape ``(n, m)``."""
+        """Input matrix ``g(x, ẋ)`` at the state ``x`` and its derivative ``xd``, shape ``(n, m)``."""
         return self.fg(x, xd)[1]
 
     def fg(self, x, xd) -> tuple[np.ndarray, np.ndarray]:
-        """Both ``f`` and ``g`` in one evaluation (what the simulator uses)."""
+        """Both ``f`` and ``g`` at ``x`` and ``xd`` in one evaluation (what the simulator uses)."""
         f, g = self.dynamics(np.asarray(x, dtype=float), np.asarray(xd, dtype=float), NUMPY)
         return np.asarray(f, dtype=float).reshape(self.n), np.asarray(g, dtype=float).reshape(self.n, self.m)
 
     def accel(self, x, xd, u) -> np.ndarray:
-        """``ẍ = f + g u``."""
+        """``ẍ = f + g u`` at the state ``x``, its derivative ``xd`` and the input ``u``."""
         f, g = self.fg(x, xd)
         return f + g @ u
 

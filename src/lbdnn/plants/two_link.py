@@ -27,7 +27,7 @@ class TwoLinkParams:
 
 
 class TwoLink(Plant):
-    """The paper's two-link manipulator; ``n = m = 2``."""
+    """The paper's two-link manipulator; ``n = m = 2``; ``params``: its :class:`TwoLinkParams` (default the paper's)."""
 
     n = 2
     m = 2
@@ -37,6 +37,7 @@ class TwoLink(Plant):
         self.params = params or TwoLinkParams()
 
     def mass_matrix(self, x, ops=NUMPY):
+        """The inertia matrix ``M(x)`` (2×2) at the joint angles ``x``, written with ``ops``."""
         p = self.params
         c2 = ops.cos(x[1])
         return ops.matrix([[p.p1 + 2 * p.p3 * c2, p.p2 + p.p3 * c2], [p.p2 + p.p3 * c2, p.p2]])

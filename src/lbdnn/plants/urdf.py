@@ -130,11 +130,12 @@ class URDFArm(Plant):
 
     # ------------------------------------------------------------------ numeric (Pinocchio)
     def mass_matrix(self, q) -> np.ndarray:
+        """The joint-space inertia matrix ``M(q)`` (Pinocchio's CRBA) at the joint angles ``q``."""
         M = self._pin.crba(self.model, self.data, np.asarray(q, dtype=float))
         return np.triu(M) + np.triu(M, 1).T     # crba fills the upper triangle only
 
     def bias(self, q, qd) -> np.ndarray:
-        """``nle(q, q̇) + B q̇``: every joint torque that is not inertial."""
+        """``nle(q, q̇) + B q̇`` at the joint angles ``q`` and velocities ``qd``: every joint torque that is not inertial."""
         qd = np.asarray(qd, dtype=float)
         return self._pin.nonLinearEffects(self.model, self.data, np.asarray(q, dtype=float), qd) + self.damping * qd
 

@@ -152,7 +152,11 @@ class UUV(Plant):
     """The paper's 6-DOF UUV in earth-fixed coordinates; ``n = m = 6``.
 
     ``u = τ_n`` is the earth-fixed generalized force; the body-frame force/torque is
-    ``τ_b = Jᵀ τ_n`` (:meth:`body_forces`).
+    ``τ_b = Jᵀ τ_n`` (:meth:`body_forces`).  ``params``: its :class:`UUVParams` (default the paper's).
+
+    In the kinematic and dynamic helpers below, ``eta`` is the pose η (earth-fixed position and Euler
+    angles), ``etadot`` its derivative η̇, ``nu`` the body-frame velocity ν, ``tau_n``/``tau_b`` the
+    earth-fixed/body-frame force and torque, and ``ops`` the numpy or CasADi functions to write them with.
     """
 
     n = 6
@@ -166,19 +170,19 @@ class UUV(Plant):
 
     # ---- kinematics -------------------------------------------------------------------
     def J(self, eta, ops=NUMPY):
-        """``J(η) = blkdiag(J1, J2)`` (6×6), ``η̇ = J ν``."""
+        """``J(η) = blkdiag(J1, J2)`` (6×6) at ``eta``, ``η̇ = J ν`` (``ops``: numpy or CasADi)."""
         sf, cf, st, ct, ss, cs = _trig(eta, ops)
         return ops.matrix(_blkdiag(_j1(sf, cf, st, ct, ss, cs), _j2(sf, cf, st, ct)))
 
     def J_inv(self, eta, ops=NUMPY):
-        """Closed-form ``J(η)⁻¹ = blkdiag(J1ᵀ, J2⁻¹)`` (6×6)."""
+        """Closed-form ``J(η)⁻¹ = blkdiag(J1ᵀ, J2⁻¹)`` (6×6) at ``eta`` (``ops``: numpy or CasADi)."""
         sf, cf, st, ct, ss, cs = _trig(eta, ops)
         j1 = _j1(sf, cf, st, ct, ss, cs)
         j1t = [[j1[c][r] for c in range(3)] for r in range(3)]
         return ops.matrix(_blkdiag(j1t, _j2inv(sf, cf, st, ct)))
 
     def Jdot(self, eta, etadot, ops=NUMPY):
-        """Analytic ``J̇(η, η̇)`` (6×6): ``J̇1 = J1 S(ω)`` with ``ω = J2⁻¹ Θ̇``, ``J̇2`` element-wise."""
+        """Analytic ``J̇(η, η̇)`` (6×6) at ``eta``, ``etadot``: ``J̇1 = J1 S(ω)`` with ``ω = J2⁻¹ Θ̇``, ``J̇2`` element-wise (``ops``: numpy or CasADi)."""
         sf, cf, st, ct, ss, cs = _trig(eta, ops)
         j1 = _j1(sf, cf, st, ct, ss, cs)
         dang = [ops.index(etadot, i) for i in (3, 4, 5)]
@@ -188,7 +192,7 @@ class UUV(Plant):
         return ops.matrix(_blkdiag(j1dot, _j2dot(sf, cf, st, ct, dang[0], dang[1])))
 
     def body_velocity(self, eta, etadot, ops=NUMPY):
-        """``ν = J(η)⁻¹ η̇`` (shape (6,))."""
+        """``ν = J(η)⁻¹ η̇`` (shape (6,)) from ``eta`` and ``etadot`` (``ops``: numpy or CasADi)."""
         sf, cf, st, ct, ss, cs = _trig(eta, ops)
         j1 = _j1(sf, cf, st, ct, ss, cs)
         lin = _mtv(j1, [ops.index(etadot, i) for i in range(3)])
@@ -196,16 +200,16 @@ class UUV(Plant):
         return ops.vector(lin + ang)
 
     def body_forces(self, eta, tau_n, ops=NUMPY):
-        """Body-frame force/torque ``τ_b = J(η)ᵀ τ_n`` (N for the first 3, N·m for the last 3)."""
+        """Body-frame force/torque ``τ_b = J(η)ᵀ τ_n`` at ``eta`` from ``tau_n`` (N for the first 3, N·m for the last 3; ``ops``: numpy or CasADi)."""
         return ops.matmul(ops.transpose(self.J(eta, ops)), tau_n)
 
     def earth_forces(self, eta, tau_b, ops=NUMPY):
-        """Inverse of :meth:`body_forces`: ``τ_n = J(η)⁻ᵀ τ_b``."""
+        """Inverse of :meth:`body_forces`: ``τ_n = J(η)⁻ᵀ τ_b`` at ``eta`` from ``tau_b`` (``ops``: numpy or CasADi)."""
         return ops.matmul(ops.transpose(self.J_inv(eta, ops)), tau_b)
 
     # ---- body-frame model -------------------------------------------------------------
     def mass_matrix(self, ops=NUMPY):
-        """Body-frame inertia ``M = diag(m)``."""
+        """Body-frame inertia ``M = diag(m)`` (``ops``: numpy or CasADi)."""
         return ops.diag(list(self.params.m))
 
     def _coriolis_rows(self, nu):
@@ -221,11 +225,11 @@ class UUV(Plant):
         ]
 
     def coriolis(self, nu, ops=NUMPY):
-        """The paper's ``V_m = C(ν)`` (6×6, skew-symmetric)."""
+        """The paper's ``V_m = C(ν)`` (6×6, skew-symmetric) at ``nu`` (``ops``: numpy or CasADi)."""
         return ops.matrix(self._coriolis_rows([ops.index(nu, i) for i in range(6)]))
 
     def damping(self, nu, ops=NUMPY):
-        """``D(ν) = diag(d_i1 + d_i2 |ν_i|)``."""
+        """``D(ν) = diag(d_i1 + d_i2 |ν_i|)`` at ``nu`` (``ops``: numpy or CasADi)."""
         p = self.params
         return ops.diag([p.d1[i] + p.d2[i] * ops.abs(ops.index(nu, i)) for i in range(6)])
 
@@ -243,7 +247,7 @@ class UUV(Plant):
         return [-(cnu[i] + (d1[i] + d2[i] * ops.abs(nu[i])) * nu[i]) * minv[i] for i in range(6)]
 
     def body_dynamics(self, nu, tau_b, ops=NUMPY):
-        """``ν̇ = M⁻¹ (τ_b − C(ν) ν − D(ν) ν)`` (shape (6,))."""
+        """``ν̇ = M⁻¹ (τ_b − C(ν) ν − D(ν) ν)`` (shape (6,)) at ``nu`` under ``tau_b`` (``ops``: numpy or CasADi)."""
         nu_l = [ops.index(nu, i) for i in range(6)]
         a = self._body_accel_free(nu_l, ops)
         return ops.vector([a[i] + ops.index(tau_b, i) * self._minv[i] for i in range(6)])
