@@ -1,4 +1,7 @@
-"""Table I as mean ± std over seeds, for a preset: `python scripts/seed_table.py PRESET SEEDS OUT.json`.
+"""Table I as mean ± std over seeds, for a preset: `python scripts/seed_table.py PRESET SEEDS OUT.json [METHODS]`.
+
+METHODS (comma-separated, default all five) limits the runs, e.g. `tracking,composite` to refresh the
+Lb-DNN rows alone.
 
 Used to produce the README's and docs' multi-seed tables (the sweep engine does the same at scale).
 """
@@ -13,7 +16,7 @@ from lbdnn.experiments.runner import prepare, run_method
 from lbdnn.experiments.two_link import LABELS, METRIC_KEYS, PAPER_TABLE_I
 
 name, seeds, out = sys.argv[1], [int(s) for s in sys.argv[2].split(",")], sys.argv[3]
-methods = ("tracking", "composite", "observer", "pd", "mpc")
+methods = tuple(sys.argv[4].split(",")) if len(sys.argv) > 4 else ("tracking", "composite", "observer", "pd", "mpc")
 runs = {}
 for s in seeds:
     cfg = dataclasses.replace(preset("two-link", name), seed=s)

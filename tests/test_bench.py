@@ -101,7 +101,7 @@ def test_fast_path_matches_reference_closed_loop(experiment, steps, layers, neur
     for a, b in ((fast[0].x, ref[0].x), (fast[0].xd, ref[0].xd), (fast[0].u, ref[0].u),
                  (fast[0].f_est, ref[0].f_est), (fast[1], ref[1]), (fast[2], ref[2])):
         _close(a, b)
-    assert fast[3].updates == ref[3].updates == steps - 1
+    assert fast[3].updates == ref[3].updates == steps   # the last sample's update is applied at t = T
     assert abs(fast[3].norm_est - ref[3].norm_est) <= 1e-10 * ref[3].norm_est
 
 

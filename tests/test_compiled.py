@@ -62,7 +62,7 @@ def test_compiled_composite_matches_numpy_1000_steps_with_noise():
     _compare(np_side, nb_side)
     g_np, g_nb = np_side[1].adaptation.gain, nb_side[1].adaptation.gain
     _close(g_nb.Gamma, g_np.Gamma, what="Γ")
-    assert g_nb.updates == g_np.updates == 999
+    assert g_nb.updates == g_np.updates == 1000   # one per sample: the last one at t = T (θ̂(T))
     assert g_nb.exact_checks == g_np.exact_checks and g_nb.frozen == g_np.frozen
     _close([g_nb.norm_est, g_nb.ub_max, g_nb.ub_inv], [g_np.norm_est, g_np.ub_max, g_np.ub_inv], what="certificates")
     o_np, o_nb = np_side[1].observer, nb_side[1].observer

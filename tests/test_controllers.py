@@ -84,9 +84,12 @@ def test_lost_feedback_freezes_states_and_uses_open_loop_law():
     X = np.array(cfg.x0 + cfg.xd0)
     for k in range(50):
         ctrl.step(k * 0.01, X)
+    before = ctrl.theta.copy()
+    ctrl.step(0.50, None)          # the outage begins: sample 49's update is applied first, θ̂(t_loss)
+    assert not np.array_equal(before, ctrl.theta)
     theta, G = ctrl.theta.copy(), ctrl.adaptation.gain.Gamma.copy()
     obs = ctrl.observer.state()
-    for k in range(50, 80):
+    for k in range(51, 80):
         u = ctrl.step(k * 0.01, None)
         xr, vr, ar = ref(k * 0.01)
         phi = ctrl.network.forward(np.concatenate((xr, vr)), theta)

@@ -76,10 +76,11 @@ def test_windowed_values_match_brute_force_and_change_nothing():
     d = res.diagnostics
     for k in EXCITATION_KEYS + ("gamma_min", "gamma_max", "beta", "theta_norm"):
         assert d[k].shape == res.t.shape
-    # 299 closed-loop advances in 300 samples: windows of 50 close after advances 50, 100, …, 250.
+    # 300 advances for 300 samples (the last one at t = T, after the last logged sample): windows of 50
+    # close after advances 50, 100, …, 300; the sixth closes at T and is in no logged sample.
     per = 50
     ends = np.flatnonzero(np.diff(np.concatenate(([0.0], d["excitation_windows"]))) > 0)
-    assert len(ends) == len(at_close) == 5
+    assert len(ends) == 5 and len(at_close) == 6 and len(seen) == 300
     assert np.all(np.isnan(d["excitation_min"][: ends[0]]))
     for w, k in enumerate(ends):
         block = seen[w * per:(w + 1) * per]
@@ -95,7 +96,7 @@ def test_windowed_values_match_brute_force_and_change_nothing():
         assert d["gamma_min"][k] == pytest.approx(at_close[w][0], rel=1e-8)
         assert d["gamma_max"][k] == pytest.approx(at_close[w][-1], rel=1e-10)
     # the last closed window's spectrum, exactly
-    W = sum(dt * H.T @ H for dt, H in seen[4 * per:5 * per])
+    W = sum(dt * H.T @ H for dt, H in seen[5 * per:6 * per])
     np.testing.assert_allclose(ctrl.excitation.last_spectrum, np.linalg.eigvalsh(W), atol=1e-10 * scale)
     # observing changes nothing: the same run without the monitor is identical bit for bit
     ctrl2 = common.build_controller(cfg, "composite", plant, ref, network=net, theta0=theta0)
@@ -162,7 +163,7 @@ def test_composite_without_exact_gamma_spectrum_keeps_the_window_and_the_certifi
         res = simulate(plant, ctrl, ref, cfg.x0, cfg.xd0, common.sim_options(cfg), noise=common.noise_for(cfg, ref))
         runs.append((res, len(calls)))
     (with_g, n_with), (without, n_without) = runs
-    assert n_with == 1 and n_without == 0                     # one window closed in 2 s (199 advances)
+    assert n_with == 2 and n_without == 0                     # two 1 s windows in 2 s (200 advances, the last at T)
     assert "gamma_min" in with_g.diagnostics and "gamma_min" not in without.diagnostics
     for key in EXCITATION_KEYS + ("gamma_norm", "gamma_min_lb"):
         np.testing.assert_array_equal(without.diagnostics[key], with_g.diagnostics[key])

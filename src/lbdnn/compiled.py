@@ -698,6 +698,27 @@ def _build():  # noqa: C901 — the kernels, defined once numba is imported
         X = tmp[5, :2 * n]
         gm = sm[3 + 2 * n:3 + 3 * n, :n]
         fv = tmp[6, :n]
+        if not lost:
+            for i in range(2 * n):
+                if not math.isfinite(meas[i]):
+                    return _BAD_MEAS
+        if ist[1] == 1 and ist[0] == 1:
+            # the stored sample advances the states over dt, also when this sample is lost: the open-loop
+            # law then runs on θ̂(t_loss), not on θ̂ one step older
+            dt = t - sc[0]
+            if mode == 0:   # observer advance with the stored sample
+                for i in range(n):
+                    rt = ob[_RT, i]
+                    ob[_RHAT, i] += dt * (ob[_PGU, i] - ob[_PAR, i] + alpha1 * (ob[_PR, i] - alpha1 * ob[_PE, i])
+                                          + ob[_FHAT, i] + alpha2 * rt)
+                    ob[_INTEG, i] += dt * (k_f * alpha2 + 1.0) * rt
+            st = adapt_update(dt, H, ob[_PR], ob[_PEE], theta, G, pv, cand, Kt, Wt, wk, sm, prm, ip, sc, ist)
+            if st != _OK:
+                return st
+            if exi[0] == 1:
+                st = mon_add(H, dt, Zb, exf, exi, G, Wt, sc, ist)
+                if st != _OK:
+                    return st
         reference(t, amp, xr, vr, ar)
         if lost:
             # u = g⁺(x_d, ẋ_d)(ẍ_d − Φ(X_d, θ̂)); states frozen, next sample does not advance
@@ -713,24 +734,6 @@ def _build():  # noqa: C901 — the kernels, defined once numba is imported
                 return _SINGULAR
             ist[1] = 0
         else:
-            for i in range(2 * n):
-                if not math.isfinite(meas[i]):
-                    return _BAD_MEAS
-            if ist[1] == 1 and ist[0] == 1:
-                dt = t - sc[0]
-                if mode == 0:   # observer advance with the stored sample
-                    for i in range(n):
-                        rt = ob[_RT, i]
-                        ob[_RHAT, i] += dt * (ob[_PGU, i] - ob[_PAR, i] + alpha1 * (ob[_PR, i] - alpha1 * ob[_PE, i])
-                                              + ob[_FHAT, i] + alpha2 * rt)
-                        ob[_INTEG, i] += dt * (k_f * alpha2 + 1.0) * rt
-                st = adapt_update(dt, H, ob[_PR], ob[_PEE], theta, G, pv, cand, Kt, Wt, wk, sm, prm, ip, sc, ist)
-                if st != _OK:
-                    return st
-                if exi[0] == 1:
-                    st = mon_add(H, dt, Zb, exf, exi, G, Wt, sc, ist)
-                    if st != _OK:
-                        return st
             e, r = tmp[7, :n], tmp[8, :n]
             for i in range(n):
                 e[i] = meas[i] - xr[i]
@@ -1195,6 +1198,7 @@ class CompiledLoop:
         lost = measurement is None
         if not lost:
             self._meas[:] = measurement
+        if not lost or self.ist[_PENDING]:   # a lost sample still advances the stored one (its window row)
             if self.monitor is not None and self.exi[2] + n > self.Zb.shape[0]:
                 # first closed-loop advance: size the window from this period, else double it
                 self._window_buffer(t - self.sc[_T_PREV] if self.ist[_HAS_T] else 0.0)
@@ -1352,6 +1356,7 @@ def simulate_compiled(plant, controller, reference, x0, xd0, options=None, noise
         raise _error(status, k, float(out[2 * n]), float(out[2 * n + 1]), float(opt.divergence_bound), loop)
     if progress is not None:
         progress(steps)
+    controller.finish(t[-1] + dt)   # θ̂(T), as lbdnn.simulator.simulate: the last sample's update
     net = controller.network
     test_t = test_err = None
     if want_test:
@@ -1360,7 +1365,8 @@ def simulate_compiled(plant, controller, reference, x0, xd0, options=None, noise
         test_err = [float(np.mean(np.linalg.norm(f_test - net.forward_batch(test_points, th), axis=1)))
                     for th in theta_hist]
         test_t.append(t[-1] + dt)
-        test_err.append(float(np.mean(np.linalg.norm(f_test - net.forward_batch(test_points, loop.theta), axis=1))))
+        test_err.append(float(np.mean(np.linalg.norm(f_test - net.forward_batch(test_points, controller.theta),
+                                                     axis=1))))
         test_t, test_err = np.array(test_t), np.array(test_err)
     diagnostics = {key: diag[:, col].copy() for key, col in zip(loop.diag_keys, loop.diag_cols)}
     extra = {}
@@ -1370,5 +1376,5 @@ def simulate_compiled(plant, controller, reference, x0, xd0, options=None, noise
     return SimulationResult(
         method=controller.method, t=t, x=xs[:, :n], xd=xs[:, n:], x_ref=xref[:, :n], xd_ref=xref[:, n:], u=us,
         f_true=f_true, f_est=f_est, lost=lost, test_t=test_t, test_err=test_err, diagnostics=diagnostics,
-        final_state=out[:2 * n].copy(), theta=loop.theta.copy(), **extra,
+        final_state=out[:2 * n].copy(), theta=controller.theta.copy(), **extra,
     )

@@ -220,6 +220,7 @@ def simulate(plant: Plant, controller: Controller, reference: Reference, x0, xd0
     if progress is not None:
         progress(steps % 200)
     xr, vr, _ = reference.sample(t)
+    controller.finish(t[-1] + dt)   # θ̂(T): the last sample's update, before the final test-set error
     if has_net and f_test is not None:
         if P is not f_test_plant:
             f_test = P.f_batch(test_points)

@@ -114,6 +114,7 @@ class Controller(ABC):
                                    "positive finite number")
         try:
             if meas is None:
+                self._catch_up(dt)
                 u = self._open_loop(t)
                 self._on_lost(t)
             else:
@@ -163,6 +164,21 @@ class Controller(ABC):
 
     def _on_lost(self, t: float) -> None:
         """Hook: a lost sample; internal states stay frozen."""
+
+    def _catch_up(self, dt: float | None) -> None:
+        """Hook: feedback is lost at this sample; advance what the last sample with feedback still owes
+        over ``dt`` (default: nothing), so the open-loop law starts from the states at ``t_loss``."""
+
+    def finish(self, t: float) -> None:
+        """End of a run at time ``t`` (after the last sample): apply the update the last sample's data still
+        owe over ``t − t_last``, so :meth:`model_estimate` and ``theta`` are those at ``t`` (the simulator
+        logs the final test-set error after it).  Call it once, after the last :meth:`step`."""
+        t = self._time(t)
+        if self._t_prev is None:
+            return
+        if not (np.isfinite(t) and t > self._t_prev):
+            raise MeasurementError(f"finish: t = {t!r} must come after the last step, t = {self._t_prev!r}")
+        self._catch_up(t - self._t_prev)
 
     def model_estimate(self, X: np.ndarray) -> np.ndarray | None:
         """The controller's current estimate of ``f`` at ``X = [x, ẋ]`` (``None`` if it has no model)."""

@@ -75,6 +75,13 @@ class FeedbackController(Controller):
         if self._pending and prev is not None:
             self._prev = (*prev[:2], self._g @ u, *prev[3:])
 
+    def _catch_up(self, dt):
+        # The last sample with feedback advances the states over its own period before the outage (or the
+        # run's end): the open-loop law runs on θ̂(t_loss), the final test-set error uses θ̂(T).
+        if self._pending and dt is not None:
+            self._advance(dt)
+            self._pending = False
+
     def _on_lost(self, t):
         self._pending = False   # freeze: the outage's samples never advance the states
 
