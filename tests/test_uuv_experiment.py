@@ -45,10 +45,13 @@ def test_loss_freezes_theta_gamma_and_observer():
     moved = _state(ctrl)
     assert not np.array_equal(before[0], moved[0]) and not np.array_equal(before[1], moved[1])
     assert not np.array_equal(before[2], moved[2])
-    frozen = moved
+    frozen = None
     for _ in range(15):                              # feedback lost
         t = k * DT
         u = ctrl.step(t, None)
+        if frozen is None:   # the first lost sample applies the last feedback sample's update: θ̂(t_loss)
+            frozen = _state(ctrl)
+            assert not np.array_equal(moved[0], frozen[0])
         xr, vr, ar = ref(t)
         phi = ctrl.network.forward(np.concatenate((xr, vr)), ctrl.adaptation.theta)
         np.testing.assert_allclose(u, apply_g_pinv(plant.g(xr, vr), ar - phi, t), rtol=1e-12, atol=1e-9)
