@@ -17,10 +17,10 @@ def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="lbdnn", description="Composite adaptive Lb-DNN control experiments.")
     p.add_argument("--debug", action="store_true", help="show tracebacks")
     sub = p.add_subparsers(dest="command", required=True)
-    r = sub.add_parser("run", help="run an experiment (two-link, uuv) or a TOML settings file")
-    r.add_argument("target", help="experiment (two-link, uuv, ablation, outage, faults) or path to a .toml settings file (custom plants: docs/own_system.md)")
-    r.add_argument("--preset", choices=["paper", "published"], default=None,
-                   help="named preset (default: paper, or the file's own)")
+    r = sub.add_parser("run", help="run an experiment (two-link, uuv, panda) or a TOML settings file")
+    r.add_argument("target", help="experiment (two-link, uuv, panda, ablation, outage, faults) or path to a .toml settings file (custom plants: docs/own_system.md)")
+    r.add_argument("--preset", choices=["paper", "published", "mujoco"], default=None,
+                   help="named preset (default: paper, or the file's own); panda: paper (Pinocchio truth) or mujoco")
     r.add_argument("--seed", type=int, default=None, help="seed of θ̂(0) and the noise")
     r.add_argument("--methods", default=None, help="comma-separated: composite,tracking,observer,pd,mpc")
     r.add_argument("--duration", type=float, default=None, help="run length (s)")

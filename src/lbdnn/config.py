@@ -31,11 +31,17 @@ from pathlib import Path
 from .controllers.nmpc_settings import NMPCSettings
 from .errors import SettingsError
 from .faults import FaultConfig
+from .plants.mujoco_engine import MujocoOptions
 
-EXPERIMENTS = ("two-link", "uuv", "custom")
+EXPERIMENTS = ("two-link", "uuv", "panda", "custom")
 ARCHITECTURES = ("mlp", "resnet")
 METHODS = ("composite", "tracking", "observer", "pd", "mpc")
-PRESETS = ("paper", "published")
+PRESETS = ("paper", "published", "mujoco")
+#: The presets each built-in experiment has.
+EXPERIMENT_PRESETS = {"two-link": ("paper", "published"), "uuv": ("paper", "published"), "panda": ("paper", "mujoco")}
+#: Number of coordinates of each built-in experiment's plant (a custom plant says its own).
+EXPERIMENT_N = {"two-link": 2, "uuv": 6, "panda": 7}
+TRUTHS = ("pinocchio", "mujoco")
 
 
 def _positive(prefix, name, value, allow_zero=False):
@@ -220,11 +226,30 @@ MPCConfig = NMPCSettings
 
 
 @dataclass(frozen=True)
+class RobotConfig:
+    """A URDF arm (``experiment = "panda"``; docs/robots.md): which engine is the truth."""
+
+    truth: str = "pinocchio"
+    """``pinocchio`` (the controller's own model, integrated by the simulator's RK4) or ``mujoco`` (MuJoCo
+    integrates the arm at its own step inside each period; ``sim.integrator`` and ``sim.substeps`` then
+    do not apply)."""
+    mujoco: MujocoOptions = field(default_factory=MujocoOptions)
+    """MuJoCo's step, integrator, and the mismatch it adds (friction loss, joint limits); with ``truth = "mujoco"``."""
+
+    def validate(self, prefix="robot.") -> None:
+        if self.truth not in TRUTHS:
+            raise SettingsError(f"{prefix}truth", f"must be one of {list(TRUTHS)}, got {self.truth!r}"
+                                + _did_you_mean(self.truth, TRUTHS))
+        self.mujoco.validate(prefix + "mujoco.")
+
+
+@dataclass(frozen=True)
 class ExperimentConfig:
     """One experiment: plant, initial state, methods, and every setting above."""
 
     experiment: str = "two-link"
-    """``two-link``, ``uuv`` or ``custom`` (your own plant and reference: set ``plant`` and ``reference``)."""
+    """``two-link``, ``uuv``, ``panda`` (a Franka Panda from its URDF, docs/robots.md) or ``custom`` (your own
+    plant and reference: set ``plant`` and ``reference``)."""
     preset: str = "paper"
     """The preset these settings started from (recorded for provenance)."""
     seed: int = 0
@@ -248,6 +273,8 @@ class ExperimentConfig:
     mpc: MPCConfig = field(default_factory=MPCConfig)
     faults: FaultConfig = field(default_factory=FaultConfig)
     """Injected faults: sensor dropout, spikes, a stuck sensor, actuator limits, plant drift (:mod:`lbdnn.faults`; default none)."""
+    robot: RobotConfig = field(default_factory=RobotConfig)
+    """Panda only: the engine that simulates the arm (Pinocchio or MuJoCo) and MuJoCo's options."""
 
     def __post_init__(self):
         self.validate()
@@ -280,8 +307,14 @@ class ExperimentConfig:
             for name in ("plant", "reference"):
                 if getattr(self, name) is not None:
                     raise SettingsError(name, f"only for experiment = \"custom\" (this is {self.experiment!r})")
-            n = 2 if self.experiment == "two-link" else 6
+            n = EXPERIMENT_N[self.experiment]
             plant_obj = None
+        if self.preset not in EXPERIMENT_PRESETS.get(self.experiment, PRESETS):
+            raise SettingsError("preset", f"{self.experiment} has the presets {list(EXPERIMENT_PRESETS[self.experiment])}, "
+                                f"got {self.preset!r}")
+        if self.experiment != "panda" and self.robot != RobotConfig():
+            raise SettingsError("robot", f"only for experiment = \"panda\" (this is {self.experiment!r})")
+        self.robot.validate()
         for name in ("x0", "xd0"):
             v = getattr(self, name)
             if len(v) != n:
@@ -312,7 +345,8 @@ class ExperimentConfig:
             if plant is None:
                 from .plants import TwoLinkParams, UUVParams
 
-                names = [f.name for f in fields(TwoLinkParams if self.experiment == "two-link" else UUVParams)]
+                params = {"two-link": TwoLinkParams, "uuv": UUVParams}.get(self.experiment)
+                names = [f.name for f in fields(params)] if params else []   # a URDF arm has no drift parameters
             else:
                 names = plant_parameter_names(plant)
             fc.drift.check_plant(names)
@@ -324,7 +358,7 @@ class ExperimentConfig:
     def n(self) -> int:
         if self.experiment == "custom":
             return self._n   # set by validate() from the plant
-        return 2 if self.experiment == "two-link" else 6
+        return EXPERIMENT_N[self.experiment]
 
     def to_dict(self) -> dict:
         """Plain data for JSON (``inf`` written as the string ``"inf"``, which the loader accepts).
@@ -336,6 +370,8 @@ class ExperimentConfig:
         d = dataclasses.asdict(self)
         if self.faults == FaultConfig():
             d.pop("faults")
+        if self.experiment != "panda":   # likewise: the other experiments' settings (and run keys) are unchanged
+            d.pop("robot")
         return _json_safe(d)
 
     def replace(self, **changes) -> "ExperimentConfig":
@@ -362,8 +398,13 @@ def preset(experiment: str = "two-link", name: str = "paper") -> ExperimentConfi
     if experiment == "custom":
         raise SettingsError("experiment", "a custom experiment is defined by a settings file: experiment = \"custom\", "
                             "plant = \"file.py:Class\", reference = \"file.py:Class\", x0, xd0 (docs/own_system.md)")
-    if name not in PRESETS:
-        raise SettingsError("preset", f"must be one of {list(PRESETS)}, got {name!r}" + _did_you_mean(name, PRESETS))
+    names = EXPERIMENT_PRESETS[experiment]
+    if name not in names:
+        raise SettingsError("preset", f"{experiment} has the presets {list(names)}, got {name!r}" + _did_you_mean(name, names))
+    if experiment == "panda":
+        from .experiments.panda_preset import panda_preset
+
+        return panda_preset(name)
     if experiment == "two-link":
         cfg = ExperimentConfig(experiment="two-link", preset=name)
         if name == "published":

@@ -50,3 +50,37 @@ class ConstantReference(Reference):
     def __call__(self, t):
         z = np.zeros(self.n)
         return self.value.copy(), z, z.copy()
+
+
+class MultiSineReference(Reference):
+    """``x_d,j(t) = c_j + Σ_k a_jk sin(ω_jk t + φ_jk)``: a smooth reference that excites every joint.
+
+    ``center`` (n,) is the posture the motion is centred on (test points are drawn around it,
+    :func:`lbdnn.experiments.common.test_set`); ``amplitudes``, ``frequencies`` (rad/s) and ``phases``
+    (rad) are ``(n, K)`` arrays, one row per coordinate.
+    """
+
+    def __init__(self, center, amplitudes, frequencies, phases):
+        self.center = np.asarray(center, dtype=float).ravel()
+        self.n = self.center.size
+        arrays = [np.atleast_2d(np.asarray(a, dtype=float)) for a in (amplitudes, frequencies, phases)]
+        try:
+            shape = np.broadcast_shapes((self.n, 1), *(a.shape for a in arrays))
+        except ValueError:
+            raise ValueError(f"amplitudes, frequencies and phases must broadcast to (n, K) = ({self.n}, K), got "
+                             f"{[a.shape for a in arrays]}") from None
+        if len(shape) != 2 or shape[0] != self.n:
+            raise ValueError(f"amplitudes, frequencies and phases must broadcast to ({self.n}, K), got {shape}")
+        self.amplitudes, self.frequencies, self.phases = (np.broadcast_to(a, shape).copy() for a in arrays)
+
+    def __call__(self, t):
+        a, w = self.amplitudes, self.frequencies
+        arg = w * t + self.phases
+        s, c = np.sin(arg), np.cos(arg)
+        return self.center + (a * s).sum(1), (a * w * c).sum(1), -(a * w * w * s).sum(1)
+
+    def sample(self, times):
+        arg = self.frequencies[None] * np.asarray(times, dtype=float)[:, None, None] + self.phases[None]
+        a, w = self.amplitudes[None], self.frequencies[None]
+        s, c = np.sin(arg), np.cos(arg)
+        return self.center + (a * s).sum(2), (a * w * c).sum(2), -(a * w * w * s).sum(2)

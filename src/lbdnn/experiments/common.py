@@ -24,6 +24,10 @@ def build_plant(cfg: ExperimentConfig):
         from ..plants import TwoLink
 
         return TwoLink()
+    if cfg.experiment == "panda":
+        from ..plants import URDFArm
+
+        return URDFArm.from_robot("panda")
     from ..plants import UUV
 
     return UUV()
@@ -36,6 +40,11 @@ def build_reference(cfg: ExperimentConfig):
         return load_reference(cfg.reference)
     if cfg.experiment == "two-link":
         return TwoLinkReference()
+    if cfg.experiment == "panda":
+        from ..references import MultiSineReference
+        from .panda_preset import reference_arrays
+
+        return MultiSineReference(*reference_arrays())
     from ..plants.uuv import HelixReference
 
     return HelixReference(z_rate=cfg.reference_z_rate)
@@ -119,6 +128,8 @@ def initial_weights(cfg: ExperimentConfig, network) -> np.ndarray:
 
 
 def test_set(cfg: ExperimentConfig) -> np.ndarray:
+    """The fixed test points: ``metrics.test_points_file``, else ``U(−w, w)^{2n}`` around ``x = 0`` or, for a
+    reference with a ``center`` posture (a URDF arm's), around ``(center, ẋ = 0)``."""
     m = cfg.metrics
     if m.test_points_file:
         pts = load_vector_file(m.test_points_file, "metrics.test_points_file")
@@ -132,7 +143,11 @@ def test_set(cfg: ExperimentConfig) -> np.ndarray:
         if pts.shape[1] != 2 * cfg.n:
             raise SettingsError("metrics.test_points_file", f"rows must have 2n = {2 * cfg.n} entries, got {pts.shape[1]}")
         return pts
-    return make_test_points(np.random.default_rng(m.test_seed), m.test_count, 2 * cfg.n, m.test_half_width)
+    pts = make_test_points(np.random.default_rng(m.test_seed), m.test_count, 2 * cfg.n, m.test_half_width)
+    center = getattr(build_reference(cfg), "center", None)
+    if center is not None:
+        pts[:, :cfg.n] += center
+    return pts
 
 
 def noise_for(cfg: ExperimentConfig, reference) -> np.ndarray | None:
@@ -155,7 +170,13 @@ def sim_options(cfg: ExperimentConfig) -> SimulationOptions:
     s = cfg.sim
     fc = cfg.faults
     scale = fault_scale(cfg, build_reference(cfg)) if (fc.spikes.active and fc.spikes.units == "std") else None
-    return SimulationOptions(duration=s.duration, dt=s.dt, integrator=s.integrator, substeps=s.substeps,
+    integrator = s.integrator
+    if cfg.experiment == "panda" and cfg.robot.truth == "mujoco":   # MuJoCo integrates the same URDF
+        from ..plants.mujoco_engine import MujocoIntegrator
+
+        plant = build_plant(cfg)
+        integrator = MujocoIntegrator(plant.urdf_text, cfg.robot.mujoco, joint_names=plant.joint_names)
+    return SimulationOptions(duration=s.duration, dt=s.dt, integrator=integrator, substeps=s.substeps,
                              divergence_bound=s.divergence_bound, test_every=s.test_every,
                              feedback=FeedbackSchedule(tuple(tuple(iv) for iv in s.feedback_loss)),
                              faults=fc, fault_seed=fault_seed(cfg), fault_scale=scale,

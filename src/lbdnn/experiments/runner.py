@@ -22,7 +22,7 @@ from . import common
 
 #: experiment name → module with METRIC_KEYS, metrics(res, cfg, ctrl), table(cfg, metrics), figures(cfg, results, out)
 EXPERIMENT_MODULES = {"two-link": "lbdnn.experiments.two_link", "uuv": "lbdnn.experiments.uuv",
-                      "custom": "lbdnn.experiments.custom"}
+                      "panda": "lbdnn.experiments.panda", "custom": "lbdnn.experiments.custom"}
 
 
 def experiment_module(name: str):

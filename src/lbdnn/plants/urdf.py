@@ -119,6 +119,7 @@ class URDFArm(Plant):
         if B.shape != (self.n,) or not np.all(np.isfinite(B)) or np.any(B < 0):
             raise SettingsError("damping", f"must be {self.n} finite values ≥ 0, got {B.tolist()}")
         self.damping = B
+        self._lower = np.tril_indices(self.n, -1)
         self._pin = pin
         self._casadi_fg = None
 
@@ -131,8 +132,9 @@ class URDFArm(Plant):
     # ------------------------------------------------------------------ numeric (Pinocchio)
     def mass_matrix(self, q) -> np.ndarray:
         """The joint-space inertia matrix ``M(q)`` (Pinocchio's CRBA) at the joint angles ``q``."""
-        M = self._pin.crba(self.model, self.data, np.asarray(q, dtype=float))
-        return np.triu(M) + np.triu(M, 1).T     # crba fills the upper triangle only
+        M = np.array(self._pin.crba(self.model, self.data, np.asarray(q, dtype=float)))
+        M[self._lower] = M.T[self._lower]       # crba fills the upper triangle only
+        return M
 
     def bias(self, q, qd) -> np.ndarray:
         """``nle(q, q̇) + B q̇`` at the joint angles ``q`` and velocities ``qd``: every joint torque that is not inertial."""
@@ -145,8 +147,8 @@ class URDFArm(Plant):
         v = np.asarray(xd, dtype=float).reshape(self.n)
         # aba(q, v, τ) = M⁻¹(τ − nle): with τ = −B v it is the drift, damping included.
         f = pin.aba(model, data, q, v, -self.damping * v).copy()
-        Minv = pin.computeMinverse(model, data, q)
-        g = np.triu(Minv) + np.triu(Minv, 1).T  # computeMinverse fills the upper triangle only
+        g = np.array(pin.computeMinverse(model, data, q))
+        g[self._lower] = g.T[self._lower]       # computeMinverse fills the upper triangle only
         return f, g
 
     # ------------------------------------------------------------------ both
