@@ -63,9 +63,10 @@ def figures(cfg: ExperimentConfig, results: dict, out: Path) -> list[Path]:
     for j, ax in enumerate(axes):
         for m in order:
             r = ok[m]
-            ax.plot(r.t, np.degrees(np.abs(r.e[:, j])) + 1e-6, color=two_link.COLORS[m], lw=0.6,
+            ax.plot(r.t, np.degrees(np.abs(r.e[:, j])), color=two_link.COLORS[m], lw=0.6,
                     label=two_link.LABELS[m])
         ax.set_yscale("log")
+        ax.set_ylim(bottom=1e-3)   # below a millidegree is noise; keeps the panels readable
         ax.set_ylabel(f"|e{j + 1}| (deg)")
         ax.grid(alpha=0.3, which="both", lw=0.4)
     axes[-1].set_xlabel("t (s)")
