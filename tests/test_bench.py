@@ -34,8 +34,8 @@ def test_bench_quick_writes_json(tmp_path, capsys):
     assert main(["bench", "--quick", "--json", str(out)]) == 0
     data = json.loads(out.read_text())
     assert set(data) >= {"cases", "machine"}
-    assert [c["name"] for c in data["cases"]] == ["two-link 5x5", "uuv 5x5", "two-link 10x10"]
-    assert [c["p"] for c in data["cases"]] == [157, 221, 1062]
+    assert [c["name"] for c in data["cases"]] == ["two-link 5x5", "uuv 5x5", "two-link 10x10", "panda 5x5"]
+    assert [c["p"] for c in data["cases"]] == [157, 221, 1062, 237]
     for case in data["cases"]:
         for key, tp in CASE_KEYS.items():
             assert isinstance(case[key], tp), (key, case[key])
@@ -55,6 +55,7 @@ def test_bench_quick_writes_json(tmp_path, capsys):
         for name in ("two-link 5x5", "two-link 10x10"):
             assert by_name[name]["compiled_pystep_us_median"] > 0, name
         assert by_name["uuv 5x5"]["compiled_pystep_us_median"] is None
+        assert by_name["panda 5x5"]["compiled_pystep_us_median"] is None
         assert "compiled step()/floor" in printed
     for case in data["cases"]:
         best = case["best_step_us_median"]

@@ -1,7 +1,8 @@
 """``lbdnn bench [--json FILE] [--quick]``: how fast is one composite controller step?
 
-For three cases — two-link 5×5 (p = 157), UUV 5×5 (p = 221) and two-link 10×10
-(p = 1062) — this measures, on one BLAS thread (as the simulator runs):
+For four cases — two-link 5×5 (p = 157), UUV 5×5 (p = 221), two-link 10×10
+(p = 1062) and the 7-DOF Franka Panda 5×5 (p = 237, Pinocchio plant, ``lbdnn run panda``; needs the
+``robots`` extra) — this measures, on one BLAS thread (as the simulator runs):
 
 * the median and p95 wall time of one full composite ``step()`` (network Φ and
   Φ', Γ update, θ̂ update, observer, control law), and of each of those parts;
@@ -63,6 +64,7 @@ CASES = (
     Case("two-link 5x5", "two-link", 5, 5, 100.0, 3000),
     Case("uuv 5x5", "uuv", 5, 5, 100.0, 3000),
     Case("two-link 10x10", "two-link", 10, 10, 10.0, 600),
+    Case("panda 5x5", "panda", 5, 5, 100.0, 3000),
 )
 
 
@@ -397,6 +399,8 @@ def run(args) -> int:
             from .errors import SettingsError
 
             raise SettingsError("--cases", f"none of {sorted(want)} is a case")
+    from .config import EXPERIMENT_N
+
     quick = bool(args.quick)
     if args.json:   # before the benchmark, not after it: a bad path wastes no minute of timing
         from .io import check_output_file
@@ -407,7 +411,7 @@ def run(args) -> int:
 
     sizes = []
     for c in selected:
-        n = 2 if c.experiment == "two-link" else 6
+        n = EXPERIMENT_N[c.experiment]
         sizes.append(MLP.count_params(2 * n, n, c.hidden_layers, c.neurons))
     with threadpool_limits(limits=1, user_api="blas"):
         machine = machine_rates(sorted(set(sizes)), quick)
