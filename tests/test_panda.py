@@ -1,7 +1,6 @@
 """``lbdnn run panda``: presets, the gain rule's constants, the reference, the test set, and a short end-to-end
 run of every method on both truths."""
 import json
-import math
 
 import numpy as np
 import pytest
@@ -10,28 +9,17 @@ from lbdnn.cli import main
 from lbdnn.config import from_dict, preset
 from lbdnn.errors import SettingsError
 from lbdnn.experiments import common
-from lbdnn.experiments.panda_preset import (BANDWIDTH_SCALE, MPC_R_U, PANDA_EFFORT, PANDA_HOME, PAPER,
+from lbdnn.experiments.panda_preset import (BANDWIDTH_SCALE, MPC_R_U, PANDA_EFFORT, PANDA_HOME, PAPER, gain_rule,
                                             reference_arrays)
 from lbdnn.references import MultiSineReference
 
 
-def _rms_drift_and_torque(plant, reference, duration=100.0, dt=0.05):
-    X, V, A = reference.sample(np.arange(0.0, duration, dt))
-    F = np.array([plant.f(x, v) for x, v in zip(X, V)])
-    tau = np.array([np.linalg.solve(plant.g(x, v), a - f) for x, v, a, f in zip(X, V, A, F)])
-    return math.sqrt(np.mean(np.sum(F ** 2, 1))), math.sqrt(np.mean(np.sum(tau ** 2, 1)))
-
-
 def test_gain_rule_constants_follow_from_the_plants():
     """c = √(F_panda / F_two-link) and r_u = 1e-4 (τ_two-link / τ_panda)², recomputed from both arms."""
-    from lbdnn.plants import TwoLink
-    from lbdnn.references import TwoLinkReference
-
-    F2, T2 = _rms_drift_and_torque(TwoLink(), TwoLinkReference())
     cfg = preset("panda")
-    F7, T7 = _rms_drift_and_torque(common.build_plant(cfg), common.build_reference(cfg))
-    assert BANDWIDTH_SCALE == pytest.approx(math.sqrt(F7 / F2), rel=2e-4)
-    assert MPC_R_U == pytest.approx(1e-4 * (T2 / T7) ** 2, rel=5e-4)
+    c, r_u = gain_rule(common.build_plant(cfg), common.build_reference(cfg))
+    assert BANDWIDTH_SCALE == pytest.approx(c, rel=2e-4)
+    assert MPC_R_U == pytest.approx(r_u, rel=5e-4)
     g = cfg.gains
     for name in ("alpha1", "k_r", "alpha2", "k_f"):
         assert getattr(g, name) == pytest.approx(BANDWIDTH_SCALE * getattr(PAPER, name))

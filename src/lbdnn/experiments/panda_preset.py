@@ -17,8 +17,8 @@ RMS ‖f‖ ≈ 55 rad/s² along the reference) is ≈ 22 times the two-link's (
   ``r_u = 10⁻⁴ (τ_two-link / τ_panda)² = 1.403e-6`` (τ: RMS ‖torque‖ the reference needs), and its box is
   the arm's own torque limits from the URDF (87 N·m on joints 1–4, 12 N·m on 5–7).
 
-``F`` and ``τ`` are RMS norms along each arm's reference over 100 s (``tests/test_panda.py`` recomputes
-them from the plants and checks these constants).
+``F`` and ``τ`` are RMS norms along each arm's reference over 100 s (:func:`gain_rule`, which
+``tests/test_panda.py`` runs to check these constants; docs/robots.md applies it to a UR5).
 """
 from __future__ import annotations
 
@@ -51,6 +51,27 @@ def reference_arrays():
     freqs = np.column_stack([0.4 + 0.13 * j, 1.1 + 0.17 * j])
     phases = np.column_stack([2 * np.pi * j / 7, np.pi / 3 + 4 * np.pi * j / 7])
     return np.array(PANDA_HOME), REFERENCE_AMPLITUDE, freqs, phases
+
+
+def drift_and_torque_rms(plant, reference, duration: float = 100.0, dt: float = 0.05) -> tuple[float, float]:
+    """RMS ‖f‖ and RMS ‖torque‖ (``g⁻¹(ẍ_d − f)``) along ``reference`` over ``[0, duration)``, sampled every ``dt``."""
+    import numpy as np
+
+    X, V, A = reference.sample(np.arange(0.0, duration, dt))
+    F = np.array([plant.f(x, v) for x, v in zip(X, V)])
+    tau = np.array([np.linalg.solve(plant.g(x, v), a - f) for x, v, a, f in zip(X, V, A, F)])
+    return math.sqrt(np.mean(np.sum(F ** 2, 1))), math.sqrt(np.mean(np.sum(tau ** 2, 1)))
+
+
+def gain_rule(plant, reference) -> tuple[float, float]:
+    """The rule for any arm (module docstring): ``(c, r_u)`` from its drift and torque along its reference,
+    against the paper's two-link on its own; then ``panda_gains(c)`` and ``MPCConfig(r_u=r_u)``."""
+    from ..plants import TwoLink
+    from ..references import TwoLinkReference
+
+    F2, T2 = drift_and_torque_rms(TwoLink(), TwoLinkReference())
+    F, T = drift_and_torque_rms(plant, reference)
+    return math.sqrt(F / F2), MPCConfig().r_u * (T2 / T) ** 2   # the paper's r_u = 1e-4
 
 
 def panda_gains(c: float = BANDWIDTH_SCALE) -> Gains:
