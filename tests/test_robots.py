@@ -158,3 +158,16 @@ def test_urdf_arm_pickles():
     arm2 = pickle.loads(pickle.dumps(arm))
     q = np.linspace(-1, 1, 7)
     np.testing.assert_array_equal(arm2.f(q, q), arm.f(q, q))
+
+
+def test_docs_robots_recipe_runs(capsys):
+    """docs/robots.md's "bring your own arm" block (a UR5) runs as written and prints what the page says."""
+    import pathlib
+    import re
+
+    page = (pathlib.Path(__file__).resolve().parents[1] / "docs" / "robots.md").read_text()
+    blocks = re.findall(r"```python\n(.*?)```", page, flags=re.S)
+    assert len(blocks) == 1
+    exec(compile(blocks[0], "docs/robots.md", "exec"), {})
+    printed = capsys.readouterr().out
+    assert "c = 3.852: alpha1 = k_r = 19.26, alpha2 = k_f = 38.52; NMPC r_u = 1.31e-06" in printed
