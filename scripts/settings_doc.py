@@ -7,7 +7,9 @@ from pathlib import Path
 from lbdnn import config
 
 SECTIONS = [("(top level)", config.ExperimentConfig), ("[gains]", config.Gains), ("[network]", config.NetworkConfig),
-            ("[sim]", config.SimConfig), ("[metrics]", config.MetricsConfig), ("[mpc]", config.MPCConfig)]
+            ("[sim]", config.SimConfig), ("[metrics]", config.MetricsConfig), ("[mpc]", config.MPCConfig),
+            ("[robot] (experiment = \"panda\" only; docs/robots.md)", config.RobotConfig),
+            ("[robot.mujoco]", config.MujocoOptions)]
 
 
 def field_docs(cls):
@@ -26,7 +28,7 @@ for title, cls in SECTIONS:
     docs = field_docs(cls)
     out += [f"## {title}", "", "| field | default | meaning |", "|---|---|---|"]
     for f in dataclasses.fields(cls):
-        if dataclasses.is_dataclass(f.type) or f.name in ("gains", "network", "sim", "metrics", "mpc"):
+        if dataclasses.is_dataclass(f.type) or f.name in ("gains", "network", "sim", "metrics", "mpc", "robot", "mujoco"):
             continue
         default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
         out.append(f"| `{f.name}` | `{default!r}` | {docs.get(f.name, '')} |")

@@ -11,7 +11,7 @@ from lbdnn.results import SimulationResult
 from lbdnn.simulator import SimulationOptions
 
 SETTINGS = [config.Gains, config.NetworkConfig, config.SimConfig, config.MetricsConfig, config.MPCConfig,
-            config.ExperimentConfig, SimulationOptions, SimulationResult]
+            config.ExperimentConfig, config.RobotConfig, config.MujocoOptions, SimulationOptions, SimulationResult]
 
 
 def documented_fields(cls):
