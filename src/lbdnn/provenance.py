@@ -11,6 +11,8 @@ import json
 
 #: changes that keep a run comparable with the paper (the paper reports single runs of every method).
 COMPARABLE = ("seed", "methods")
+#: the built-in experiments the paper ran (the Panda has presets, but no paper numbers).
+PAPER_EXPERIMENTS = ("two-link", "uuv")
 
 
 def _flatten(d, prefix=""):
@@ -33,8 +35,10 @@ def overrides(settings: dict) -> list[str] | None:
     to compare with)."""
     from .config import preset
 
+    from .config import EXPERIMENT_PRESETS
+
     exp = settings.get("experiment")
-    if exp not in ("two-link", "uuv"):
+    if exp not in EXPERIMENT_PRESETS:
         return None
     base = _flatten(preset(exp, settings.get("preset", "paper")).to_dict())
     got = _flatten(settings)
@@ -48,8 +52,8 @@ def overrides(settings: dict) -> list[str] | None:
 
 
 def paper_comparable(settings: dict) -> bool:
-    """True when the paper's numbers apply: a built-in experiment with its preset's settings."""
-    return overrides(settings) == []
+    """True when the paper's numbers apply: one of the paper's experiments with its preset's settings."""
+    return settings.get("experiment") in PAPER_EXPERIMENTS and overrides(settings) == []
 
 
 def describe(settings: dict) -> str:

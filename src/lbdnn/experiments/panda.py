@@ -44,7 +44,8 @@ def metrics(res, cfg: ExperimentConfig, ctrl) -> dict:
 
 
 def table(cfg: ExperimentConfig, methods: dict) -> str:
-    return two_link.table(cfg, methods, paper=None, keys=METRIC_KEYS, headers=HEADERS, system=_system(cfg))
+    return two_link.table(cfg, methods, paper=None, keys=METRIC_KEYS, headers=HEADERS, system=_system(cfg),
+                          integrator="MuJoCo's" if cfg.robot.truth == "mujoco" else None)
 
 
 def figures(cfg: ExperimentConfig, results: dict, out: Path) -> list[Path]:

@@ -46,12 +46,13 @@ def metrics(res, cfg: ExperimentConfig, ctrl) -> dict:
 
 def table(cfg: ExperimentConfig, methods: dict, paper: dict | None = PAPER_TABLE_I, *, keys=METRIC_KEYS,
           headers=("‖e‖ RMS (deg)", "‖u‖ RMS (N·m)", "on-traj. f err", "test-set f err"),
-          system: str = "Two-link") -> str:
+          system: str = "Two-link", integrator: str | None = None) -> str:
     """Table I layout, our numbers beside the paper's (``paper=None``, or settings changed from the preset
     in more than seed and methods: our numbers only, the changes named in the footer).
 
     Also the table of a custom experiment (:mod:`lbdnn.experiments.custom`), with its own ``keys``,
-    ``headers`` and ``system`` name and no paper columns.
+    ``headers`` and ``system`` name and no paper columns; ``integrator`` names an engine that replaced
+    ``sim.integrator`` (the Panda's MuJoCo truth).
     """
     from ..provenance import describe, paper_comparable
 
@@ -78,7 +79,7 @@ def table(cfg: ExperimentConfig, methods: dict, paper: dict | None = PAPER_TABLE
     note = (f"\n{system}, {describe(cfg.to_dict())}, seed {cfg.seed}, {net.hidden_layers}×{net.neurons} "
             f"{net.activation}{arch} network, {cfg.sim.duration:g} s, SNR "
             f"{'off' if not np.isfinite(cfg.sim.effective_snr) else f'{cfg.sim.effective_snr:g} dB'}, "
-            f"integrator {cfg.sim.integrator}. ‖e‖ and function errors over [{ss:g}, {cfg.sim.duration:g}] s, "
+            f"integrator {integrator or cfg.sim.integrator}. ‖e‖ and function errors over [{ss:g}, {cfg.sim.duration:g}] s, "
             f"‖u‖ over the whole run; test-set error over {cfg.metrics.test_count} fixed points at the end.\n")
     if cfg.faults.active:
         note += f"\n**Faults injected:** {cfg.faults.describe()} — not comparable with the paper's fault-free numbers.\n"
