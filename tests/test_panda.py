@@ -26,6 +26,7 @@ def test_gain_rule_constants_follow_from_the_plants():
     for name in ("alpha3", "gamma0", "beta0", "kappa0", "k_theta", "theta_bar"):
         assert getattr(g, name) == getattr(PAPER, name)
     assert cfg.mpc.u_max == PANDA_EFFORT and cfg.mpc.r_u == MPC_R_U
+    np.testing.assert_array_equal(common.build_plant(cfg).model.effortLimit, PANDA_EFFORT)   # the URDF's limits
     assert (cfg.mpc.horizon, cfg.mpc.dt_model, cfg.mpc.q_e, cfg.mpc.q_r) == (5, 0.01, 1.0, 1.0)
 
 

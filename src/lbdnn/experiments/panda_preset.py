@@ -85,8 +85,9 @@ def panda_preset(name: str) -> ExperimentConfig:
     friction loss and joint limits the controller's model lacks."""
     cfg = ExperimentConfig(
         experiment="panda", preset=name, x0=PANDA_HOME, xd0=(0.0,) * 7, gains=panda_gains(),
-        # 40 s: the MPC's solves on 7 joints cost ~25 ms each (10⁴ solves would be minutes per seed);
-        # the error and function metrics are over the second half, [20, 40] s.
+        # 40 s: the NMPC's solves on 7 joints cost ≈ 11 ms of CPU each (4,000 per run; 100 s runs of every
+        # method over five seeds and two presets would cost hours on a 2-core machine); the error and
+        # function metrics are over the second half, [20, 40] s.
         sim=SimConfig(duration=40.0),
         metrics=MetricsConfig(steady_start=20.0),
         mpc=MPCConfig(r_u=MPC_R_U, u_max=PANDA_EFFORT),
