@@ -93,7 +93,9 @@ def panda_preset(name: str) -> ExperimentConfig:
         mpc=MPCConfig(r_u=MPC_R_U, u_max=PANDA_EFFORT),
     )
     if name == "mujoco":
-        # Dry friction of 0.5 N·m per joint (of the order of a real Panda joint's; 18× the torque joint 7
-        # needs along the reference) and the URDF's position limits, both unknown to every controller.
-        cfg = replace(cfg, robot=RobotConfig(truth="mujoco", mujoco=MujocoOptions(friction_loss=0.5, joint_limits=True)))
+        # Dry friction of 0.5 N·m per joint (a round value fixed before any run, not identified; 18× the
+        # torque joint 7 needs along the reference) and the URDF's position limits, both unknown to every
+        # controller.
+        mujoco = MujocoOptions(friction_loss=0.5, joint_limits=True)
+        cfg = replace(cfg, robot=RobotConfig(truth="mujoco", mujoco=mujoco))
     return cfg
