@@ -15,11 +15,12 @@ COMPARABLE = ("seed", "methods")
 PAPER_EXPERIMENTS = ("two-link", "uuv")
 
 
-def _flatten(d, prefix=""):
+def flatten(d: dict, prefix="") -> dict:
+    """Nested settings as one level of dotted keys (``{"gains": {"k_f": 10}}`` → ``{"gains.k_f": 10}``)."""
     out = {}
     for k, v in d.items():
         if isinstance(v, dict):
-            out.update(_flatten(v, f"{prefix}{k}."))
+            out.update(flatten(v, f"{prefix}{k}."))
         else:
             out[f"{prefix}{k}"] = v
     return out
@@ -40,8 +41,8 @@ def overrides(settings: dict) -> list[str] | None:
     exp = settings.get("experiment")
     if exp not in EXPERIMENT_PRESETS:
         return None
-    base = _flatten(preset(exp, settings.get("preset", "paper")).to_dict())
-    got = _flatten(settings)
+    base = flatten(preset(exp, settings.get("preset", "paper")).to_dict())
+    got = flatten(settings)
     out = []
     for path in sorted(set(base) | set(got)):
         if path.split(".")[0] in COMPARABLE:

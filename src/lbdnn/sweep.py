@@ -53,6 +53,7 @@ from . import __version__
 from .errors import LbdnnError, SettingsError
 from .folder_lock import locked_folder
 from .io import atomic_save_npz, atomic_write_json, atomic_write_text
+from .provenance import flatten
 from .seed_table import fmt, fmt_stat, stats, table_md  # noqa: F401 - the aggregate's statistics and table
 
 FORMAT = "lbdnn-sweep-run/1"
@@ -527,16 +528,6 @@ def _compute(runs, out, records, pending, corrupt, workers, dask, progress, echo
 
 # ----------------------------------------------------------------------------- aggregate
 
-def _flatten(d: dict, prefix="") -> dict:
-    out = {}
-    for k, v in d.items():
-        if isinstance(v, dict):
-            out.update(_flatten(v, f"{prefix}{k}."))
-        else:
-            out[f"{prefix}{k}"] = v
-    return out
-
-
 def metric_keys(records) -> list[str]:
     keys = []
     for rec in records:
@@ -549,7 +540,7 @@ def metric_keys(records) -> list[str]:
 
 def group_runs(records) -> tuple[list[str], list[dict]]:
     """Group records that differ only by seed. Returns (the varying setting paths, groups)."""
-    flats = [_flatten(r["settings"]) for r in records]
+    flats = [flatten(r["settings"]) for r in records]
     paths = []
     for p in (flats[0] if flats else {}):
         if p == "seed":
