@@ -24,9 +24,9 @@ install: $(STAMP)
 demo: $(STAMP)
 	$(BIN)/lbdnn run two-link --out results/two-link
 
-## make test: the whole test suite (slow experiment tests included)
+## make test: the whole test suite (slow experiment tests included), one worker per core, a file per worker
 test: $(STAMP)
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n auto --dist loadfile
 
 bench: $(STAMP)
 	$(BIN)/lbdnn bench
