@@ -67,7 +67,12 @@ def run_case(name: str, method: str) -> dict:
     for key, val in res.diagnostics.items():
         out[f"diag_{key}"] = val
     # Every THIN-th sample and the last one: a change anywhere in the loop propagates to them, and the
-    # golden files stay small (the noise makes the logs incompressible).
+    # golden files stay small (the noise makes the logs incompressible).  The per-sample flags (feedback
+    # lost, each fault) are sparse and kept whole.
     keep = np.r_[np.arange(0, STEPS, THIN), STEPS - 1]
-    return {k: np.asarray(v, dtype=float)[keep] if np.ndim(v) and len(v) == STEPS else np.asarray(v, dtype=float)
-            for k, v in out.items()}
+    arrays = {k: np.asarray(v, dtype=float)[keep] if np.ndim(v) and len(v) == STEPS else np.asarray(v, dtype=float)
+              for k, v in out.items()}
+    arrays["lost"] = np.asarray(res.lost, dtype=float)
+    for key, val in res.faults.items():
+        arrays[f"fault_{key}"] = np.asarray(val, dtype=float)
+    return arrays

@@ -7,15 +7,14 @@ product, a moved update — is caught, not only changes large enough to move a t
 import numpy as np
 import pytest
 
-from golden_cases import CASES, GOLDEN, run_case
+from golden_cases import CASES, GOLDEN, STEPS, run_case
 
 PAIRS = [(name, method) for name, (_, methods) in CASES.items() for method in methods]
 
 
 @pytest.mark.parametrize(("name", "method"), PAIRS, ids=[f"{n}-{m}" for n, m in PAIRS])
 def test_matches_golden_log(name, method):
-    with np.load(GOLDEN / f"{name}.npz") as z:
-        golden = {k.split("/", 1)[1]: z[k] for k in z.files if k.startswith(method + "/")}
+    golden = _golden(name, method)
     new = run_case(name, method)
     assert sorted(new) == sorted(golden), f"logged quantities changed: {sorted(set(new) ^ set(golden))}"
     for key, old in golden.items():
@@ -23,14 +22,24 @@ def test_matches_golden_log(name, method):
         np.testing.assert_allclose(new[key], old, rtol=1e-10, atol=1e-10 * scale, err_msg=f"{name}/{method}: {key}")
 
 
+def _golden(name, method):
+    with np.load(GOLDEN / f"{name}.npz") as z:
+        return {k.split("/", 1)[1]: z[k] for k in z.files if k.startswith(method + "/")}
+
+
 def test_golden_cases_exercise_what_they_name():
-    """The fault cases really inject their faults and the loss case really loses feedback (else the test above
-    would pin nothing about them)."""
-    faults = run_case("two_link_faults", "composite")
-    loss = run_case("two_link_loss", "observer")
-    with np.load(GOLDEN / "two_link_antiwindup.npz") as z, np.load(GOLDEN / "two_link.npz") as plain:
-        # report_applied changes the observer's states once the actuator saturates
-        assert not np.allclose(z["observer/f_est"], plain["observer/f_est"])
-        assert np.abs(z["pd/u"]).max() <= 40.0 + 1e-12
-    assert np.isnan(faults["f_est"]).sum() == 0
-    assert loss["f_est"].shape == (251, 2)
+    """Each case really contains what it is named after (else the test above would pin nothing about it)."""
+    t = np.arange(STEPS) * 0.01
+    loss = _golden("two_link_loss", "observer")
+    assert np.array_equal(loss["lost"].astype(bool), (t >= 4.0) & (t < 6.0))
+    faults = _golden("two_link_faults", "composite")
+    for flag in ("dropout", "spike", "stuck", "saturated", "rate_limited"):
+        assert faults[f"fault_{flag}"].sum() > 0, flag
+    drift = _golden("two_link_drift", "pd")
+    assert drift["fault_drift_factor"].max() == pytest.approx(1.5)
+    plain, windup = _golden("two_link", "observer"), _golden("two_link_antiwindup", "observer")
+    assert windup["fault_saturated"].sum() > 0
+    assert not np.allclose(windup["f_est"], plain["f_est"])   # report_applied moved the observer's states
+    assert np.abs(_golden("two_link_antiwindup", "pd")["u"]).max() <= 40.0 + 1e-12
+    assert _golden("uuv", "composite")["lost"].sum() == 100
+    assert _golden("two_link_resnet", "composite")["theta"].size != _golden("two_link", "composite")["theta"].size
