@@ -13,41 +13,109 @@ Any other architecture plugs into the controllers through the same
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+import math
 
 import numpy as np
 
+from .jit import kernel
 
-def _tanh(z):
-    return np.tanh(z)
-
-
-def _dtanh(z, s):
-    return 1.0 - s * s
+#: name → the code the kernels switch on.
+ACTIVATIONS = {"tanh": 0, "sigmoid": 1, "swish": 2}
 
 
-def _sigmoid(z):
-    return 0.5 * (1.0 + np.tanh(0.5 * z))  # overflow-free logistic
+@kernel
+def activation(z, kind):
+    """ς(z): tanh (0), the logistic written overflow-free through tanh (1), swish z·logistic(z) (2)."""
+    if kind == 0:
+        return math.tanh(z)
+    sg = 0.5 * (1.0 + math.tanh(0.5 * z))
+    if kind == 1:
+        return sg
+    return z * sg
 
 
-def _dsigmoid(z, s):
-    return s * (1.0 - s)
-
-
-def _swish(z):
-    return z * _sigmoid(z)
-
-
-def _dswish(z, s):
-    sg = _sigmoid(z)
+@kernel
+def activation_slope(z, s, kind):
+    """ς'(z) given ``s = ς(z)``."""
+    if kind == 0:
+        return 1.0 - s * s
+    if kind == 1:
+        return s * (1.0 - s)
+    sg = 0.5 * (1.0 + math.tanh(0.5 * z))
     return sg + z * sg * (1.0 - sg)
 
 
-#: name → (ς, ς') where ς' takes the pre-activation ``z`` and ``ς(z)``.
-ACTIVATIONS = {
-    "tanh": (_tanh, _dtanh),
-    "sigmoid": (_sigmoid, _dsigmoid),
-    "swish": (_swish, _dswish),
-}
+@kernel
+def mlp_forward(x, theta, offs, rows, k, L, n, kind, Phi, D, y):
+    """Φ(x, θ) into ``y``: ``Φ_j = V_jᵀ φ_j``, ``φ_{j+1} = [ς(Φ_j); 1]`` kept in ``Phi[j+1]`` (``Phi[0] = [x; 1]``),
+    ς'(Φ_j) in ``D[j]``.  ``V_j[a, b] = θ[offs[j] + a + b·rows[j]]`` (column-major vec)."""
+    ni = x.shape[0]
+    for a in range(ni):
+        Phi[0, a] = x[a]
+    Phi[0, ni] = 1.0
+    for j in range(k):
+        rj = rows[j]
+        off = offs[j]
+        for b in range(L):
+            base = off + b * rj
+            s = 0.0
+            for a in range(rj):
+                s += Phi[j, a] * theta[base + a]
+            sv = activation(s, kind)
+            Phi[j + 1, b] = sv
+            D[j, b] = activation_slope(s, sv, kind)
+        Phi[j + 1, L] = 1.0
+    off = offs[k]
+    rk = L + 1
+    for i in range(n):
+        base = off + i * rk
+        s = 0.0
+        for a in range(rk):
+            s += Phi[k, a] * theta[base + a]
+        y[i] = s
+
+
+@kernel
+def mlp_forward_jacobian(x, theta, offs, rows, k, L, n, kind, Phi, D, B, Bn, y, J):
+    """Φ into ``y`` and Φ' = ∂Φ/∂θ into ``J`` (n×p): block j is ``B_j[i, b] φ_j[a]`` at column
+    ``offs[j] + a + b·rows[j]`` (eq. (Phiprime_j)); ``B_k = I``, ``B_{j−1} = (B_j V_j[:-1]ᵀ) ⊙ ς'(Φ_{j−1})``."""
+    mlp_forward(x, theta, offs, rows, k, L, n, kind, Phi, D, y)
+    off = offs[k]
+    rk = L + 1
+    for i in range(n):                        # output block: ∂Φ_i/∂V_k[a, b] = δ_ib φ_k[a]
+        for c in range(off, offs[k + 1]):
+            J[i, c] = 0.0
+        for a in range(rk):
+            J[i, off + a + i * rk] = Phi[k, a]
+    for i in range(n):                        # B_{k−1}[i, c] = V_k[c, i] ς'(Φ_{k−1})[c]
+        for c in range(L):
+            B[i, c] = theta[off + c + i * rk] * D[k - 1, c]
+    for j in range(k - 1, -1, -1):
+        rj = rows[j]
+        off = offs[j]
+        for i in range(n):
+            for b in range(L):
+                bb = B[i, b]
+                base = off + b * rj
+                for a in range(rj):
+                    J[i, base + a] = bb * Phi[j, a]
+        if j > 0:
+            for i in range(n):
+                for c in range(L):
+                    s = 0.0
+                    for b in range(L):
+                        s += B[i, b] * theta[off + c + b * rj]
+                    Bn[i, c] = s * D[j - 1, c]
+            for i in range(n):
+                for c in range(L):
+                    B[i, c] = Bn[i, c]
+
+
+@kernel
+def mlp_forward_batch(X, theta, offs, rows, k, L, n, kind, Phi, D, Y):
+    """Φ at each row of ``X`` into the rows of ``Y``."""
+    for r in range(X.shape[0]):
+        mlp_forward(X[r], theta, offs, rows, k, L, n, kind, Phi, D, Y[r])
 
 
 def check_architecture(kind: str, activation: str, **sizes) -> None:
@@ -76,8 +144,8 @@ class Network(ABC):
 
     def _check(self, x, theta):
         """``(x, θ)`` as float arrays of shapes ``(input_size,)`` and ``(num_params,)``, else a named error."""
-        x = np.asarray(x, dtype=float)
-        theta = np.asarray(theta, dtype=float)
+        x = np.ascontiguousarray(x, dtype=float)        # one compiled specialization of the kernels
+        theta = np.ascontiguousarray(theta, dtype=float)
         name = type(self).__name__
         if x.shape != (self.input_size,):
             raise ValueError(f"{name}: input must have shape ({self.input_size},), got {x.shape}")
@@ -136,122 +204,45 @@ class MLP(Network):
         self.hidden_layers = int(hidden_layers)
         self.neurons = int(neurons)
         self.activation = activation
-        self._act, self._dact = ACTIVATIONS[activation]
         L, k = self.neurons, self.hidden_layers
         # (rows, cols) of V_0 … V_k; rows include the bias row.
         self.shapes = [(self.input_size + 1, L)] + [(L + 1, L)] * (k - 1) + [(L + 1, self.output_size)]
         self.offsets = np.cumsum([0] + [r * c for r, c in self.shapes]).tolist()
         self.num_params = self.offsets[-1]
-        # Preallocated augmented layer inputs φ_j (last entry is the constant 1).
-        self._phi = [np.ones(r) for r, _ in self.shapes]
-        # Work buffers of forward_and_jacobian, stacked over the hidden layers so that the
-        # k−1 equally shaped hidden blocks of Φ' are written by one broadcast multiply:
-        #   _Phi[j−1] = φ_j = [ς(Φ_{j−1}); 1] (j = 1..k),  _Z[j] = Φ_j pre-activation,
-        #   _B[j] = B_j = ∂Φ/∂Φ_j (j = 0..k−1; B_k = I_n is implicit).
-        self._Phi = np.ones((k, L + 1))
-        self._Z = np.empty((k, L))
-        self._B = np.empty((k, self.output_size, L))
-        self._eye = np.eye(self.output_size)
-        # Per-layer views of those buffers, made once (a view costs as much as a tiny op).
-        self._Zv = list(self._Z)
-        self._Sv = [row[:-1] for row in self._Phi]
-        self._Phiv = list(self._Phi)
-        self._Bv = list(self._B)
+        self._offs = np.array(self.offsets, dtype=np.int64)
+        self._rows = np.array([r for r, _ in self.shapes], dtype=np.int64)
+        self._kind = ACTIVATIONS[activation]
+        # The kernels' work buffers: φ_j (row j), ς'(Φ_j), B_j and its successor.
+        self._Phi = np.ones((k + 1, max(self.input_size, L) + 1))
         self._D = np.empty((k, L))
-        self._bcast = (self._B[0][:, :, None], self._phi[0][None, None, :],
-                       self._B[1:].transpose(1, 0, 2)[:, :, :, None], self._Phi[None, :k - 1, None, :],
-                       self._eye[:, :, None], self._Phi[k - 1][None, None, :])
-        self._fphi = [np.ones(r) for r, _ in self.shapes]   # forward()'s own buffers
-        self._fz = [np.empty(L) for _ in range(k)]
-        self._theta_views = (None, None)     # (θ array, its weight views) — θ̂ is updated in place
-        self._out_views: dict[int, tuple] = {}
+        self._B = np.empty((self.output_size, L))
+        self._Bn = np.empty((self.output_size, L))
 
-    def _views_of(self, theta):
-        """``V_j`` and ``V_j[:-1]ᵀ`` as views of ``theta``, cached while the same array is passed."""
-        held, views = self._theta_views
-        if held is not theta:
-            Vs = self.weights(theta)
-            views = (Vs, [V[:-1, :].T for V in Vs])
-            self._theta_views = (theta, views)
-        return views
-
-    def _blocks_of(self, J, cache=True):
-        """Views of ``J`` (C-ordered) for the input block, the stacked hidden blocks and the output block."""
-        hit = self._out_views.get(id(J)) if cache else None
-        if hit is not None and hit[0] is J:
-            return hit[1]
-        n, k, L, o = self.output_size, self.hidden_layers, self.neurons, self.offsets
-        blocks = (J[:, o[0]:o[1]].reshape(n, L, self.input_size + 1),       # [i, b, a] = B_0[i,b] φ_0[a]
-                  J[:, o[1]:o[k]].reshape(n, k - 1, L, L + 1),             # [i, j−1, b, a], j = 1..k−1
-                  J[:, o[k]:o[k + 1]].reshape(n, n, L + 1))                # [i, b, a] = δ_ib φ_k[a]
-        if cache:
-            if len(self._out_views) > 8:
-                self._out_views.clear()
-            self._out_views[id(J)] = (J, blocks)                            # holds J: the id stays unique
-        return blocks
+    def kernel_args(self) -> tuple:
+        """The architecture and work buffers that follow ``(x, θ)`` in the MLP kernels."""
+        return (self._offs, self._rows, self.hidden_layers, self.neurons, self.output_size, self._kind,
+                self._Phi, self._D)
 
     def forward(self, x, theta):
         x, theta = self._check(x, theta)
-        Vs, _ = self._views_of(theta)
-        h = self._fphi[0]                     # [x; 1], then [ς(Φ_j); 1] in preallocated buffers
-        h[:-1] = x
-        for V, nxt, z in zip(Vs[:-1], self._fphi[1:], self._fz):
-            np.dot(h, V, out=z)
-            if self.activation == "tanh":
-                np.tanh(z, out=nxt[:-1])
-            else:
-                nxt[:-1] = self._act(z)
-            h = nxt
-        return h @ Vs[-1]
+        y = np.empty(self.output_size)
+        mlp_forward(x, theta, *self.kernel_args(), y)
+        return y
 
     def forward_batch(self, X, theta):
-        X = np.atleast_2d(np.asarray(X, dtype=float))
+        X = np.ascontiguousarray(np.atleast_2d(np.asarray(X, dtype=float)))
         if X.shape[1] != self.input_size:
             raise ValueError(f"MLP: inputs must have {self.input_size} columns, got {X.shape[1]}")
-        Vs = self.weights(np.asarray(theta, dtype=float))
-        ones = np.ones((X.shape[0], 1))
-        h = np.hstack([X, ones])
-        for V in Vs[:-1]:
-            h = np.hstack([self._act(h @ V), ones])
-        return h @ Vs[-1]
+        Y = np.empty((X.shape[0], self.output_size))
+        mlp_forward_batch(X, np.ascontiguousarray(theta, dtype=float), *self.kernel_args(), Y)
+        return Y
 
     def forward_and_jacobian(self, x, theta, out=None):
         x, theta = self._check(x, theta)
-        n, k = self.output_size, self.hidden_layers
-        Vs, Wt = self._views_of(theta)
-        phi0, Z, S, B = self._phi[0], self._Zv, self._Sv, self._Bv
-        tanh = self.activation == "tanh"
-        # Forward: Φ_j = V_jᵀ φ_j, φ_{j+1} = [ς(Φ_j); 1] written straight into the stacked buffer.
-        phi0[:-1] = x
-        h = phi0
-        for j in range(k):
-            np.dot(h, Vs[j], out=Z[j])
-            if tanh:
-                np.tanh(Z[j], out=S[j])
-            else:
-                S[j][...] = self._act(Z[j])
-            h = self._Phiv[j]
-        y = h @ Vs[k]
-        # The block views below need a C-ordered J; any other ``out`` is filled by a copy.
         direct = out is not None and out.flags.c_contiguous and out.dtype == np.float64
-        J = out if direct else np.empty((n, self.num_params))
-        # Backward: B_k = I_n,  B_{j−1} = (B_j V_j[:-1]ᵀ) ⊙ ς'(Φ_{j−1})  (ς' of all layers at once).
-        if tanh:                                                    # ς' = 1 − ς²
-            D = np.multiply(self._Phi[:, :-1], self._Phi[:, :-1], out=self._D)
-            np.subtract(1.0, D, out=D)
-        else:
-            D = self._dact(self._Z, self._Phi[:, :-1])
-        np.multiply(Wt[k], D[k - 1], out=B[k - 1])
-        for j in range(k - 1, 0, -1):
-            np.dot(B[j], Wt[j], out=B[j - 1])
-            np.multiply(B[j - 1], D[j - 1], out=B[j - 1])
-        # Φ' block j, row i: vec of outer(φ_j, B_j[i]) in column-major order (eq. (Phiprime_j)).
-        J0, Jh, Jk = self._blocks_of(J, cache=direct)
-        b0, p0, bh, ph, ek, pk = self._bcast
-        np.multiply(b0, p0, out=J0)
-        if k > 1:
-            np.multiply(bh, ph, out=Jh)                             # all k−1 hidden blocks at once
-        np.multiply(ek, pk, out=Jk)
+        J = out if direct else np.empty((self.output_size, self.num_params))
+        y = np.empty(self.output_size)
+        mlp_forward_jacobian(x, theta, *self.kernel_args(), self._B, self._Bn, y, J)
         if out is not None and not direct:
             out[...] = J
             J = out

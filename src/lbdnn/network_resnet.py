@@ -21,7 +21,88 @@ from __future__ import annotations
 
 import numpy as np
 
-from .network import ACTIVATIONS, Network, check_architecture
+from .jit import kernel
+from .network import ACTIVATIONS, Network, activation, activation_slope, check_architecture
+
+
+@kernel
+def resnet_forward(x, theta, offs, k, L, n, kind, Phi, D, h, y):
+    """Φ(x, θ) into ``y``; ``Phi[0] = [x; 1]``, ``Phi[j+1] = φ_j = [ς(h_j); 1]``, ``D[j] = ς'(h_j)``."""
+    ni = x.shape[0]
+    for a in range(ni):
+        Phi[0, a] = x[a]
+    Phi[0, ni] = 1.0
+    ri = ni + 1
+    for b in range(L):                                 # h_0 = W_inᵀ [x; 1]
+        s = 0.0
+        for a in range(ri):
+            s += Phi[0, a] * theta[b * ri + a]
+        h[b] = s
+    rl = L + 1
+    for j in range(k + 1):
+        for b in range(L):
+            sv = activation(h[b], kind)
+            Phi[j + 1, b] = sv
+            D[j, b] = activation_slope(h[b], sv, kind)
+        Phi[j + 1, L] = 1.0
+        if j < k:                                      # h_{j+1} = h_j + V_{j+1}ᵀ φ_j
+            off = offs[j + 1]
+            for b in range(L):
+                s = 0.0
+                for a in range(rl):
+                    s += Phi[j + 1, a] * theta[off + b * rl + a]
+                h[b] += s
+    off = offs[k + 1]
+    for i in range(n):                                 # Φ = W_outᵀ φ_k
+        s = 0.0
+        for a in range(rl):
+            s += Phi[k + 1, a] * theta[off + i * rl + a]
+        y[i] = s
+
+
+@kernel
+def resnet_forward_jacobian(x, theta, offs, k, L, n, kind, Phi, D, h, B, Bn, y, J):
+    """Φ into ``y`` and Φ' into ``J`` (n×p) by the residual recursion of the module docstring."""
+    resnet_forward(x, theta, offs, k, L, n, kind, Phi, D, h, y)
+    rl = L + 1
+    off = offs[k + 1]
+    for i in range(n):                                 # output block: δ_ib φ_k[a]
+        for c in range(off, offs[k + 2]):
+            J[i, c] = 0.0
+        for a in range(rl):
+            J[i, off + a + i * rl] = Phi[k + 1, a]
+    for i in range(n):                                 # B_k = W_out[:-1]ᵀ ⊙ ς'(h_k)
+        for c in range(L):
+            B[i, c] = theta[off + c + i * rl] * D[k, c]
+    for j in range(k, 0, -1):
+        off = offs[j]
+        for i in range(n):                             # block V_j: B_j[i, b] φ_{j−1}[a]
+            for b in range(L):
+                bb = B[i, b]
+                for a in range(rl):
+                    J[i, off + b * rl + a] = bb * Phi[j, a]
+        for i in range(n):                             # B_{j−1} = B_j + (B_j V_j[:-1]ᵀ) ⊙ ς'(h_{j−1})
+            for c in range(L):
+                s = 0.0
+                for b in range(L):
+                    s += B[i, b] * theta[off + c + b * rl]
+                Bn[i, c] = B[i, c] + s * D[j - 1, c]
+        for i in range(n):
+            for c in range(L):
+                B[i, c] = Bn[i, c]
+    ri = x.shape[0] + 1
+    for i in range(n):                                 # input block: B_0[i, b] [x; 1][a]
+        for b in range(L):
+            bb = B[i, b]
+            for a in range(ri):
+                J[i, b * ri + a] = bb * Phi[0, a]
+
+
+@kernel
+def resnet_forward_batch(X, theta, offs, k, L, n, kind, Phi, D, h, Y):
+    """Φ at each row of ``X`` into the rows of ``Y``."""
+    for r in range(X.shape[0]):
+        resnet_forward(X[r], theta, offs, k, L, n, kind, Phi, D, h, Y[r])
 
 
 class ResNet(Network):
@@ -55,62 +136,44 @@ class ResNet(Network):
         self.blocks = int(blocks)
         self.width = int(width)
         self.activation = activation
-        self._act, self._dact = ACTIVATIONS[activation]
         L, k = self.width, self.blocks
         #: (rows, cols) of W_in, V_1 … V_k, W_out; rows include the bias row.
         self.shapes = [(self.input_size + 1, L)] + [(L + 1, L)] * k + [(L + 1, self.output_size)]
         self.offsets = np.cumsum([0] + [r * c for r, c in self.shapes]).tolist()
         self.num_params = self.offsets[-1]
 
-    # ------------------------------------------------------------------ parameters
+        self._offs = np.array(self.offsets, dtype=np.int64)
+        self._kind = ACTIVATIONS[activation]
+        self._Phi = np.ones((k + 2, max(self.input_size, L) + 1))     # [x; 1], φ_0 … φ_k
+        self._D = np.empty((k + 1, L))
+        self._h = np.empty(L)
+        self._B = np.empty((self.output_size, L))
+        self._Bn = np.empty((self.output_size, L))
 
-    # ------------------------------------------------------------------ evaluation
+    def kernel_args(self) -> tuple:
+        """The architecture and work buffers that follow ``(x, θ)`` in the ResNet kernels."""
+        return (self._offs, self.blocks, self.width, self.output_size, self._kind, self._Phi, self._D, self._h)
 
     def forward(self, x, theta):
         x, theta = self._check(x, theta)
-        return self.forward_batch(x[None, :], theta)[0]
+        y = np.empty(self.output_size)
+        resnet_forward(x, theta, *self.kernel_args(), y)
+        return y
 
     def forward_batch(self, X, theta):
-        X = np.atleast_2d(np.asarray(X, dtype=float))
+        X = np.ascontiguousarray(np.atleast_2d(np.asarray(X, dtype=float)))
         if X.shape[1] != self.input_size:
             raise ValueError(f"ResNet: inputs must have {self.input_size} columns, got {X.shape[1]}")
-        Ws = self.weights(np.asarray(theta, dtype=float))
-        h = X @ Ws[0][:-1] + Ws[0][-1]
-        for V in Ws[1:-1]:
-            h = h + self._act(h) @ V[:-1] + V[-1]
-        W = Ws[-1]
-        return self._act(h) @ W[:-1] + W[-1]
+        Y = np.empty((X.shape[0], self.output_size))
+        resnet_forward_batch(X, np.ascontiguousarray(theta, dtype=float), *self.kernel_args(), Y)
+        return Y
 
     def forward_and_jacobian(self, x, theta, out=None):
         x, theta = self._check(x, theta)
-        n, k, L = self.output_size, self.blocks, self.width
-        Ws = self.weights(theta)
-        o = self.offsets
-        # Forward: keep every block's input φ_j = [ς(h_j); 1] and ς'(h_j).
-        phi_in = np.append(x, 1.0)
-        h = phi_in @ Ws[0]
-        phis, ders = [], []
-        for j in range(k + 1):
-            s = self._act(h)
-            phis.append(np.append(s, 1.0))
-            ders.append(self._dact(h, s))
-            if j < k:
-                h = h + phis[j] @ Ws[j + 1]
-        y = phis[k] @ Ws[-1]
-        # The block views below need a C-ordered float64 J; any other ``out`` is filled by a copy.
         direct = out is not None and out.flags.c_contiguous and out.dtype == np.float64
-        J = out if direct else np.empty((n, self.num_params))
-        # Output layer: ∂Φ_i/∂W_out[a, b] = δ_ib φ_k[a]  (column-major: index b·(L+1) + a).
-        Jout = J[:, o[k + 1]:o[k + 2]].reshape(n, n, L + 1)
-        Jout[...] = 0.0
-        Jout[np.arange(n), np.arange(n), :] = phis[k]
-        # Backward through the residual blocks.
-        B = Ws[-1][:-1].T * ders[k]                                   # ∂Φ/∂h_k, n × L
-        for j in range(k, 0, -1):
-            V = Ws[j]
-            J[:, o[j]:o[j + 1]].reshape(n, L, L + 1)[...] = B[:, :, None] * phis[j - 1][None, None, :]
-            B = B + (B @ V[:-1].T) * ders[j - 1]
-        J[:, o[0]:o[1]].reshape(n, L, self.input_size + 1)[...] = B[:, :, None] * phi_in[None, None, :]
+        J = out if direct else np.empty((self.output_size, self.num_params))
+        y = np.empty(self.output_size)
+        resnet_forward_jacobian(x, theta, *self.kernel_args(), self._B, self._Bn, y, J)
         if out is not None and not direct:
             out[...] = J
             J = out

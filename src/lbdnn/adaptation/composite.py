@@ -21,19 +21,74 @@ it is the same continuous-time law (it differs from the explicit step by O(Δt²
 By Woodbury, ``Γ̃ v = Γ⁺v − K (I/(Δt α3) + H K)⁻¹ H Γ⁺ v`` with ``K = Γ⁺Hᵀ``: an
 n×n solve on top of the O(n p²) work already done.
 
-Fast path (``fast=True``, default).  ``K = Γ⁺Hᵀ`` comes from the gain update
-(``LeastSquaresGain.last_gain_Ht``, O(n²p) from the update's own ``K`` and
-``W``) instead of a second O(n p²) product, so the θ̂ step costs one product
-``Γ⁺y`` (a symmetric ``dsymv``) and an n×n Cholesky solve.  ``fast=False`` is
-the reference transcription; both agree to rounding (tests/test_bench.py).
+One implementation (:func:`composite_step`, a numba kernel): ``K = Γ⁺Hᵀ`` comes from the gain
+step (:func:`~lbdnn.adaptation.least_squares.gain_step`, O(n²p)), so the θ̂ step costs one product
+``Γ⁺y`` and an n×n Cholesky solve.  ``fast=False`` runs the same kernels eagerly in Python.
 """
 from __future__ import annotations
 
 import numpy as np
-from scipy.linalg import lapack
 
-from .least_squares import LeastSquaresGain
-from .projection import BallProjection
+from ..jit import eager, kernel
+from .least_squares import LeastSquaresGain, cholesky_small, cholesky_solve, gain_step, symv
+from .projection import BallProjection, euler_step_clipped, project_out, projection_weight
+
+
+@kernel
+def gamma_tilde_times(G, H, K, L, v, hv, z, out):
+    """``out = Γ̃ v = Γ⁺v − K (I/(Δt α3) + HK)⁻¹ H Γ⁺ v`` (Woodbury); ``K = Γ⁺Hᵀ`` as n×p rows, ``L`` the
+    Cholesky factor of the n×n matrix."""
+    symv(G, v, out)
+    n, p = H.shape
+    for i in range(n):
+        acc = 0.0
+        for q in range(p):
+            acc += H[i, q] * out[q]
+        hv[i] = acc
+    cholesky_solve(L, hv, z)
+    for q in range(p):
+        acc = out[q]
+        for i in range(n):
+            acc -= K[i, q] * z[i]
+        out[q] = acc
+
+
+@kernel
+def composite_step(theta, G, H, r, E, dt, alpha3, k_theta, theta_bar, proj_den, radius,
+                   beta0, kappa0, lam_min, lam_max, st, v, w, Kt, Wt, S, L, GHt, y, direction, Gg, hv, z):
+    """Steps 1–3 of the module docstring (Γ first, then the semi-implicit θ̂ step, projection, clip).
+
+    Returns True when the projection was active.  ``y``, ``direction``, ``Gg`` (p) and ``hv``, ``z`` (n)
+    are work buffers; the rest as for :func:`~lbdnn.adaptation.least_squares.gain_step`.
+    """
+    gain_step(G, H, dt, beta0, kappa0, lam_min, lam_max, st, v, w, Kt, Wt, S, L, GHt)
+    n, p = H.shape
+    for i in range(n):
+        hv[i] = r[i] + alpha3 * E[i]
+    for q in range(p):                                  # y = Φ'ᵀ(r + α3 E) − k_θ θ̂
+        acc = 0.0
+        for i in range(n):
+            acc += H[i, q] * hv[i]
+        y[q] = acc - k_theta * theta[q]
+    if st[0]["has_gain_ht"] == 0:                       # Γ frozen: Γ⁺Hᵀ by products
+        for i in range(n):
+            symv(G, H[i], GHt[i])
+    for i in range(n):                                  # S = I/(Δt α3) + H K
+        for j in range(n):
+            acc = 0.0
+            for q in range(p):
+                acc += H[i, q] * GHt[j, q]
+            S[i, j] = acc
+        S[i, i] += 1.0 / (dt * alpha3)
+    if not cholesky_small(S, L):
+        raise ValueError("θ̂ step: I/(Δt α3) + HΓ⁺Hᵀ is not positive definite")
+    gamma_tilde_times(G, H, GHt, L, y, hv, z, direction)
+    weight = projection_weight(theta, direction, theta_bar, proj_den)
+    if weight > 0.0:
+        gamma_tilde_times(G, H, GHt, L, theta, hv, z, Gg)
+        project_out(theta, direction, weight, Gg)
+    euler_step_clipped(theta, direction, dt, radius)
+    return weight > 0.0
 
 
 class CompositeAdaptation:
@@ -49,58 +104,26 @@ class CompositeAdaptation:
         self.alpha3 = float(alpha3)
         self.k_theta = float(k_theta)
         self.projection = projection
+        p = self.theta0.size
+        self._work = (np.empty(p), np.empty(p), np.empty(p))
         self.reset()
 
     def reset(self) -> None:
         self.theta = self.theta0.copy()
         self.gain.reset()
 
+    def kernel_args(self, n: int) -> tuple:
+        """What follows ``(θ, Γ, H, r, E, Δt)`` in :func:`composite_step` for an n-row regressor."""
+        pr, g = self.projection, self.gain
+        return (self.alpha3, self.k_theta, pr.theta_bar, pr._den, pr.radius, *g.kernel_args(n), *self._work,
+                np.empty(n), np.empty(n))
+
     def update(self, dt: float, H: np.ndarray, r: np.ndarray, E: np.ndarray) -> None:
-        if not self.fast:
-            return self._update_reference(dt, H, r, E)
-        gain = self.gain
-        gain.update(H, dt)                                          # 1. Γ first
-        y = H.T @ (r + self.alpha3 * E)                             # Φ'ᵀ(r + α3 E)
-        y -= self.k_theta * self.theta                              #   − k_θ θ̂
-        K = getattr(gain, "last_gain_Ht", None)                     # Γ⁺Hᵀ from the update (O(n²p))
-        if K is None:                                               # Γ frozen (or a gain without it)
-            K = gain.matvec(H.T)
-        S = H @ K
-        for i in range(S.shape[0]):                                 # S = I/(Δt α3) + HK
-            S[i, i] += 1.0 / (dt * self.alpha3)
-        L, info = lapack.dpotrf(S, lower=1)                         # S ≻ 0: Cholesky, n×n
-        if info != 0:
-            raise np.linalg.LinAlgError("θ̂ step: I/(Δt α3) + HΓ⁺Hᵀ is not positive definite")
-
-        def gamma_tilde(v):                                         # Γ̃ v (Woodbury)
-            Gv = gain.matvec(v)
-            z, _ = lapack.dpotrs(L, H @ Gv, lower=1)
-            Gv -= K @ z
-            return Gv
-
-        direction = gamma_tilde(y)
-        self.projection.apply(self.theta, direction, gamma_tilde)
-        self.theta += dt * direction                                # 2. Euler step
-        self.projection.clip_to_ball(self.theta)                    # 3.
-
-    def _update_reference(self, dt: float, H: np.ndarray, r: np.ndarray, E: np.ndarray) -> None:
-        """The reference transcription of steps 1–3 (recomputes Γ⁺Hᵀ, explicit n×n inverse)."""
-        self.gain.update(H, dt)                                     # 1. Γ first
-        y = H.T @ (r + self.alpha3 * E)                             # Φ'ᵀ(r + α3 E)
-        y -= self.k_theta * self.theta                              #   − k_θ θ̂
-        K = self.gain.matvec(H.T)                                   # Γ⁺Hᵀ, p×n
-        S = H @ K
-        S.flat[:: S.shape[0] + 1] += 1.0 / (dt * self.alpha3)
-        S_inv = np.linalg.inv(S)                                    # n×n
-
-        def gamma_tilde(v):                                         # Γ̃ v (Woodbury)
-            Gv = self.gain.matvec(v)
-            return Gv - K @ (S_inv @ (H @ Gv))
-
-        direction = gamma_tilde(y)
-        self.projection.apply(self.theta, direction, gamma_tilde)
-        self.theta += dt * direction                                # 2. Euler step
-        self.projection.clip_to_ball(self.theta)                    # 3.
+        H = np.ascontiguousarray(H, dtype=float)
+        step = composite_step if self.fast else eager(composite_step)
+        if step(self.theta, self.gain.Gamma, H, np.ascontiguousarray(r, dtype=float),
+                np.ascontiguousarray(E, dtype=float), float(dt), *self.kernel_args(H.shape[0])):
+            self.projection.active_steps += 1
 
     def diagnostics(self) -> dict:
         return {"theta_norm": float(np.sqrt(self.theta @ self.theta)), **self.gain.diagnostics()}

@@ -31,22 +31,179 @@ trajectory has reached the boundary of the admissible set.
 ‖Γ‖ for β is tracked by one warm-started power-iteration step per update
 (SPEC §3: within 0.3 % of the exact norm), capped by ``ū``.
 
-Fast path (``fast=True``, the default; docs/performance.md).  Γ is symmetric, so
-only one triangle is kept current: the rank-n step is one in-place BLAS
-``dsyrk`` (``Γ ← Γ/a − W Wᵀ/a``: one read and one write of half of Γ, no p×p
-temporary) and every product with Γ is a ``dsymv`` that reads that triangle.
-``K`` (≈ p×n) and ``W`` are kept so that the composite law gets
-``Γ⁺Hᵀ = (K − W (H W)ᵀ)/a`` in O(n² p) instead of a second O(n p²) product.
-:attr:`Gamma` mirrors the triangle into the full matrix when it is read.  The
-reference path (``fast=False``) is the plain numpy transcription of the
-equations above; both agree to rounding (tests/test_bench.py).
+One implementation (:func:`gain_step`, a numba kernel).  Γ is stored full and symmetric; the step
+computes ``K = ΓHᵀ``, the n×n Cholesky factor of ``S``, ``W = K L⁻ᵀ``, writes ``Γ⁺`` in place and
+leaves ``Γ⁺Hᵀ = (K − W (HW)ᵀ)/a`` (O(n²p)) for the θ̂ step, so that one needs no second O(n p²)
+product.  ``fast=False`` runs the same kernel eagerly in Python (the reference engine).
 """
 from __future__ import annotations
 
 import math
 
 import numpy as np
-from scipy.linalg import blas, lapack
+
+from ..jit import eager, kernel
+
+#: The gain's scalar state, one typed record (read and written by :func:`gain_step`).
+GAIN_STATE = np.dtype([
+    ("ub_max", "f8"),        # certificate ū ≥ λ_max(Γ)
+    ("ub_inv", "f8"),        # certificate ρ̄ ≥ λ_max(Γ⁻¹)
+    ("norm_est", "f8"),      # warm-started power-iteration estimate of ‖Γ‖ (capped by ū)
+    ("beta", "f8"),          # β used by the last step
+    ("frozen", "i8"),        # 1 once a candidate left the bounds: Γ is held ("otherwise 0")
+    ("exact_checks", "i8"),  # exact eigenvalue checks made (certificates inconclusive)
+    ("updates", "i8"),       # applied steps
+    ("has_gain_ht", "i8"),   # 1 when ``GHt`` holds Γ⁺Hᵀ of the last step
+])
+
+
+@kernel
+def forgetting(beta0, kappa0, norm):
+    """β = β0 (1 − ‖Γ‖/κ0), floored at 0 (eq. (14))."""
+    return max(0.0, beta0 * (1.0 - norm / kappa0))
+
+
+@kernel
+def cholesky_small(S, L):
+    """``S = LLᵀ`` (n×n, lower ``L``); False when ``S`` is not positive definite."""
+    n = S.shape[0]
+    for i in range(n):
+        for j in range(i + 1):
+            s = S[i, j]
+            for q in range(j):
+                s -= L[i, q] * L[j, q]
+            if i == j:
+                if not s > 0.0:
+                    return False
+                L[i, i] = math.sqrt(s)
+            else:
+                L[i, j] = s / L[j, j]
+        for j in range(i + 1, n):
+            L[i, j] = 0.0
+    return True
+
+
+@kernel
+def cholesky_solve(L, b, z):
+    """``z = (LLᵀ)⁻¹ b`` for the lower Cholesky factor ``L``."""
+    n = L.shape[0]
+    for i in range(n):
+        s = b[i]
+        for q in range(i):
+            s -= L[i, q] * z[q]
+        z[i] = s / L[i, i]
+    for i in range(n - 1, -1, -1):
+        s = z[i]
+        for q in range(i + 1, n):
+            s -= L[q, i] * z[q]
+        z[i] = s / L[i, i]
+
+
+@kernel
+def symv(G, v, out):
+    """``out = Γ v`` (rows of the full symmetric Γ: contiguous dots)."""
+    p = G.shape[0]
+    for r in range(p):
+        s = 0.0
+        for c in range(p):
+            s += G[r, c] * v[c]
+        out[r] = s
+
+
+@kernel
+def gain_step(G, H, dt, beta0, kappa0, lam_min, lam_max, st, v, w, Kt, Wt, S, L, GHt):
+    """One exact rank-n step of Γ (eq. (13)) with its certificates; returns True when applied.
+
+    ``Kt``, ``Wt``, ``GHt`` (n×p), ``S``, ``L`` (n×n), ``w`` (p) are work buffers; ``v`` is the power
+    iteration's vector; ``st`` the :data:`GAIN_STATE` record array.
+    """
+    s0 = st[0]
+    s0["has_gain_ht"] = 0
+    if s0["frozen"] != 0:
+        return False
+    n, p = H.shape
+    beta = forgetting(beta0, kappa0, s0["norm_est"])
+    s0["beta"] = beta
+    a = math.exp(-beta * dt)
+    c = dt if beta * dt < 1e-12 else -math.expm1(-beta * dt) / beta
+    inv_s = a / c
+    for i in range(n):                                   # Kᵀ = H Γ (Γ symmetric)
+        symv(G, H[i], Kt[i])
+    for i in range(n):                                   # S = I/s + HK
+        for j in range(n):
+            acc = 0.0
+            for q in range(p):
+                acc += H[i, q] * Kt[j, q]
+            S[i, j] = acc
+        S[i, i] += inv_s
+    if not cholesky_small(S, L):
+        raise ValueError("Γ update: S is not positive definite")
+    for r in range(p):                                   # W = K L⁻ᵀ: L wᵣ = Kᵣ for each of the p rows
+        for i in range(n):
+            acc = Kt[i, r]
+            for q in range(i):
+                acc -= L[i, q] * Wt[q, r]
+            Wt[i, r] = acc / L[i, i]
+    hh = 0.0
+    for i in range(n):
+        for q in range(p):
+            hh += H[i, q] * H[i, q]
+    ub_max = s0["ub_max"] / a
+    ub_inv = a * s0["ub_inv"] + c * hh
+    inv_a = 1.0 / a
+    if not (ub_max < lam_max and 1.0 / ub_inv > lam_min):
+        # Certificates inconclusive (rare): exact extreme eigenvalues of the candidate.
+        cand = np.empty((p, p))
+        for r in range(p):
+            for q in range(p):
+                acc = G[r, q]
+                for i in range(n):
+                    acc -= Wt[i, r] * Wt[i, q]
+                cand[r, q] = acc * inv_a
+        ev = np.linalg.eigvalsh(cand)
+        s0["exact_checks"] += 1
+        if not (lam_min < ev[0] and ev[p - 1] < lam_max):
+            s0["frozen"] = 1
+            return False
+        ub_max, ub_inv = ev[p - 1], 1.0 / ev[0]
+        for r in range(p):
+            for q in range(p):
+                G[r, q] = cand[r, q]
+    else:
+        for r in range(p):                               # Γ⁺ = (Γ − WWᵀ)/a, in place, kept symmetric
+            for q in range(r, p):
+                acc = G[r, q]
+                for i in range(n):
+                    acc -= Wt[i, r] * Wt[i, q]
+                acc *= inv_a
+                G[r, q] = acc
+                G[q, r] = acc
+    s0["ub_max"] = ub_max
+    s0["ub_inv"] = ub_inv
+    for i in range(n):                                   # Γ⁺Hᵀ = (K − W (HW)ᵀ)/a, O(n²p)
+        for j in range(n):
+            acc = 0.0
+            for q in range(p):
+                acc += H[i, q] * Wt[j, q]
+            S[i, j] = acc                                # S now holds HW
+    for i in range(n):
+        for q in range(p):
+            acc = Kt[i, q]
+            for j in range(n):
+                acc -= Wt[j, q] * S[i, j]
+            GHt[i, q] = acc * inv_a
+    s0["has_gain_ht"] = 1
+    symv(G, v, w)                                        # one warm-started power step for ‖Γ‖
+    nw = 0.0
+    for q in range(p):
+        nw += w[q] * w[q]
+    nw = math.sqrt(nw)
+    if nw > 0:
+        for q in range(p):
+            v[q] = w[q] / nw
+    s0["norm_est"] = min(nw, ub_max)
+    s0["updates"] += 1
+    return True
 
 
 class LeastSquaresGain:
@@ -61,8 +218,7 @@ class LeastSquaresGain:
     lambda_min, lambda_max : float
         Eigenvalue bounds λ_Γ,min < ‖Γ(t0)‖ < κ0 ≤ λ_Γ,max.
     fast : bool
-        Use the BLAS fast path (one stored triangle, see the module docstring);
-        ``False`` runs the plain reference transcription.
+        Run :func:`gain_step` compiled (default); ``False`` runs the same kernel eagerly in Python.
     """
 
     def __init__(self, p: int, gamma0, beta0: float, kappa0: float, lambda_min: float, lambda_max: float,
@@ -77,29 +233,32 @@ class LeastSquaresGain:
         self._scalar0 = float(G0) if G0.ndim == 0 else None
         if self.Gamma0.shape != (self.p, self.p):
             raise ValueError(f"Γ(0) must be ({self.p}, {self.p}), got {self.Gamma0.shape}")
-        self._lower = None   # indices of the strict lower triangle, built on first mirror
+        self.state = np.zeros(1, dtype=GAIN_STATE)
         self.reset()
-
-    # ---- storage -----------------------------------------------------------------------
-    # ``_G`` is C-ordered; ``_G.T`` is the same memory in Fortran order, which is what
-    # BLAS sees.  The fast path keeps BLAS's lower triangle of ``_G.T`` — the upper
-    # triangle of ``_G`` — current and lets the other one go stale (``_full = False``).
 
     @property
     def Gamma(self) -> np.ndarray:
         """Γ as a full symmetric ``(p, p)`` array (the stored matrix itself, not a copy)."""
-        if not self._full:
-            if self._lower is None:
-                self._lower = np.tril_indices(self.p, -1)
-            i, j = self._lower
-            self._G[i, j] = self._G[j, i]
-            self._full = True
         return self._G
 
     @Gamma.setter
     def Gamma(self, value) -> None:
         self._G = np.array(value, dtype=float, order="C")
-        self._full = True
+
+    def _field(name, kind):   # noqa: N805 — a property over one field of the state record
+        def set_(self, value):
+            self.state[0][name] = kind(value)
+        return property(lambda self: kind(self.state[0][name]), set_,
+                        doc=f"``{name}`` of the gain's state record (:data:`GAIN_STATE`).")
+
+    ub_max = _field("ub_max", float)
+    ub_inv = _field("ub_inv", float)
+    norm_est = _field("norm_est", float)
+    beta = _field("beta", float)
+    exact_checks = _field("exact_checks", int)
+    updates = _field("updates", int)
+    frozen = _field("frozen", bool)
+    del _field
 
     def reset(self) -> None:
         self.Gamma = self.Gamma0
@@ -108,17 +267,23 @@ class LeastSquaresGain:
             raise ValueError(
                 f"Γ(0) eigenvalues [{ev[0]:.4g}, {ev[-1]:.4g}] must satisfy "
                 f"λ_Γ,min={self.lambda_min:g} < λ_min, λ_max < κ0={self.kappa0:g} ≤ λ_Γ,max={self.lambda_max:g}")
-        self.ub_max = float(ev[-1])          # certificate ū ≥ λ_max(Γ)
-        self.ub_inv = float(1.0 / ev[0])     # certificate ρ̄ ≥ λ_max(Γ⁻¹)
-        self.norm_est = float(ev[-1])
+        st = self.state[0]
+        st["ub_max"] = float(ev[-1])
+        st["ub_inv"] = float(1.0 / ev[0])
+        st["norm_est"] = float(ev[-1])
+        st["beta"] = self.forgetting(float(ev[-1]))
+        for key in ("frozen", "exact_checks", "updates", "has_gain_ht"):
+            st[key] = 0
         self._v = np.full(self.p, 1.0 / math.sqrt(self.p))
-        self.beta = self.forgetting(self.norm_est)
-        self.frozen = False
-        self.exact_checks = 0
-        self.updates = 0
-        #: ``Γ⁺Hᵀ`` for the ``H`` of the last :meth:`update` (fast path only; else None).
-        self.last_gain_Ht = None
         self._w = np.empty(self.p)
+        self._n = None
+
+    def _buffers(self, n: int):
+        if self._n != n:
+            self._Kt, self._Wt, self._GHt = (np.empty((n, self.p)) for _ in range(3))
+            self._S, self._L = np.empty((n, n)), np.empty((n, n))
+            self._n = n
+        return self._Kt, self._Wt, self._S, self._L, self._GHt
 
     def forgetting(self, norm: float) -> float:
         """β = β0 (1 − ‖Γ‖/κ0), floored at 0."""
@@ -126,118 +291,37 @@ class LeastSquaresGain:
 
     def matvec(self, v: np.ndarray) -> np.ndarray:
         """``Γ v`` for a vector, or ``Γ V`` for a ``(p, k)`` array."""
-        if not self.fast:
-            return self.Gamma @ v
-        v = np.asarray(v, dtype=float)
-        GF = self._G.T
-        if v.ndim == 1:
-            return blas.dsymv(1.0, GF, v, lower=1)
-        out = np.empty(v.shape, order="F")
-        for i in range(v.shape[1]):                              # k symv: cheaper than dsymm here
-            blas.dsymv(1.0, GF, v[:, i], lower=1, y=out[:, i], overwrite_y=1)
-        return out
+        return self._G @ np.asarray(v, dtype=float)
+
+    @property
+    def last_gain_Ht(self) -> np.ndarray | None:
+        """``Γ⁺Hᵀ`` (p×n) for the ``H`` of the last applied :meth:`update`, else None."""
+        return self._GHt.T if self.state[0]["has_gain_ht"] else None
+
+    @last_gain_Ht.setter
+    def last_gain_Ht(self, value) -> None:
+        if value is not None:
+            raise ValueError("last_gain_Ht can only be cleared (set to None)")
+        self.state[0]["has_gain_ht"] = 0
+
+    def kernel_args(self, n: int) -> tuple:
+        """What follows ``(G, H, dt)`` in :func:`gain_step` for an n-row regressor."""
+        return (self.beta0, self.kappa0, self.lambda_min, self.lambda_max, self.state, self._v, self._w,
+                *self._buffers(n))
 
     def update(self, H: np.ndarray, dt: float) -> bool:
         """Advance Γ over ``dt`` with regressor ``H = Φ'`` (n×p). Returns True if applied."""
-        self.last_gain_Ht = None
-        if self.frozen:
-            return False
-        if not self.fast:
-            return self._update_reference(H, dt)
-        beta = self.beta = self.forgetting(self.norm_est)
-        a = math.exp(-beta * dt)
-        c = dt if beta * dt < 1e-12 else -math.expm1(-beta * dt) / beta
-        s = c / a
-        GF = self._G.T                                           # Fortran view: BLAS's "lower" = stored triangle
-        n = H.shape[0]
-        K = np.empty((self.p, n), order="F")                     # K = ΓHᵀ, one symv per row of H
-        for i in range(n):
-            blas.dsymv(1.0, GF, H[i], lower=1, y=K[:, i], overwrite_y=1)
-        S = H @ K
-        for i in range(n):                                       # S = I/s + HK (n×n: a loop beats .flat)
-            S[i, i] += 1.0 / s
-        L, info = lapack.dpotrf(S, lower=1)                      # S = LLᵀ ≻ 0 since Γ ≻ 0
-        if info != 0:
-            raise np.linalg.LinAlgError("Γ update: S is not positive definite")
-        W = blas.dtrsm(1.0, L, K, side=1, lower=1, trans_a=1)   # W = K L⁻ᵀ (solve with n×n L)
-        ub_max = self.ub_max / a
-        ub_inv = a * self.ub_inv + c * float(np.vdot(H, H))
-        if not (ub_max < self.lambda_max and 1.0 / ub_inv > self.lambda_min):
-            # Certificates inconclusive (rare): exact extreme eigenvalues of the candidate.
-            cand = self._G.copy()
-            blas.dsyrk(-1.0 / a, W, beta=1.0 / a, c=cand.T, lower=1, overwrite_c=1)
-            ev = np.linalg.eigvalsh(cand, UPLO="U")              # the stored triangle of C-ordered cand
-            self.exact_checks += 1
-            if not (self.lambda_min < ev[0] and ev[-1] < self.lambda_max):
-                self.frozen = True
-                return False
-            ub_max, ub_inv = float(ev[-1]), float(1.0 / ev[0])
-            self._G = cand
-        else:
-            # Γ⁺ = (Γ − WWᵀ)/a in place on the stored triangle.
-            blas.dsyrk(-1.0 / a, W, beta=1.0 / a, c=GF, lower=1, overwrite_c=1)
-        self._full = False
-        self.ub_max, self.ub_inv = ub_max, ub_inv
-        # Γ⁺Hᵀ = (K − W WᵀHᵀ)/a = (K − W (HW)ᵀ)/a: O(n²p), reused by the θ̂ step.
-        self.last_gain_Ht = blas.dgemm(-1.0 / a, W, H @ W, beta=1.0 / a, c=K, trans_b=1, overwrite_c=1)
-        self._power_step()
-        self.updates += 1
-        return True
-
-    def _power_step(self) -> None:
-        """One warm-started power-iteration step for ‖Γ‖ (lower estimate, capped by ū)."""
-        w = blas.dsymv(1.0, self._G.T, self._v, lower=1, y=self._w, overwrite_y=1)
-        nw = math.sqrt(float(w @ w))
-        if nw > 0:
-            self._v, self._w = w / nw, self._v               # reuse the old vector as the next buffer
-        self.norm_est = min(nw, self.ub_max)
-
-    def _update_reference(self, H: np.ndarray, dt: float) -> bool:
-        """The reference transcription of the rank-n step (full Γ, plain numpy)."""
-        beta = self.beta = self.forgetting(self.norm_est)
-        a = math.exp(-beta * dt)
-        c = dt if beta * dt < 1e-12 else -math.expm1(-beta * dt) / beta
-        s = c / a
-        G = self.Gamma
-        K = G @ H.T                                            # p×n
-        S = H @ K
-        S.flat[:: S.shape[0] + 1] += 1.0 / s
-        L = np.linalg.cholesky(S)                              # S ≻ 0 since Γ ≻ 0
-        W = K @ np.linalg.inv(L).T                             # K L⁻ᵀ (L is only n×n)
-        ub_max = self.ub_max / a
-        ub_inv = a * self.ub_inv + c * float(np.einsum("ij,ij->", H, H))
-        candidate = None
-        if not (ub_max < self.lambda_max and 1.0 / ub_inv > self.lambda_min):
-            candidate = (G - W @ W.T) / a
-            ev = np.linalg.eigvalsh(candidate)
-            self.exact_checks += 1
-            if not (self.lambda_min < ev[0] and ev[-1] < self.lambda_max):
-                self.frozen = True
-                return False
-            ub_max, ub_inv = float(ev[-1]), float(1.0 / ev[0])
-        if candidate is None:
-            G -= W @ W.T
-            G *= 1.0 / a
-        else:
-            G[...] = candidate
-        self.ub_max, self.ub_inv = ub_max, ub_inv
-        # One warm-started power-iteration step for ‖Γ‖ (lower estimate, capped by ū).
-        w = G @ self._v
-        nw = math.sqrt(float(w @ w))
-        if nw > 0:
-            self._v = w / nw
-        self.norm_est = min(nw, self.ub_max)
-        self.updates += 1
-        return True
+        H = np.ascontiguousarray(H, dtype=float)
+        step = gain_step if self.fast else eager(gain_step)
+        return bool(step(self._G, H, float(dt), *self.kernel_args(H.shape[0])))
 
     def exact_eigenvalues(self) -> np.ndarray:
         """All eigenvalues of Γ, ascending, computed exactly (``eigvalsh``, O(p³)).
 
         For diagnostics (:class:`lbdnn.adaptation.diagnostics.ExcitationMonitor` calls it once per
-        window, not per step).  Reads the stored triangle, so it works on either path without
-        mirroring; it changes nothing (the certificates and the trajectory are untouched).
+        window, not per step); it changes nothing (the certificates and the trajectory are untouched).
         """
-        return np.linalg.eigvalsh(self._G, UPLO="U")
+        return np.linalg.eigvalsh(self._G)
 
     def diagnostics(self) -> dict:
         return {"gamma_norm": self.norm_est, "gamma_min_lb": 1.0 / self.ub_inv, "beta": self.beta,

@@ -13,7 +13,53 @@ so :func:`clip_to_ball` rescales radially onto ``θ̄ + ε`` after the step.
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
+
+from ..jit import kernel
+
+
+@kernel
+def projection_weight(theta, direction, theta_bar, den):
+    """``c(θ) ∇𝒫ᵀΓy`` with ``∇𝒫 ∝ θ`` — 0 when the projection is inactive (𝒫 < 0 or ∇𝒫ᵀΓy ≤ 0)."""
+    sq = 0.0
+    for q in range(theta.shape[0]):
+        sq += theta[q] * theta[q]
+    P = (sq - theta_bar * theta_bar) / den
+    if P < 0.0:
+        return 0.0
+    gd = 0.0
+    for q in range(theta.shape[0]):
+        gd += theta[q] * direction[q]
+    if gd <= 0.0:
+        return 0.0
+    return min(1.0, P) * gd
+
+
+@kernel
+def project_out(theta, direction, weight, Gg):
+    """``direction −= weight Γ∇𝒫 / (∇𝒫ᵀΓ∇𝒫)`` with ``Gg = Γθ`` (the active branch of proj)."""
+    tg = 0.0
+    for q in range(theta.shape[0]):
+        tg += theta[q] * Gg[q]
+    coef = weight / tg
+    for q in range(theta.shape[0]):
+        direction[q] -= coef * Gg[q]
+
+
+@kernel
+def euler_step_clipped(theta, direction, dt, radius):
+    """``θ ← θ + Δt·direction``, then rescaled radially onto ``‖θ‖ ≤ θ̄ + ε``."""
+    sq = 0.0
+    for q in range(theta.shape[0]):
+        theta[q] += dt * direction[q]
+        sq += theta[q] * theta[q]
+    nrm = math.sqrt(sq)
+    if nrm > radius:
+        scale = radius / nrm
+        for q in range(theta.shape[0]):
+            theta[q] *= scale
 
 
 class BallProjection:
@@ -34,22 +80,13 @@ class BallProjection:
         Works in place on ``direction`` and returns it.  ``Γv`` is only
         computed when the projection is active (``O(p²)`` then, ``O(p)`` otherwise).
         """
-        sq = float(theta @ theta)
-        P = (sq - self.theta_bar ** 2) / self._den
-        if P < 0.0:
-            return direction
-        grad = theta  # ∇𝒫 ∝ θ; the scale cancels in the formula
-        gd = float(grad @ direction)
-        if gd <= 0.0:
-            return direction
-        Gg = gamma_times(grad)
-        direction -= (min(1.0, P) * gd / float(grad @ Gg)) * Gg
-        self.active_steps += 1
+        weight = projection_weight(theta, direction, self.theta_bar, self._den)
+        if weight > 0.0:
+            project_out(theta, direction, weight, np.ascontiguousarray(gamma_times(theta), dtype=float))
+            self.active_steps += 1
         return direction
 
     def clip_to_ball(self, theta: np.ndarray) -> np.ndarray:
         """Radially rescale ``theta`` (in place) onto ``‖θ‖ ≤ θ̄ + ε`` after a discrete step."""
-        nrm = float(np.sqrt(theta @ theta))
-        if nrm > self.radius:
-            theta *= self.radius / nrm
+        euler_step_clipped(theta, np.zeros_like(theta), 0.0, self.radius)
         return theta

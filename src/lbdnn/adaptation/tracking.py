@@ -1,12 +1,33 @@
 """Tracking-error-based Lb-DNN adaptation (Patil et al. 2022), the baseline:
 
     dθ̂/dt = proj(−k_θ Γ0 θ̂ + Γ0 Φ'ᵀ r),   Γ0 = γ0 I constant.
+
+One implementation, :func:`tracking_step` (a numba kernel; ``.py_func`` runs it eagerly).
 """
 from __future__ import annotations
 
 import numpy as np
 
-from .projection import BallProjection
+from ..jit import kernel
+from .projection import BallProjection, euler_step_clipped, project_out, projection_weight
+
+
+@kernel
+def tracking_step(theta, H, r, dt, gamma0, k_theta, theta_bar, proj_den, radius, direction, Gg):
+    """One Euler step of the law above with projection and the radial clip; True when projection was active."""
+    n, p = H.shape
+    for q in range(p):
+        acc = 0.0
+        for i in range(n):
+            acc += H[i, q] * r[i]
+        direction[q] = (acc - k_theta * theta[q]) * gamma0
+    weight = projection_weight(theta, direction, theta_bar, proj_den)
+    if weight > 0.0:
+        for q in range(p):
+            Gg[q] = gamma0 * theta[q]
+        project_out(theta, direction, weight, Gg)
+    euler_step_clipped(theta, direction, dt, radius)
+    return weight > 0.0
 
 
 class TrackingAdaptation:
@@ -19,21 +40,21 @@ class TrackingAdaptation:
         self.gamma0 = float(gamma0)
         self.k_theta = float(k_theta)
         self.projection = projection
+        self._work = (np.empty(self.theta0.size), np.empty(self.theta0.size))
         self.reset()
 
     def reset(self) -> None:
         self.theta = self.theta0.copy()
 
-    def _gamma_times(self, v):
-        return self.gamma0 * v
+    def kernel_args(self) -> tuple:
+        """What follows ``(θ, H, r, Δt)`` in :func:`tracking_step`."""
+        pr = self.projection
+        return (self.gamma0, self.k_theta, pr.theta_bar, pr._den, pr.radius, *self._work)
 
     def update(self, dt: float, H: np.ndarray, r: np.ndarray, E=None) -> None:
-        direction = H.T @ r
-        direction -= self.k_theta * self.theta
-        direction *= self.gamma0
-        self.projection.apply(self.theta, direction, self._gamma_times)
-        self.theta += dt * direction
-        self.projection.clip_to_ball(self.theta)
+        if tracking_step(self.theta, np.ascontiguousarray(H, dtype=float), np.ascontiguousarray(r, dtype=float),
+                         float(dt), *self.kernel_args()):
+            self.projection.active_steps += 1
 
     def diagnostics(self) -> dict:
         return {"theta_norm": float(np.sqrt(self.theta @ self.theta))}

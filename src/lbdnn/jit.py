@@ -1,0 +1,50 @@
+"""The one compiler of lbdnn's kernels: numba, with its cache in a user directory.
+
+Every piece of the control law (network, Γ step, θ̂ step, projection, observer, …) is written once as a
+plain function over arrays and scalars, decorated with :func:`kernel`.  numba compiles it on first use;
+``kernel_fn.py_func`` is the same source run eagerly by Python, which is all the *reference* engine is.
+
+Compiled machine code is cached across processes in ``$LBDNN_CACHE_DIR`` or else
+``$XDG_CACHE_HOME/lbdnn/numba`` (default ``~/.cache/lbdnn/numba``) — never next to the sources — so a
+second process, and every sweep worker, loads it instead of compiling again.  ``NUMBA_CACHE_DIR`` must be
+set before numba is imported, hence this module is the only place lbdnn imports numba from.
+"""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+
+def cache_dir() -> Path:
+    """Where compiled kernels are cached (``$LBDNN_CACHE_DIR``, else the user cache directory)."""
+    explicit = os.environ.get("LBDNN_CACHE_DIR")
+    if explicit:
+        return Path(explicit)
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "lbdnn" / "numba"
+
+
+os.environ.setdefault("NUMBA_CACHE_DIR", str(cache_dir()))
+
+import numba  # noqa: E402 — after NUMBA_CACHE_DIR
+from numba import config as _numba_config  # noqa: E402
+
+if not getattr(_numba_config, "CACHE_DIR", ""):   # numba was imported before us: point it at the cache anyway
+    _numba_config.CACHE_DIR = os.environ["NUMBA_CACHE_DIR"]
+
+#: reassociation and contraction only: LLVM may vectorize reductions; NaN/inf semantics are kept (faults and
+#: divergence checks rely on them).
+_FLAGS = dict(cache=True, nogil=True, error_model="numpy", fastmath={"contract", "reassoc"})
+
+
+def kernel(fn):
+    """Compile ``fn`` with numba (nopython, cached); ``fn.py_func`` stays the eager reference."""
+    return numba.njit(**_FLAGS)(fn)
+
+
+def eager(fn):
+    """The eagerly run Python source of a kernel (itself for a plain function)."""
+    return getattr(fn, "py_func", fn)
+
+
+__all__ = ["cache_dir", "kernel", "eager", "numba"]
