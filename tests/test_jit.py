@@ -1,0 +1,35 @@
+"""The kernels' compiler: cached in the user cache directory, and the reference engine is the same source run eagerly."""
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+import lbdnn
+from lbdnn.jit import cache_dir, eager
+from lbdnn.network import MLP, mlp_forward_jacobian
+
+PKG = Path(lbdnn.__file__).resolve().parent
+
+
+def test_cache_lives_outside_the_sources(tmp_path):
+    assert PKG not in cache_dir().resolve().parents
+    code = ("import os, lbdnn.network as n, numpy as np; m = n.MLP(4, 2, 2, 3); m.forward(np.zeros(4), np.zeros("
+            "m.num_params)); print(os.environ['NUMBA_CACHE_DIR'])")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                         env={"LBDNN_CACHE_DIR": str(tmp_path), "PATH": "/usr/bin:/bin"})
+    assert out.stdout.strip() == str(tmp_path)
+    assert any(tmp_path.rglob("*.nbi")), "the compiled kernels were not cached in LBDNN_CACHE_DIR"
+    assert not list(PKG.rglob("*.nbi")), "numba cache files next to the sources"
+
+
+def test_reference_engine_is_the_same_kernel_run_eagerly():
+    rng = np.random.default_rng(0)
+    net = MLP(4, 2, 2, 5)
+    x, theta = rng.normal(size=4), rng.normal(size=net.num_params)
+    y, J = net.forward_and_jacobian(x, theta)
+    y2, J2 = np.empty(2), np.empty((2, net.num_params))
+    eager(mlp_forward_jacobian)(x, theta, *net.kernel_args(), net._B, net._Bn, y2, J2)
+    np.testing.assert_allclose(y2, y, rtol=1e-13, atol=1e-13)
+    np.testing.assert_allclose(J2, J, rtol=1e-13, atol=1e-13)
+    assert eager(mlp_forward_jacobian) is not mlp_forward_jacobian
