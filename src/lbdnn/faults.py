@@ -410,8 +410,12 @@ class FaultInjector:
         if self.rate is not None:
             step = self.rate * self.dt
             target = applied
-            applied = self._u_prev + np.clip(target - self._u_prev, -step, step)
-            self.flags["rate_limited"][k] = bool(np.any(applied != target))
+            delta = target - self._u_prev
+            # limited where the change exceeds the step; elsewhere the command passes unchanged (u_prev + Δ
+            # would differ from it in the last bit, and the flag would record rounding, not a limit)
+            limited = np.abs(delta) > step
+            applied = np.where(limited, self._u_prev + np.clip(delta, -step, step), target)
+            self.flags["rate_limited"][k] = bool(np.any(limited))
         self._u_prev = applied
         return applied
 
