@@ -1159,7 +1159,9 @@ class CompiledLoop:
             H = ctrl._H[ctrl._slot]
             H[...] = self.H                                   # Φ' of the stored sample
             E = self.ob[_PEE].copy() if self.mode == 0 else None
-            ctrl._prev = (self.ob[_PE].copy(), self.ob[_PR].copy(), self.ob[_PGU].copy(), self.ob[_PAR].copy(), H, E)
+            from .controllers.feedback import Sample
+
+            ctrl._prev = Sample(self.ob[_PE].copy(), self.ob[_PR].copy(), self.ob[_PGU].copy(), self.ob[_PAR].copy(), H, E)
         mon = self.monitor
         if mon is not None:
             keys = ("excitation_min", "excitation_max", "excitation_rank", "excitation_windows", "gamma_min",

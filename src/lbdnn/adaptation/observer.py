@@ -11,6 +11,26 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..jit import kernel
+
+
+@kernel
+def observer_estimate(r, r_hat, integral, r_tilde0, k_f, r_tilde, f_hat):
+    """``r̃ = r − r̂`` and ``f̂ = k_f (r̃ − r̃(t0)) + ∫(k_f α2 + 1) r̃`` at the current sample."""
+    for i in range(r.shape[0]):
+        rt = r[i] - r_hat[i]
+        r_tilde[i] = rt
+        f_hat[i] = k_f * (rt - r_tilde0[i]) + integral[i]
+
+
+@kernel
+def observer_advance(dt, e, r, gu, xdd_ref, alpha1, alpha2, k_f, r_tilde, f_hat, r_hat, integral):
+    """One Euler step of ``r̂`` and of the integral with the sample's ``e, r, g u, ẍ_d, r̃, f̂``."""
+    for i in range(r.shape[0]):
+        rt = r_tilde[i]
+        r_hat[i] += dt * (gu[i] - xdd_ref[i] + alpha1 * (r[i] - alpha1 * e[i]) + f_hat[i] + alpha2 * rt)
+        integral[i] += dt * (k_f * alpha2 + 1.0) * rt
+
 
 class StateDerivativeObserver:
     """Estimates ``f(x, ẋ)`` from ``r`` and the applied input."""
@@ -25,24 +45,24 @@ class StateDerivativeObserver:
         self.integral = np.zeros(self.n)   # ∫ (k_f α2 + 1) r̃ dτ
         self.r_tilde0 = np.zeros(self.n)
         self.f_hat = np.zeros(self.n)
+        self._r_tilde = np.zeros(self.n)
         self.started = False
 
     def estimate(self, r: np.ndarray) -> np.ndarray:
         """``f̂`` at the current sample, given the current ``r`` (sets ``r̂(t0) = r(t0)`` on the first call)."""
+        r = np.ascontiguousarray(r, dtype=float)
         if not self.started:
             self.r_hat[:] = r
             self.started = True
-        r_tilde = r - self.r_hat
-        self.f_hat = self.k_f * (r_tilde - self.r_tilde0) + self.integral
-        self._r_tilde = r_tilde
+        observer_estimate(r, self.r_hat, self.integral, self.r_tilde0, self.k_f, self._r_tilde, self.f_hat)
         return self.f_hat
 
     def advance(self, dt: float, e: np.ndarray, r: np.ndarray, gu: np.ndarray, xdd_ref: np.ndarray) -> None:
         """One Euler step of ``r̂`` and the integral with the sample's ``e, r, g u, ẍ_d``."""
-        rt = self._r_tilde
-        a1 = self.alpha1
-        self.r_hat += dt * (gu - xdd_ref + a1 * (r - a1 * e) + self.f_hat + self.alpha2 * rt)
-        self.integral += dt * (self.k_f * self.alpha2 + 1.0) * rt
+        c = np.ascontiguousarray
+        observer_advance(float(dt), c(e, dtype=float), c(r, dtype=float), c(gu, dtype=float),
+                         c(xdd_ref, dtype=float), self.alpha1, self.alpha2, self.k_f, self._r_tilde, self.f_hat,
+                         self.r_hat, self.integral)
 
     def state(self) -> dict:
         return {"r_hat": self.r_hat.copy(), "integral": self.integral.copy(), "f_hat": self.f_hat.copy()}

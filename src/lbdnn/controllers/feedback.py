@@ -7,6 +7,8 @@ disturbance rejection and ``w = 0`` for nonlinear PD.
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from ..adaptation import (BallProjection, CompositeAdaptation, LeastSquaresGain, StateDerivativeObserver,
@@ -16,6 +18,24 @@ from ..network import Network
 from ..plants.base import Plant
 from ..references import Reference
 from .base import Controller, apply_g_pinv
+
+
+@dataclass
+class Sample:
+    """What a closed-loop sample leaves for the update of the controller's states at the next sample."""
+
+    e: np.ndarray
+    """Tracking error ``e = x − x_d``."""
+    r: np.ndarray
+    """Filtered error ``r = ė + α1 e``."""
+    gu: np.ndarray
+    """``g u`` of the input held over the period (the applied one after :meth:`Controller.report_applied`)."""
+    xdd_ref: np.ndarray
+    """Desired acceleration ``ẍ_d``."""
+    H: np.ndarray | None = None
+    """Regressor ``Φ'(X, θ̂)`` (the Lb-DNN laws)."""
+    E: np.ndarray | None = None
+    """Prediction error ``E = f̂ − Φ`` (the composite law)."""
 
 
 class FeedbackController(Controller):
@@ -70,10 +90,10 @@ class FeedbackController(Controller):
         return u
 
     def _applied(self, u):
-        # anti-windup: the stored sample's g u becomes g u_applied (index 2 of every _prev tuple)
+        # anti-windup: the stored sample's g u becomes g u_applied
         prev = getattr(self, "_prev", None)
         if self._pending and prev is not None:
-            self._prev = (*prev[:2], self._g @ u, *prev[3:])
+            prev.gu = self._g @ u
 
     def _catch_up(self, dt):
         # The last sample with feedback advances the states over its own period before the outage (or the
@@ -108,11 +128,11 @@ class ObserverBasedController(FeedbackController):
         return self.observer.estimate(r).copy()
 
     def _store(self, e, r, gu, ar):
-        self._prev = (e, r, gu, ar)
+        self._prev = Sample(e, r, gu, ar)
 
     def _advance(self, dt):
-        e, r, gu, ar = self._prev
-        self.observer.advance(dt, e, r, gu, ar)
+        s = self._prev
+        self.observer.advance(dt, s.e, s.r, s.gu, s.xdd_ref)
 
     def f_estimate(self, X):
         """On-trajectory estimate of ``f``: the observer's ``f̂`` (independent of ``X``)."""
@@ -171,15 +191,15 @@ class LbDNNController(FeedbackController):
         return phi
 
     def _store(self, e, r, gu, ar):
-        self._prev = (e, r, gu, ar, self._H[self._slot], self._E)
+        self._prev = Sample(e, r, gu, ar, self._H[self._slot], self._E)
 
     def _advance(self, dt):
-        e, r, gu, ar, H, E = self._prev
+        s = self._prev
         if self.observer is not None:
-            self.observer.advance(dt, e, r, gu, ar)
-        self.adaptation.update(dt, H, r, E)
+            self.observer.advance(dt, s.e, s.r, s.gu, s.xdd_ref)
+        self.adaptation.update(dt, s.H, s.r, s.E)
         if self.excitation is not None:
-            self.excitation.add(H, dt)
+            self.excitation.add(s.H, dt)
 
     def _open_loop(self, t):
         """``u = g⁺(x_d, ẋ_d) (ẍ_d − Φ(X_d, θ̂(t_loss)))`` (paper eq. (open loop control))."""
