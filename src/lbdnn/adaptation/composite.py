@@ -30,38 +30,36 @@ from __future__ import annotations
 import numpy as np
 
 from ..jit import eager, kernel
-from .least_squares import LeastSquaresGain, cholesky_small, cholesky_solve, gain_step, symv
+from .least_squares import LeastSquaresGain, cholesky_small, cholesky_solve, gain_step, gamma_times
 from .projection import BallProjection, euler_step_clipped, project_out, projection_weight
 
 
 @kernel
-def gamma_tilde_times(G, H, K, L, v, hv, z, out):
-    """``out = Γ̃ v = Γ⁺v − K (I/(Δt α3) + HK)⁻¹ H Γ⁺ v`` (Woodbury); ``K = Γ⁺Hᵀ`` as n×p rows, ``L`` the
-    Cholesky factor of the n×n matrix."""
-    symv(G, v, out)
+def gamma_tilde_from(H, Kt, L, Gv, hv, z, out):
+    """``out = Γ̃ v = Γ⁺v − K (I/(Δt α3) + HK)⁻¹ H Γ⁺ v`` from ``Gv = Γ⁺v`` (Woodbury; ``out`` may be ``Gv``);
+    ``Kt = (Γ⁺Hᵀ)ᵀ``, ``L`` the Cholesky factor of the n×n matrix."""
     n, p = H.shape
     for i in range(n):
         acc = 0.0
         for q in range(p):
-            acc += H[i, q] * out[q]
+            acc += H[i, q] * Gv[q]
         hv[i] = acc
     cholesky_solve(L, hv, z)
     for q in range(p):
-        acc = out[q]
+        acc = Gv[q]
         for i in range(n):
-            acc -= K[i, q] * z[i]
+            acc -= Kt[i, q] * z[i]
         out[q] = acc
 
 
 @kernel
 def composite_step(theta, G, H, r, E, dt, alpha3, k_theta, theta_bar, proj_den, radius,
-                   beta0, kappa0, lam_min, lam_max, st, v, w, Kt, Wt, S, L, GHt, y, direction, Gg, hv, z):
+                   beta0, kappa0, lam_min, lam_max, st, v, Kt, Wt, S, L, Gy, Gv, y, direction, Gg, hv, z):
     """Steps 1–3 of the module docstring (Γ first, then the semi-implicit θ̂ step, projection, clip).
 
     Returns True when the projection was active.  ``y``, ``direction``, ``Gg`` (p) and ``hv``, ``z`` (n)
     are work buffers; the rest as for :func:`~lbdnn.adaptation.least_squares.gain_step`.
     """
-    gain_step(G, H, dt, beta0, kappa0, lam_min, lam_max, st, v, w, Kt, Wt, S, L, GHt)
     n, p = H.shape
     for i in range(n):
         hv[i] = r[i] + alpha3 * E[i]
@@ -70,24 +68,23 @@ def composite_step(theta, G, H, r, E, dt, alpha3, k_theta, theta_bar, proj_den, 
         for i in range(n):
             acc += H[i, q] * hv[i]
         y[q] = acc - k_theta * theta[q]
-    if st[0]["has_gain_ht"] == 0:                       # Γ frozen: Γ⁺Hᵀ by products
-        for i in range(n):
-            symv(G, H[i], GHt[i])
-    for i in range(n):                                  # S = I/(Δt α3) + H K
-        for j in range(n):
+    gain_step(G, H, y, dt, beta0, kappa0, lam_min, lam_max, st, v, Kt, Wt, S, L, Gy, Gv)   # 1. Γ first
+    for i in range(n):                                  # S = I/(Δt α3) + H K,  K = Γ⁺Hᵀ
+        for m in range(n):
             acc = 0.0
             for q in range(p):
-                acc += H[i, q] * GHt[j, q]
-            S[i, j] = acc
+                acc += H[i, q] * Kt[m, q]
+            S[i, m] = acc
         S[i, i] += 1.0 / (dt * alpha3)
     if not cholesky_small(S, L):
         raise ValueError("θ̂ step: I/(Δt α3) + HΓ⁺Hᵀ is not positive definite")
-    gamma_tilde_times(G, H, GHt, L, y, hv, z, direction)
+    gamma_tilde_from(H, Kt, L, Gy, hv, z, direction)
     weight = projection_weight(theta, direction, theta_bar, proj_den)
     if weight > 0.0:
-        gamma_tilde_times(G, H, GHt, L, theta, hv, z, Gg)
+        gamma_times(G, Wt, st, theta, Gg)
+        gamma_tilde_from(H, Kt, L, Gg, hv, z, Gg)
         project_out(theta, direction, weight, Gg)
-    euler_step_clipped(theta, direction, dt, radius)
+    euler_step_clipped(theta, direction, dt, radius)   # 2.–3.
     return weight > 0.0
 
 
@@ -121,7 +118,7 @@ class CompositeAdaptation:
     def update(self, dt: float, H: np.ndarray, r: np.ndarray, E: np.ndarray) -> None:
         H = np.ascontiguousarray(H, dtype=float)
         step = composite_step if self.fast else eager(composite_step)
-        if step(self.theta, self.gain.Gamma, H, np.ascontiguousarray(r, dtype=float),
+        if step(self.theta, self.gain._G, H, np.ascontiguousarray(r, dtype=float),
                 np.ascontiguousarray(E, dtype=float), float(dt), *self.kernel_args(H.shape[0])):
             self.projection.active_steps += 1
 

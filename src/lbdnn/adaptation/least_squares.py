@@ -31,10 +31,13 @@ trajectory has reached the boundary of the admissible set.
 ‖Γ‖ for β is tracked by one warm-started power-iteration step per update
 (SPEC §3: within 0.3 % of the exact norm), capped by ``ū``.
 
-One implementation (:func:`gain_step`, a numba kernel).  Γ is stored full and symmetric; the step
-computes ``K = ΓHᵀ``, the n×n Cholesky factor of ``S``, ``W = K L⁻ᵀ``, writes ``Γ⁺`` in place and
-leaves ``Γ⁺Hᵀ = (K − W (HW)ᵀ)/a`` (O(n²p)) for the θ̂ step, so that one needs no second O(n p²)
-product.  ``fast=False`` runs the same kernel eagerly in Python (the reference engine).
+One implementation (:func:`gain_step`, a numba kernel; ``fast=False`` runs it eagerly).  Γ is stored
+full and symmetric and streamed through once per step: the rank-n update ``Γ⁺ = (Γ − WWᵀ)/a``
+accepted at step k is *deferred* — step k needs only ``Γ⁺y``, ``Γ⁺v`` and ``Γ⁺Hᵀ``, which follow in
+O(np) from ``Γy``, ``Γv``, ``ΓHᵀ`` and ``W`` — and step k+1's single pass over Γ (:func:`gamma_pass`)
+writes it into each row and, while the row is in cache, accumulates that step's ``ΓHᵀ``, ``Γy``
+(``y``: the θ̂ step's vector) and ``Γv``.  Whatever reads Γ itself (:attr:`LeastSquaresGain.Gamma`,
+the exact eigenvalue check, the diagnostics) first writes the deferred update (:func:`materialize`).
 """
 from __future__ import annotations
 
@@ -50,10 +53,12 @@ GAIN_STATE = np.dtype([
     ("ub_inv", "f8"),        # certificate ρ̄ ≥ λ_max(Γ⁻¹)
     ("norm_est", "f8"),      # warm-started power-iteration estimate of ‖Γ‖ (capped by ū)
     ("beta", "f8"),          # β used by the last step
+    ("inv_a", "f8"),         # 1/a of the deferred update
     ("frozen", "i8"),        # 1 once a candidate left the bounds: Γ is held ("otherwise 0")
     ("exact_checks", "i8"),  # exact eigenvalue checks made (certificates inconclusive)
     ("updates", "i8"),       # applied steps
-    ("has_gain_ht", "i8"),   # 1 when ``GHt`` holds Γ⁺Hᵀ of the last step
+    ("has_gain_ht", "i8"),   # 1 when ``Kt`` holds (Γ⁺Hᵀ)ᵀ of the last applied step
+    ("deferred", "i8"),      # 1 while Γ⁺ = (G − WWᵀ)·inv_a is not yet written into G
 ])
 
 
@@ -101,7 +106,7 @@ def cholesky_solve(L, b, z):
 
 @kernel
 def symv(G, v, out):
-    """``out = Γ v`` (rows of the full symmetric Γ: contiguous dots)."""
+    """``out = G v`` (rows of the full symmetric G: contiguous dots)."""
     p = G.shape[0]
     for r in range(p):
         s = 0.0
@@ -111,39 +116,178 @@ def symv(G, v, out):
 
 
 @kernel
-def gain_step(G, H, dt, beta0, kappa0, lam_min, lam_max, st, v, w, Kt, Wt, S, L, GHt):
+def update_row(G, Wt, inv_a, j):
+    """Row j of the rank-n update Γ ← (Γ − WWᵀ)/a, in place; returns the row."""
+    n, p = Wt.shape
+    row = G[j]
+    for q in range(p):                  # (Γ_jq − Σ_i W_ij W_iq)/a: the same rounding as entry (q, j) —
+        acc = 0.0                       # Γ stays exactly symmetric
+        for i in range(n):
+            acc += Wt[i, j] * Wt[i, q]
+        row[q] = (row[q] - acc) * inv_a
+    return row
+
+
+@kernel
+def materialize(G, Wt, st):
+    """Write a deferred rank-n update into G, so that G is Γ itself."""
+    s0 = st[0]
+    if s0["deferred"] == 0:
+        return
+    for j in range(G.shape[0]):
+        update_row(G, Wt, s0["inv_a"], j)
+    s0["deferred"] = 0
+
+
+@kernel
+def gamma_times(G, Wt, st, v, out):
+    """``out = Γ v`` for the current Γ, a deferred update included: ``(G v − W (Wᵀv))/a``."""
+    symv(G, v, out)
+    if st[0]["deferred"] == 1:
+        n, p = Wt.shape
+        inv_a = st[0]["inv_a"]
+        for i in range(n):
+            c = 0.0
+            for q in range(p):
+                c += Wt[i, q] * v[q]
+            for q in range(p):
+                out[q] -= c * Wt[i, q]
+        for q in range(p):
+            out[q] *= inv_a
+
+
+@kernel
+def gamma_pass(G, Wt, inv_a, deferred, H, y, pv, Kt, Gy, Gv):
+    """The step's one pass over Γ.
+
+    Each row first receives the deferred update of the previous step, ``Γ ← (Γ − WWᵀ)/a`` (``W`` in
+    ``Wt``), and is written back; ``K = ΓHᵀ`` (into ``Kt``), ``Γy`` and ``Γv`` are then accumulated from
+    the row while it is in cache.  Without a deferred update ``W = 0, 1/a = 1`` (one code path).  For
+    n = 2 four rows go together, so that each loaded element of ``Wt``, ``H``, ``y``, ``v`` serves four
+    rows (16 independent reductions: FMA-bound, not load-bound).
+    """
+    n, p = H.shape
+    if not deferred:
+        inv_a = 1.0
+        for i in range(n):
+            for q in range(p):
+                Wt[i, q] = 0.0
+    if n != 2:
+        for j in range(p):
+            row = update_row(G, Wt, inv_a, j)
+            for i in range(n):
+                s = 0.0
+                for q in range(p):
+                    s += row[q] * H[i, q]
+                Kt[i, j] = s
+            s0 = 0.0
+            s1 = 0.0
+            for q in range(p):
+                s0 += row[q] * y[q]
+                s1 += row[q] * pv[q]
+            Gy[j] = s0
+            Gv[j] = s1
+        return
+    W0, W1, H0, H1 = Wt[0], Wt[1], H[0], H[1]
+    j = 0
+    while j + 3 < p:
+        a0, a1 = W0[j], W1[j]
+        b0, b1 = W0[j + 1], W1[j + 1]
+        c0, c1 = W0[j + 2], W1[j + 2]
+        d0, d1 = W0[j + 3], W1[j + 3]
+        ra, rb, rc, rd = G[j], G[j + 1], G[j + 2], G[j + 3]
+        sa0 = sa1 = sa2 = sa3 = 0.0
+        sb0 = sb1 = sb2 = sb3 = 0.0
+        sc0 = sc1 = sc2 = sc3 = 0.0
+        sd0 = sd1 = sd2 = sd3 = 0.0
+        for q in range(p):
+            x0, x1 = W0[q], W1[q]
+            ga = (ra[q] - (a0 * x0 + a1 * x1)) * inv_a      # symmetric in (j, q): see update_row
+            gb = (rb[q] - (b0 * x0 + b1 * x1)) * inv_a
+            gc = (rc[q] - (c0 * x0 + c1 * x1)) * inv_a
+            gd = (rd[q] - (d0 * x0 + d1 * x1)) * inv_a
+            ra[q] = ga
+            rb[q] = gb
+            rc[q] = gc
+            rd[q] = gd
+            h0, h1, yy, vv = H0[q], H1[q], y[q], pv[q]
+            sa0 += ga * h0
+            sa1 += ga * h1
+            sa2 += ga * yy
+            sa3 += ga * vv
+            sb0 += gb * h0
+            sb1 += gb * h1
+            sb2 += gb * yy
+            sb3 += gb * vv
+            sc0 += gc * h0
+            sc1 += gc * h1
+            sc2 += gc * yy
+            sc3 += gc * vv
+            sd0 += gd * h0
+            sd1 += gd * h1
+            sd2 += gd * yy
+            sd3 += gd * vv
+        Kt[0, j], Kt[1, j], Gy[j], Gv[j] = sa0, sa1, sa2, sa3
+        Kt[0, j + 1], Kt[1, j + 1], Gy[j + 1], Gv[j + 1] = sb0, sb1, sb2, sb3
+        Kt[0, j + 2], Kt[1, j + 2], Gy[j + 2], Gv[j + 2] = sc0, sc1, sc2, sc3
+        Kt[0, j + 3], Kt[1, j + 3], Gy[j + 3], Gv[j + 3] = sd0, sd1, sd2, sd3
+        j += 4
+    while j < p:
+        a0, a1 = W0[j], W1[j]
+        ra = G[j]
+        sa0 = sa1 = sa2 = sa3 = 0.0
+        for q in range(p):
+            ga = (ra[q] - (a0 * W0[q] + a1 * W1[q])) * inv_a
+            ra[q] = ga
+            sa0 += ga * H0[q]
+            sa1 += ga * H1[q]
+            sa2 += ga * y[q]
+            sa3 += ga * pv[q]
+        Kt[0, j], Kt[1, j], Gy[j], Gv[j] = sa0, sa1, sa2, sa3
+        j += 1
+
+
+@kernel
+def gain_step(G, H, y, dt, beta0, kappa0, lam_min, lam_max, st, v, Kt, Wt, S, L, Gy, Gv):
     """One exact rank-n step of Γ (eq. (13)) with its certificates; returns True when applied.
 
-    ``Kt``, ``Wt``, ``GHt`` (n×p), ``S``, ``L`` (n×n), ``w`` (p) are work buffers; ``v`` is the power
-    iteration's vector; ``st`` the :data:`GAIN_STATE` record array.
+    Afterwards ``Kt = (Γ⁺Hᵀ)ᵀ`` (n×p), ``Gy = Γ⁺y`` (``y``: any p-vector the caller needs multiplied by
+    Γ⁺, e.g. the θ̂ step's), and ``v`` is the power iteration's next vector; ``Γ⁺`` itself is deferred
+    (module docstring).  ``Wt`` (n×p) holds ``W``; ``S``, ``L`` (n×n) and ``Gv`` (p) are work buffers;
+    ``st`` the :data:`GAIN_STATE` record array.
     """
     s0 = st[0]
     s0["has_gain_ht"] = 0
+    n, p = H.shape
+    # One pass over Γ: writes the previous step's deferred update, forms K = ΓHᵀ, Γy, Γv.
+    gamma_pass(G, Wt, s0["inv_a"], s0["deferred"] == 1, H, y, v, Kt, Gy, Gv)
+    s0["deferred"] = 0
     if s0["frozen"] != 0:
         return False
-    n, p = H.shape
     beta = forgetting(beta0, kappa0, s0["norm_est"])
     s0["beta"] = beta
     a = math.exp(-beta * dt)
     c = dt if beta * dt < 1e-12 else -math.expm1(-beta * dt) / beta
     inv_s = a / c
-    for i in range(n):                                   # Kᵀ = H Γ (Γ symmetric)
-        symv(G, H[i], Kt[i])
     for i in range(n):                                   # S = I/s + HK
-        for j in range(n):
+        for m in range(n):
             acc = 0.0
             for q in range(p):
-                acc += H[i, q] * Kt[j, q]
-            S[i, j] = acc
+                acc += H[i, q] * Kt[m, q]
+            S[i, m] = acc
         S[i, i] += inv_s
     if not cholesky_small(S, L):
         raise ValueError("Γ update: S is not positive definite")
-    for r in range(p):                                   # W = K L⁻ᵀ: L wᵣ = Kᵣ for each of the p rows
-        for i in range(n):
-            acc = Kt[i, r]
-            for q in range(i):
-                acc -= L[i, q] * Wt[q, r]
-            Wt[i, r] = acc / L[i, i]
+    for i in range(n):                                   # W = K L⁻ᵀ (rows of Wt)
+        for q in range(p):
+            Wt[i, q] = Kt[i, q]
+        for m in range(i):
+            lm = L[i, m]
+            for q in range(p):
+                Wt[i, q] -= lm * Wt[m, q]
+        inv = 1.0 / L[i, i]
+        for q in range(p):
+            Wt[i, q] *= inv
     hh = 0.0
     for i in range(n):
         for q in range(p):
@@ -154,53 +298,61 @@ def gain_step(G, H, dt, beta0, kappa0, lam_min, lam_max, st, v, w, Kt, Wt, S, L,
     if not (ub_max < lam_max and 1.0 / ub_inv > lam_min):
         # Certificates inconclusive (rare): exact extreme eigenvalues of the candidate.
         cand = np.empty((p, p))
-        for r in range(p):
+        for j in range(p):
             for q in range(p):
-                acc = G[r, q]
+                acc = 0.0
                 for i in range(n):
-                    acc -= Wt[i, r] * Wt[i, q]
-                cand[r, q] = acc * inv_a
+                    acc += Wt[i, j] * Wt[i, q]
+                cand[j, q] = (G[j, q] - acc) * inv_a
         ev = np.linalg.eigvalsh(cand)
         s0["exact_checks"] += 1
         if not (lam_min < ev[0] and ev[p - 1] < lam_max):
-            s0["frozen"] = 1
+            s0["frozen"] = 1                             # Γ, K = ΓHᵀ, Γy stay those of the pass
             return False
         ub_max, ub_inv = ev[p - 1], 1.0 / ev[0]
-        for r in range(p):
+        for j in range(p):
             for q in range(p):
-                G[r, q] = cand[r, q]
+                G[j, q] = cand[j, q]
+        symv(G, y, Gy)
+        symv(G, v, Gv)
     else:
-        for r in range(p):                               # Γ⁺ = (Γ − WWᵀ)/a, in place, kept symmetric
-            for q in range(r, p):
-                acc = G[r, q]
-                for i in range(n):
-                    acc -= Wt[i, r] * Wt[i, q]
-                acc *= inv_a
-                G[r, q] = acc
-                G[q, r] = acc
+        # Γ⁺ = (Γ − WWᵀ)/a is deferred to the next pass; Γ⁺x = (Γx − W(Wᵀx))/a meanwhile (O(np)).
+        s0["deferred"] = 1
+        s0["inv_a"] = inv_a
+        for i in range(n):
+            cy = 0.0
+            cv = 0.0
+            for q in range(p):
+                cy += Wt[i, q] * y[q]
+                cv += Wt[i, q] * v[q]
+            for q in range(p):
+                Gy[q] -= cy * Wt[i, q]
+                Gv[q] -= cv * Wt[i, q]
+        for q in range(p):
+            Gy[q] *= inv_a
+            Gv[q] *= inv_a
     s0["ub_max"] = ub_max
     s0["ub_inv"] = ub_inv
-    for i in range(n):                                   # Γ⁺Hᵀ = (K − W (HW)ᵀ)/a, O(n²p)
-        for j in range(n):
+    for i in range(n):                                   # Γ⁺Hᵀ = (K − W (HW)ᵀ)/a, in place in Kt
+        for m in range(n):
             acc = 0.0
             for q in range(p):
-                acc += H[i, q] * Wt[j, q]
-            S[i, j] = acc                                # S now holds HW
+                acc += H[i, q] * Wt[m, q]
+            S[i, m] = acc                                # S now holds HW
     for i in range(n):
         for q in range(p):
             acc = Kt[i, q]
-            for j in range(n):
-                acc -= Wt[j, q] * S[i, j]
-            GHt[i, q] = acc * inv_a
+            for m in range(n):
+                acc -= Wt[m, q] * S[i, m]
+            Kt[i, q] = acc * inv_a
     s0["has_gain_ht"] = 1
-    symv(G, v, w)                                        # one warm-started power step for ‖Γ‖
-    nw = 0.0
+    nw = 0.0                                             # one warm-started power step for ‖Γ‖, capped by ū
     for q in range(p):
-        nw += w[q] * w[q]
+        nw += Gv[q] * Gv[q]
     nw = math.sqrt(nw)
-    if nw > 0:
+    if nw > 0.0:
         for q in range(p):
-            v[q] = w[q] / nw
+            v[q] = Gv[q] / nw
     s0["norm_est"] = min(nw, ub_max)
     s0["updates"] += 1
     return True
@@ -238,12 +390,18 @@ class LeastSquaresGain:
 
     @property
     def Gamma(self) -> np.ndarray:
-        """Γ as a full symmetric ``(p, p)`` array (the stored matrix itself, not a copy)."""
-        return self._G
+        """Γ as a full symmetric ``(p, p)`` array: the stored matrix, or, while an update is deferred, a copy
+        with it applied — reading Γ never changes the stored state, so observing leaves the run unchanged."""
+        if not self.state[0]["deferred"]:
+            return self._G
+        G = self._G.copy()
+        materialize(G, self._Wt, self.state.copy())
+        return G
 
     @Gamma.setter
     def Gamma(self, value) -> None:
         self._G = np.array(value, dtype=float, order="C")
+        self.state[0]["deferred"] = 0
 
     def _field(name, kind):   # noqa: N805 — a property over one field of the state record
         def set_(self, value):
@@ -272,18 +430,23 @@ class LeastSquaresGain:
         st["ub_inv"] = float(1.0 / ev[0])
         st["norm_est"] = float(ev[-1])
         st["beta"] = self.forgetting(float(ev[-1]))
-        for key in ("frozen", "exact_checks", "updates", "has_gain_ht"):
+        st["inv_a"] = 1.0
+        for key in ("frozen", "exact_checks", "updates", "has_gain_ht", "deferred"):
             st[key] = 0
         self._v = np.full(self.p, 1.0 / math.sqrt(self.p))
-        self._w = np.empty(self.p)
+        self._Gy, self._Gv, self._y0 = np.empty(self.p), np.empty(self.p), np.zeros(self.p)
         self._n = None
+        self._buffers(1)
 
     def _buffers(self, n: int):
+        """``Kt, Wt, S, L`` for an n-row regressor (a change of n writes the deferred update first)."""
         if self._n != n:
-            self._Kt, self._Wt, self._GHt = (np.empty((n, self.p)) for _ in range(3))
+            if self._n is not None and self.state[0]["deferred"]:
+                materialize(self._G, self._Wt, self.state)
+            self._Kt, self._Wt = np.empty((n, self.p)), np.zeros((n, self.p))
             self._S, self._L = np.empty((n, n)), np.empty((n, n))
             self._n = n
-        return self._Kt, self._Wt, self._S, self._L, self._GHt
+        return self._Kt, self._Wt, self._S, self._L
 
     def forgetting(self, norm: float) -> float:
         """β = β0 (1 − ‖Γ‖/κ0), floored at 0."""
@@ -291,12 +454,12 @@ class LeastSquaresGain:
 
     def matvec(self, v: np.ndarray) -> np.ndarray:
         """``Γ v`` for a vector, or ``Γ V`` for a ``(p, k)`` array."""
-        return self._G @ np.asarray(v, dtype=float)
+        return self.Gamma @ np.asarray(v, dtype=float)
 
     @property
     def last_gain_Ht(self) -> np.ndarray | None:
         """``Γ⁺Hᵀ`` (p×n) for the ``H`` of the last applied :meth:`update`, else None."""
-        return self._GHt.T if self.state[0]["has_gain_ht"] else None
+        return self._Kt.T if self.state[0]["has_gain_ht"] else None
 
     @last_gain_Ht.setter
     def last_gain_Ht(self, value) -> None:
@@ -305,15 +468,15 @@ class LeastSquaresGain:
         self.state[0]["has_gain_ht"] = 0
 
     def kernel_args(self, n: int) -> tuple:
-        """What follows ``(G, H, dt)`` in :func:`gain_step` for an n-row regressor."""
-        return (self.beta0, self.kappa0, self.lambda_min, self.lambda_max, self.state, self._v, self._w,
-                *self._buffers(n))
+        """What follows ``(G, H, y, dt)`` in :func:`gain_step` for an n-row regressor."""
+        return (self.beta0, self.kappa0, self.lambda_min, self.lambda_max, self.state, self._v,
+                *self._buffers(n), self._Gy, self._Gv)
 
     def update(self, H: np.ndarray, dt: float) -> bool:
         """Advance Γ over ``dt`` with regressor ``H = Φ'`` (n×p). Returns True if applied."""
         H = np.ascontiguousarray(H, dtype=float)
         step = gain_step if self.fast else eager(gain_step)
-        return bool(step(self._G, H, float(dt), *self.kernel_args(H.shape[0])))
+        return bool(step(self._G, H, self._y0, float(dt), *self.kernel_args(H.shape[0])))
 
     def exact_eigenvalues(self) -> np.ndarray:
         """All eigenvalues of Γ, ascending, computed exactly (``eigvalsh``, O(p³)).
@@ -321,7 +484,7 @@ class LeastSquaresGain:
         For diagnostics (:class:`lbdnn.adaptation.diagnostics.ExcitationMonitor` calls it once per
         window, not per step); it changes nothing (the certificates and the trajectory are untouched).
         """
-        return np.linalg.eigvalsh(self._G)
+        return np.linalg.eigvalsh(self.Gamma)
 
     def diagnostics(self) -> dict:
         return {"gamma_norm": self.norm_est, "gamma_min_lb": 1.0 / self.ub_inv, "beta": self.beta,
