@@ -34,10 +34,10 @@ class DuffingVanDerPol(Plant):
         self.mu, self.k, self.b, self.kc = tuple(mu), tuple(k), tuple(b), float(kc)
         self.gain = tuple(tuple(float(v) for v in row) for row in g)
 
-    def dynamics(self, x, xd, ops=NUMPY):
+    def dynamics(self, x, xdot, ops=NUMPY):
         # Written with `ops` only, so the same lines give numeric f, g and the NMPC's CasADi model.
         (mu1, mu2), (k1, k2), (b1, b2), kc = self.mu, self.k, self.b, self.kc
-        x1, x2, v1, v2 = x[0], x[1], xd[0], xd[1]
+        x1, x2, v1, v2 = x[0], x[1], xdot[0], xdot[1]
         f1 = mu1 * (1 - x1 * x1) * v1 - k1 * x1 - b1 * x1 * x1 * x1 - kc * (x1 - x2)
         f2 = mu2 * (1 - x2 * x2) * v2 - k2 * x2 - b2 * x2 * x2 * x2 - kc * (x2 - x1)
         return ops.vector([f1, f2]), ops.matrix([list(row) for row in self.gain])

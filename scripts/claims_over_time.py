@@ -26,9 +26,9 @@ from pathlib import Path
 import numpy as np
 
 from lbdnn.compiled import compile_kernels, simulate_compiled
-from lbdnn.config import preset
+from lbdnn.experiments import preset
 from lbdnn.experiments import common
-from lbdnn.experiments.runner import prepare
+from lbdnn.experiments.runner import prepare, sim_options
 from lbdnn.io import atomic_write_json, save_figure
 from lbdnn.metrics import rms_norm
 
@@ -54,7 +54,7 @@ def one_run(cfg) -> dict:
                                    theta0=ctx["theta0"])
     ctrl.excitation = None     # the excitation monitor only observes (5x the loop's cost); the law is unchanged
     t0 = time.perf_counter()
-    res = simulate_compiled(ctx["plant"], ctrl, ctx["reference"], cfg.x0, cfg.xd0, common.sim_options(cfg),
+    res = simulate_compiled(ctx["plant"], ctrl, ctx["reference"], cfg.x0, cfg.xd0, sim_options(cfg, ctx["plant"], ctx["reference"]),
                             noise=ctx["noise"], test_points=ctx["test_points"])
     wall = time.perf_counter() - t0
     # windows: the paper's steady window [50, 100] s, then [100, 200], …, [T − 100, T]

@@ -11,9 +11,10 @@ import sys
 
 import numpy as np
 
-from lbdnn.config import preset
+from lbdnn.experiments import preset
 from lbdnn.experiments.runner import prepare, run_method
-from lbdnn.experiments.two_link import LABELS, METRIC_KEYS, PAPER_TABLE_I
+from lbdnn.experiments.two_link import METRIC_KEYS, PAPER_TABLE_I
+from lbdnn.methods import label
 
 name, seeds, out = sys.argv[1], [int(s) for s in sys.argv[2].split(",")], sys.argv[3]
 methods = tuple(sys.argv[4].split(",")) if len(sys.argv) > 4 else ("tracking", "composite", "observer", "pd", "mpc")
@@ -32,5 +33,5 @@ for m in methods:
         p = PAPER_TABLE_I[m][i]
         paper = "N/A" if p is None else f"{p:.3f}"
         cells.append("N/A (N/A)" if not vals else f"{np.mean(vals):.3f} ± {np.std(vals, ddof=1):.3f} ({paper})")
-    lines.append(f"| {LABELS[m]} | " + " | ".join(cells) + " |")
+    lines.append(f"| {label(m)} | " + " | ".join(cells) + " |")
 print("\n".join(lines))

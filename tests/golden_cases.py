@@ -49,7 +49,7 @@ def run_case(name: str, method: str) -> dict:
     """The arrays of one case's run (the same call made the golden file and the test)."""
     import numpy as np
 
-    from lbdnn.config import from_dict
+    from lbdnn.experiments import from_dict
     from lbdnn.experiments.runner import run_method
 
     data, _ = CASES[name]

@@ -60,7 +60,7 @@ def _npy(arr) -> bytes:
 
 def _saved_run(npz: bytes) -> dict:
     """A run folder ``run/`` whose metrics.json is valid and whose ``pd.npz`` is ``npz``."""
-    from lbdnn.config import preset
+    from lbdnn.experiments import preset
 
     cfg = preset("two-link").replace(methods=("pd",))
     return {"run/metrics.json": json.dumps({"config": cfg.to_dict(), "methods": {"pd": {}}}), "run/pd.npz": npz}

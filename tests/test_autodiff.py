@@ -14,8 +14,8 @@ from hypothesis import given, strategies as st
 from lbdnn import autodiff
 from lbdnn.autodiff import (AutodiffNetwork, BackendUnavailableError, autodiff_jacobian, available_backends,
                             casadi_jacobian)
-from lbdnn.config import preset
-from lbdnn.experiments import common
+from lbdnn.experiments import preset
+from lbdnn.experiments import common, registry
 from lbdnn.network import ACTIVATIONS, MLP, Network
 from lbdnn.network_resnet import ResNet
 from lbdnn.simulator import simulate
@@ -146,11 +146,11 @@ def test_closed_loop_with_autodiff_jacobian_equals_analytic():
     cfg = preset("two-link", "paper")
     cfg = dataclasses.replace(cfg, sim=dataclasses.replace(cfg.sim, duration=0.5),
                               network=dataclasses.replace(cfg.network, hidden_layers=3, neurons=4))
-    plant, ref = common.build_plant(cfg), common.build_reference(cfg)
+    plant, ref = registry.build_plant(cfg), registry.build_reference(cfg)
     results = []
     for network in (common.build_network(cfg), AutodiffNetwork(common.build_network(cfg), "casadi")):
         ctrl = common.build_controller(cfg, "composite", plant, ref, network=network)
-        res = simulate(plant, ctrl, ref, cfg.x0, cfg.xd0, common.sim_options(cfg))
+        res = simulate(plant, ctrl, ref, cfg.x0, cfg.xd0, common.sim_options(cfg, ref))
         results.append((res, ctrl.theta.copy(), ctrl.adaptation.gain.Gamma.copy()))
     (a, th_a, G_a), (b, th_b, G_b) = results
     assert len(a.t) == 50 and not np.allclose(th_a, common.initial_weights(cfg, common.build_network(cfg)))

@@ -13,7 +13,7 @@ CASE_KEYS = {"name": str, "p": int, "step_us_median": float, "step_us_p95": floa
 
 
 def test_naive_gain_benchmark_quick():
-    """benchmarks/bench_naive_gain.py (outside the package) runs and reports both steps."""
+    """benchmarks/bench_naive_gain.py (outside the package) runs and reports the naive order slower."""
     import pathlib
     import subprocess
     import sys
@@ -71,8 +71,9 @@ def test_bench_rejects_unknown_case(capsys):
 # ----------------------------------------------------------------------------- fast path == reference path
 
 def _closed_loop(experiment, fast, steps, layers=5, neurons=5):
-    from lbdnn.config import preset
-    from lbdnn.experiments.common import build_controller, build_plant, build_reference
+    from lbdnn.experiments import preset
+    from lbdnn.experiments.common import build_controller
+    from lbdnn.experiments.registry import build_plant, build_reference
     from lbdnn.simulator import SimulationOptions, simulate
 
     cfg = preset(experiment)

@@ -9,8 +9,9 @@ import numpy as np
 import pytest
 
 from lbdnn import compiled
-from lbdnn.config import preset
-from lbdnn.experiments.common import build_controller, build_plant, build_reference, noise_for, sim_options
+from lbdnn.experiments import preset
+from lbdnn.experiments.common import build_controller, noise_for, sim_options
+from lbdnn.experiments.registry import build_plant, build_reference
 from lbdnn.simulator import FeedbackSchedule, simulate
 
 
@@ -35,7 +36,7 @@ def _cfg(steps, activation="tanh", layers=5, neurons=5, **gains):
 def _both(cfg, method, opt=None, noisy=True, test_points=None):
     plant, ref = build_plant(cfg), build_reference(cfg)
     noise = noise_for(cfg, ref) if noisy else None
-    opt = opt or sim_options(cfg)
+    opt = opt or sim_options(cfg, build_reference(cfg))
     c_np = build_controller(cfg, method, plant, ref)
     r_np = simulate(plant, c_np, ref, cfg.x0, cfg.xd0, opt, noise=noise, test_points=test_points)
     c_nb = build_controller(cfg, method, plant, ref)
@@ -97,7 +98,7 @@ def test_compiled_exact_check_freeze_and_projection_branches():
 
 def test_compiled_euler_feedback_loss_and_test_points():
     cfg = _cfg(400)
-    opt = replace(sim_options(cfg), integrator="euler", feedback=FeedbackSchedule(((1.0, 1.5), (2.0, 2.2))),
+    opt = replace(sim_options(cfg, build_reference(cfg)), integrator="euler", feedback=FeedbackSchedule(((1.0, 1.5), (2.0, 2.2))),
                   test_every=0.5)
     pts = np.random.default_rng(0).uniform(-0.25, 0.25, size=(20, 4))
     np_side, nb_side, _ = _both(cfg, "composite", opt=opt, test_points=pts)
@@ -112,7 +113,7 @@ def test_compiled_replay_matches_controller_steps():
     cfg = _cfg(200)
     plant, ref = build_plant(cfg), build_reference(cfg)
     ctrl = build_controller(cfg, "composite", plant, ref)
-    res = simulate(plant, ctrl, ref, cfg.x0, cfg.xd0, sim_options(cfg))
+    res = simulate(plant, ctrl, ref, cfg.x0, cfg.xd0, sim_options(cfg, build_reference(cfg)))
     T, Y = res.t, np.hstack([res.x, res.xd])
     loop = compiled.CompiledLoop(build_controller(cfg, "composite", plant, ref), plant, ref)
     u, t_us = loop.replay(T, Y)
@@ -136,7 +137,7 @@ def test_compiled_raises_divergence_like_the_simulator():
 
     cfg = _cfg(100)
     plant, ref = build_plant(cfg), build_reference(cfg)
-    opt = replace(sim_options(cfg), divergence_bound=5.0)
+    opt = replace(sim_options(cfg, build_reference(cfg)), divergence_bound=5.0)
     errs = []
     for sim in (simulate, compiled.simulate_compiled):
         with pytest.raises(DivergenceError) as exc:
@@ -183,7 +184,7 @@ def test_compiled_step_matches_numpy_controller_step(tight):
     gains = dict(gamma_min=0.2, gamma_max=2.2, theta_bar=4.0, proj_eps=0.5) if tight else {}
     cfg = _cfg(350, **gains)
     plant, ref = build_plant(cfg), build_reference(cfg)
-    opt = replace(sim_options(cfg), feedback=FeedbackSchedule(((1.2, 1.5),)))
+    opt = replace(sim_options(cfg, build_reference(cfg)), feedback=FeedbackSchedule(((1.2, 1.5),)))
     res = simulate(plant, build_controller(cfg, "composite", plant, ref), ref, cfg.x0, cfg.xd0, opt,
                    noise=noise_for(cfg, ref))
     meas = [None if lost else np.r_[x, xd] for x, xd, lost in zip(res.x, res.xd, res.lost)]
@@ -257,7 +258,7 @@ def test_compiled_step_hands_over_to_the_numpy_controller_and_write_back_is_idem
     cfg, loop, c_ref = _loop_and_controller(gamma_min=0.2, gamma_max=2.2, theta_bar=4.0, proj_eps=0.5)
     plant, ref = build_plant(cfg), build_reference(cfg)
     res = simulate(plant, build_controller(cfg, "composite", plant, ref), ref, cfg.x0, cfg.xd0,
-                   replace(sim_options(cfg), duration=3.0, feedback=FeedbackSchedule(((1.0, 1.2),))))
+                   replace(sim_options(cfg, build_reference(cfg)), duration=3.0, feedback=FeedbackSchedule(((1.0, 1.2),))))
     meas = [None if lost else np.r_[x, xd] for x, xd, lost in zip(res.x, res.xd, res.lost)]
     u_ref = np.array([c_ref.step(t, m) for t, m in zip(res.t, meas)])
     for cut in (150, 110):                     # hand over after a closed-loop sample, and during the outage
@@ -278,7 +279,7 @@ def test_compiled_replay_after_step_keeps_the_open_excitation_window():
     cfg, loop, c_np = _loop_and_controller()
     plant, ref = build_plant(cfg), build_reference(cfg)
     res = simulate(plant, build_controller(cfg, "composite", plant, ref), ref, cfg.x0, cfg.xd0,
-                   replace(sim_options(cfg), duration=1.5))
+                   replace(sim_options(cfg, build_reference(cfg)), duration=1.5))
     T, Y = res.t, np.hstack([res.x, res.xd])
     for k in range(20):
         loop.step(T[k], Y[k])

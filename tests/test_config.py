@@ -5,7 +5,8 @@ import math
 import pytest
 from hypothesis import given, strategies as st
 
-from lbdnn.config import ExperimentConfig, from_dict, load_toml, preset
+from lbdnn.config import ExperimentConfig
+from lbdnn.experiments import from_dict, load_toml, preset
 from lbdnn.errors import SettingsError
 
 

@@ -4,8 +4,8 @@ import dataclasses
 import numpy as np
 import pytest
 
-from lbdnn.config import preset
-from lbdnn.controllers import FeedbackController, ObserverBasedController
+from lbdnn.experiments import preset
+from lbdnn.controllers import PDController, ObserverBasedController
 from lbdnn.errors import MeasurementError, SingularInputMatrixError
 from lbdnn.experiments import common
 from lbdnn.experiments.runner import prepare, run_method
@@ -38,7 +38,7 @@ def test_hand_written_loop_equals_simulator(method):
     ctx = prepare(cfg)
     plant, ref = ctx["plant"], ctx["reference"]
     ctrl = common.build_controller(cfg, method, plant, ref, network=ctx["network"], theta0=ctx["theta0"])
-    res = simulate(plant, ctrl, ref, cfg.x0, cfg.xd0, common.sim_options(cfg))
+    res = simulate(plant, ctrl, ref, cfg.x0, cfg.xd0, common.sim_options(cfg, ref))
     ctrl2 = common.build_controller(cfg, method, plant, ref, network=common.build_network(cfg), theta0=ctx["theta0"])
     X = np.array(cfg.x0 + cfg.xd0, dtype=float)
     us = []
@@ -106,7 +106,7 @@ def test_lost_feedback_freezes_states_and_uses_open_loop_law():
 
 def test_nan_measurement_is_lost_feedback_only_when_configured():
     plant, ref = TwoLink(), TwoLinkReference()
-    pd = FeedbackController(plant, ref, 5.0, 5.0)
+    pd = PDController(plant, ref, 5.0, 5.0)
     with pytest.raises(MeasurementError, match=r"step 0 \(t = 0\): measurement entries \[1\] are not finite"):
         pd.step(0.0, [0.1, np.nan, 0.0, 0.0])
     pd.nan_is_lost = True
@@ -118,7 +118,7 @@ def test_nan_measurement_is_lost_feedback_only_when_configured():
 
 
 def test_bad_measurements_and_times_are_named():
-    pd = FeedbackController(TwoLink(), TwoLinkReference(), 5.0, 5.0)
+    pd = PDController(TwoLink(), TwoLinkReference(), 5.0, 5.0)
     with pytest.raises(MeasurementError, match=r"shape \(4,\)"):
         pd.step(0.0, [0.0, 0.0])
     pd.step(0.0, np.zeros(4))
@@ -128,11 +128,11 @@ def test_bad_measurements_and_times_are_named():
 
 def test_singular_g_is_reported_with_time_and_condition_number():
     class Degenerate(TwoLink):
-        def dynamics(self, x, xd, ops=None):
-            f, g = super().dynamics(x, xd)
+        def dynamics(self, x, xdot, ops=None):
+            f, g = super().dynamics(x, xdot)
             return f, np.array([[1.0, 1.0], [1.0, 1.0]])
 
-    pd = FeedbackController(Degenerate(), TwoLinkReference(), 5.0, 5.0)
+    pd = PDController(Degenerate(), TwoLinkReference(), 5.0, 5.0)
     with pytest.raises(SingularInputMatrixError, match=r"t = 0 s: input matrix g is singular"):
         pd.step(0.0, np.ones(4))
 

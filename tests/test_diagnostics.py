@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 
 from lbdnn.adaptation.diagnostics import EXCITATION_KEYS, ExcitationMonitor, excitation_summary
-from lbdnn.config import preset
-from lbdnn.experiments import common, two_link
+from lbdnn.experiments import preset
+from lbdnn.experiments import common, registry, two_link
 from lbdnn.references import ConstantReference
 from lbdnn.simulator import simulate
 
@@ -17,20 +17,20 @@ def _two_link(duration):
 
 
 def _run(cfg, reference, method="composite", **kw):
-    plant = common.build_plant(cfg)
+    plant = registry.build_plant(cfg)
     net = common.build_network(cfg)
     theta0 = common.initial_weights(cfg, net)
     ctrl = common.build_controller(cfg, method, plant, reference, network=net, theta0=theta0)
     for k, v in kw.items():
         setattr(ctrl, k, v)
-    res = simulate(plant, ctrl, reference, cfg.x0, cfg.xd0, common.sim_options(cfg),
+    res = simulate(plant, ctrl, reference, cfg.x0, cfg.xd0, common.sim_options(cfg, reference),
                    noise=common.noise_for(cfg, reference))
     return res, ctrl
 
 
 def test_exciting_reference_and_set_point_are_told_apart():
     cfg = _two_link(12.0)
-    res_pe, ctrl_pe = _run(cfg, common.build_reference(cfg))
+    res_pe, ctrl_pe = _run(cfg, registry.build_reference(cfg))
     res_sp, ctrl_sp = _run(cfg, ConstantReference([0.2, -0.3]))
     met_pe = two_link.metrics(res_pe, cfg, ctrl_pe)
     met_sp = two_link.metrics(res_sp, cfg, ctrl_sp)
@@ -42,17 +42,17 @@ def test_exciting_reference_and_set_point_are_told_apart():
     assert ex_sp["rank_median"] <= 3 < 2 * cfg.n < ex_pe["rank_min"]
     # Neither is PE in all p = 157 directions (p ≫ n): reported, honestly, as not full rank.
     assert ex_pe["full_rank"] is False and ex_sp["full_rank"] is False
-    assert 0 < ex_pe["gamma_min_final"] < ex_pe["gamma_max_final"] <= cfg.gains.gamma_max_value
+    assert 0 < ex_pe["lambda_min_gamma_final"] < ex_pe["lambda_max_gamma_final"] <= cfg.gains.gamma_max_value
     # Methods without a network carry no verdict.
     short = dataclasses.replace(cfg, sim=dataclasses.replace(cfg.sim, duration=1.0))
-    res_pd, ctrl_pd = _run(short, common.build_reference(cfg), method="pd")
+    res_pd, ctrl_pd = _run(short, registry.build_reference(cfg), method="pd")
     assert "persistently_exciting" not in two_link.metrics(res_pd, short, ctrl_pd)
 
 
 def test_windowed_values_match_brute_force_and_change_nothing():
     cfg = _two_link(3.0)
-    ref = common.build_reference(cfg)
-    plant, net = common.build_plant(cfg), common.build_network(cfg)
+    ref = registry.build_reference(cfg)
+    plant, net = registry.build_plant(cfg), common.build_network(cfg)
     theta0 = common.initial_weights(cfg, net)
     ctrl = common.build_controller(cfg, "composite", plant, ref, network=net, theta0=theta0)
     ctrl.excitation = ExcitationMonitor(net.num_params, window=0.5, rel_threshold=1e-6,
@@ -72,9 +72,9 @@ def test_windowed_values_match_brute_force_and_change_nothing():
         close()
 
     ctrl.excitation._close = spy_close
-    res = simulate(plant, ctrl, ref, cfg.x0, cfg.xd0, common.sim_options(cfg), noise=common.noise_for(cfg, ref))
+    res = simulate(plant, ctrl, ref, cfg.x0, cfg.xd0, common.sim_options(cfg, ref), noise=common.noise_for(cfg, ref))
     d = res.diagnostics
-    for k in EXCITATION_KEYS + ("gamma_min", "gamma_max", "beta", "theta_norm"):
+    for k in EXCITATION_KEYS + ("lambda_min_gamma", "lambda_max_gamma", "beta", "theta_norm"):
         assert d[k].shape == res.t.shape
     # 300 advances for 300 samples (the last one at t = T, after the last logged sample): windows of 50
     # close after advances 50, 100, …, 300; the sixth closes at T and is in no logged sample.
@@ -93,15 +93,15 @@ def test_windowed_values_match_brute_force_and_change_nothing():
         assert abs(d["excitation_rank"][k] - rank_bf) <= 1           # a borderline eigenvalue may flip by rounding
         nxt = ends[w + 1] if w + 1 < len(ends) else len(res.t)
         assert np.all(d["excitation_max"][k:nxt] == d["excitation_max"][k])   # held between windows
-        assert d["gamma_min"][k] == pytest.approx(at_close[w][0], rel=1e-8)
-        assert d["gamma_max"][k] == pytest.approx(at_close[w][-1], rel=1e-10)
+        assert d["lambda_min_gamma"][k] == pytest.approx(at_close[w][0], rel=1e-8)
+        assert d["lambda_max_gamma"][k] == pytest.approx(at_close[w][-1], rel=1e-10)
     # the last closed window's spectrum, exactly
     W = sum(dt * H.T @ H for dt, H in seen[5 * per:6 * per])
     np.testing.assert_allclose(ctrl.excitation.last_spectrum, np.linalg.eigvalsh(W), atol=1e-10 * scale)
     # observing changes nothing: the same run without the monitor is identical bit for bit
     ctrl2 = common.build_controller(cfg, "composite", plant, ref, network=net, theta0=theta0)
     ctrl2.excitation = None
-    res2 = simulate(plant, ctrl2, ref, cfg.x0, cfg.xd0, common.sim_options(cfg), noise=common.noise_for(cfg, ref))
+    res2 = simulate(plant, ctrl2, ref, cfg.x0, cfg.xd0, common.sim_options(cfg, ref), noise=common.noise_for(cfg, ref))
     assert np.array_equal(res.u, res2.u) and np.array_equal(res.theta, res2.theta)
     assert "excitation_rank" not in res2.diagnostics
 
@@ -126,7 +126,7 @@ def test_monitor_gram_route_and_growth():
 
 def test_summary_needs_a_monitor_and_figure_is_drawn(tmp_path):
     cfg = _two_link(2.5)
-    res, ctrl = _run(cfg, common.build_reference(cfg))
+    res, ctrl = _run(cfg, registry.build_reference(cfg))
     s = excitation_summary(res, ctrl, n=2)
     assert s["excitation"]["windows"] == 2 and s["persistently_exciting"] in (True, False)
 
@@ -146,8 +146,8 @@ def test_composite_without_exact_gamma_spectrum_keeps_the_window_and_the_certifi
     from lbdnn.controllers.feedback import composite_controller
 
     cfg = _two_link(2.0)
-    ref = common.build_reference(cfg)
-    plant, net = common.build_plant(cfg), common.build_network(cfg)
+    ref = registry.build_reference(cfg)
+    plant, net = registry.build_plant(cfg), common.build_network(cfg)
     theta0 = common.initial_weights(cfg, net)
     g = cfg.gains
     kw = dict(alpha1=g.alpha1, alpha2=g.alpha2, alpha3=g.alpha3, k_r=g.k_r, k_f=g.k_f, k_theta=g.k_theta,
@@ -160,11 +160,11 @@ def test_composite_without_exact_gamma_spectrum_keeps_the_window_and_the_certifi
         gain = ctrl.adaptation.gain
         exact_eig = gain.exact_eigenvalues
         gain.exact_eigenvalues = lambda: calls.append(1) or exact_eig()
-        res = simulate(plant, ctrl, ref, cfg.x0, cfg.xd0, common.sim_options(cfg), noise=common.noise_for(cfg, ref))
+        res = simulate(plant, ctrl, ref, cfg.x0, cfg.xd0, common.sim_options(cfg, ref), noise=common.noise_for(cfg, ref))
         runs.append((res, len(calls)))
     (with_g, n_with), (without, n_without) = runs
     assert n_with == 2 and n_without == 0                     # two 1 s windows in 2 s (200 advances, the last at T)
-    assert "gamma_min" in with_g.diagnostics and "gamma_min" not in without.diagnostics
-    for key in EXCITATION_KEYS + ("gamma_norm", "gamma_min_lb"):
+    assert "lambda_min_gamma" in with_g.diagnostics and "lambda_min_gamma" not in without.diagnostics
+    for key in EXCITATION_KEYS + ("gamma_norm", "lambda_min_gamma_lb"):
         np.testing.assert_array_equal(without.diagnostics[key], with_g.diagnostics[key])
     assert np.array_equal(without.u, with_g.u)

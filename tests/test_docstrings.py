@@ -1,9 +1,11 @@
 """Every parameter of the public API is documented, in the manner of python-control's docstrings_test.py.
 
-"Public" is what a user builds a loop from: the networks, plants, references, controllers and the
-simulator (``lbdnn.__all__``, ``lbdnn.plants.__all__``, ``lbdnn.controllers.__all__``, the references and
-the simulator), with the public methods of their classes.  Each parameter's name must appear as a word
-in the docstring (of the class, for its constructor); docstrings inherited from a base class count.
+"Public" is what a user reaches: the objects ``import lbdnn`` exposes (``lbdnn.__all__``), those of
+``lbdnn.plants``, ``lbdnn.controllers`` and ``lbdnn.experiments`` (their ``__all__``), the references, the
+simulator, the ResNet and the registry modules, with the public methods of their classes.  Each
+parameter's name must appear as a word in the docstring (of the class, for its constructor); docstrings
+inherited from a base class count; a settings dataclass documents its fields one docstring per field
+instead (test_docs.py).
 """
 import dataclasses
 import inspect
@@ -12,16 +14,24 @@ import re
 import pytest
 
 import lbdnn
+import lbdnn.architectures
 import lbdnn.controllers
+import lbdnn.experiments
+import lbdnn.methods
 import lbdnn.network_resnet
 import lbdnn.plants
 import lbdnn.references
 import lbdnn.simulator
+import lbdnn.sweep
 
 NAMESPACES = [(lbdnn, lbdnn.__all__), (lbdnn.plants, lbdnn.plants.__all__),
-              (lbdnn.controllers, lbdnn.controllers.__all__), (lbdnn.network_resnet, ["ResNet"]),
+              (lbdnn.controllers, lbdnn.controllers.__all__), (lbdnn.experiments, lbdnn.experiments.__all__),
+              (lbdnn.network_resnet, ["ResNet"]),
               (lbdnn.references, ["Reference", "TwoLinkReference", "ConstantReference"]),
-              (lbdnn.simulator, ["simulate", "SimulationOptions", "FeedbackSchedule"])]
+              (lbdnn.simulator, ["simulate", "SimulationOptions", "FeedbackSchedule"]),
+              (lbdnn.methods, [n for n in vars(lbdnn.methods) if not n.startswith("_")]),
+              (lbdnn.architectures, [n for n in vars(lbdnn.architectures) if not n.startswith("_")]),
+              (lbdnn.sweep, ["run_sweep"])]
 
 
 def _callables():
@@ -50,13 +60,15 @@ CALLABLES = _callables()
 def test_the_public_api_is_found():
     names = {q for q, _, _ in CALLABLES}
     assert {"lbdnn.simulator.simulate", "lbdnn.controllers.feedback.composite_controller",
-            "lbdnn.network.MLP.forward_and_jacobian", "lbdnn.plants.base.Plant.fg"} <= names
+            "lbdnn.network.MLP.forward_and_jacobian", "lbdnn.plants.base.Plant.fg",
+            "lbdnn.methods.register_method", "lbdnn.experiments.registry.register_experiment"} <= names
+    assert len(CALLABLES) > 60
 
 
 @pytest.mark.parametrize("qual,obj,doc", CALLABLES, ids=[q for q, _, _ in CALLABLES])
 def test_every_parameter_is_documented(qual, obj, doc):
     if inspect.isclass(obj) and not inspect.isfunction(getattr(obj, "__init__", None)):
-        return                                  # a builtin constructor: nothing of ours
+        return                                  # a builtin constructor (an exception class): nothing of ours
     params = inspect.signature(obj).parameters
     names = [n for n, p in params.items() if n not in ("self", "cls")
              and p.kind not in (p.VAR_POSITIONAL, p.VAR_KEYWORD)]

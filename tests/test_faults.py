@@ -13,8 +13,9 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
-from lbdnn.config import ExperimentConfig, from_dict, load_toml, preset
-from lbdnn.controllers import FeedbackController
+from lbdnn.config import ExperimentConfig
+from lbdnn.experiments import from_dict, load_toml, preset
+from lbdnn.controllers import PDController
 from lbdnn.errors import DivergenceError, LbdnnError, SettingsError
 from lbdnn.experiments import common
 from lbdnn.experiments.runner import prepare, run_experiment, run_method
@@ -80,7 +81,7 @@ def test_toml_faults_table(tmp_path):
     assert f.actuator.rate == 30.0 and f.drift.parameters == ("f1",) and f.drift.multiplier(1.5) == 2.0
     cfg = load_toml(p)
     assert json.loads(json.dumps(cfg.to_dict()))["faults"]["actuator"]["limit"] == [5.0, 2.0]
-    from lbdnn.config import from_saved_dict
+    from lbdnn.experiments import from_saved_dict
 
     assert from_saved_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg
 
@@ -194,7 +195,7 @@ def test_spikes_at_the_configured_rate_and_size():
     np.testing.assert_allclose(np.abs(dev[np.abs(dev) > 1e-12]), 0.2, rtol=1e-9)
 
 
-class Spy(FeedbackController):
+class Spy(PDController):
     """PD that records what it was given."""
 
     def __init__(self, *a):
@@ -210,7 +211,7 @@ def test_stuck_sensor_the_controller_sees_constant_values():
     cfg = cfg_with(FaultConfig(stuck=StuckSensor(start=1.0, duration=0.5, entries=(1, 3))))
     ctx = prepare(cfg)
     spy = Spy(ctx["plant"], ctx["reference"], 5.0, 5.0)
-    res = simulate(ctx["plant"], spy, ctx["reference"], cfg.x0, cfg.xd0, common.sim_options(cfg), noise=ctx["noise"])
+    res = simulate(ctx["plant"], spy, ctx["reference"], cfg.x0, cfg.xd0, common.sim_options(cfg, ctx["reference"]), noise=ctx["noise"])
     seen = np.array(spy.seen)
     on = (res.t >= 1.0) & (res.t < 1.5)
     np.testing.assert_array_equal(res.faults["stuck"], on)
@@ -274,7 +275,7 @@ def test_report_applied_rejects_bad_input():
         with pytest.raises(MeasurementError, match="applied input"):
             ctrl.report_applied(bad)
     ctrl.report_applied([0.5, -0.5])                           # fine, and for PD too
-    FeedbackController(ctx["plant"], ctx["reference"], 5.0, 5.0).report_applied([0.0, 0.0])
+    PDController(ctx["plant"], ctx["reference"], 5.0, 5.0).report_applied([0.0, 0.0])
 
 
 def test_drift_changes_the_plant_friction():
@@ -300,7 +301,7 @@ def test_with_params_rebuilds_derived_values():
 
 # ----------------------------------------------------------------------------- divergence
 
-class Blowup(FeedbackController):
+class Blowup(PDController):
     """PD with a fake weight vector that grows without bound (to exercise the θ̂ divergence check)."""
 
     def reset(self):
@@ -331,7 +332,7 @@ def test_fault_driven_divergence_is_marked_not_reported():
 
 
 def test_wrong_shaped_controller_output_is_an_lbdnn_error():
-    class Bad(FeedbackController):
+    class Bad(PDController):
         def step(self, t, measurement):
             return np.zeros(1)
 
@@ -410,7 +411,7 @@ def test_npz_carries_settings_and_version(tmp_path):
     res = SimulationResult.from_npz(tmp_path / "pd.npz")
     assert res.lbdnn_version == __version__
     assert res.settings == json.loads((tmp_path / "metrics.json").read_text())["config"]
-    from lbdnn.config import from_saved_dict
+    from lbdnn.experiments import from_saved_dict
 
     assert from_saved_dict(res.settings) == cfg
 

@@ -10,12 +10,16 @@ import pytest
 from golden_cases import CASES, GOLDEN, STEPS, run_case
 
 PAIRS = [(name, method) for name, (_, methods) in CASES.items() for method in methods]
+#: logged quantities renamed since the golden files were written (new name → the file's), same numbers:
+#: the diagnostics' measured λ(Γ) have names of their own, apart from the bounds gains.gamma_min/max.
+RENAMED = {"diag_lambda_min_gamma": "diag_gamma_min", "diag_lambda_max_gamma": "diag_gamma_max",
+           "diag_lambda_min_gamma_lb": "diag_gamma_min_lb"}
 
 
 @pytest.mark.parametrize(("name", "method"), PAIRS, ids=[f"{n}-{m}" for n, m in PAIRS])
 def test_matches_golden_log(name, method):
     golden = _golden(name, method)
-    new = run_case(name, method)
+    new = {RENAMED.get(k, k): v for k, v in run_case(name, method).items()}
     assert sorted(new) == sorted(golden), f"logged quantities changed: {sorted(set(new) ^ set(golden))}"
     for key, old in golden.items():
         scale = max(1.0, float(np.nanmax(np.abs(old)))) if old.size and np.isfinite(old).any() else 1.0

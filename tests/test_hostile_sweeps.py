@@ -20,7 +20,8 @@ import pytest
 from lbdnn.cli import main
 from lbdnn.errors import SettingsError
 from lbdnn.io import OutputError, atomic_write_json, check_output_file
-from lbdnn.sweep import load_sweep, read_record, run_path, run_sweep
+from lbdnn.experiments.sweeps import load_sweep, run_sweep
+from lbdnn.sweep import read_record, run_path
 
 LBDNN = str(Path(sys.executable).parent / "lbdnn")
 ROOT = Path(__file__).resolve().parents[1]
@@ -253,7 +254,7 @@ def test_custom_plant_sweep_on_a_separately_started_dask_cluster(tmp_path):
 
 def test_run_sweep_without_main_guard_explains_it(tmp_path):
     script = tmp_path / "my_sweep.py"
-    script.write_text("from lbdnn.sweep import expand, run_sweep\n"
+    script.write_text("from lbdnn.experiments.sweeps import expand, run_sweep\n"
                       "runs = expand({'base': {'methods': ['pd'], 'sim': {'duration': 0.1}}, 'grid': {'seed': [0, 1]}})\n"
                       f"run_sweep(runs, {str(tmp_path / 'out')!r}, workers=1, progress=False)\n")
     r = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=180, cwd=tmp_path)
@@ -316,12 +317,13 @@ def test_csv_test_points(tmp_path):
     pts = np.random.default_rng(0).uniform(-0.25, 0.25, (6, 4))
     (tmp_path / "p.csv").write_text("# x1,x2,xd1,xd2\n" + "\n".join(",".join(f"{v:.17g}" for v in row) for row in pts))
     np.save(tmp_path / "p.npy", pts)
-    from lbdnn.config import preset
+    from lbdnn.experiments import build_reference, preset
     from lbdnn.experiments.common import test_set
 
     base = preset("two-link")
-    a = test_set(base.replace(metrics=base.metrics.__class__(test_points_file=str(tmp_path / "p.csv"))))
-    b = test_set(base.replace(metrics=base.metrics.__class__(test_points_file=str(tmp_path / "p.npy"))))
+    ref = build_reference(base)
+    a = test_set(base.replace(metrics=base.metrics.__class__(test_points_file=str(tmp_path / "p.csv"))), ref)
+    b = test_set(base.replace(metrics=base.metrics.__class__(test_points_file=str(tmp_path / "p.npy"))), ref)
     np.testing.assert_array_equal(a, b)
 
 

@@ -6,9 +6,10 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from lbdnn.config import preset
+from lbdnn.experiments import preset
 from lbdnn.experiments import common
-from lbdnn.experiments.common import build_controller, build_plant, build_reference, sim_options
+from lbdnn.experiments.common import build_controller, sim_options
+from lbdnn.experiments.registry import build_plant, build_reference
 from lbdnn.simulator import FeedbackSchedule, simulate
 
 
@@ -34,9 +35,9 @@ def _replay(cfg, plant, ref, method, res, upto):
 @pytest.mark.parametrize("method", ["composite", "tracking"])
 def test_final_theta_and_test_error_are_after_the_last_update(method):
     cfg, plant, ref = _setup(method, 1.0)
-    pts = common.test_set(cfg)
+    pts = common.test_set(cfg, ref)
     ctrl = build_controller(cfg, method, plant, ref)
-    res = simulate(plant, ctrl, ref, cfg.x0, cfg.xd0, sim_options(cfg), test_points=pts)
+    res = simulate(plant, ctrl, ref, cfg.x0, cfg.xd0, sim_options(cfg, ref), test_points=pts)
     N = len(res.t)
     # oracle: one more closed-loop step at t = T (with the state at T) advances θ̂ over the last period
     oracle = build_controller(cfg, method, plant, ref)
@@ -57,7 +58,7 @@ def test_final_theta_and_test_error_are_after_the_last_update(method):
 def test_open_loop_law_starts_from_theta_at_t_loss(method):
     cfg, plant, ref = _setup(method, 1.5)
     t_loss = 1.0
-    opt = replace(sim_options(cfg), feedback=FeedbackSchedule(((t_loss, 1.3),)))
+    opt = replace(sim_options(cfg, ref), feedback=FeedbackSchedule(((t_loss, 1.3),)))
     res = simulate(plant, build_controller(cfg, method, plant, ref), ref, cfg.x0, cfg.xd0, opt)
     k = int(round(t_loss / cfg.sim.dt))
     assert res.lost[k] and not res.lost[k - 1]

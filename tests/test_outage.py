@@ -5,7 +5,7 @@ import math
 import pytest
 
 from lbdnn.cli import main
-from lbdnn.config import preset
+from lbdnn.experiments import preset
 from lbdnn.errors import SettingsError
 from lbdnn.experiments.outage import outage_configs, run_outage, summarize
 

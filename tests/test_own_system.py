@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 
 from lbdnn.cli import main
-from lbdnn.config import SettingsError, from_dict, load_toml
+from lbdnn.errors import SettingsError
+from lbdnn.experiments import from_dict, load_toml
 from lbdnn.experiments.runner import run_method
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -113,7 +114,7 @@ def test_module_form_and_the_nmpc_model(monkeypatch):
     cfg = from_dict({"experiment": "custom", "plant": "duffing_vdp:DuffingVanDerPol",
                      "reference": "duffing_vdp:TwoToneReference", "x0": [0.1, 0.2], "xd0": [0.0, 0.0]})
     assert cfg.n == 2
-    from lbdnn.experiments.common import build_plant
+    from lbdnn.experiments.registry import build_plant
     from lbdnn.plants.ops import casadi_ops
 
     plant = build_plant(cfg)

@@ -6,18 +6,18 @@ import numpy as np
 import pytest
 
 from lbdnn.cli import main
-from lbdnn.config import from_dict, preset
+from lbdnn.experiments import from_dict, preset
 from lbdnn.errors import SettingsError
-from lbdnn.experiments import common
-from lbdnn.experiments.panda_preset import (BANDWIDTH_SCALE, MPC_R_U, PANDA_EFFORT, PANDA_HOME, PAPER, gain_rule,
-                                            reference_arrays)
+from lbdnn.experiments import common, registry
+from lbdnn.experiments.panda_preset import gain_rule, reference_arrays
+from lbdnn.presets import BANDWIDTH_SCALE, MPC_R_U, PANDA_EFFORT, PANDA_HOME, PAPER
 from lbdnn.references import MultiSineReference
 
 
 def test_gain_rule_constants_follow_from_the_plants():
     """c = √(F_panda / F_two-link) and r_u = 1e-4 (τ_two-link / τ_panda)², recomputed from both arms."""
     cfg = preset("panda")
-    c, r_u = gain_rule(common.build_plant(cfg), common.build_reference(cfg))
+    c, r_u = gain_rule(registry.build_plant(cfg), registry.build_reference(cfg))
     assert BANDWIDTH_SCALE == pytest.approx(c, rel=2e-4)
     assert MPC_R_U == pytest.approx(r_u, rel=5e-4)
     g = cfg.gains
@@ -26,7 +26,7 @@ def test_gain_rule_constants_follow_from_the_plants():
     for name in ("alpha3", "gamma0", "beta0", "kappa0", "k_theta", "theta_bar"):
         assert getattr(g, name) == getattr(PAPER, name)
     assert cfg.mpc.u_max == PANDA_EFFORT and cfg.mpc.r_u == MPC_R_U
-    np.testing.assert_array_equal(common.build_plant(cfg).model.effortLimit, PANDA_EFFORT)   # the URDF's limits
+    np.testing.assert_array_equal(registry.build_plant(cfg).model.effortLimit, PANDA_EFFORT)   # the URDF's limits
     assert (cfg.mpc.horizon, cfg.mpc.dt_model, cfg.mpc.q_e, cfg.mpc.q_r) == (5, 0.01, 1.0, 1.0)
 
 
@@ -74,10 +74,10 @@ def test_reference_is_smooth_exciting_and_inside_the_limits():
 
 
 def test_test_points_are_around_the_home_posture():
-    pts = common.test_set(preset("panda"))
+    pts = common.test_set(preset("panda"), registry.build_reference(preset("panda")))
     assert pts.shape == (100, 14)
     assert np.all(np.abs(pts[:, :7] - np.array(PANDA_HOME)) <= 0.25) and np.all(np.abs(pts[:, 7:]) <= 0.25)
-    two = common.test_set(preset("two-link"))   # unchanged for a reference without a centre
+    two = common.test_set(preset("two-link"), registry.build_reference(preset("two-link")))   # unchanged for a reference without a centre
     assert np.all(np.abs(two) <= 0.25)
 
 

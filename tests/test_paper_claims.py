@@ -7,7 +7,7 @@ from concurrent.futures import ProcessPoolExecutor
 
 import pytest
 
-from lbdnn.config import preset
+from lbdnn.experiments import preset
 from lbdnn.experiments.runner import prepare, run_method
 
 

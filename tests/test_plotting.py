@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 
 from lbdnn.cli import main
-from lbdnn.config import SettingsError, from_dict, from_saved_dict, preset
+from lbdnn.errors import SettingsError
+from lbdnn.experiments import from_dict, from_saved_dict, preset
 
 
 @pytest.mark.parametrize("experiment,name", [("two-link", "paper"), ("two-link", "published"), ("uuv", "paper"),
@@ -72,7 +73,7 @@ def _pngs(paths):
 
 def test_plot_of_a_seeds_folder_draws_the_cross_seed_figures(tmp_path, capsys):
     """The issue's check: ``lbdnn run two-link --seeds 3 --duration 10 --out D`` then ``lbdnn plot D``."""
-    from lbdnn.plotting import redraw
+    from lbdnn.experiments import redraw
     from lbdnn.seed_figures import MAX_SAMPLES
 
     d = tmp_path / "D"
@@ -103,11 +104,11 @@ def _opts(**kw):
 
 
 def test_plot_redraws_a_sweep_the_ablation_and_the_outage_study(tmp_path):
-    from lbdnn.config import preset
+    from lbdnn.experiments import preset
     from lbdnn.experiments.outage import run_outage
-    from lbdnn.plotting import redraw
-    from lbdnn.sweep import expand, run_sweep
-    from lbdnn.sweep_ablation import run_ablation
+    from lbdnn.experiments import redraw
+    from lbdnn.experiments.sweeps import expand, run_sweep
+    from lbdnn.experiments.ablation import run_ablation
 
     sweep = tmp_path / "sweep"
     runs = expand({"base": {"experiment": "two-link", "sim": {"duration": 1.0}, "methods": ["composite", "pd"]},
@@ -132,9 +133,9 @@ def test_plot_redraws_a_sweep_the_ablation_and_the_outage_study(tmp_path):
 
 
 def test_plot_redraws_the_faults_folder_and_each_fault_case(tmp_path):
-    from lbdnn.config import preset
+    from lbdnn.experiments import preset
     from lbdnn.experiments.faults import fault_cases, run_faults
-    from lbdnn.plotting import redraw
+    from lbdnn.experiments import redraw
     import dataclasses
 
     cfg = preset("two-link")

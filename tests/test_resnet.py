@@ -9,7 +9,8 @@ from jacobian_checks import (assert_forward_matches_reference, assert_matches_co
                              assert_matches_finite_differences, random_point)
 
 from lbdnn.cli import main
-from lbdnn.config import SettingsError, from_dict
+from lbdnn.errors import SettingsError
+from lbdnn.experiments import from_dict
 from lbdnn.experiments.common import build_network
 from lbdnn.network import Network
 from lbdnn.network_resnet import ResNet

@@ -125,7 +125,7 @@ def test_mujoco_mismatch_switches():
 def test_mujoco_in_the_simulators_integrator_slot():
     """The same closed loop integrated by the built-in RK4 on Pinocchio and by MuJoCo agrees closely without
     mismatch; with friction loss the trajectories part."""
-    from lbdnn.controllers import FeedbackController
+    from lbdnn.controllers import PDController
     from lbdnn.references import ConstantReference
     from lbdnn.simulator import SimulationOptions, simulate
 
@@ -134,7 +134,7 @@ def test_mujoco_in_the_simulators_integrator_slot():
     ref = ConstantReference(q0 + 0.1)
 
     def run(integrator):
-        ctrl = FeedbackController(arm, ref, alpha1=10.0, k_r=10.0)
+        ctrl = PDController(arm, ref, alpha1=10.0, k_r=10.0)
         return simulate(arm, ctrl, ref, q0, np.zeros(7),
                         SimulationOptions(duration=1.0, dt=0.01, integrator=integrator))
 

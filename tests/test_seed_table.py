@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 from scipy import stats as st
 
-from lbdnn.config import preset
+from lbdnn.experiments import preset
 from lbdnn.provenance import describe, overrides, paper_comparable
 from lbdnn.seed_table import interval, stats
-from lbdnn.sweep import aggregate, table_md
+from lbdnn.experiments.sweeps import aggregate, table_md
 
 
 def test_bootstrap_interval_respects_a_positive_quantity():

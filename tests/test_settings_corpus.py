@@ -4,7 +4,7 @@ from pathlib import Path
 import pytest
 
 from lbdnn.cli import main
-from lbdnn.config import load_toml
+from lbdnn.experiments import load_toml
 from lbdnn.errors import SettingsError
 
 CORPUS = sorted((Path(__file__).parent / "settings_corpus").glob("*.toml"))

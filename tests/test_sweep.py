@@ -11,7 +11,8 @@ import pytest
 
 from lbdnn.cli import main
 from lbdnn.errors import SettingsError
-from lbdnn.sweep import canonical_json, expand, load_sweep, read_record, run_path, run_sweep, sha256_hex
+from lbdnn.experiments.sweeps import expand, load_sweep, run_sweep
+from lbdnn.sweep import canonical_json, read_record, run_path, sha256_hex
 
 LBDNN = str(Path(sys.executable).parent / "lbdnn")
 
@@ -180,7 +181,7 @@ def test_cli_sweep_errors_and_ablation_small(tmp_path, capsys):
     bad.write_text('[grid]\n"gains.alpha3" = [-1.0]\n')
     assert main(["sweep", str(bad), "--out", str(tmp_path / "x")]) == 2
     assert "gains.alpha3" in capsys.readouterr().err
-    from lbdnn.sweep_ablation import run_ablation
+    from lbdnn.experiments.ablation import run_ablation
 
     s = run_ablation(tmp_path / "abl", seeds=2, duration=1.0, workers=0, progress=False,
                      echo=lambda *a: None, architectures=((3, 3),))
@@ -195,7 +196,7 @@ def test_cli_sweep_errors_and_ablation_small(tmp_path, capsys):
 
 
 def test_failed_run_is_reported_not_written_and_retried(tmp_path, monkeypatch):
-    import lbdnn.sweep as sw
+    import lbdnn.experiments.sweeps as sw
 
     runs = expand({"base": {"sim": {"duration": 0.5}, "network": {"hidden_layers": 3, "neurons": 3},
                             "methods": ["tracking"]}, "grid": {"seed": [0, 1]}})

@@ -1,5 +1,5 @@
 """A table never drops a method it is given (an unregistered one, an old results file): it gets a row."""
-from lbdnn.config import preset
+from lbdnn.experiments import preset
 from lbdnn.experiments import two_link
 
 

@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 
 from lbdnn.cli import main
-from lbdnn.config import preset
+from lbdnn.experiments import preset
 from lbdnn.controllers.base import apply_g_pinv
-from lbdnn.experiments import common
+from lbdnn.experiments import common, registry
 from lbdnn.experiments.uuv import METRIC_KEYS, PAPER_TABLE_III, metrics, table
 
 DT = 0.01
@@ -15,7 +15,7 @@ DT = 0.01
 
 def _composite():
     cfg = preset("uuv", "paper")
-    plant, ref = common.build_plant(cfg), common.build_reference(cfg)
+    plant, ref = registry.build_plant(cfg), registry.build_reference(cfg)
     net = common.build_network(cfg)
     ctrl = common.build_controller(cfg, "composite", plant, ref, network=net, theta0=common.initial_weights(cfg, net))
     return cfg, plant, ref, ctrl
@@ -71,7 +71,7 @@ def test_loss_freezes_theta_gamma_and_observer():
 @pytest.mark.parametrize("method", ["composite", "observer", "pd"])
 def test_nan_measurement_switches_to_open_loop_and_back(method):
     cfg = preset("uuv", "paper")
-    plant, ref = common.build_plant(cfg), common.build_reference(cfg)
+    plant, ref = registry.build_plant(cfg), registry.build_reference(cfg)
     net = common.build_network(cfg)
     ctrl = common.build_controller(cfg, method, plant, ref, network=net, theta0=common.initial_weights(cfg, net))
     ctrl.nan_is_lost = True

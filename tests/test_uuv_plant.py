@@ -9,7 +9,7 @@ from hypothesis.extra.numpy import arrays
 
 from lbdnn.plants import UUV, UUVParams
 from lbdnn.plants.ops import casadi_ops
-from lbdnn.plants.uuv import HelixReference
+from lbdnn.references import HelixReference
 
 PLANT = UUV()
 

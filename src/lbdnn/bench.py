@@ -36,7 +36,6 @@ the command, not the timings.
 """
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import platform
@@ -68,24 +67,18 @@ CASES = (
 )
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--json", default=None, metavar="FILE", help="also write the results as JSON")
-    parser.add_argument("--quick", action="store_true", help="a few iterations only (checks the command)")
-    parser.add_argument("--cases", default=None,
-                        help="comma-separated subset of: " + ", ".join(c.name.replace(" ", "-") for c in CASES))
-
-
 # ----------------------------------------------------------------------------- building blocks
 
 def _config(case: Case):
-    from .config import preset
+    from .experiments.registry import preset
 
     cfg = preset(case.experiment, "paper")
     return replace(cfg, network=replace(cfg.network, hidden_layers=case.hidden_layers, neurons=case.neurons))
 
 
 def _controller(cfg, autodiff=None):
-    from .experiments.common import build_controller, build_network, build_plant, build_reference
+    from .experiments.common import build_controller, build_network
+    from .experiments.registry import build_plant, build_reference
 
     plant, ref = build_plant(cfg), build_reference(cfg)
     network = None
@@ -99,8 +92,9 @@ def _controller(cfg, autodiff=None):
 
 def _sim_options(cfg, duration):
     from .experiments.common import sim_options
+    from .experiments.registry import build_reference
 
-    return replace(sim_options(cfg), duration=duration)
+    return replace(sim_options(cfg, build_reference(cfg)), duration=duration)
 
 
 def _record(cfg, steps):
@@ -390,28 +384,28 @@ def format_table(cases: list[dict]) -> str:
             + head2 + "\n".join(rows2) + "\n")
 
 
-def run(args) -> int:
+def run_bench(json_path: str | None = None, quick: bool = False, cases: str | None = None) -> int:
+    """``lbdnn bench``: time the ``cases`` (comma-separated names, default all), print the table, write
+    ``json_path`` if given; ``quick`` runs a few iterations only (checks the command, not the timings)."""
     selected = CASES
-    if getattr(args, "cases", None):
-        want = {w.strip().replace("-", " ") for w in args.cases.split(",") if w.strip()}
+    if cases:
+        want = {w.strip().replace("-", " ") for w in cases.split(",") if w.strip()}
         selected = tuple(c for c in CASES if c.name.replace("-", " ") in want)
         if not selected:
             from .errors import SettingsError
 
             raise SettingsError("--cases", f"none of {sorted(want)} is a case")
-    from .config import EXPERIMENT_N
-
-    quick = bool(args.quick)
-    if args.json:   # before the benchmark, not after it: a bad path wastes no minute of timing
+    quick = bool(quick)
+    if json_path:   # before the benchmark, not after it: a bad path wastes no minute of timing
         from .io import check_output_file
 
-        check_output_file(args.json, "--json")
+        check_output_file(json_path, "--json")
     # p of each case without building a controller twice.
+    from .experiments.registry import get_experiment
     from .network import MLP
-
     sizes = []
     for c in selected:
-        n = EXPERIMENT_N[c.experiment]
+        n = get_experiment(c.experiment).n
         sizes.append(MLP.count_params(2 * n, n, c.hidden_layers, c.neurons))
     with threadpool_limits(limits=1, user_api="blas"):
         machine = machine_rates(sorted(set(sizes)), quick)
@@ -435,10 +429,10 @@ def run(args) -> int:
           + ", ".join(f"p={p}: {v:.1f}" for p, v in machine["copy_bandwidth_GBps"].items())
           + f"; dgemm {machine['matmul_size']}³: {machine['matmul_GFLOPs']:.1f} GFLOP/s; one BLAS thread."
           + (" --quick: timings are not meaningful." if quick else ""))
-    if args.json:
+    if json_path:
         from .io import atomic_write_bytes
 
         payload = {"cases": results, "machine": machine, "quick": quick, "compiled": comp_info}
-        atomic_write_bytes(args.json, (json.dumps(payload, indent=2) + "\n").encode())
-        print(f"written {args.json}")
+        atomic_write_bytes(json_path, (json.dumps(payload, indent=2) + "\n").encode())
+        print(f"written {json_path}")
     return 0

@@ -1048,7 +1048,7 @@ class CompiledLoop:
         self.exf = np.zeros(10)
         self.exi = np.zeros(4, dtype=np.int64)
         self.Zb = np.zeros((1, p))
-        self.diag_keys = (["theta_norm", "gamma_norm", "gamma_min_lb", "beta", "gamma_frozen"] if mode == 0
+        self.diag_keys = (["theta_norm", "gamma_norm", "lambda_min_gamma_lb", "beta", "gamma_frozen"] if mode == 0
                           else ["theta_norm"])
         self.diag_cols = list(range(len(self.diag_keys)))
         if mon is not None:
@@ -1058,7 +1058,7 @@ class CompiledLoop:
                 raise UnsupportedError("compiled path: the excitation monitor must watch the controller's own gain")
             keys = ["excitation_min", "excitation_max", "excitation_rank", "excitation_windows"]
             if mon.gain is not None:
-                keys += ["gamma_min", "gamma_max"]
+                keys += ["lambda_min_gamma", "lambda_max_gamma"]
             self.diag_keys += keys
             self.diag_cols += list(range(5, 5 + len(keys)))
         self._meas = np.zeros(2 * n)
@@ -1100,7 +1100,7 @@ class CompiledLoop:
             self.exf[0], self.exf[1] = mon.window, mon.rel_threshold
             self.exf[3:7] = [v["excitation_min"], v["excitation_max"], v["excitation_rank"], v["excitation_windows"]]
             if mon.gain is not None:
-                self.exf[7:9] = v["gamma_min"], v["gamma_max"]
+                self.exf[7:9] = v["lambda_min_gamma"], v["lambda_max_gamma"]
                 sc0 = getattr(mon.gain, "_scalar0", None)
                 self.exf[9] = float(sc0) if sc0 is not None else math.nan
             else:
@@ -1164,8 +1164,8 @@ class CompiledLoop:
             ctrl._prev = Sample(self.ob[_PE].copy(), self.ob[_PR].copy(), self.ob[_PGU].copy(), self.ob[_PAR].copy(), H, E)
         mon = self.monitor
         if mon is not None:
-            keys = ("excitation_min", "excitation_max", "excitation_rank", "excitation_windows", "gamma_min",
-                    "gamma_max")
+            keys = ("excitation_min", "excitation_max", "excitation_rank", "excitation_windows",
+                    "lambda_min_gamma", "lambda_max_gamma")
             mon.windows = int(self.exi[3])
             for q, key in enumerate(keys[: 6 if mon.gain is not None else 4]):
                 mon._values[key] = float(self.exf[3 + q])

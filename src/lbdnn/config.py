@@ -1,26 +1,18 @@
-"""Typed settings, validated once at the boundary, saved with every run.
+"""Typed settings: pure data, parsed and checked field by field, saved with every run.
 
-Defaults are the paper's values (Appendix IX, SPEC §5).  Two named presets
-(SPEC §10): ``paper`` (the paper's equations and gains on correct physics) and
-``published`` (the settings the published tables were produced with).  TOML
-files name a preset as their base and override fields section by section::
+This module knows no plant and no experiment: :class:`ExperimentConfig` and its sections are
+dataclasses whose defaults are the paper's two-link values, each field checked on construction
+(an error names the field and the rule, :class:`lbdnn.errors.SettingsError`).  What depends on
+the experiment (its presets, the state dimension of its plant, the registered method names) is
+checked by the experiment registry (:func:`lbdnn.experiments.check`), and the settings files are
+read there too (:func:`lbdnn.experiments.load_toml`); :func:`apply_overrides` is the public way
+to change settings from a mapping, as a TOML file or a sweep does::
 
-    experiment = "two-link"
-    preset = "paper"
-    seed = 3
-    methods = ["composite", "tracking"]
-    [gains]
-    alpha3 = 10.0
-    [sim]
-    duration = 20.0
-
-Every field is checked; an error names the field and the rule
-(:class:`lbdnn.errors.SettingsError`).
+    cfg = apply_overrides(cfg, {"seed": 3, "gains": {"alpha3": 10.0}, "sim": {"duration": 20.0}})
 """
 from __future__ import annotations
 
 import dataclasses
-import difflib
 import math
 import tomllib
 import types
@@ -28,19 +20,16 @@ import typing
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 
+from .architectures import NETWORKS, unknown_network
 from .controllers.nmpc_settings import NMPCSettings
 from .errors import SettingsError
+from .registries import did_you_mean
 from .faults import FaultConfig
 from .plants.mujoco_engine import MujocoOptions
 
-EXPERIMENTS = ("two-link", "uuv", "panda", "custom")
-ARCHITECTURES = ("mlp", "resnet")
-METHODS = ("composite", "tracking", "observer", "pd", "mpc")
-PRESETS = ("paper", "published", "mujoco")
-#: The presets each built-in experiment has.
-EXPERIMENT_PRESETS = {"two-link": ("paper", "published"), "uuv": ("paper", "published"), "panda": ("paper", "mujoco")}
-#: Number of coordinates of each built-in experiment's plant (a custom plant says its own).
-EXPERIMENT_N = {"two-link": 2, "uuv": 6, "panda": 7}
+#: The methods a run compares unless told otherwise (the registry, :mod:`lbdnn.methods`, knows them all).
+DEFAULT_METHODS = ("composite", "tracking", "observer", "pd", "mpc")
+#: The engines that can simulate a URDF arm (``robot.truth``).
 TRUTHS = ("pinocchio", "mujoco")
 
 
@@ -104,7 +93,7 @@ class NetworkConfig:
     """The DNN Φ (SPEC §2)."""
 
     architecture: str = "mlp"
-    """``mlp`` (the paper's fully connected network) or ``resnet`` (residual blocks, :mod:`lbdnn.network_resnet`)."""
+    """A registered architecture (:mod:`lbdnn.architectures`): ``mlp`` (the paper's fully connected network) or ``resnet`` (residual blocks, :mod:`lbdnn.network_resnet`)."""
     hidden_layers: int = 5
     """k: number of hidden layers (``resnet``: number of residual blocks)."""
     neurons: int = 5
@@ -117,9 +106,8 @@ class NetworkConfig:
     """Load θ̂(0) from this file instead (one value per line, or ``.npy``)."""
 
     def validate(self, prefix="network.") -> None:
-        if self.architecture not in ARCHITECTURES:
-            raise SettingsError(f"{prefix}architecture", f"must be one of {list(ARCHITECTURES)}, got {self.architecture!r}"
-                                + _did_you_mean(self.architecture, ARCHITECTURES))
+        if self.architecture not in NETWORKS:
+            raise SettingsError(f"{prefix}architecture", unknown_network(self.architecture))
         for name in ("hidden_layers", "neurons"):
             if getattr(self, name) < 1:
                 raise SettingsError(f"{prefix}{name}", f"must be ≥ 1, got {getattr(self, name)}")
@@ -239,7 +227,7 @@ class RobotConfig:
     def validate(self, prefix="robot.") -> None:
         if self.truth not in TRUTHS:
             raise SettingsError(f"{prefix}truth", f"must be one of {list(TRUTHS)}, got {self.truth!r}"
-                                + _did_you_mean(self.truth, TRUTHS))
+                                + did_you_mean(self.truth, TRUTHS))
         self.mujoco.validate(prefix + "mujoco.")
 
 
@@ -248,14 +236,14 @@ class ExperimentConfig:
     """One experiment: plant, initial state, methods, and every setting above."""
 
     experiment: str = "two-link"
-    """``two-link``, ``uuv``, ``panda`` (a Franka Panda from its URDF, docs/robots.md) or ``custom`` (your own
-    plant and reference: set ``plant`` and ``reference``)."""
+    """A registered experiment: ``two-link``, ``uuv``, ``panda`` (a Franka Panda from its URDF, docs/robots.md)
+    or ``custom`` (your own plant and reference: set ``plant`` and ``reference``; :mod:`lbdnn.experiments.registry`)."""
     preset: str = "paper"
     """The preset these settings started from (recorded for provenance)."""
     seed: int = 0
     """Seed of θ̂(0) and of the measurement noise."""
-    methods: tuple[str, ...] = METHODS
-    """Methods to run: any of composite, tracking, observer, pd, mpc."""
+    methods: tuple[str, ...] = DEFAULT_METHODS
+    """Methods to run: any registered method (built in: composite, tracking, observer, pd, mpc; :mod:`lbdnn.methods`)."""
     x0: tuple[float, ...] = (1.0, -1.0)
     """x(0)."""
     xd0: tuple[float, ...] = (0.0, 0.0)
@@ -273,92 +261,52 @@ class ExperimentConfig:
     mpc: MPCConfig = field(default_factory=MPCConfig)
     faults: FaultConfig = field(default_factory=FaultConfig)
     """Injected faults: sensor dropout, spikes, a stuck sensor, actuator limits, plant drift (:mod:`lbdnn.faults`; default none)."""
-    robot: RobotConfig = field(default_factory=RobotConfig)
-    """Panda only: the engine that simulates the arm (Pinocchio or MuJoCo) and MuJoCo's options."""
+    robot: RobotConfig | None = None
+    """A URDF arm only (its presets set it; ``None`` for every other experiment): the engine that simulates the
+    arm (Pinocchio or MuJoCo) and MuJoCo's options."""
 
     def __post_init__(self):
         self.validate()
 
     def validate(self) -> None:
-        if self.experiment not in EXPERIMENTS:
-            raise SettingsError("experiment", f"must be one of {list(EXPERIMENTS)}, got {self.experiment!r}"
-                                + _did_you_mean(self.experiment, EXPERIMENTS))
-        if self.preset not in PRESETS:
-            raise SettingsError("preset", f"must be one of {list(PRESETS)}, got {self.preset!r}"
-                                + _did_you_mean(self.preset, PRESETS))
+        """The rules of each field on its own; what depends on the experiment is :func:`lbdnn.experiments.check`."""
+        for name in ("experiment", "preset"):
+            v = getattr(self, name)
+            if not (isinstance(v, str) and v):
+                raise SettingsError(name, f"must be a non-empty string, got {v!r}")
         if self.seed < 0:
             raise SettingsError("seed", f"must be ≥ 0, got {self.seed}")
         if not self.methods:
             raise SettingsError("methods", "must name at least one method")
         for m in self.methods:
-            if m not in METHODS:
-                raise SettingsError("methods", f"unknown method {m!r}; choose from {list(METHODS)}" + _did_you_mean(m, METHODS))
+            if not (isinstance(m, str) and m):
+                raise SettingsError("methods", f"must be method names, got {m!r}")
         if len(set(self.methods)) != len(self.methods):
             raise SettingsError("methods", f"lists a method twice: {list(self.methods)}")
-        if self.experiment == "custom":
-            plant = load_plant(self.plant)
-            ref = load_reference(self.reference)
-            n = plant.n
-            if getattr(ref, "n", n) != n:
-                raise SettingsError("reference", f"{self.reference} has n = {ref.n}; the plant {self.plant} has n = {n}")
-            object.__setattr__(self, "_n", n)
-            plant_obj = plant
-        else:
-            for name in ("plant", "reference"):
-                if getattr(self, name) is not None:
-                    raise SettingsError(name, f"only for experiment = \"custom\" (this is {self.experiment!r})")
-            n = EXPERIMENT_N[self.experiment]
-            plant_obj = None
-        if self.preset not in EXPERIMENT_PRESETS.get(self.experiment, PRESETS):
-            raise SettingsError("preset", f"{self.experiment} has the presets {list(EXPERIMENT_PRESETS[self.experiment])}, "
-                                f"got {self.preset!r}")
-        if self.experiment != "panda" and self.robot != RobotConfig():
-            raise SettingsError("robot", f"only for experiment = \"panda\" (this is {self.experiment!r})")
-        self.robot.validate()
+        if not self.x0:
+            raise SettingsError("x0", "must have one entry per coordinate, got none")
+        if self.robot is not None:
+            self.robot.validate()
         for name in ("x0", "xd0"):
             v = getattr(self, name)
-            if len(v) != n:
-                raise SettingsError(name, f"must have {n} entries for {self.experiment}, got {len(v)}")
             if not all(math.isfinite(a) for a in v):
                 raise SettingsError(name, f"must be finite, got {list(v)}")
-        if plant_obj is not None:
-            check_plant(plant_obj, self.plant, self.x0, self.xd0)
         self.gains.validate()
         self.network.validate()
         self.sim.validate()
         self.metrics.validate()
         self.mpc.validate()
-        self._validate_faults(n, plant_obj)
-        # metrics.steady_start ≥ sim.duration is allowed: a shorter run uses its second half (documented).
-
-    def _validate_faults(self, n: int, plant) -> None:
-        """``[faults]``: each model's own rules, then what depends on the plant (sizes, parameter names)."""
-        from .faults import plant_parameter_names
-
+        self.faults.validate()
         fc = self.faults
-        fc.validate()
-        fc.stuck.check_size(2 * n)
-        m = plant.m if plant is not None else n   # the built-in plants are square
-        fc.actuator.vector("limit", m)
-        fc.actuator.vector("rate", m)
-        if fc.drift.parameters:
-            if plant is None:
-                from .plants import TwoLinkParams, UUVParams
-
-                params = {"two-link": TwoLinkParams, "uuv": UUVParams}.get(self.experiment)
-                names = [f.name for f in fields(params)] if params else []   # a URDF arm has no drift parameters
-            else:
-                names = plant_parameter_names(plant)
-            fc.drift.check_plant(names)
         if fc.spikes.active and fc.spikes.units == "std" and not math.isfinite(self.sim.effective_snr):
             raise SettingsError("faults.spikes.units", "\"std\" needs measurement noise (its standard deviation is "
                                 "the unit); with noise off use units = \"absolute\"")
+        # metrics.steady_start ≥ sim.duration is allowed: a shorter run uses its second half (documented).
 
     @property
     def n(self) -> int:
-        if self.experiment == "custom":
-            return self._n   # set by validate() from the plant
-        return EXPERIMENT_N[self.experiment]
+        """The state dimension: one entry of ``x0`` per coordinate (the registry checks it against the plant)."""
+        return len(self.x0)
 
     def to_dict(self) -> dict:
         """Plain data for JSON (``inf`` written as the string ``"inf"``, which the loader accepts).
@@ -370,58 +318,26 @@ class ExperimentConfig:
         d = dataclasses.asdict(self)
         if self.faults == FaultConfig():
             d.pop("faults")
-        if self.experiment != "panda":   # likewise: the other experiments' settings (and run keys) are unchanged
+        if self.robot is None:   # likewise: the settings (and run keys) of experiments without an arm are unchanged
             d.pop("robot")
-        return _json_safe(d)
+        return json_safe(d)
 
     def replace(self, **changes) -> "ExperimentConfig":
         return replace(self, **changes)
 
 
-def _json_safe(obj):
+def json_safe(obj):
+    """``obj`` with non-finite floats as the strings ``"inf"``, ``"-inf"``, ``"nan"`` (JSON has none)."""
     if isinstance(obj, float) and not math.isfinite(obj):
         return "inf" if obj > 0 else ("-inf" if obj < 0 else "nan")
     if isinstance(obj, dict):
-        return {k: _json_safe(v) for k, v in obj.items()}
+        return {k: json_safe(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
-        return type(obj)(_json_safe(v) for v in obj)
+        return type(obj)(json_safe(v) for v in obj)
     return obj
 
 
-# ----------------------------------------------------------------------------- presets
-
-def preset(experiment: str = "two-link", name: str = "paper") -> ExperimentConfig:
-    """The named preset of an experiment (SPEC §5, §6, §10)."""
-    if experiment not in EXPERIMENTS:
-        raise SettingsError("experiment", f"must be one of {list(EXPERIMENTS)}, got {experiment!r}"
-                            + _did_you_mean(experiment, EXPERIMENTS))
-    if experiment == "custom":
-        raise SettingsError("experiment", "a custom experiment is defined by a settings file: experiment = \"custom\", "
-                            "plant = \"file.py:Class\", reference = \"file.py:Class\", x0, xd0 (docs/own_system.md)")
-    names = EXPERIMENT_PRESETS[experiment]
-    if name not in names:
-        raise SettingsError("preset", f"{experiment} has the presets {list(names)}, got {name!r}" + _did_you_mean(name, names))
-    if experiment == "panda":
-        from .experiments.panda_preset import panda_preset
-
-        return panda_preset(name)
-    if experiment == "two-link":
-        cfg = ExperimentConfig(experiment="two-link", preset=name)
-        if name == "published":
-            cfg = replace(cfg, x0=(-1.0, 1.0), gains=replace(cfg.gains, k_f=20.0),
-                          mpc=replace(cfg.mpc, horizon=3, u_max=100.0))
-        return cfg
-    from .experiments.uuv_preset import uuv_preset
-
-    return uuv_preset(name)
-
-
-# ----------------------------------------------------------------------------- TOML / dict loading
-
-def _did_you_mean(word, choices) -> str:
-    close = difflib.get_close_matches(str(word), [str(c) for c in choices], n=1)
-    return f" (did you mean {close[0]!r}?)" if close else ""
-
+# ----------------------------------------------------------------------------- overrides from a mapping
 
 def _convert(value, tp, path: str):
     origin = typing.get_origin(tp)
@@ -466,19 +382,36 @@ def _convert(value, tp, path: str):
     raise SettingsError(path, f"unsupported setting type {tp}")
 
 
+def _optional_section(tp):
+    """``X`` for a settings section typed ``X | None`` (a dataclass only some experiments take), else ``None``."""
+    if typing.get_origin(tp) in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(tp) if a is not type(None)]
+        if len(args) == 1 and dataclasses.is_dataclass(args[0]):
+            return args[0]
+    return None
+
+
+#: Settings sections only some experiments take (``None`` unless the experiment's presets set them; the
+#: experiment registry refuses them elsewhere): ``robot``.
+OPTIONAL_SECTIONS = tuple(f.name for f in fields(ExperimentConfig)
+                          if _optional_section(typing.get_type_hints(ExperimentConfig)[f.name]) is not None)
+
+
 def _build(cls, base, data: dict, prefix: str):
     hints = typing.get_type_hints(cls)
     names = [f.name for f in fields(cls)]
     changes = {}
     for key, value in data.items():
         if key not in names:
-            raise SettingsError(f"{prefix}{key}", "unknown setting" + _did_you_mean(key, names)
+            raise SettingsError(f"{prefix}{key}", "unknown setting" + did_you_mean(key, names)
                                 + f"; valid: {', '.join(names)}")
         tp = hints[key]
-        if dataclasses.is_dataclass(tp):
+        section = _optional_section(tp)
+        if dataclasses.is_dataclass(tp) or (section is not None and isinstance(value, dict)):
             if not isinstance(value, dict):
                 raise SettingsError(f"{prefix}{key}", f"must be a table of settings, got {type(value).__name__}")
-            changes[key] = _build(tp, getattr(base, key), value, f"{prefix}{key}.")
+            current = getattr(base, key)   # an optional section absent so far starts from its defaults
+            changes[key] = _build(section or tp, section() if current is None else current, value, f"{prefix}{key}.")
         else:
             changes[key] = _convert(value, tp, f"{prefix}{key}")
     if cls is ExperimentConfig:
@@ -493,57 +426,17 @@ def _build(cls, base, data: dict, prefix: str):
     return obj
 
 
-def from_dict(data: dict, experiment: str | None = None) -> ExperimentConfig:
-    """Settings from a mapping: start from its ``preset`` (default ``paper``) and override."""
-    if not isinstance(data, dict):
-        raise SettingsError("<root>", f"must be a table of settings, got {type(data).__name__}")
-    data = dict(data)
-    exp = data.get("experiment", experiment or "two-link")
-    name = data.get("preset", "paper")
-    if not isinstance(exp, str):
-        raise SettingsError("experiment", f"must be a string, got {exp!r}")
-    if not isinstance(name, str):
-        raise SettingsError("preset", f"must be a string, got {name!r}")
-    data.pop("experiment", None)
-    data.pop("preset", None)
-    if exp == "custom":
-        # Your own system starts from the two-link preset's gains and settings (docs/own_system.md);
-        # experiment, plant, reference, x0 and ẋ0 are applied together and validated once.
-        if name not in PRESETS:
-            raise SettingsError("preset", f"must be one of {list(PRESETS)}, got {name!r}" + _did_you_mean(name, PRESETS))
-        base = preset("two-link", name)
-        data["experiment"] = "custom"
-        data.setdefault("plant", None)
-        data.setdefault("reference", None)
-        if data["plant"] is None:
-            raise SettingsError("plant", "required for experiment = \"custom\": \"module:Class\" or \"path/to/file.py:Class\"")
-        if data["reference"] is None:
-            raise SettingsError("reference", "required for experiment = \"custom\": \"module:Class\" or \"path/to/file.py:Class\"")
-        for name_ in ("x0", "xd0"):
-            if name_ not in data:
-                raise SettingsError(name_, "required for experiment = \"custom\" (one entry per coordinate of the plant)")
-        return _build(ExperimentConfig, base, data, "")
-    base = preset(exp, name)
-    return _build(ExperimentConfig, base, data, "")
+def apply_overrides(base, changes: dict, prefix: str = ""):
+    """``base`` (any settings dataclass) with the fields in the mapping ``changes`` replaced, section by section.
 
-
-def from_saved_dict(data: dict) -> ExperimentConfig:
-    """Settings from what a run saved: ``metrics.json`` (its ``config``) or ``cfg.to_dict()``.
-
-    Round-trips: ``from_saved_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg``.  Files the run read
-    (``network.theta0_file``, ``metrics.test_points_file``) are dropped when they no longer exist, as
-    they do not change what was logged; the plant and reference of a custom run must still be importable.
+    Values are converted and checked as a TOML file's are (``{"sim": {"duration": 20.0}}`` changes one
+    field of ``sim``); an unknown or invalid field is a :class:`SettingsError` naming it (after ``prefix``).
     """
-    if not isinstance(data, dict):
-        raise SettingsError("<root>", f"must be a table of settings, got {type(data).__name__}")
-    if "config" in data and isinstance(data["config"], dict) and "methods" in data:
-        data = data["config"]
-    data = {k: (dict(v) if isinstance(v, dict) else v) for k, v in data.items()}
-    for section, key in (("network", "theta0_file"), ("metrics", "test_points_file")):
-        sec = data.get(section)
-        if isinstance(sec, dict) and isinstance(sec.get(key), str) and not Path(sec[key]).is_file():
-            sec[key] = None
-    return from_dict(data)
+    if not dataclasses.is_dataclass(base):
+        raise TypeError(f"apply_overrides takes a settings dataclass, got {type(base).__name__}")
+    if not isinstance(changes, dict):
+        raise SettingsError(prefix.rstrip(".") or "<root>", f"must be a table of settings, got {type(changes).__name__}")
+    return _build(type(base), base, changes, prefix)
 
 
 def read_toml(path, what: str = "settings file") -> dict:
@@ -565,130 +458,3 @@ def read_toml(path, what: str = "settings file") -> dict:
         raise SettingsError(str(path), f"not valid TOML: {exc}") from None
     except RecursionError:
         raise SettingsError(str(path), "not valid TOML here: arrays or tables nested too deeply") from None
-
-
-def resolve_file_specs(data: dict, folder) -> dict:
-    """``data`` with a relative ``plant``/``reference`` file path made absolute against ``folder`` (the folder
-    of the settings or sweep file that holds it, not the current one)."""
-    data = dict(data)
-    for key in ("plant", "reference"):
-        v = data.get(key)
-        if isinstance(v, str) and _is_file_spec(v):
-            file, _, cls = v.rpartition(":")
-            if not Path(file).is_absolute():
-                data[key] = f"{(Path(folder) / file).resolve()}:{cls}"
-    return data
-
-
-def load_toml(path) -> ExperimentConfig:
-    """Settings from a TOML file (see the module docstring)."""
-    path = Path(path)
-    return from_dict(resolve_file_specs(read_toml(path), path.parent))
-
-
-# ----------------------------------------------------------------------------- your own plant and reference
-
-def _is_file_spec(spec: str) -> bool:
-    file = spec.rpartition(":")[0]
-    return file.endswith(".py") or "/" in file or "\\" in file
-
-
-_FILE_MODULES: dict = {}
-
-
-def load_object(spec, field: str):
-    """The object named by ``"module:Name"`` or ``"path/to/file.py:Name"`` (a file is imported by path)."""
-    import importlib
-    import importlib.util
-    import sys
-
-    if not isinstance(spec, str) or ":" not in spec:
-        raise SettingsError(field, f"must be \"module:Class\" or \"path/to/file.py:Class\", got {spec!r}")
-    where, _, name = spec.rpartition(":")
-    if not where or not name.isidentifier():
-        raise SettingsError(field, f"must be \"module:Class\" or \"path/to/file.py:Class\", got {spec!r}")
-    if _is_file_spec(spec):
-        file = Path(where).resolve()
-        if not file.is_file():
-            raise SettingsError(field, f"no such file: {where}")
-        key = (str(file), file.stat().st_mtime_ns)
-        module = _FILE_MODULES.get(key)
-        if module is None:
-            mod_name = f"lbdnn_user_{file.stem}_{abs(hash(str(file)))}"
-            try:
-                ispec = importlib.util.spec_from_file_location(mod_name, file)
-                module = importlib.util.module_from_spec(ispec)
-                sys.modules[mod_name] = module   # dataclasses and pickling look the module up by name
-                saved, sys.dont_write_bytecode = sys.dont_write_bytecode, True   # no __pycache__ beside the user's file
-                try:
-                    ispec.loader.exec_module(module)
-                finally:
-                    sys.dont_write_bytecode = saved
-            except Exception as exc:
-                sys.modules.pop(mod_name, None)
-                raise SettingsError(field, f"cannot import {where}: {type(exc).__name__}: {exc}") from None
-            _FILE_MODULES[key] = module
-    else:
-        try:
-            module = importlib.import_module(where)
-        except Exception as exc:
-            raise SettingsError(field, f"cannot import module {where!r}: {type(exc).__name__}: {exc}") from None
-    try:
-        return getattr(module, name)
-    except AttributeError:
-        names = [k for k in vars(module) if not k.startswith("_")]
-        raise SettingsError(field, f"{where} has no {name!r}" + _did_you_mean(name, names)) from None
-
-
-def _instance(spec, field: str, base, what: str):
-    cls = load_object(spec, field)
-    if not (isinstance(cls, type) and issubclass(cls, base)):
-        raise SettingsError(field, f"{spec} must be a subclass of {what}, got {cls!r}")
-    if getattr(cls, "__abstractmethods__", None):
-        raise SettingsError(field, f"{spec} does not implement {', '.join(sorted(cls.__abstractmethods__))}")
-    try:
-        return cls()
-    except Exception as exc:
-        raise SettingsError(field, f"cannot construct {spec}() with no arguments: {type(exc).__name__}: {exc}") from None
-
-
-def load_plant(spec):
-    """A fresh instance of the plant class named by ``spec`` (checked: a Plant with integer n, m ≥ 1)."""
-    from .plants.base import Plant
-
-    plant = _instance(spec, "plant", Plant, "lbdnn.plants.Plant")
-    for attr in ("n", "m"):
-        v = getattr(plant, attr, None)
-        if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-            raise SettingsError("plant", f"{spec}: attribute {attr} must be a positive integer, got {v!r}")
-    return plant
-
-
-def check_plant(plant, spec, x0, xd0) -> None:
-    """Evaluate a user plant once, at ``(x0, ẋ0)``: ``dynamics`` must run and give a finite ``f`` of ``n`` and
-    a finite ``g`` of ``n × m`` entries (caught here, at load, rather than as a reshape error mid-run)."""
-    import numpy as np
-
-    from .plants.ops import NUMPY
-
-    n, m = plant.n, plant.m
-    try:
-        f, g = plant.dynamics(np.asarray(x0, dtype=float), np.asarray(xd0, dtype=float), NUMPY)
-        f = np.asarray(f, dtype=float)
-        g = np.asarray(g, dtype=float)
-    except Exception as exc:  # noqa: BLE001 - the user's code: any failure is a settings error naming it
-        raise SettingsError("plant", f"{spec}: dynamics(x0, xd0) failed: {type(exc).__name__}: {exc}") from None
-    if f.size != n or f.ndim > 2 or (f.ndim == 2 and 1 not in f.shape):
-        raise SettingsError("plant", f"{spec}: dynamics must return f with n = {n} entries, got shape {f.shape}")
-    if g.size != n * m or not (g.shape == (n, m) or (g.ndim <= 1 and min(n, m) == 1)):
-        raise SettingsError("plant", f"{spec}: dynamics must return g of shape (n, m) = ({n}, {m}), got {g.shape}")
-    if not (np.all(np.isfinite(f)) and np.all(np.isfinite(g))):
-        raise SettingsError("plant", f"{spec}: dynamics(x0, xd0) is not finite: f = {f.ravel().tolist()}, "
-                            f"g = {g.tolist()}")
-
-
-def load_reference(spec):
-    """A fresh instance of the reference class named by ``spec`` (a ``lbdnn.references.Reference``)."""
-    from .references import Reference
-
-    return _instance(spec, "reference", Reference, "lbdnn.references.Reference")

@@ -76,13 +76,6 @@ DEFAULT = FigureOptions()
 
 # ----------------------------------------------------------------------------- small drawing helpers
 
-#: line style per method (colour and label live with the experiments): the observer dashed, so that it stays
-#: visible where its curve coincides with the composite law's.
-LINESTYLES = {"observer": (0, (4, 2)), "pd": "-", "mpc": "-", "tracking": "-", "composite": "-"}
-#: drawing order: the paper's method on top.
-ZORDER = {"composite": 2.5, "observer": 2.45, "tracking": 2.4, "mpc": 2.2, "pd": 2.1}
-
-
 def shade(ax, intervals, label: bool = False) -> None:
     """Grey bands over the feedback-denied intervals (one legend entry when ``label``)."""
     for i, (a, b) in enumerate(intervals):

@@ -1,206 +1,14 @@
-"""``lbdnn plot DIR``: redraw the figures of any folder lbdnn writes, without rerunning anything.
+"""Figures shared by the experiments: the identification diagnostics of the Lb-DNN methods.
 
-What the folder holds decides what is drawn:
-
-- a run of ``lbdnn run two-link|uuv|FILE.toml`` (``metrics.json`` with the settings, ``<method>.npz``):
-  the experiment's own figures (Figure 1, or Figures 2, 3 and the 3-D view; the diagnostics);
-- a folder of ``<method>.npz`` logs without ``metrics.json`` (a fault case of ``lbdnn run faults``): the
-  same figures, the settings read from the logs;
-- a folder of the sweep engine (``sweep.json``, ``runs/``: ``--seeds N``, ``lbdnn sweep``, ``lbdnn run
-  ablation``, ``lbdnn run outage``): the cross-seed figures ``seeds`` and ``seeds_metrics``
-  (:mod:`lbdnn.seed_figures`), plus ``ablation.png`` or ``outage.png`` for those studies;
-- the folder of ``lbdnn run faults``: every fault case's figures in its sub-folder, ``faults`` and
-  ``faults_metrics``.
-
-Options: ``--methods a,b`` (only these), ``--yscale log|linear``, ``--tmin/--tmax`` (s), ``--format
-png,pdf,svg``, ``--dpi N``, ``--out DIR2`` (default: the folder itself).  A missing folder, or one lbdnn
-did not write, is an error saying so (exit 2).
+Each experiment draws its own figures (``figures(cfg, results, out)`` in its registry entry,
+:mod:`lbdnn.experiments.registry`); ``lbdnn plot DIR`` redraws a saved run's figures
+(:func:`lbdnn.experiments.redraw.redraw`).
 """
 from __future__ import annotations
 
-import argparse
-import json
-import zipfile
-import zlib
 from pathlib import Path
 
-from .errors import InputError
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("run_dir", metavar="DIR", help="a folder lbdnn wrote (a run, --seeds, sweep, ablation, "
-                                                       "outage, faults or one of its fault cases)")
-    parser.add_argument("--out", default=None, help="write the figures here instead of DIR")
-    parser.add_argument("--methods", default=None, help="comma-separated: draw only these methods")
-    parser.add_argument("--yscale", choices=["log", "linear"], default="log", help="y axes of the time plots")
-    parser.add_argument("--tmin", type=float, default=None, help="left end of the time axes (s)")
-    parser.add_argument("--tmax", type=float, default=None, help="right end of the time axes (s)")
-    parser.add_argument("--format", default="png,pdf", help="comma-separated file formats: png, pdf, svg")
-    parser.add_argument("--dpi", type=int, default=150, help="resolution of raster formats")
-
-
-def options_from_args(args):
-    from .figure_options import FigureOptions
-
-    methods = None if args.methods is None else tuple(m.strip() for m in args.methods.split(",") if m.strip())
-    return FigureOptions(methods=methods, yscale=args.yscale, tmin=args.tmin, tmax=args.tmax,
-                         formats=tuple(f.strip() for f in args.format.split(",") if f.strip()), dpi=args.dpi)
-
-
-#: what a truncated, corrupted or foreign .npz raises from numpy's loader
-_NPZ_ERRORS = (OSError, ValueError, KeyError, TypeError, EOFError, zipfile.BadZipFile, zlib.error)
-
-
-def _read_json(path: Path) -> dict:
-    from .limits import check_file_size
-
-    check_file_size(path, "results file")
-    try:
-        data = json.loads(path.read_text())
-    except (OSError, ValueError, RecursionError) as exc:   # ValueError: invalid JSON or not UTF-8
-        raise InputError(f"{path}: cannot read: {type(exc).__name__}: {exc}") from None
-    if not isinstance(data, dict):
-        raise InputError(f"{path}: not a file lbdnn wrote")
-    return data
-
-
-def _load_logs(run_dir: Path, methods) -> dict:
-    from .results import SimulationResult
-
-    results = {}
-    for method in methods:
-        log = run_dir / f"{method}.npz"
-        from .limits import check_file_size
-
-        check_file_size(log, "log")
-        try:
-            results[method] = SimulationResult.from_npz(log) if log.is_file() else None
-        except _NPZ_ERRORS as exc:
-            raise InputError(f"{log}: cannot read the log (truncated or not an lbdnn log?): "
-                             f"{type(exc).__name__}: {exc}") from None
-    return results
-
-
-def load_run(run_dir):
-    """``(cfg, results)`` of a saved run: settings from ``metrics.json`` (or, without it, from the logs'
-    own provenance), logs from ``<method>.npz``.  A method without a log (it diverged) maps to ``None``."""
-    from .config import from_saved_dict
-    from .results import SimulationResult
-
-    run_dir = Path(run_dir)
-    if not run_dir.is_dir():
-        raise InputError(f"no such folder: {run_dir}")
-    meta = run_dir / "metrics.json"
-    if meta.is_file():
-        summary = _read_json(meta)
-        if "config" not in summary:
-            raise InputError(f"{meta}: not the metrics.json of a single run of `lbdnn run`")
-        cfg = from_saved_dict(summary)
-        return cfg, _load_logs(run_dir, cfg.methods)
-    logs = sorted(run_dir.glob("*.npz"))
-    if not logs:
-        raise InputError(f"{run_dir} holds neither metrics.json nor <method>.npz logs: not a folder lbdnn wrote")
-    try:
-        first = SimulationResult.from_npz(logs[0])
-    except _NPZ_ERRORS as exc:
-        raise InputError(f"{logs[0]}: cannot read the log (truncated or not an lbdnn log?): "
-                         f"{type(exc).__name__}: {exc}") from None
-    if not first.settings:
-        raise InputError(f"{logs[0]} records no settings (written before lbdnn saved them): cannot redraw")
-    cfg = from_saved_dict(first.settings)
-    import dataclasses
-
-    cfg = dataclasses.replace(cfg, methods=tuple(p.stem for p in logs))
-    return cfg, _load_logs(run_dir, cfg.methods)
-
-
-def _single(run_dir, out, opts) -> list[Path]:
-    from .experiments.runner import experiment_module
-
-    cfg, results = load_run(run_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    return list(experiment_module(cfg.experiment).figures(cfg, results, out, opts=opts) or [])
-
-
-def _sweep(run_dir: Path, out: Path, opts) -> list[Path]:
-    from .seed_figures import load_trace, seed_figures
-    from .sweep import aggregate, read_record
-
-    records = [rec for p in sorted((run_dir / "runs").glob("*.json")) if (rec := read_record(p)) is not None]
-    if not records:
-        raise InputError(f"{run_dir}/runs holds no finished run: nothing to draw")
-    agg = aggregate(records)
-    traces = {}
-    for rec in records:
-        tr = load_trace(run_dir / "runs" / f"{rec['key']}.npz")
-        if tr is not None:
-            traces[rec["key"]] = tr
-    meta = _read_json(run_dir / "metrics.json") if (run_dir / "metrics.json").is_file() else {}
-    out.mkdir(parents=True, exist_ok=True)
-    title = {"outage": "UUV outage study", }.get(meta.get("experiment"), "")
-    if "ablation" in meta:
-        title = "Table II ablation, two-link"
-    paths = seed_figures(agg, out, traces, opts, title=title)
-    if "ablation" in meta and meta["ablation"]:
-        from .sweep_ablation import ablation_figure
-
-        paths.append(ablation_figure(meta["ablation"], out))
-    if meta.get("experiment") == "outage":
-        from .config import from_saved_dict
-        from .experiments.outage import figure
-
-        paths += figure(meta, out, from_saved_dict(meta["config"]))
-    return paths
-
-
-def _faults(run_dir: Path, out: Path, summary: dict, opts) -> list[Path]:
-    from .seed_figures import faults_figures
-
-    paths, results = [], {}
-    for case in summary.get("faults", {}):
-        sub = run_dir / case
-        if not sub.is_dir():
-            continue
-        paths += _single(sub, out / case, opts)
-        results[case] = load_run(sub)[1]
-    out.mkdir(parents=True, exist_ok=True)
-    return paths + faults_figures(summary, results, out, opts)
-
-
-def redraw(run_dir, out=None, opts=None) -> list[Path]:
-    """Redraw the figures of the folder ``run_dir`` into ``out`` (default ``run_dir``); returns their paths."""
-    from .figure_options import DEFAULT
-
-    opts = opts or DEFAULT
-    run_dir = Path(run_dir)
-    if not run_dir.exists():
-        raise InputError(f"no such folder: {run_dir}")
-    if not run_dir.is_dir():
-        raise InputError(f"{run_dir} is a file; give the folder lbdnn wrote")
-    from .folder_lock import locked_folder
-
-    with locked_folder(out or run_dir) as out:   # checked and held: no run writes there meanwhile
-        if (run_dir / "sweep.json").is_file() and (run_dir / "runs").is_dir():
-            return _sweep(run_dir, out, opts)
-        meta = run_dir / "metrics.json"
-        if meta.is_file():
-            summary = _read_json(meta)
-            if summary.get("experiment") == "faults":
-                return _faults(run_dir, out, summary, opts)
-        return _single(run_dir, out, opts)
-
-
-def run(args) -> int:
-    paths = redraw(args.run_dir, args.out, options_from_args(args))
-    for p in paths:
-        print(p)
-    return 0
-
-
-# ----------------------------------------------------------------------------- diagnostics figure
-
-#: colours of the methods in the diagnostics figure (the experiments' palette).
-_DIAG_COLORS = {"composite": "tab:blue", "tracking": "tab:orange"}
+from .methods import color as method_color
 
 
 def diagnostics_figure(results: dict, out, title: str = "", intervals=(), stem: str = "diagnostics",
@@ -217,7 +25,6 @@ def diagnostics_figure(results: dict, out, title: str = "", intervals=(), stem: 
     machine epsilon): smaller values are rounding noise, drawn on that floor inside a hatched band
     marked "not resolved", never as numbers.
     """
-
     import matplotlib
 
     matplotlib.use("Agg")
@@ -239,10 +46,12 @@ def diagnostics_figure(results: dict, out, title: str = "", intervals=(), stem: 
     p = max(int(np.size(r.theta)) if r.theta is not None else 1 for r in ok.values())
     tiny = 10.0 * p * np.finfo(float).eps          # below it, λ_min/λ_max of W is rounding, not excitation
     for m, r in ok.items():
-        d, t, c = r.diagnostics, r.t, _DIAG_COLORS.get(m)
-        if "gamma_min" in d:
-            a_g.step(t, d["gamma_max"], where="post", color=c, lw=1.2, label=f"{m}: λ_max(Γ), exact per window")
-            a_g.step(t, d["gamma_min"], where="post", color=c, lw=1.2, ls="--", label=f"{m}: λ_min(Γ), exact per window")
+        d, t, c = r.diagnostics, r.t, method_color(m)
+        # (logs written before the measured λ(Γ) had names of their own call them gamma_min/gamma_max)
+        lo_g, hi_g = d.get("lambda_min_gamma", d.get("gamma_min")), d.get("lambda_max_gamma", d.get("gamma_max"))
+        if lo_g is not None and hi_g is not None:
+            a_g.step(t, hi_g, where="post", color=c, lw=1.2, label=f"{m}: λ_max(Γ), exact per window")
+            a_g.step(t, lo_g, where="post", color=c, lw=1.2, ls="--", label=f"{m}: λ_min(Γ), exact per window")
         if "gamma_norm" in d:
             a_g.plot(t, d["gamma_norm"], color="k", lw=0.6, alpha=0.6, ls=":", label=f"{m}: ‖Γ‖ estimate, per step")
         if "beta" in d:

@@ -1,7 +1,8 @@
 """What a run changed from its named preset, and whether the paper's numbers apply to it.
 
-A table prints the paper's column only for the paper's experiments: a built-in experiment (two-link,
-UUV) run with its preset's settings, changed at most in the seed and the selection of methods.  Any
+A table prints the paper's column only for the paper's experiments: an experiment with the paper's
+numbers (two-link, UUV; the Panda has presets but no paper numbers) run with its preset's settings,
+changed at most in the seed and the selection of methods.  Any
 other change (gains, duration, noise, network, faults, …) is named instead, so a reader never compares
 a changed run with the paper's numbers.
 """
@@ -9,10 +10,11 @@ from __future__ import annotations
 
 import json
 
+from . import presets
+from .errors import SettingsError
+
 #: changes that keep a run comparable with the paper (the paper reports single runs of every method).
 COMPARABLE = ("seed", "methods")
-#: the built-in experiments the paper ran (the Panda has presets, but no paper numbers).
-PAPER_EXPERIMENTS = ("two-link", "uuv")
 
 
 def flatten(d: dict, prefix="") -> dict:
@@ -30,18 +32,20 @@ def _norm(v):
     return json.dumps(v, sort_keys=True, default=str).replace("[", "(").replace("]", ")")
 
 
-def overrides(settings: dict) -> list[str] | None:
+def overrides(settings: dict, base: dict | None = None) -> list[str] | None:
     """``["gains.k_f = 50.0", …]``: the settings that differ from their preset (``settings`` as
-    ``cfg.to_dict()`` saves them), seed and methods left out; ``None`` for a custom experiment (no preset
-    to compare with)."""
-    from .config import preset
-
-    from .config import EXPERIMENT_PRESETS
-
-    exp = settings.get("experiment")
-    if exp not in EXPERIMENT_PRESETS:
-        return None
-    base = flatten(preset(exp, settings.get("preset", "paper")).to_dict())
+    ``cfg.to_dict()`` saves them), seed and methods left out; ``None`` for an experiment without a preset
+    to compare with (a custom one).  ``base``: the preset's settings (``cfg.to_dict()``); by default the
+    built-in plant's preset (:data:`lbdnn.presets.BUILT_IN`)."""
+    if base is None:
+        make = presets.BUILT_IN.get(settings.get("experiment"))
+        if make is None:
+            return None
+        try:
+            base = make(settings.get("preset", "paper")).to_dict()
+        except SettingsError:
+            return None
+    base = flatten(base)
     got = flatten(settings)
     out = []
     for path in sorted(set(base) | set(got)):
@@ -52,14 +56,16 @@ def overrides(settings: dict) -> list[str] | None:
     return out
 
 
-def paper_comparable(settings: dict) -> bool:
-    """True when the paper's numbers apply: one of the paper's experiments with its preset's settings."""
-    return settings.get("experiment") in PAPER_EXPERIMENTS and overrides(settings) == []
+def paper_comparable(settings: dict, base: dict | None = None) -> bool:
+    """True when the paper's numbers apply: a built-in experiment with its preset's settings (``base``: as for
+    :func:`overrides`)."""
+    return overrides(settings, base) == []
 
 
-def describe(settings: dict) -> str:
-    """``preset `paper``` or ``preset `paper` with overrides: …`` for a table's footer."""
-    ov = overrides(settings)
+def describe(settings: dict, base: dict | None = None) -> str:
+    """``preset `paper``` or ``preset `paper` with overrides: …`` for a table's footer (``base``: the preset's
+    settings, as for :func:`overrides`)."""
+    ov = overrides(settings, base)
     name = f"preset `{settings.get('preset', 'paper')}`"
     if ov is None:
         return f"settings file on {name}'s gains"

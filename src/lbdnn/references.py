@@ -34,10 +34,10 @@ class TwoLinkReference(Reference):
         w = self.amplitude * np.exp(-s)
         wd = -c * w
         wdd = (s + c * c) * w
-        xd = w * np.array([s, c])
-        xdd = wd * np.array([s, c]) + w * np.array([c, -s])
-        xddd = wdd * np.array([s, c]) + 2 * wd * np.array([c, -s]) - w * np.array([s, c])
-        return xd, xdd, xddd
+        x_d = w * np.array([s, c])
+        xdot_d = wd * np.array([s, c]) + w * np.array([c, -s])
+        xddot_d = wdd * np.array([s, c]) + 2 * wd * np.array([c, -s]) - w * np.array([s, c])
+        return x_d, xdot_d, xddot_d
 
 
 class ConstantReference(Reference):
@@ -84,3 +84,27 @@ class MultiSineReference(Reference):
         a, w = self.amplitudes[None], self.frequencies[None]
         s, c = np.sin(arg), np.cos(arg)
         return self.center + (a * s).sum(2), (a * w * c).sum(2), -(a * w * w * s).sum(2)
+
+
+class HelixReference(Reference):
+    """Helix ``x_d(t) = [R cos ωt, R sin ωt, ż t, 0, 0, ψ̇ t]`` (the UUV's reference, paper Appendix IX.2).
+
+    Defaults ``R = radius = 2 m``, ``ω = omega = 0.5 rad/s``, ``ż = z_rate = 0.1 m/s`` (the ``published`` preset
+    uses 0.25), ``ψ̇ = yaw_rate = −0.125 rad/s``.  Returns ``(x_d, ẋ_d, ẍ_d)``.
+    """
+
+    n = 6
+
+    def __init__(self, z_rate: float = 0.1, radius: float = 2.0, omega: float = 0.5, yaw_rate: float = -0.125):
+        self.z_rate = float(z_rate)
+        self.radius = float(radius)
+        self.omega = float(omega)
+        self.yaw_rate = float(yaw_rate)
+
+    def __call__(self, t):
+        R, w = self.radius, self.omega
+        c, s = np.cos(w * t), np.sin(w * t)
+        x_d = np.array([R * c, R * s, self.z_rate * t, 0.0, 0.0, self.yaw_rate * t])
+        xdot_d = np.array([-R * w * s, R * w * c, self.z_rate, 0.0, 0.0, self.yaw_rate])
+        xddot_d = np.array([-R * w * w * c, -R * w * w * s, 0.0, 0.0, 0.0, 0.0])
+        return x_d, xdot_d, xddot_d

@@ -61,7 +61,7 @@ class SimulationResult:
     def to_npz(self, path, metadata: dict | None = None) -> None:
         """Save all arrays atomically to ``path`` (``.npz``), with the provenance as JSON (``meta_json``):
         ``self.metadata`` updated by ``metadata``, plus the ``lbdnn_version`` that wrote the file."""
-        from . import __version__
+        from ._version import __version__
 
         arrays = {k: v for k, v in self._arrays().items() if v is not None}
         arrays["method"] = np.array(self.method)
@@ -123,7 +123,7 @@ class SimulationResult:
         return pd.DataFrame(cols)
 
     def to_csv(self, path) -> None:
-        """Write :meth:`to_dataframe` as CSV (one row per sample, a header row), atomically."""
+        """Write :meth:`to_dataframe` to ``path`` as CSV, atomically."""
         from .io import atomic_write_text
 
         atomic_write_text(path, self.to_dataframe().to_csv(index=False))
@@ -135,7 +135,7 @@ class SimulationResult:
                  "test_err": "test_err", "theta": "theta", "final_state": "final_state", "y": "y"}
 
     def to_mat(self, path) -> None:
-        """Save as a MATLAB ``.mat`` file (``scipy.io.savemat``, format 5, compressed), atomically.
+        """Save as a MATLAB ``.mat`` file at ``path`` (``scipy.io.savemat``, format 5, compressed), atomically.
 
         Variables (``N`` samples; absent ones are left out): ``t`` (N×1), ``x``, ``xdot``, ``x_ref``,
         ``xdot_ref`` (N×n), ``u`` (N×m), ``u_cmd`` (N×m, with actuator faults), ``f`` (true drift, N×n),
@@ -149,7 +149,7 @@ class SimulationResult:
 
         from scipy.io import savemat
 
-        from . import __version__
+        from ._version import __version__
         from .io import atomic_write_bytes
 
         fields = self._arrays()
@@ -171,7 +171,7 @@ class SimulationResult:
         atomic_write_bytes(path, buf.getvalue())
 
     def plot(self, ax=None):
-        """Tracking-error and control norms against time; returns the figure."""
+        """Tracking-error and control norms against time, on the axes ``ax`` (default a new figure); returns the figure."""
         import matplotlib.pyplot as plt
 
         if ax is None:

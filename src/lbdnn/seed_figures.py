@@ -21,12 +21,12 @@ from pathlib import Path
 
 import numpy as np
 
+from . import methods as method_registry
+
 #: the most samples a trace keeps (every k-th sample of the run).
 MAX_SAMPLES = 5000
 #: up to this many seeds each is also drawn as a thin line.
 FEW = 5
-COLORS = {"composite": "tab:blue", "tracking": "tab:orange", "observer": "tab:green", "pd": "tab:red",
-          "mpc": "tab:purple"}
 
 
 def compact_trace(res) -> dict:
@@ -51,23 +51,23 @@ def load_trace(path) -> dict | None:
         return None
 
 
-def _quantities(experiment: str | None):
-    """(label, function of a trace → (t, y)) of the time panels."""
-    def norm(key, sl=slice(None), deg=False):
-        def f(tr):
-            y = np.linalg.norm(np.asarray(tr[key], dtype=float)[:, sl], axis=1)
-            return tr["t"], (np.degrees(y) if deg else y)
-        return f
+def norm_panel(label: str, key: str, coords=slice(None), degrees: bool = False):
+    """A time panel of :func:`seed_figures`: ``(label, trace → (t, ‖trace[key][:, coords]‖))``, in degrees if asked."""
+    def f(tr):
+        y = np.linalg.norm(np.asarray(tr[key], dtype=float)[:, coords], axis=1)
+        return tr["t"], (np.degrees(y) if degrees else y)
+    return label, f
 
-    def test(tr):
+
+def function_error_panel(label: str):
+    """The test-set function error as a time panel of :func:`seed_figures` (``None`` where not logged)."""
+    def f(tr):
         return (tr["test_t"], tr["test_err"]) if "test_err" in tr else None
+    return label, f
 
-    if experiment == "uuv":
-        return (("‖e₁:₃‖ (m)", norm("e", slice(0, 3))), ("‖e₄:₆‖ (rad)", norm("e", slice(3, 6))),
-                ("test-set f error (m/s², rad/s²)", test))
-    if experiment == "two-link":
-        return (("‖e‖ (deg)", norm("e", deg=True)), ("‖u‖ (N·m)", norm("u")), ("test-set f error (rad/s²)", test))
-    return (("‖e‖", norm("e")), ("‖u‖", norm("u")), ("test-set f error", test))
+
+#: the time panels of an experiment that names none of its own (its registry entry's ``seed_panels``).
+DEFAULT_PANELS = (norm_panel("‖e‖", "e"), norm_panel("‖u‖", "u"), function_error_panel("test-set f error"))
 
 
 def _facet_label(settings: dict, paths) -> str:
@@ -90,9 +90,13 @@ def _band(ax, t, rows, color, label, lw=1.6):
     ax.plot(t, np.median(a, axis=0), color=color, lw=lw, label=label)
 
 
-def seed_figures(agg: dict, out, traces: dict, opts=None, title: str = "") -> list[Path]:
-    """``seeds`` and ``seeds_metrics`` figures of an aggregate (:func:`lbdnn.sweep.aggregate`);
-    ``traces``: run key → trace (:func:`compact_trace`)."""
+def seed_figures(agg: dict, out, traces: dict, opts=None, title: str = "", info=None, panels=None) -> list[Path]:
+    """``seeds`` and ``seeds_metrics`` figures of an aggregate (:func:`lbdnn.sweep.aggregate`) into ``out``;
+    ``traces``: run key → trace (:func:`compact_trace`); ``opts``: :class:`lbdnn.figure_options.FigureOptions`;
+    ``title`` heads both figures; ``info``: as for :func:`lbdnn.seed_table.table_md` (the main metrics, their
+    labels and the paper's values; without it the first four metrics by key, no paper crosses);
+    ``panels(experiment)``: the time panels of ``seeds`` (:func:`norm_panel`, :func:`function_error_panel`; default
+    :data:`DEFAULT_PANELS`)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -100,12 +104,10 @@ def seed_figures(agg: dict, out, traces: dict, opts=None, title: str = "") -> li
 
     from .figure_options import DEFAULT, fit_ylim
     from .io import save_figure
-    from .seed_table import experiment_info
 
     opts = opts or DEFAULT
-    order = list(COLORS)
-    groups = sorted(agg["groups"], key=lambda g: order.index(_method(g["settings"])) if _method(g["settings"]) in order
-                    else len(order))
+    order = method_registry.ordered(sorted({_method(g["settings"]) for g in agg["groups"]}))
+    groups = sorted(agg["groups"], key=lambda g: order.index(_method(g["settings"])))
     if opts.methods is not None:
         opts.select({_method(g["settings"]): None for g in groups})   # a method not in the folder is an error
         groups = [g for g in groups if _method(g["settings"]) in opts.methods]
@@ -114,7 +116,7 @@ def seed_figures(agg: dict, out, traces: dict, opts=None, title: str = "") -> li
     facets: dict = {}
     for g in groups:
         facets.setdefault(_facet_label(g["settings"], agg["varying"]), []).append(g)
-    quantities = _quantities(exp)
+    quantities = (panels(exp) if (panels is not None and exp is not None) else ()) or DEFAULT_PANELS
     paths: list[Path] = []
 
     if any(k in traces for g in groups for k in g["keys"]):
@@ -136,7 +138,7 @@ def seed_figures(agg: dict, out, traces: dict, opts=None, title: str = "") -> li
                     w = opts.window(t)
                     rows = [y[:n][w] for _, y in got]
                     ys += rows
-                    _band(ax, t[w], rows, COLORS.get(m), f"{m} ({len(rows)} seeds)")
+                    _band(ax, t[w], rows, method_registry.color(m), f"{method_registry.label(m)} ({len(rows)} seeds)")
                 if not ys:
                     ax.text(0.5, 0.5, "not logged for these methods", ha="center", va="center",
                             transform=ax.transAxes, fontsize=9, color="0.4")
@@ -160,14 +162,14 @@ def seed_figures(agg: dict, out, traces: dict, opts=None, title: str = "") -> li
         plt.close(fig)
 
     # final metrics: boxes and dots per group, the paper's run as a cross
-    keys, labels, paper = experiment_info(exp)
+    keys, labels, paper = info(exp) if (info is not None and exp is not None) else ((), {}, {})
     keys = [k for k in keys if k in agg["metric_keys"]] or list(agg["metric_keys"])[:4]
     keys = [k for k in keys if any(g["metrics"].get(k, {}).get("n") for g in groups)]
     if keys and groups:
         ncol = min(4, len(keys))
         nrow = -(-len(keys) // ncol)
         fig, axes = plt.subplots(nrow, ncol, figsize=(4.4 * ncol, 3.6 * nrow + 0.8), squeeze=False)
-        names = [(_method(g["settings"]) + ("" if len(facets) == 1 else "\n" + _facet_label(g["settings"], agg["varying"])))
+        names = [(method_registry.short(_method(g["settings"])) + ("" if len(facets) == 1 else "\n" + _facet_label(g["settings"], agg["varying"])))
                  for g in groups]
         rng = np.random.default_rng(0)
         any_paper = False
@@ -179,9 +181,9 @@ def seed_figures(agg: dict, out, traces: dict, opts=None, title: str = "") -> li
                 if vals:
                     bp = ax.boxplot([vals], positions=[x], widths=0.5, patch_artist=True, showfliers=False,
                                     medianprops={"color": "k"})
-                    bp["boxes"][0].set_facecolor(COLORS.get(m, "0.7"))
+                    bp["boxes"][0].set_facecolor(method_registry.color(m) or "0.7")
                     bp["boxes"][0].set_alpha(0.35)
-                    ax.scatter(x + rng.uniform(-0.12, 0.12, len(vals)), vals, s=14, color=COLORS.get(m, "0.3"),
+                    ax.scatter(x + rng.uniform(-0.12, 0.12, len(vals)), vals, s=14, color=method_registry.color(m) or "0.3",
                                zorder=3)
                 pv = paper.get(m, {}).get(k) if g.get("paper_comparable") else None
                 if pv is not None:
@@ -215,7 +217,7 @@ def faults_figures(summary: dict, results: dict, out, opts=None) -> list[Path]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from .figure_options import DEFAULT, LINESTYLES, fit_ylim
+    from .figure_options import DEFAULT, fit_ylim
     from .io import save_figure
 
     opts = opts or DEFAULT
@@ -231,7 +233,7 @@ def faults_figures(summary: dict, results: dict, out, opts=None) -> list[Path]:
             w = opts.window(r.t)
             y = np.degrees(np.linalg.norm(r.e[w], axis=1))
             ys.append(y)
-            ax.plot(r.t[w], y, color=COLORS.get(m), ls=LINESTYLES.get(m, "-"), lw=0.7, label=m)
+            ax.plot(r.t[w], y, **method_registry.style(m, lw=0.7))
         fit_ylim(ax, ys, opts.yscale)
         desc = summary.get("faults", {}).get(case, {}).get("description", "")
         ax.set_title(f"{case}: {desc}" if len(desc) < 70 else f"{case}: {desc[:67]}…", fontsize=8)
@@ -249,7 +251,7 @@ def faults_figures(summary: dict, results: dict, out, opts=None) -> list[Path]:
     paths = save_figure(fig, out, "faults", formats=opts.formats, dpi=opts.dpi)
     plt.close(fig)
 
-    methods = [m for m in COLORS if any(m in per for per in summary["methods"].values())]
+    methods = method_registry.ordered(sorted({m for per in summary["methods"].values() for m in per}))
     if opts.methods is not None:
         methods = [m for m in methods if m in opts.methods]
     fig, axes = plt.subplots(1, 2, figsize=(15, 4.6))
@@ -260,7 +262,8 @@ def faults_figures(summary: dict, results: dict, out, opts=None) -> list[Path]:
         for j, m in enumerate(methods):
             vals = [summary["methods"][c].get(m, {}).get(f"{key}_ratio") for c in names]
             x = np.arange(len(names)) + (j - (len(methods) - 1) / 2) * width
-            ax.bar(x, [np.nan if v is None else v for v in vals], width=width, color=COLORS.get(m), label=m)
+            ax.bar(x, [np.nan if v is None else v for v in vals], width=width, color=method_registry.color(m),
+                   label=method_registry.label(m))
         ax.axhline(1.0, color="k", lw=0.8)
         ax.set_yscale("log")
         ax.set_xticks(range(len(names)))

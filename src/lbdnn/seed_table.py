@@ -76,18 +76,6 @@ def fmt_stat(s: dict) -> str:
     return f"{fmt(s['mean'])} ± {fmt(s['std'])} [{fmt(lo)}, {fmt(hi)}]"
 
 
-def experiment_info(experiment: str | None):
-    """``(METRIC_KEYS, METRIC_LABELS, PAPER)`` of a built-in experiment; empty for an unknown one."""
-    if experiment is None:
-        return (), {}, {}
-    from .experiments.runner import EXPERIMENT_MODULES, experiment_module
-
-    if experiment not in EXPERIMENT_MODULES:
-        return (), {}, {}
-    mod = experiment_module(experiment)
-    return tuple(mod.METRIC_KEYS), dict(getattr(mod, "METRIC_LABELS", {})), dict(getattr(mod, "PAPER", {}))
-
-
 def _experiment(agg) -> str | None:
     exps = {g.get("experiment") for g in agg["groups"]}
     return exps.pop() if len(exps) == 1 else None
@@ -99,11 +87,16 @@ def _label(path, value) -> str:
     return json.dumps(value) if not isinstance(value, str) else value
 
 
-def table_md(agg: dict) -> str:
-    """The table of an aggregate (:func:`lbdnn.sweep.aggregate`)."""
+def table_md(agg: dict, info=None) -> str:
+    """The table of an aggregate (:func:`lbdnn.sweep.aggregate`).
+
+    ``info(experiment) -> (METRIC_KEYS, METRIC_LABELS, PAPER)`` names the main metrics, their labels with
+    units and the paper's values of the groups' experiment (:func:`lbdnn.experiments.sweeps.experiment_info`);
+    without it the table lists the metrics every group reports, by key, with no paper column.
+    """
     paths, keys = agg["varying"], agg["metric_keys"]
     exp = _experiment(agg)
-    main_keys, labels, paper = experiment_info(exp)
+    main_keys, labels, paper = info(exp) if (info is not None and exp is not None) else ((), {}, {})
     main = [k for k in main_keys if k in keys] or [k for k in keys if all(k in g["metrics"] and
                                                                            g["metrics"][k]["n"] for g in agg["groups"])]
     extra = [k for k in keys if k not in main]

@@ -1,45 +1,32 @@
-"""Parallel, resumable sweeps: ``lbdnn sweep CONFIG.toml [--workers W] [--dask ADDRESS|local] --out DIR``.
+"""The sweep engine: run a function over many runs, in parallel and resumably.
 
-A sweep file has a ``[base]`` table (ordinary settings, as :func:`lbdnn.config.from_dict` accepts) and
-either a ``[grid]`` table mapping dotted setting paths to lists of values, or a ``runs = [...]`` list of
-override tables (or both: every override table × every grid point)::
-
-    [base]
-    experiment = "two-link"
-    sim = { duration = 20.0 }
-    [grid]
-    "network.neurons" = [3, 5]
-    seed = [0, 1, 2]
-    methods = [["composite"], ["tracking"]]
-
-Every combination is one configuration; a configuration with several methods is split into one *run*
-per method.  A run is identified by the SHA-256 of its full canonical settings JSON (every field, after
-the preset and the overrides are applied), so the same run is never computed twice, whichever sweep
-asks for it.  Each finished run is written atomically, as soon as it finishes, to
-``DIR/runs/<sha256>.json`` with its settings, metrics, the lbdnn version and a checksum of its own
-content; a file that fails any check (partial, corrupted, for another run) is recomputed, never read.
-Beside it, ``DIR/runs/<sha256>.npz`` keeps the run's time series, thinned to at most 5,000 samples
-(:func:`lbdnn.seed_figures.compact_trace`), for the cross-seed figures of ``lbdnn plot DIR``.
-The aggregate goes to ``DIR/metrics.json`` and ``DIR/table.md`` (mean ± std and a 95 % bootstrap interval
-of the mean per metric, per group of runs that differ only by seed; :mod:`lbdnn.seed_table`).
+A :class:`Run` is one set of settings (plain JSON data) identified by the SHA-256 of its canonical
+JSON (and of the content of the source files that travel with it, :func:`run_key`), so the same run is
+never computed twice, whichever sweep asks for it.  :func:`run_sweep` calls an ``execute(settings,
+sources)`` function for each run not yet done and writes each finished run atomically, as soon as it
+finishes, to ``DIR/runs/<sha256>.json`` with its settings, metrics, the lbdnn version and a checksum of
+its own content; a file that fails any check (partial, corrupted, for another run) is recomputed, never
+read.  Beside it, ``DIR/runs/<sha256>.npz`` keeps the run's time series when the executor returns one
+(``trace``).  The aggregate goes to ``DIR/metrics.json`` and ``DIR/table.md`` (mean ± std and a 95 %
+bootstrap interval of the mean per metric, per group of runs that differ only by seed;
+:mod:`lbdnn.seed_table`), or to whatever ``report(records, out)`` the caller passes.
 
 Executors: a local :class:`concurrent.futures.ProcessPoolExecutor` (default; workers pinned to one BLAS
 thread with threadpoolctl), or Dask distributed (``dask="tcp://host:port"`` for an existing scheduler,
 ``dask="local"`` for a :class:`distributed.LocalCluster` on 127.0.0.1).  Every executor calls the same
-function on the same settings with one BLAS thread, so results agree bit for bit.
+function on the same settings, so results agree bit for bit.
 
-From Python::
+The engine knows nothing of experiments: sweep files, the runs of a configuration and the executor
+that simulates one run are :mod:`lbdnn.experiments.sweeps` (docs/sweeps.md)::
 
-    from lbdnn.sweep import expand, run_sweep
+    from lbdnn.experiments.sweeps import expand, run_sweep
     runs = expand({"base": {...}, "grid": {"seed": [0, 1]}})
     summary = run_sweep(runs, "out/sweep", workers=2)            # or dask="local"
 """
 from __future__ import annotations
 
-import copy
 import datetime as _dt
 import hashlib
-import itertools
 import json
 import math
 import os
@@ -49,7 +36,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from . import __version__
+from ._version import __version__
 from .errors import LbdnnError, SettingsError
 from .folder_lock import locked_folder
 from .io import atomic_save_npz, atomic_write_json, atomic_write_text
@@ -57,17 +44,16 @@ from .provenance import flatten
 from .seed_table import fmt, fmt_stat, stats, table_md  # noqa: F401 - the aggregate's statistics and table
 
 FORMAT = "lbdnn-sweep-run/1"
-SWEEP_KEYS = ("base", "grid", "runs")
 
 
 # ----------------------------------------------------------------------------- canonical settings
 
-def _jsonable(obj):
+def jsonable(obj):
     """Plain JSON types only: tuples → lists, non-finite floats → strings ("inf", "-inf", "nan")."""
     if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
+        return {str(k): jsonable(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
+        return [jsonable(v) for v in obj]
     if isinstance(obj, bool) or obj is None or isinstance(obj, (int, str)):
         return obj
     if isinstance(obj, float):
@@ -75,14 +61,14 @@ def _jsonable(obj):
             return obj
         return "nan" if math.isnan(obj) else ("inf" if obj > 0 else "-inf")
     try:  # numpy scalars
-        return _jsonable(obj.item())
+        return jsonable(obj.item())
     except AttributeError:
         raise TypeError(f"not JSON serializable: {type(obj).__name__}") from None
 
 
 def canonical_json(obj) -> str:
     """Deterministic JSON text: sorted keys, no whitespace, no NaN/inf literals."""
-    return json.dumps(_jsonable(obj), sort_keys=True, separators=(",", ":"), ensure_ascii=True, allow_nan=False)
+    return json.dumps(jsonable(obj), sort_keys=True, separators=(",", ":"), ensure_ascii=True, allow_nan=False)
 
 
 def sha256_hex(text: str) -> str:
@@ -119,181 +105,6 @@ def run_key(settings: dict, sources: dict | None = None) -> str:
     return sha256_hex(canonical_json({"settings": settings, "sources": digests}))
 
 
-def _sources(cfg) -> dict:
-    """``path → text`` of a custom experiment's plant/reference files (``"file.py:Class"`` specs)."""
-    from .config import _is_file_spec
-
-    out = {}
-    for spec in (cfg.plant, cfg.reference):
-        if isinstance(spec, str) and _is_file_spec(spec):
-            path = str(Path(spec.rpartition(":")[0]).resolve())
-            try:
-                out[path] = Path(path).read_text()
-            except (OSError, UnicodeDecodeError) as exc:
-                raise SettingsError("plant" if spec == cfg.plant else "reference", f"cannot read {path}: {exc}") from None
-    return out
-
-
-def runs_from_config(cfg) -> list[Run]:
-    """Split an :class:`~lbdnn.config.ExperimentConfig` into one :class:`Run` per method."""
-    from dataclasses import replace
-
-    sources = _sources(cfg) if cfg.experiment == "custom" else {}
-    out = []
-    for m in cfg.methods:
-        settings = _jsonable(replace(cfg, methods=(m,)).to_dict())
-        out.append(Run(run_key(settings, sources), settings, sources))
-    return out
-
-
-def _set_path(d: dict, path: str, value, where: str) -> None:
-    parts = path.split(".")
-    if not all(parts):
-        raise SettingsError(where, f"bad setting path {path!r}")
-    node = d
-    for p in parts[:-1]:
-        nxt = node.setdefault(p, {})
-        if not isinstance(nxt, dict):
-            raise SettingsError(where, f"{path!r}: {p!r} is not a table of settings")
-        node = nxt
-    node[parts[-1]] = copy.deepcopy(value)
-
-
-def _merge(base: dict, over: dict) -> dict:
-    out = copy.deepcopy(base)
-    for k, v in over.items():
-        if isinstance(v, dict) and isinstance(out.get(k), dict):
-            out[k] = _merge(out[k], v)
-        else:
-            out[k] = copy.deepcopy(v)
-    return out
-
-
-def expand(spec: dict) -> list[Run]:
-    """A sweep mapping (``base``, ``grid`` and/or ``runs``) → the list of distinct runs, in grid order."""
-    from .config import from_dict
-
-    if not isinstance(spec, dict):
-        raise SettingsError("<sweep>", f"must be a table, got {type(spec).__name__}")
-    unknown = [k for k in spec if k not in SWEEP_KEYS]
-    if unknown:
-        raise SettingsError(unknown[0], f"unknown sweep table; a sweep file holds {', '.join(SWEEP_KEYS)}")
-    base = spec.get("base", {})
-    if not isinstance(base, dict):
-        raise SettingsError("base", "must be a table of settings")
-    grid = spec.get("grid", {})
-    if not isinstance(grid, dict):
-        raise SettingsError("grid", "must be a table mapping setting paths to lists of values")
-    for path, values in grid.items():
-        if not isinstance(values, list) or not values:
-            raise SettingsError(f"grid.{path}", f"must be a non-empty list of values, got {values!r}")
-    overrides = spec.get("runs", [{}])
-    if not isinstance(overrides, list) or not overrides or not all(isinstance(o, dict) for o in overrides):
-        raise SettingsError("runs", "must be a non-empty list of override tables")
-    from .limits import check_count
-
-    paths = list(grid)
-    check_count("grid", len(overrides) * math.prod(len(grid[p]) for p in paths), "runs",
-                "sweep points (override tables × grid points)")
-    runs, seen = [], set()
-    for i, over in enumerate(overrides):
-        for combo in itertools.product(*(grid[p] for p in paths)):
-            data = _merge(base, over)
-            label = f"runs[{i}]"
-            for p, v in zip(paths, combo):
-                _set_path(data, p, v, f"grid.{p}")
-            try:
-                cfg = from_dict(data)
-            except SettingsError as exc:
-                where = ([label] if "runs" in spec else []) + [f"{p} = {json.dumps(v)}" for p, v in zip(paths, combo)]
-                msg = str(exc)[len(exc.field) + 2:]
-                raise SettingsError(exc.field, f"{msg} (sweep point: {', '.join(where) or 'base'})") from None
-            for run in runs_from_config(cfg):
-                if run.key not in seen:
-                    seen.add(run.key)
-                    runs.append(run)
-    return runs
-
-
-def load_sweep(path) -> list[Run]:
-    """Runs of a sweep TOML file; a relative ``plant``/``reference`` file path is relative to the sweep file."""
-    from .config import read_toml, resolve_file_specs
-
-    spec = read_toml(path, "sweep file")
-    folder = Path(path).parent
-    if isinstance(spec.get("base"), dict):
-        spec["base"] = resolve_file_specs(spec["base"], folder)
-    if isinstance(spec.get("runs"), list):
-        spec["runs"] = [resolve_file_specs(o, folder) if isinstance(o, dict) else o for o in spec["runs"]]
-    grid = spec.get("grid")
-    if isinstance(grid, dict):
-        for key in ("plant", "reference"):
-            if isinstance(grid.get(key), list):
-                grid[key] = [resolve_file_specs({key: v}, folder)[key] for v in grid[key]]
-    return expand(spec)
-
-
-# ----------------------------------------------------------------------------- one run (any executor)
-
-def _materialize(settings: dict, sources: dict) -> dict:
-    """``settings`` with each source file that is missing here, or differs, replaced by a copy of the run's
-    own text in a content-addressed folder (what a Dask worker on another machine or folder needs)."""
-    import tempfile
-
-    settings = copy.deepcopy(settings)
-    for key in ("plant", "reference"):
-        spec = settings.get(key)
-        if not isinstance(spec, str):
-            continue
-        file, _, name = spec.rpartition(":")
-        text = sources.get(file)
-        if text is None:
-            continue
-        try:
-            same = Path(file).read_text() == text
-        except (OSError, UnicodeDecodeError):
-            same = False
-        if not same:
-            folder = Path(tempfile.gettempdir()) / "lbdnn-sources" / sha256_hex(text)[:32]
-            copy_path = folder / Path(file).name
-            if not copy_path.is_file():
-                atomic_write_text(copy_path, text)
-            settings[key] = f"{copy_path}:{name}"
-    return settings
-
-
-def execute_run(settings: dict, sources: dict | None = None) -> dict:
-    """Compute one run from its settings (and its plant/reference sources), with one BLAS thread; returns
-    metrics and timing.  A method that fails raises :class:`~lbdnn.errors.LbdnnError` (reported by the
-    sweep, not written, retried by the next sweep).
-
-    This is the only function any executor calls, so every executor gives the same numbers.
-    """
-    from threadpoolctl import threadpool_limits
-
-    from .config import from_dict
-    from .errors import LbdnnError
-    from .experiments.runner import run_method
-    from .limits import check_run_resources
-
-    cfg = from_dict(_materialize(settings, sources) if sources else settings)
-    check_run_resources(cfg)
-    (method,) = cfg.methods
-    with threadpool_limits(limits=1):
-        t0 = time.perf_counter()
-        res, met = run_method(cfg, method)
-        wall = time.perf_counter() - t0
-    if met.get("failed"):
-        raise LbdnnError(met["error"])
-    met = dict(met)
-    met.pop("wall_s", None)      # timing is not a result: kept apart so results compare bit for bit
-    from .seed_figures import compact_trace
-
-    return {"metrics": _jsonable(met), "wall_s": round(wall, 3),
-            "worker": {"host": os.uname().nodename, "pid": os.getpid()},
-            "trace": None if res is None else compact_trace(res)}
-
-
 def _checksum(record: dict) -> str:
     return sha256_hex(canonical_json({k: v for k, v in record.items() if k != "checksum"}))
 
@@ -304,7 +115,7 @@ def make_record(run: Run, output: dict) -> dict:
            **({"sources": {p: sha256_hex(t) for p, t in run.sources.items()}} if run.sources else {}), "wall_s": output.get("wall_s"),
            "worker": output.get("worker"),
            "finished_at": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")}
-    rec = _jsonable(rec)
+    rec = jsonable(rec)
     rec["checksum"] = _checksum(rec)
     return rec
 
@@ -352,7 +163,7 @@ def _worker_init(parent_pid: int) -> None:
     threading.Thread(target=_watch_parent, args=(parent_pid,), daemon=True, name="lbdnn-parent-watch").start()
 
 
-def _iter_pool(pending, workers):
+def _iter_pool(execute, pending, workers):
     """Yield (run, output, exception) as runs finish on a local process pool."""
     import concurrent.futures as cf
     import multiprocessing as mp
@@ -360,7 +171,7 @@ def _iter_pool(pending, workers):
     if workers == 0:   # in this process (debugging); Ctrl-C still interrupts
         for run in pending:
             try:
-                output = execute_run(run.settings, run.sources)
+                output = execute(run.settings, run.sources)
             except Exception as exc:  # noqa: BLE001 - reported per run
                 yield run, None, exc
             else:
@@ -370,7 +181,7 @@ def _iter_pool(pending, workers):
                                 initializer=_worker_init, initargs=(os.getpid(),))
     finished = False
     try:
-        futures = {ex.submit(execute_run, run.settings, run.sources): run for run in pending}
+        futures = {ex.submit(execute, run.settings, run.sources): run for run in pending}
         for f in cf.as_completed(futures):
             exc = f.exception()
             if isinstance(exc, cf.process.BrokenProcessPool):
@@ -388,7 +199,7 @@ def _iter_pool(pending, workers):
         ex.shutdown(wait=finished, cancel_futures=True)
 
 
-def _iter_dask(pending, workers, address):
+def _iter_dask(execute, pending, workers, address):
     """Yield (run, output, exception) as runs finish on a Dask cluster."""
     try:
         from distributed import Client, LocalCluster, as_completed
@@ -407,7 +218,7 @@ def _iter_dask(pending, workers, address):
     futures = {}
     try:
         for run in pending:
-            f = client.submit(execute_run, run.settings, run.sources, key=f"lbdnn-run-{run.key}", pure=False)
+            f = client.submit(execute, run.settings, run.sources, key=f"lbdnn-run-{run.key}", pure=False)
             futures[f.key] = (f, run)
         for f in as_completed([f for f, _ in futures.values()]):
             run = futures[f.key][1]
@@ -435,11 +246,20 @@ def _clean_tmp(runs_dir: Path) -> None:
 # ----------------------------------------------------------------------------- the sweep
 
 def run_sweep(runs, out, workers: int | None = None, dask: str | None = None, progress: bool = True,
-              echo=print, report=None, wait: bool = False) -> dict:
+              echo=print, report=None, wait: bool = False, *, execute, check=None,
+              annotate=None, info=None) -> dict:
     """Compute every run of ``runs`` not already in ``out/runs/``; write the aggregate; return the summary.
 
+    ``execute(settings, sources) -> {"metrics": ..., "wall_s": ..., "worker": ..., "trace": ...}`` computes
+    one run (``trace``, optional: arrays kept as ``runs/<key>.npz``); it must be a module-level function
+    (the worker processes import it by name), and raises to report a run that failed.  The engine knows
+    nothing else of what it runs (:func:`lbdnn.experiments.sweeps.run_sweep` passes the experiments' own
+    executor).  ``check(pending settings, concurrent)``, when given, refuses a sweep before any run starts
+    (the experiments check memory, :func:`lbdnn.limits.check_sweep_resources`).
     ``workers``: processes (default: the CPU count; ``0`` runs in this process). ``dask``: ``None``,
-    ``"local"`` or a scheduler address. ``report(records, out)`` replaces the default aggregate writer.
+    ``"local"`` or a scheduler address. ``progress``: show a progress bar; ``echo``: where the one-line
+    reports go (default ``print``). ``report(records, out)`` replaces the default aggregate writer
+    (:func:`write_aggregate`, with ``annotate`` and ``info``).
     The summary holds ``computed`` (keys computed now), ``reused``, ``recomputed_corrupt`` and ``failed``.
     ``out`` is checked and locked first (one writer per folder; ``wait=True`` waits for another writer
     instead of refusing), and its ``metrics.json``/``table.md`` removed until this sweep's are written,
@@ -452,7 +272,7 @@ def run_sweep(runs, out, workers: int | None = None, dask: str | None = None, pr
         workers = max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1))
     if workers < 0:
         raise SettingsError("--workers", f"must be ≥ 0, got {workers}")
-    from .limits import check_count, check_sweep_resources
+    from .limits import check_count
 
     check_count("--workers", workers, "workers")
     check_count("runs", len(runs), "runs", "runs of one sweep")
@@ -475,12 +295,15 @@ def run_sweep(runs, out, workers: int | None = None, dask: str | None = None, pr
                 if p.exists():
                     corrupt.append(r.key)
                 pending.append(r)
-        local = dask in (None, "local")
-        check_sweep_resources([r.settings for r in pending], concurrent=(max(1, workers) if local else 1))
-        return _compute(runs, folder, records, pending, corrupt, workers, dask, progress, echo, report)
+        if check is not None:
+            local = dask in (None, "local")
+            check([r.settings for r in pending], concurrent=(max(1, workers) if local else 1))
+        return _compute(execute, runs, folder, records, pending, corrupt, workers, dask, progress, echo, report,
+                        annotate, info)
 
 
-def _compute(runs, out, records, pending, corrupt, workers, dask, progress, echo, report) -> dict:
+def _compute(execute, runs, out, records, pending, corrupt, workers, dask, progress, echo, report, annotate,
+             info) -> dict:
     from tqdm.auto import tqdm
 
     reused = list(records)
@@ -491,7 +314,7 @@ def _compute(runs, out, records, pending, corrupt, workers, dask, progress, echo
     computed, failed = [], {}
     t0 = time.perf_counter()
     if pending:
-        it = _iter_dask(pending, workers, dask) if dask else _iter_pool(pending, workers)
+        it = _iter_dask(execute, pending, workers, dask) if dask else _iter_pool(execute, pending, workers)
         bar = tqdm(total=len(runs), initial=len(reused), unit="run", desc="sweep", disable=not progress,
                    dynamic_ncols=True, smoothing=0.1)
         try:
@@ -515,7 +338,7 @@ def _compute(runs, out, records, pending, corrupt, workers, dask, progress, echo
     wall = time.perf_counter() - t0
     done = [records[r.key] for r in runs if r.key in records]
     if report is None:
-        aggregate = write_aggregate(done, out, expected=len(runs), failed=failed)
+        aggregate = write_aggregate(done, out, expected=len(runs), failed=failed, annotate=annotate, info=info)
     else:
         aggregate = report(done, out)
     summary = {"runs": len(runs), "computed": computed, "reused": reused, "recomputed_corrupt": corrupt,
@@ -557,76 +380,36 @@ def group_runs(records) -> tuple[list[str], list[dict]]:
     return paths, list(groups.values())
 
 
-def aggregate(records) -> dict:
+def aggregate(records, annotate=None) -> dict:
+    """Per group of runs that differ only by seed: seeds, run keys, divergences and statistics per metric.
+
+    ``annotate(settings) -> dict`` adds fields to each group from its first run's settings (the experiments
+    add what the run changed from its preset, :func:`lbdnn.experiments.sweeps.aggregate`).
+    """
     keys = metric_keys(records)
     paths, groups = group_runs(records)
     out = []
     for g in groups:
         recs = sorted(g["records"], key=lambda r: r["settings"]["seed"])
-        from .provenance import overrides
-
-        ov = overrides(recs[0]["settings"])
         out.append({"settings": g["settings"], "seeds": [r["settings"]["seed"] for r in recs],
-                    "experiment": recs[0]["settings"].get("experiment"), "overrides": ov,
-                    "paper_comparable": ov == [],
+                    **(annotate(recs[0]["settings"]) if annotate else {}),
                     "keys": [r["key"] for r in recs],
                     "n_diverged": sum(1 for r in recs if r["metrics"].get("diverged")),
                     "metrics": {k: stats([r["metrics"].get(k) for r in recs]) for k in keys}})
     return {"varying": paths, "metric_keys": keys, "groups": out}
 
 
-def write_aggregate(records, out, expected: int | None = None, failed: dict | None = None) -> dict:
-    agg = aggregate(records)
+def write_aggregate(records, out, expected: int | None = None, failed: dict | None = None, annotate=None,
+                    info=None) -> dict:
+    """Write ``out/metrics.json`` and ``out/table.md`` of ``records`` (``expected``: the sweep's run count, to mark
+    an incomplete one; ``failed``: run key → error of the runs that failed; ``annotate``: as for
+    :func:`aggregate`; ``info``: as for :func:`lbdnn.seed_table.table_md`)."""
+    agg = aggregate(records, annotate)
     agg = {"lbdnn_version": __version__, "runs_done": len(records), "runs_expected": expected,
            "runs_failed": dict(failed or {}), **agg}
-    text = table_md(agg)
+    text = table_md(agg, info)
     if expected is not None and len(records) < expected:
         text += f"\n**Incomplete:** {len(records)} of {expected} runs done; rerun the sweep to finish.\n"
     atomic_write_text(Path(out) / "table.md", text)
     atomic_write_json(Path(out) / "metrics.json", agg)
     return agg
-
-
-# ----------------------------------------------------------------------------- CLI
-
-def add_arguments(p) -> None:
-    p.description = "Run a parallel, resumable sweep over settings (see docs/sweeps.md)."
-    p.add_argument("config", nargs="?", help="sweep TOML file ([base] with [grid] and/or runs = [...])")
-    p.add_argument("--out", required=True, help="output folder (runs/, metrics.json, table.md)")
-    p.add_argument("--workers", type=int, default=None,
-                   help="worker processes (default: CPU count; 0: run in this process)")
-    p.add_argument("--dask", default=None, metavar="ADDRESS|local",
-                   help="run on Dask: a scheduler address (tcp://host:port) or 'local' for a LocalCluster on 127.0.0.1")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.add_argument("--wait", action="store_true",
-                   help="if another lbdnn process is writing into --out, wait for it instead of refusing")
-    p.add_argument("--ablation", action="store_true",
-                   help="run the paper's Table II ablation (6 architectures × tracking, composite × seeds)")
-    p.add_argument("--seeds", type=int, default=None, help="--ablation: number of seeds (default 5)")
-    p.add_argument("--duration", type=float, default=None,
-                   help="--ablation: run length in s (default 100; a shorter run's steady window is its second half)")
-
-
-def run(args) -> int:
-    if args.ablation:
-        if args.config:
-            raise SettingsError("config", "give either a sweep file or --ablation, not both")
-        from .sweep_ablation import run_ablation
-
-        summary = run_ablation(args.out, seeds=5 if args.seeds is None else args.seeds, duration=args.duration,
-                               workers=args.workers,
-                               dask=args.dask, progress=not args.no_progress)
-    else:
-        if not args.config:
-            raise SettingsError("config", "name a sweep TOML file (or use --ablation)")
-        for flag, v in (("--seeds", args.seeds), ("--duration", args.duration)):
-            if v is not None:
-                raise SettingsError(flag, "only applies with --ablation; set it in the sweep file instead")
-        runs = load_sweep(args.config)
-        summary = run_sweep(runs, args.out, workers=args.workers, dask=args.dask, progress=not args.no_progress,
-                            wait=args.wait)
-    print(Path(args.out, "table.md").read_text())
-    if summary["failed"]:
-        print(f"sweep: {len(summary['failed'])} runs failed; rerun to retry them", file=sys.stderr)
-        return 1
-    return 0

@@ -19,8 +19,8 @@ Logged per sample (keys of :meth:`ExcitationMonitor.values`): ``excitation_min``
 ``excitation_max`` (λ_min and λ_max of the last completed window's ``W``), ``excitation_rank`` (the
 number of eigenvalues of ``W`` above ``rel_threshold · λ_max(W)``: how many directions of θ the
 window excited appreciably), ``excitation_windows`` (windows completed so far: where it steps, a
-window closed) and, with a gain, ``gamma_min`` / ``gamma_max`` (exact λ_min(Γ), λ_max(Γ) at the last
-window end).  Samples without feedback never reach the monitor (adaptation is frozen then), so a
+window closed) and, with a gain, ``lambda_min_gamma`` / ``lambda_max_gamma`` (exact λ_min(Γ), λ_max(Γ) at
+the last window end; measured, unlike the bounds ``gains.gamma_min``/``gamma_max`` imposed on them).  Samples without feedback never reach the monitor (adaptation is frozen then), so a
 window is ``window`` seconds of *closed-loop* data.
 
 :func:`excitation_summary` turns the log into the run verdict ``persistently_exciting`` and the
@@ -33,7 +33,7 @@ import math
 
 import numpy as np
 
-#: keys every LbDNN controller with a monitor logs each sample (with a gain: also gamma_min, gamma_max).
+#: keys every LbDNN controller with a monitor logs each sample (with a gain: also lambda_min_gamma, lambda_max_gamma).
 EXCITATION_KEYS = ("excitation_min", "excitation_max", "excitation_rank", "excitation_windows")
 
 
@@ -77,7 +77,7 @@ class ExcitationMonitor:
                         "excitation_windows": 0.0}
         if self.gain is not None:
             ev = self._gamma_extremes()
-            self._values.update(gamma_min=ev[0], gamma_max=ev[1])
+            self._values.update(lambda_min_gamma=ev[0], lambda_max_gamma=ev[1])
 
     def _gamma_extremes(self) -> tuple[float, float]:
         scalar = getattr(self.gain, "_scalar0", None)
@@ -145,7 +145,7 @@ class ExcitationMonitor:
         self._values["excitation_windows"] = float(self.windows)
         if self.gain is not None:
             lo, hi = self._gamma_extremes()
-            self._values["gamma_min"], self._values["gamma_max"] = lo, hi
+            self._values["lambda_min_gamma"], self._values["lambda_max_gamma"] = lo, hi
         self._rows = 0
         self._elapsed = 0.0
 
@@ -193,10 +193,10 @@ def excitation_summary(res, ctrl, n: int | None = None, rank_factor: float = RAN
     info = {"window_s": mon.window, "rel_threshold": mon.rel_threshold, "rank_required": float(rank_factor * n),
             "p": mon.p, "n": n, "windows": int(len(ends)), "windows_used": 0, "rank_min": None, "rank_median": None,
             "rank_max": None, "level_min": None, "rel_level_min": None, "excitation_max_median": None,
-            "full_rank": None, "gamma_min_final": None, "gamma_max_final": None}
-    if "gamma_min" in diag:
-        info["gamma_min_final"] = float(np.asarray(diag["gamma_min"])[-1])
-        info["gamma_max_final"] = float(np.asarray(diag["gamma_max"])[-1])
+            "full_rank": None, "lambda_min_gamma_final": None, "lambda_max_gamma_final": None}
+    if "lambda_min_gamma" in diag:
+        info["lambda_min_gamma_final"] = float(np.asarray(diag["lambda_min_gamma"])[-1])
+        info["lambda_max_gamma_final"] = float(np.asarray(diag["lambda_max_gamma"])[-1])
     if len(ends) == 0:
         return {"persistently_exciting": None, "excitation": info}
     half = 0.5 * (t[-1] + (t[1] - t[0] if len(t) > 1 else 0.0))

@@ -487,5 +487,5 @@ class LeastSquaresGain:
         return np.linalg.eigvalsh(self.Gamma)
 
     def diagnostics(self) -> dict:
-        return {"gamma_norm": self.norm_est, "gamma_min_lb": 1.0 / self.ub_inv, "beta": self.beta,
+        return {"gamma_norm": self.norm_est, "lambda_min_gamma_lb": 1.0 / self.ub_inv, "beta": self.beta,
                 "gamma_frozen": float(self.frozen)}

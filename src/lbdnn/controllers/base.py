@@ -154,7 +154,7 @@ class Controller(ABC):
         """Use the validated applied input (default: nothing to correct)."""
 
     @abstractmethod
-    def _closed_loop(self, t: float, dt: float | None, x: np.ndarray, xd: np.ndarray) -> np.ndarray:
+    def _closed_loop(self, t: float, dt: float | None, x: np.ndarray, xdot: np.ndarray) -> np.ndarray:
         """``dt`` is the time since the previous call (``None`` on the first)."""
 
     def _open_loop(self, t: float) -> np.ndarray:

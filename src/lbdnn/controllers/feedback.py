@@ -38,8 +38,9 @@ class Sample:
     """Prediction error ``E = f̂ − Φ`` (the composite law)."""
 
 
-class FeedbackController(Controller):
-    """Nonlinear PD: ``w = 0``. Subclasses add a compensation term and internal states.
+class PDController(Controller):
+    """The nonlinear PD law, ``w = 0``; the observer-based and Lb-DNN controllers extend it with their
+    compensation term ``w`` and internal states.
 
     ``plant`` provides ``g`` (and ``n``), ``reference`` the desired trajectory; ``alpha1`` is α1 in
     ``r = ė + α1 e`` and ``k_r`` the gain on ``r``.
@@ -57,11 +58,11 @@ class FeedbackController(Controller):
         super().reset()
         self._pending = False
 
-    def errors(self, t, x, xd):
-        """``e, r`` and the reference ``(x_d, ẋ_d, ẍ_d)`` at ``t`` for the state ``x`` and its derivative ``xd``."""
+    def errors(self, t, x, xdot):
+        """``e, r`` and the reference ``(x_d, ẋ_d, ẍ_d)`` at ``t`` for the state ``x`` and its derivative ``xdot``."""
         xr, vr, ar = self.reference(t)
         e = x - xr
-        r = (xd - vr) + self.alpha1 * e
+        r = (xdot - vr) + self.alpha1 * e
         return e, r, xr, vr, ar
 
     def _compensation(self, t, X, e, r) -> np.ndarray | None:
@@ -73,16 +74,16 @@ class FeedbackController(Controller):
     def _store(self, e, r, gu, ar) -> None:
         """Keep what :meth:`_advance` needs at the next sample."""
 
-    def _closed_loop(self, t, dt, x, xd):
+    def _closed_loop(self, t, dt, x, xdot):
         if self._pending and dt is not None:
             self._advance(dt)
-        e, r, xr, vr, ar = self.errors(t, x, xd)
-        X = np.concatenate((x, xd))
+        e, r, xr, vr, ar = self.errors(t, x, xdot)
+        X = np.concatenate((x, xdot))
         w = self._compensation(t, X, e, r)
         v = ar - (self.alpha1 + self.k_r) * r + (self.alpha1 ** 2 - 1.0) * e
         if w is not None:
             v -= w
-        g = self.plant.g(x, xd)
+        g = self.plant.g(x, xdot)
         u = apply_g_pinv(g, v, t)
         self._g = g
         self._store(e, r, g @ u, ar)
@@ -106,10 +107,10 @@ class FeedbackController(Controller):
         self._pending = False   # freeze: the outage's samples never advance the states
 
 
-class ObserverBasedController(FeedbackController):
+class ObserverBasedController(PDController):
     """Observer-based disturbance rejection (Han 2009): ``w = f̂`` from the observer.
 
-    ``plant``, ``reference``, ``alpha1``, ``k_r``: as for :class:`FeedbackController`; ``alpha2`` and ``k_f``:
+    ``plant``, ``reference``, ``alpha1``, ``k_r``: as for :class:`PDController`; ``alpha2`` and ``k_f``:
     the state-derivative observer's gains α2 and k_f.
     """
 
@@ -139,7 +140,7 @@ class ObserverBasedController(FeedbackController):
         return self.observer.f_hat.copy()
 
 
-class LbDNNController(FeedbackController):
+class LbDNNController(PDController):
     """Lb-DNN control with ``w = Φ(X, θ̂)`` and an adaptation law for θ̂.
 
     The composite law also needs the observer (for ``E = f̂ − Φ``); the
@@ -148,7 +149,7 @@ class LbDNNController(FeedbackController):
     adaptation at every closed-loop step; its held values join :meth:`diagnostics`.  It only
     observes: the control and adaptation are identical with or without it.
     
-    ``plant``, ``reference``, ``alpha1``, ``k_r``: as for :class:`FeedbackController`; ``network`` is Φ,
+    ``plant``, ``reference``, ``alpha1``, ``k_r``: as for :class:`PDController`; ``network`` is Φ,
     ``adaptation`` the law that updates θ̂, ``observer`` the state-derivative observer (composite law),
     ``method`` the name in the results.
     """
@@ -242,7 +243,7 @@ def composite_controller(plant, reference, network, theta0, *, alpha1, alpha2, a
     its :class:`~lbdnn.adaptation.diagnostics.ExcitationMonitor` (windowed ``∫ Φ'ᵀΦ'`` and exact
     λ_min/λ_max(Γ), once per window; docs/diagnostics.md).  ``excitation_gamma=False`` leaves out
     the exact λ(Γ) — an O(p³) ``eigvalsh`` per window, ≈ 80 ms at p = 1062, too long for a hard
-    real-time step — keeping the per-step certified bounds ``gamma_norm`` and ``gamma_min_lb``.
+    real-time step — keeping the per-step certified bounds ``gamma_norm`` and ``lambda_min_gamma_lb``.
     """
     gain = LeastSquaresGain(network.num_params, gamma0, beta0, kappa0, gamma_min, gamma_max)
     adapt = CompositeAdaptation(theta0, gain, alpha3, k_theta, BallProjection(theta_bar, proj_eps))
@@ -269,3 +270,7 @@ def tracking_controller(plant, reference, network, theta0, *, alpha1, k_r, k_the
                                                                    excitation_threshold)
     return LbDNNController(plant, reference, network, adapt, alpha1, k_r, observer=None, method="tracking",
                            excitation=mon)
+
+
+#: The former name of :class:`PDController` (kept so that code written against it runs unchanged).
+FeedbackController = PDController

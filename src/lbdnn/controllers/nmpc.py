@@ -113,11 +113,11 @@ class NMPC(Controller):
 
         n, m = self.n, self.m
         x = ca.SX.sym("x", n)
-        xd = ca.SX.sym("xd", n)
-        f, g = self.plant.dynamics(x, xd, casadi_ops())
+        xdot = ca.SX.sym("xdot", n)
+        f, g = self.plant.dynamics(x, xdot, casadi_ops())
         f = ca.reshape(ca.SX(f), n, 1)
         g = ca.reshape(ca.SX(g), n, m)
-        return ca.Function("plant_fg", [x, xd], [f, g], ["x", "xd"], ["f", "g"])
+        return ca.Function("plant_fg", [x, xdot], [f, g], ["x", "xdot"], ["f", "g"])
 
     def _build(self):
         import casadi as ca
@@ -240,7 +240,7 @@ class NMPC(Controller):
         self._w0 = np.zeros(self.m * self.N)
         self._lam0 = np.zeros(self.m * self.N)
 
-    def _params(self, t: float, x: np.ndarray, xd: np.ndarray) -> np.ndarray:
+    def _params(self, t: float, x: np.ndarray, xdot: np.ndarray) -> np.ndarray:
         dt, N = self.settings.dt_model, self.N
         XR = np.empty((self.n, N))
         VR = np.empty((self.n, N))
@@ -248,14 +248,14 @@ class NMPC(Controller):
             xr, vr, _ = self.reference(t + (i + 1) * dt)
             XR[:, i] = xr
             VR[:, i] = vr
-        return np.concatenate([x, xd, XR.ravel(order="F"), VR.ravel(order="F"), [1.0]])
+        return np.concatenate([x, xdot, XR.ravel(order="F"), VR.ravel(order="F"), [1.0]])
 
     def _shift(self, w: np.ndarray) -> np.ndarray:
         m = self.m
         return np.concatenate([w[m:], w[-m:]])
 
-    def _solve(self, t: float, x: np.ndarray, xd: np.ndarray) -> np.ndarray:
-        p = self._params(t, x, xd)
+    def _solve(self, t: float, x: np.ndarray, xdot: np.ndarray) -> np.ndarray:
+        p = self._params(t, x, xdot)
         t0 = time.perf_counter()  # the solve time includes the objective scaling
         status = "unknown"
         ok = False
@@ -299,8 +299,8 @@ class NMPC(Controller):
         return u.copy()
 
     # ------------------------------------------------------------------ laws
-    def _closed_loop(self, t, dt, x, xd):
-        return self._solve(t, np.asarray(x, dtype=float), np.asarray(xd, dtype=float))
+    def _closed_loop(self, t, dt, x, xdot):
+        return self._solve(t, np.asarray(x, dtype=float), np.asarray(xdot, dtype=float))
 
     def _open_loop(self, t):
         """Feedback lost: predict from ``x_d(t), ẋ_d(t)`` as if it were the current state (SPEC §7)."""
@@ -308,10 +308,10 @@ class NMPC(Controller):
         return self._solve(t, np.asarray(xr, dtype=float), np.asarray(vr, dtype=float))
 
     # ------------------------------------------------------------------ stats
-    def predicted_cost(self, t: float, x, xd, U) -> float:
+    def predicted_cost(self, t: float, x, xdot, U) -> float:
         """The NLP objective for inputs ``U`` (shape ``(N, m)``) from state ``(x, ẋ)`` at ``t``."""
         U = np.asarray(U, dtype=float).reshape(self.N, self.m).ravel()
-        return float(self._cost_fn(U, self._params(t, np.asarray(x, float), np.asarray(xd, float))))
+        return float(self._cost_fn(U, self._params(t, np.asarray(x, float), np.asarray(xdot, float))))
 
     def solve_stats(self) -> dict:
         """Median and 95th-percentile solve time (ms), failures and number of solves."""

@@ -6,58 +6,19 @@ from pathlib import Path
 import numpy as np
 
 from ..config import ExperimentConfig
-from ..controllers import FeedbackController, ObserverBasedController, composite_controller, tracking_controller
 from ..errors import SettingsError
+from ..methods import get_method
 from ..metrics import test_points as make_test_points
-from ..network import MLP, Network
+from ..architectures import NETWORKS
+from ..network import Network
 from ..noise import measurement_noise, noise_std
-from ..references import TwoLinkReference
 from ..simulator import FeedbackSchedule, SimulationOptions
 
 
-def build_plant(cfg: ExperimentConfig):
-    if cfg.experiment == "custom":
-        from ..config import load_plant
-
-        return load_plant(cfg.plant)
-    if cfg.experiment == "two-link":
-        from ..plants import TwoLink
-
-        return TwoLink()
-    if cfg.experiment == "panda":
-        from ..plants import URDFArm
-
-        return URDFArm.from_robot("panda")
-    from ..plants import UUV
-
-    return UUV()
-
-
-def build_reference(cfg: ExperimentConfig):
-    if cfg.experiment == "custom":
-        from ..config import load_reference
-
-        return load_reference(cfg.reference)
-    if cfg.experiment == "two-link":
-        return TwoLinkReference()
-    if cfg.experiment == "panda":
-        from ..references import MultiSineReference
-        from .panda_preset import reference_arrays
-
-        return MultiSineReference(*reference_arrays())
-    from ..plants.uuv import HelixReference
-
-    return HelixReference(z_rate=cfg.reference_z_rate)
-
-
 def build_network(cfg: ExperimentConfig) -> Network:
-    n = cfg.n
+    """The registered architecture ``cfg.network.architecture`` (:mod:`lbdnn.architectures`), ``2n`` inputs, ``n`` outputs."""
     net = cfg.network
-    if net.architecture == "resnet":
-        from ..network_resnet import ResNet
-
-        return ResNet(2 * n, n, net.hidden_layers, net.neurons, net.activation)
-    return MLP(2 * n, n, net.hidden_layers, net.neurons, net.activation)
+    return NETWORKS[net.architecture](2 * cfg.n, cfg.n, net.hidden_layers, net.neurons, net.activation)
 
 
 def load_vector_file(path: str, field: str) -> np.ndarray:
@@ -127,9 +88,9 @@ def initial_weights(cfg: ExperimentConfig, network) -> np.ndarray:
     return theta0
 
 
-def test_set(cfg: ExperimentConfig) -> np.ndarray:
+def test_set(cfg: ExperimentConfig, reference) -> np.ndarray:
     """The fixed test points: ``metrics.test_points_file``, else ``U(−w, w)^{2n}`` around ``x = 0`` or, for a
-    reference with a ``center`` posture (a URDF arm's), around ``(center, ẋ = 0)``."""
+    ``reference`` with a ``center`` posture (a URDF arm's), around ``(center, ẋ = 0)``."""
     m = cfg.metrics
     if m.test_points_file:
         pts = load_vector_file(m.test_points_file, "metrics.test_points_file")
@@ -144,7 +105,7 @@ def test_set(cfg: ExperimentConfig) -> np.ndarray:
             raise SettingsError("metrics.test_points_file", f"rows must have 2n = {2 * cfg.n} entries, got {pts.shape[1]}")
         return pts
     pts = make_test_points(np.random.default_rng(m.test_seed), m.test_count, 2 * cfg.n, m.test_half_width)
-    center = getattr(build_reference(cfg), "center", None)
+    center = getattr(reference, "center", None)
     if center is not None:
         pts[:, :cfg.n] += center
     return pts
@@ -162,21 +123,16 @@ def noise_for(cfg: ExperimentConfig, reference) -> np.ndarray | None:
     return measurement_noise(rng, steps, cfg.n, sp, sv)
 
 
-def sim_options(cfg: ExperimentConfig) -> SimulationOptions:
-    """The simulator's options for ``cfg``: timing, feedback loss, faults (seeded from ``cfg.seed``) and the
-    settings as provenance for every saved log."""
-    from .. import __version__
+def sim_options(cfg: ExperimentConfig, reference, integrator=None) -> SimulationOptions:
+    """The simulator's options for ``cfg``: timing, feedback loss, faults (seeded from ``cfg.seed``; spikes in
+    noise units are scaled by the noise of ``reference``) and the settings as provenance for every saved log.
+    ``integrator``: an engine that replaces ``sim.integrator`` (an experiment's own, e.g. MuJoCo for a URDF arm)."""
+    from .._version import __version__
 
     s = cfg.sim
     fc = cfg.faults
-    scale = fault_scale(cfg, build_reference(cfg)) if (fc.spikes.active and fc.spikes.units == "std") else None
-    integrator = s.integrator
-    if cfg.experiment == "panda" and cfg.robot.truth == "mujoco":   # MuJoCo integrates the same URDF
-        from ..plants.mujoco_engine import MujocoIntegrator
-
-        plant = build_plant(cfg)
-        integrator = MujocoIntegrator(plant.urdf_text, cfg.robot.mujoco, joint_names=plant.joint_names)
-    return SimulationOptions(duration=s.duration, dt=s.dt, integrator=integrator, substeps=s.substeps,
+    scale = fault_scale(cfg, reference) if (fc.spikes.active and fc.spikes.units == "std") else None
+    return SimulationOptions(duration=s.duration, dt=s.dt, integrator=integrator or s.integrator, substeps=s.substeps,
                              divergence_bound=s.divergence_bound, test_every=s.test_every,
                              feedback=FeedbackSchedule(tuple(tuple(iv) for iv in s.feedback_loss)),
                              faults=fc, fault_seed=fault_seed(cfg), fault_scale=scale,
@@ -184,24 +140,9 @@ def sim_options(cfg: ExperimentConfig) -> SimulationOptions:
 
 
 def build_controller(cfg: ExperimentConfig, method: str, plant, reference, network=None, theta0=None):
-    """A fresh controller for ``method`` with the experiment's gains (common gains shared)."""
-    g = cfg.gains
-    if method in ("composite", "tracking"):
-        network = network or build_network(cfg)
-        theta0 = initial_weights(cfg, network) if theta0 is None else theta0
-        if method == "composite":
-            return composite_controller(plant, reference, network, theta0, alpha1=g.alpha1, alpha2=g.alpha2,
-                                        alpha3=g.alpha3, k_r=g.k_r, k_f=g.k_f, k_theta=g.k_theta, gamma0=g.gamma0,
-                                        beta0=g.beta0, kappa0=g.kappa0, gamma_min=g.gamma_min,
-                                        gamma_max=g.gamma_max_value, theta_bar=g.theta_bar, proj_eps=g.proj_eps)
-        return tracking_controller(plant, reference, network, theta0, alpha1=g.alpha1, k_r=g.k_r,
-                                   k_theta=g.k_theta, gamma0=g.gamma0, theta_bar=g.theta_bar, proj_eps=g.proj_eps)
-    if method == "observer":
-        return ObserverBasedController(plant, reference, g.alpha1, g.k_r, g.alpha2, g.k_f)
-    if method == "pd":
-        return FeedbackController(plant, reference, g.alpha1, g.k_r)
-    if method == "mpc":
-        from ..controllers.nmpc import NMPC
-
-        return NMPC(plant, reference, cfg.mpc, alpha1=g.alpha1)
-    raise SettingsError("methods", f"unknown method {method!r}")
+    """A fresh controller for the registered ``method`` with the experiment's gains (:mod:`lbdnn.methods`);
+    ``network`` and ``theta0`` default to the settings' DNN and θ̂(0)."""
+    builder = get_method(method).build
+    network = network or build_network(cfg)
+    theta0 = initial_weights(cfg, network) if theta0 is None else theta0
+    return builder(cfg, plant, reference, network, theta0)

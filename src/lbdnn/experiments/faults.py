@@ -13,16 +13,15 @@ realization.  Written to ``--out DIR``, each file atomically:
 from __future__ import annotations
 
 import dataclasses
-import sys
 import time
 from pathlib import Path
 
-from .. import __version__
-from ..config import ExperimentConfig, _build, preset
+from .._version import __version__
+from .. import methods as method_registry
+from ..config import ExperimentConfig, json_safe
 from ..errors import SettingsError
 from ..faults import Actuator, Drift, Dropout, FaultConfig, Spikes, StuckSensor
 from ..io import atomic_write_json, atomic_write_text
-from .two_link import LABELS
 
 DEFAULT_METHODS = ("composite", "tracking", "observer", "pd")
 KEYS = ("e_rms_deg", "u_rms")
@@ -50,23 +49,6 @@ def fault_cases(duration: float) -> dict[str, FaultConfig]:
         # both joints' viscous friction doubles, ramped over [0.3 T, 0.6 T]
         "drift": FaultConfig(drift=Drift(parameters=("f1", "f2"), factor=2.0, t_start=0.3 * T, t_end=0.6 * T)),
     }
-
-
-def _config(args) -> ExperimentConfig:
-    for flag in ("integrator", "snr_db", "theta0_file", "test_points_file", "seeds", "workers", "dask"):
-        if getattr(args, flag, None) is not None:
-            raise SettingsError(f"--{flag.replace('_', '-')}", "does not apply to `lbdnn run faults`")
-    if getattr(args, "no_noise", False):
-        raise SettingsError("--no-noise", "does not apply to `lbdnn run faults` (spikes are sized in noise σ)")
-    cfg = preset("two-link", args.preset or "paper")
-    changes = {"methods": list(DEFAULT_METHODS)}
-    if args.seed is not None:
-        changes["seed"] = args.seed
-    if args.methods is not None:
-        changes["methods"] = [m.strip() for m in args.methods.split(",") if m.strip()]
-    if args.duration is not None:
-        changes["sim"] = {"duration": args.duration}
-    return _build(ExperimentConfig, cfg, changes, "")
 
 
 def run_faults(cfg: ExperimentConfig, out: str | Path | None = None, progress: bool = True, echo=print,
@@ -131,9 +113,7 @@ def _run_faults(cfg, out, progress, echo, cases) -> dict:
 
 
 def _settings(fc: FaultConfig) -> dict:
-    from ..config import _json_safe
-
-    return _json_safe(dataclasses.asdict(fc))
+    return json_safe(dataclasses.asdict(fc))
 
 
 def _cell(met: dict, key: str) -> str:
@@ -147,10 +127,10 @@ def _cell(met: dict, key: str) -> str:
 
 def table(cfg: ExperimentConfig, summary: dict) -> str:
     """Two tables (‖e‖ RMS and ‖u‖ RMS): rows faults, columns methods, the ratio to the no-fault run in parentheses."""
-    methods = [m for m in ("composite", "tracking", "observer", "pd", "mpc") if m in cfg.methods]
+    methods = method_registry.ordered(cfg.methods)
     parts = []
     for key, title in (("e_rms_deg", "‖e‖ RMS (deg)"), ("u_rms", "‖u‖ RMS (N·m)")):
-        head = f"**{title}** (× ratio to the no-fault run)\n\n| Fault | " + " | ".join(LABELS[m] for m in methods) \
+        head = f"**{title}** (× ratio to the no-fault run)\n\n| Fault | " + " | ".join(method_registry.label(m) for m in methods) \
             + " |\n|---|" + "---|" * len(methods) + "\n"
         rows = [f"| {name} | " + " | ".join(_cell(per.get(m, {}), key) for m in methods) + " |"
                 for name, per in summary["methods"].items()]
@@ -163,17 +143,3 @@ def table(cfg: ExperimentConfig, summary: dict) -> str:
     note = (f"\nTwo-link, preset `{cfg.preset}`, seed {cfg.seed}, {T:g} s, SNR {cfg.sim.effective_snr:g} dB; "
             f"‖e‖ over [{ss:g}, {T:g}] s, ‖u‖ (applied) over the whole run.\nFaults:\n{faults}\n")
     return "\n".join(parts) + note
-
-
-def run_cli(args) -> int:
-    """``lbdnn run faults [--seed N] [--preset P] [--duration S] [--methods …] --out DIR``."""
-    cfg = _config(args)
-    out = Path(args.out or "results/faults")
-    summary = run_faults(cfg, out, progress=not args.no_progress)
-    print((out / "table.md").read_text())
-    print(f"results written to {out}/ (metrics.json, table.md, <fault>/<method>.npz)")
-    failed = [f"{f}/{m}" for f, per in summary["methods"].items() for m, v in per.items() if v.get("diverged") or v.get("failed")]
-    if failed:
-        print(f"failed runs: {', '.join(failed)}", file=sys.stderr)
-        return 1
-    return 0

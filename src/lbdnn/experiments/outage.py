@@ -21,11 +21,11 @@ the bound drawn).  The grid, ``t0``, ``recovery`` and ``bound`` are parameters o
 """
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import math
 from pathlib import Path
 
+from .. import methods as method_registry
 from ..errors import SettingsError
 
 DEFAULT_LENGTHS = (0.0, 0.25, 0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 6.0)
@@ -33,12 +33,6 @@ DEFAULT_METHODS = ("composite", "tracking", "observer", "pd")
 DEFAULT_T0 = 10.0
 DEFAULT_RECOVERY = 5.0
 DEFAULT_BOUND = 0.25
-
-LABELS = {"tracking": "Tracking-error-based Lb-DNN", "composite": "Composite Lb-DNN", "observer": "Observer-based",
-          "pd": "Nonlinear PD", "mpc": "Nonlinear MPC"}
-COLORS = {"composite": "tab:blue", "tracking": "tab:orange", "observer": "tab:green", "pd": "tab:red",
-          "mpc": "tab:purple"}
-
 
 def outage_configs(base, lengths=DEFAULT_LENGTHS, t0: float = DEFAULT_T0, recovery: float = DEFAULT_RECOVERY,
                    duration: float | None = None, seeds=(0,)) -> list:
@@ -136,7 +130,7 @@ def table_md(summary: dict, cfg) -> str:
             best = f"≥ {r['max_outage_s']:g} s (whole grid)"
         else:
             best = f"{r['max_outage_s']:g} s"
-        rows.append(f"| {LABELS.get(m, m)} | " + " | ".join(cells) + f" | {best} |")
+        rows.append(f"| {method_registry.label(m)} | " + " | ".join(cells) + f" | {best} |")
     seeds = summary["seeds"]
     snr = cfg.sim.effective_snr
     note = (f"\nPeak position tracking error ‖e₁:₃‖ (m) from the outage start t0 = {summary['t0_s']:g} s to the end of "
@@ -164,9 +158,9 @@ def figure(summary: dict, out, cfg) -> list[Path]:
     for m, r in summary["methods"].items():
         y = [r["peak_e_pos"][f"{L:g}"] for L in lengths]
         y = [np.nan if v is None else v for v in y]
-        ax.plot(lengths, y, "o-", color=COLORS.get(m), lw=1.2, ms=4, label=LABELS.get(m, m))
+        ax.plot(lengths, y, "o-", color=method_registry.color(m), lw=1.2, ms=4, label=method_registry.label(m))
         for L in r["diverged_at"]:
-            ax.plot([L], [summary["bound_m"]], "x", color=COLORS.get(m), ms=9)
+            ax.plot([L], [summary["bound_m"]], "x", color=method_registry.color(m), ms=9)
     ax.axhline(summary["bound_m"], color="k", ls="--", lw=1, label=f"bound {summary['bound_m']:g} m")
     ax.set_yscale("log")
     ax.set_xlabel("outage length L (s)")
@@ -186,18 +180,17 @@ def run_outage(out, base=None, methods=DEFAULT_METHODS, lengths=DEFAULT_LENGTHS,
                seeds=(0,), workers: int | None = None, dask: str | None = None, progress: bool = True,
                echo=print) -> dict:
     """Run the outage study into ``out``; returns ``{"summary": ..., "sweep": <run_sweep summary>}``."""
-    from .. import __version__
-    from ..config import preset
+    from .._version import __version__
     from ..io import atomic_write_json, atomic_write_text
-    from ..sweep import run_sweep, runs_from_config
+    from .registry import check, preset
+    from .sweeps import run_sweep, runs_from_config
 
     if not (math.isfinite(bound) and bound > 0):
         raise SettingsError("bound", f"must be > 0 m, got {bound}")
     base = preset("uuv", "paper") if base is None else base
     if base.experiment != "uuv":
         raise SettingsError("experiment", f"the outage study runs on the UUV, got {base.experiment!r}")
-    base = dataclasses.replace(base, methods=tuple(methods))
-    base.validate()
+    base = check(dataclasses.replace(base, methods=tuple(methods)))
     plan = outage_configs(base, lengths, t0, recovery, duration, seeds)
     lengths = sorted({L for L, _, _ in plan})
     runs = [r for _, _, cfg in plan for r in runs_from_config(cfg)]
@@ -221,34 +214,3 @@ def run_outage(out, base=None, methods=DEFAULT_METHODS, lengths=DEFAULT_LENGTHS,
 
     sweep = run_sweep(runs, out, workers=workers, dask=dask, progress=progress, echo=echo, report=report)
     return {"summary": state["summary"], "sweep": sweep}
-
-
-def run_cli(args) -> int:
-    """``lbdnn run outage``: the study with the CLI's ``--preset --seed --seeds --methods --duration --out
-    --workers --dask --no-progress`` (and the noise/integrator options); the grid, t0, recovery and bound
-    are the defaults above."""
-    from ..cli import _config_from_args
-
-    ns = argparse.Namespace(**vars(args))
-    ns.target = "uuv"
-    duration = ns.duration
-    ns.duration = None                        # the study sets the run length and the loss interval itself
-    if ns.methods is None:
-        ns.methods = ",".join(DEFAULT_METHODS)
-    base = _config_from_args(ns)
-    seed = base.seed
-    n = getattr(args, "seeds", None)
-    if n is not None and n < 1:
-        raise SettingsError("--seeds", f"must be ≥ 1, got {n}")
-    if n is not None:
-        from ..limits import check_count
-
-        check_count("--seeds", n, "seeds")
-    seeds = tuple(range(seed, seed + (n or 1)))
-    out = Path(args.out or "results/outage")
-    res = run_outage(out, base=base, methods=base.methods, duration=duration, seeds=seeds,
-                     workers=getattr(args, "workers", None), dask=getattr(args, "dask", None),
-                     progress=not getattr(args, "no_progress", False))
-    print((out / "table.md").read_text())
-    print(f"results written to {out}/ (metrics.json, table.md, outage.png, runs/)")
-    return 1 if res["sweep"]["failed"] else 0

@@ -17,11 +17,13 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import methods as method_registry
 from ..config import ExperimentConfig
 from ..io import save_figure
 from ..metrics import steady_start, window_mask
 from . import two_link
-from .panda_preset import PANDA_EFFORT
+from ..presets import PANDA_EFFORT
+from .panda_preset import reference_arrays
 
 METRIC_KEYS = ("e_rms_deg", "u_rms", "f_err_traj", "f_err_test", "u_peak_ratio")
 HEADERS = ("‖e‖ RMS (deg)", "‖u‖ RMS (N·m)", "on-traj. f err", "test-set f err", "peak |u|/limit")
@@ -33,6 +35,29 @@ def _system(cfg: ExperimentConfig) -> str:
         return (f"Franka Panda, MuJoCo truth ({mj.integrator} at {mj.timestep:g} s; friction loss {mj.friction_loss:g} N·m, "
                 f"joint limits {'on' if mj.joint_limits else 'off'})")
     return "Franka Panda, Pinocchio truth"
+
+
+def build_plant(cfg: ExperimentConfig):
+    """The Panda from its published URDF (the fingers locked), on Pinocchio."""
+    from ..plants import URDFArm
+
+    return URDFArm.from_robot("panda")
+
+
+def build_reference(cfg: ExperimentConfig):
+    """The multi-sine reference on all seven joints around the home posture."""
+    from ..references import MultiSineReference
+
+    return MultiSineReference(*reference_arrays())
+
+
+def integrator(cfg: ExperimentConfig, plant):
+    """MuJoCo as the truth (``robot.truth = "mujoco"``): it integrates the same URDF inside each period; else ``None``."""
+    if cfg.robot is None or cfg.robot.truth != "mujoco":
+        return None
+    from ..plants.mujoco_engine import MujocoIntegrator
+
+    return MujocoIntegrator(plant.urdf_text, cfg.robot.mujoco, joint_names=plant.joint_names)
 
 
 def metrics(res, cfg: ExperimentConfig, ctrl) -> dict:
@@ -48,24 +73,27 @@ def table(cfg: ExperimentConfig, methods: dict) -> str:
                           integrator="MuJoCo's" if cfg.robot.truth == "mujoco" else None)
 
 
-def figures(cfg: ExperimentConfig, results: dict, out: Path) -> list[Path]:
+def figures(cfg: ExperimentConfig, results: dict, out: Path, opts=None) -> list[Path]:
     """``figure1`` (Table I's figure: error and input norms, test-set error), ``joints`` (each joint's
-    |e_j| in degrees) and the identification diagnostics."""
+    |e_j| in degrees) and the identification diagnostics; ``opts``: as for :func:`lbdnn.experiments.two_link.figures`."""
+    from ..figure_options import DEFAULT
+
+    opts = opts or DEFAULT
     title = f"{_system(cfg)} — preset {cfg.preset}, seed {cfg.seed}"
-    paths = two_link.figures(cfg, results, Path(out), title=title)
+    paths = two_link.figures(cfg, results, Path(out), title=title, opts=opts)
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    ok = {m: r for m, r in results.items() if r is not None}
-    order = [m for m in ("pd", "mpc", "tracking", "observer", "composite") if m in ok]
+    ok = {m: r for m, r in results.items() if r is not None and (opts.methods is None or m in opts.methods)}
+    order = method_registry.ordered(ok, first=("pd", "mpc", "tracking", "observer", "composite"))   # drawn in this order
     fig, axes = plt.subplots(7, 1, figsize=(10, 12), sharex=True)
     for j, ax in enumerate(axes):
         for m in order:
             r = ok[m]
-            ax.plot(r.t, np.degrees(np.abs(r.e[:, j])), color=two_link.COLORS[m], lw=0.6,
-                    label=two_link.LABELS[m])
+            ax.plot(r.t, np.degrees(np.abs(r.e[:, j])), color=method_registry.color(m), lw=0.6,
+                    label=method_registry.label(m))
         ax.set_yscale("log")
         ax.set_ylim(bottom=1e-3)   # below a millidegree is noise; keeps the panels readable
         ax.set_ylabel(f"|e{j + 1}| (deg)")
@@ -76,6 +104,6 @@ def figures(cfg: ExperimentConfig, results: dict, out: Path) -> list[Path]:
         fig.legend(h[::-1], lab[::-1], loc="lower center", ncol=len(order), fontsize=8, frameon=False)
     fig.suptitle(title + " — per-joint tracking error", fontsize=10)
     fig.tight_layout(rect=(0, 0.03, 1, 1))
-    paths += save_figure(fig, Path(out), "joints")
+    paths += save_figure(fig, Path(out), "joints", formats=opts.formats, dpi=opts.dpi)
     plt.close(fig)
     return paths

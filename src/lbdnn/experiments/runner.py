@@ -5,13 +5,12 @@ the figures and one ``<method>.npz`` log per method, each atomically.
 """
 from __future__ import annotations
 
-import importlib
 import time
 from pathlib import Path
 
 from tqdm.auto import tqdm
 
-from .. import __version__
+from .._version import __version__
 from ..config import ExperimentConfig
 from ..errors import DivergenceError, SettingsError
 from ..folder_lock import locked_folder
@@ -19,30 +18,25 @@ from ..io import atomic_write_json, atomic_write_text
 from ..limits import check_run_resources
 from ..simulator import simulate
 from . import common
-
-#: experiment name → module with METRIC_KEYS, metrics(res, cfg, ctrl), table(cfg, metrics), figures(cfg, results, out)
-EXPERIMENT_MODULES = {"two-link": "lbdnn.experiments.two_link", "uuv": "lbdnn.experiments.uuv",
-                      "panda": "lbdnn.experiments.panda", "custom": "lbdnn.experiments.custom"}
-
-
-def experiment_module(name: str):
-    return importlib.import_module(EXPERIMENT_MODULES[name])
+from .registry import check, get_experiment
 
 
 def run_method(cfg: ExperimentConfig, method: str, progress=None, context=None):
-    """Simulate one method; returns ``(result or None, metrics dict)``.
+    """Simulate one ``method`` of ``cfg``; returns ``(result or None, metrics dict)``.
 
-    A diverged run, or a method that fails on this plant (e.g. the MPC on a plant whose dynamics
-    CasADi cannot trace), gives ``None`` and metrics of ``None`` with ``diverged``/``failed`` and the
-    error; bad settings (:class:`SettingsError`) and Ctrl-C still stop the whole run.
+    ``progress`` is called with the number of steps done; ``context`` is what :func:`prepare` returns
+    (shared by the methods of one run; built from ``cfg`` when not given).  A diverged run, or a method
+    that fails on this plant (e.g. the MPC on a plant whose dynamics CasADi cannot trace), gives ``None``
+    and metrics of ``None`` with ``diverged``/``failed`` and the error; bad settings
+    (:class:`SettingsError`) and Ctrl-C still stop the whole run.
     """
-    mod = experiment_module(cfg.experiment)
+    exp = get_experiment(cfg.experiment)
     ctx = context or prepare(cfg)
     plant, reference = ctx["plant"], ctx["reference"]
     t0 = time.perf_counter()
 
     def failure(kind: str, error: str):
-        out = {k: None for k in mod.METRIC_KEYS}
+        out = {k: None for k in exp.metric_keys}
         out.update({"diverged": kind == "diverged", "error": error, "wall_s": round(time.perf_counter() - t0, 3)})
         if kind == "failed":
             out["failed"] = True
@@ -50,15 +44,15 @@ def run_method(cfg: ExperimentConfig, method: str, progress=None, context=None):
 
     try:
         ctrl = common.build_controller(cfg, method, plant, reference, theta0=ctx["theta0"], network=ctx["network"])
-        res = simulate(plant, ctrl, reference, cfg.x0, cfg.xd0, common.sim_options(cfg), noise=ctx["noise"],
-                       test_points=ctx["test_points"], progress=progress)
+        res = simulate(plant, ctrl, reference, cfg.x0, cfg.xd0, sim_options(cfg, plant, reference),
+                       noise=ctx["noise"], test_points=ctx["test_points"], progress=progress)
     except DivergenceError as exc:
         return failure("diverged", str(exc))
     except (SettingsError, KeyboardInterrupt, MemoryError):
         raise
     except Exception as exc:  # noqa: BLE001 - one method's failure must not lose the others' results
         return failure("failed", f"{method} failed: {type(exc).__name__}: {exc}")
-    out = mod.metrics(res, cfg, ctrl)
+    out = exp.metrics(res, cfg, ctrl)
     out["diverged"] = False
     out["wall_s"] = round(time.perf_counter() - t0, 3)
     if hasattr(ctrl, "solve_stats"):
@@ -66,13 +60,23 @@ def run_method(cfg: ExperimentConfig, method: str, progress=None, context=None):
     return res, out
 
 
+def sim_options(cfg: ExperimentConfig, plant, reference):
+    """The simulator's options of one method's run (:func:`lbdnn.experiments.common.sim_options`), with the
+    experiment's own integrator where it has one (MuJoCo for a URDF arm with ``robot.truth = "mujoco"``);
+    built afresh for every method, as an engine keeps state."""
+    exp = get_experiment(cfg.experiment)
+    engine = exp.integrator(cfg, plant) if exp.integrator is not None else None
+    return common.sim_options(cfg, reference, integrator=engine)
+
+
 def prepare(cfg: ExperimentConfig) -> dict:
-    """What every method of one run shares: plant, reference, θ̂(0), test points, noise."""
-    plant = common.build_plant(cfg)
-    reference = common.build_reference(cfg)
+    """What every method of one run shares: plant, reference, θ̂(0), test points, noise (``cfg`` checked first)."""
+    exp = get_experiment(check(cfg).experiment)
+    plant = exp.plant(cfg)
+    reference = exp.reference(cfg)
     network = common.build_network(cfg)
     return {"plant": plant, "reference": reference, "network": network,
-            "theta0": common.initial_weights(cfg, network), "test_points": common.test_set(cfg),
+            "theta0": common.initial_weights(cfg, network), "test_points": common.test_set(cfg, reference),
             "noise": common.noise_for(cfg, reference)}
 
 
@@ -80,6 +84,7 @@ def run_experiment(cfg: ExperimentConfig, out: str | Path | None = None, progres
                    echo=print, wait: bool = False) -> dict:
     """Run all of ``cfg.methods``; write results under ``out`` (if given); return the metrics dict.
 
+    ``progress``: show a progress bar; ``echo``: where a failed method's message goes (default ``print``).
     ``out`` is checked and locked before any work (one writer per folder, :mod:`lbdnn.folder_lock`;
     ``wait=True`` waits for another writer instead of refusing).  A method that fails (diverges, or
     its controller cannot be built for this plant) is marked in ``metrics.json`` with its error; the
@@ -95,7 +100,7 @@ def run_experiment(cfg: ExperimentConfig, out: str | Path | None = None, progres
 
 
 def _run_all(cfg: ExperimentConfig, out: Path | None, progress: bool, echo) -> dict:
-    mod = experiment_module(cfg.experiment)
+    exp = get_experiment(cfg.experiment)
     ctx = prepare(cfg)
     steps = int(round(cfg.sim.duration / cfg.sim.dt))
     results, methods = {}, {}
@@ -117,7 +122,7 @@ def _run_all(cfg: ExperimentConfig, out: Path | None, progress: bool, echo) -> d
         for method, res in results.items():
             if res is not None:
                 res.to_npz(out / f"{method}.npz")
-        atomic_write_text(out / "table.md", mod.table(cfg, methods))
-        mod.figures(cfg, results, out)
+        atomic_write_text(out / "table.md", exp.table(cfg, methods))
+        exp.figures(cfg, results, out)
         atomic_write_json(out / "metrics.json", summary)   # last: its presence means the run is complete
     return summary

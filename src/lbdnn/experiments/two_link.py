@@ -5,8 +5,10 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import methods as method_registry
 from ..config import ExperimentConfig
 from ..metrics import fmt_metric, steady_start, two_link_metrics
+from ..seed_figures import norm_panel, function_error_panel
 
 METRIC_KEYS = ("e_rms_deg", "u_rms", "f_err_traj", "f_err_test")
 
@@ -25,11 +27,12 @@ METRIC_LABELS = {"e_rms_deg": "‖e‖ RMS (deg)", "u_rms": "‖u‖ RMS (N·m)"
 #: the paper's value of each (method, metric), for tables over seeds.
 PAPER = {m: dict(zip(METRIC_KEYS, v)) for m, v in PAPER_TABLE_I.items()}
 
-LABELS = {"tracking": "Tracking-error-based Lb-DNN", "composite": "Composite Lb-DNN (this paper)",
-          "observer": "Observer-based", "pd": "Nonlinear PD", "mpc": "Nonlinear MPC"}
-SHORT = {"tracking": "tracking", "composite": "composite", "observer": "observer", "pd": "PD", "mpc": "MPC"}
-COLORS = {"composite": "tab:blue", "tracking": "tab:orange", "observer": "tab:green", "pd": "tab:red",
-          "mpc": "tab:purple"}
+#: the time panels of the figures over seeds.
+SEED_PANELS = (norm_panel("‖e‖ (deg)", "e", degrees=True), norm_panel("‖u‖ (N·m)", "u"),
+               function_error_panel("test-set f error (rad/s²)"))
+
+#: Table I row order (the paper's); other methods follow in registry order.
+ORDER = ("tracking", "composite", "observer", "pd", "mpc")
 
 
 def metrics(res, cfg: ExperimentConfig, ctrl) -> dict:
@@ -46,37 +49,38 @@ def metrics(res, cfg: ExperimentConfig, ctrl) -> dict:
 
 def table(cfg: ExperimentConfig, methods: dict, paper: dict | None = PAPER_TABLE_I, *, keys=METRIC_KEYS,
           headers=("‖e‖ RMS (deg)", "‖u‖ RMS (N·m)", "on-traj. f err", "test-set f err"),
-          system: str = "Two-link", integrator: str | None = None) -> str:
+          system: str = "Two-link", integrator: str | None = None, base: ExperimentConfig | None = None) -> str:
     """Table I layout, our numbers beside the paper's (``paper=None``, or settings changed from the preset
     in more than seed and methods: our numbers only, the changes named in the footer).
 
     Also the table of a custom experiment (:mod:`lbdnn.experiments.custom`), with its own ``keys``,
-    ``headers`` and ``system`` name and no paper columns; ``integrator`` names an engine that replaced
-    ``sim.integrator`` (the Panda's MuJoCo truth).
+    ``headers`` and ``system`` name and no paper columns, and of a plant registered with its own presets
+    (``base``: the preset the run started from, to name what it changed; default the built-in preset of
+    ``cfg.experiment``); ``integrator`` names an engine that replaced ``sim.integrator`` (the Panda's MuJoCo truth).
     """
     from ..provenance import describe, paper_comparable
 
-    if paper is not None and not paper_comparable(cfg.to_dict()):
+    base_settings = None if base is None else base.to_dict()
+    if paper is not None and not paper_comparable(cfg.to_dict(), base_settings):
         paper = None                                 # a changed run is not the paper's experiment
     ss = steady_start(cfg.sim.duration, cfg.metrics.steady_start)
     cols = [c for h in headers for c in ((h, "paper") if paper is not None else (h,))]
     head = "| Method | " + " | ".join(cols) + " |\n|---|" + "---|" * len(cols) + "\n"
     rows = []
-    order = ("tracking", "composite", "observer", "pd", "mpc")        # the paper's rows first, then any other
-    for m in [m for m in order if m in methods] + [m for m in methods if m not in order]:
+    for m in method_registry.ordered(methods, first=ORDER):
         met = methods[m]
         if met.get("diverged") or met.get("failed"):
             cells = ["diverged" if met.get("diverged") else "failed"] * len(keys)
         else:
             cells = [fmt_metric(met.get(k)) for k in keys]
         if paper is not None:
-            published = paper.get(m)                   # a method the paper did not run: no value to compare
+            published = paper.get(m)
             cells = [f"{c} | {'—' if published is None else fmt_metric(pv)}"
                      for c, pv in zip(cells, published or [None] * len(cells))]
-        rows.append(f"| {LABELS.get(m, m)} | " + " | ".join(cells) + " |")
+        rows.append(f"| {method_registry.label(m)} | " + " | ".join(cells) + " |")
     net = cfg.network
     arch = "" if net.architecture == "mlp" else f" {net.architecture}"
-    note = (f"\n{system}, {describe(cfg.to_dict())}, seed {cfg.seed}, {net.hidden_layers}×{net.neurons} "
+    note = (f"\n{system}, {describe(cfg.to_dict(), base_settings)}, seed {cfg.seed}, {net.hidden_layers}×{net.neurons} "
             f"{net.activation}{arch} network, {cfg.sim.duration:g} s, SNR "
             f"{'off' if not np.isfinite(cfg.sim.effective_snr) else f'{cfg.sim.effective_snr:g} dB'}, "
             f"integrator {integrator or cfg.sim.integrator}. ‖e‖ and function errors over [{ss:g}, {cfg.sim.duration:g}] s, "
@@ -103,13 +107,13 @@ def figures(cfg: ExperimentConfig, results: dict, out: Path, *, title: str | Non
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from ..figure_options import DEFAULT, LINESTYLES, ZORDER, fit_ylim, shade
+    from ..figure_options import DEFAULT, fit_ylim, shade
     from ..io import save_figure
 
     opts = opts or DEFAULT
     results = opts.select(results)
-    order = ("pd", "mpc", "tracking", "observer", "composite")   # the composite drawn last, on top
-    ok = {m: results[m] for m in sorted(results, key=lambda m: order.index(m) if m in order else -1)
+    # in z-order: the paper's method drawn last, on top
+    ok = {m: results[m] for m in sorted(results, key=lambda m: method_registry.style(m)["zorder"])
           if results[m] is not None}
     T = cfg.sim.duration
     intervals = cfg.sim.feedback_loss
@@ -119,9 +123,7 @@ def figures(cfg: ExperimentConfig, results: dict, out: Path, *, title: str | Non
     u_name = u_label.split(" (")[0]
     u_unit = u_label[len(u_name):].strip()
 
-    def style(m):
-        return {"color": COLORS.get(m), "ls": LINESTYLES.get(m, "-"), "zorder": ZORDER.get(m, 2),
-                "label": LABELS.get(m, m)}
+    style = method_registry.style
 
     norms = {}
     for m, r in ok.items():
@@ -169,12 +171,12 @@ def figures(cfg: ExperimentConfig, results: dict, out: Path, *, title: str | Non
         w = (r.t >= zoom[0]) & (r.t <= zoom[1])
         shade(ax, [iv for iv in intervals if iv[1] > zoom[0] and iv[0] < zoom[1]])
         un = norms[m][1][w]
-        ax.plot(r.t[w], un, color=COLORS.get(m), lw=0.6)
+        ax.plot(r.t[w], un, color=method_registry.color(m), lw=0.6)
         ax.set_xlim(*zoom)
         ax.set_ylim(0, 1.45 * top)             # room for the label above the curve
         chatter = float(np.mean(np.abs(np.diff(un)))) if len(un) > 1 else float("nan")
-        ax.text(0.005, 0.93, f"{LABELS.get(m, m)}: mean |Δ{u_name}| per step {chatter:.3g} {u_unit.strip('()')}",
-                transform=ax.transAxes, fontsize=7, va="top", color=COLORS.get(m),
+        ax.text(0.005, 0.93, f"{method_registry.label(m)}: mean |Δ{u_name}| per step {chatter:.3g} {u_unit.strip('()')}",
+                transform=ax.transAxes, fontsize=7, va="top", color=method_registry.color(m),
                 bbox={"fc": "white", "ec": "none", "alpha": 0.8, "pad": 1})
         ax.tick_params(labelsize=7)
         ax.grid(alpha=0.3, lw=0.4)
@@ -192,7 +194,7 @@ def figures(cfg: ExperimentConfig, results: dict, out: Path, *, title: str | Non
     fit_ylim(a_start, [norms[m][1][ok[m].t <= start[1]] for m in ok], opts.yscale)
     a_start.set_xlabel("t (s)")
     a_start.set_ylabel(u_label)
-    peaks = ", ".join(f"{SHORT.get(m, m)} {norms[m][1].max():.3g}" for m in reversed(list(ok)))
+    peaks = ", ".join(f"{method_registry.short(m)} {norms[m][1].max():.3g}" for m in reversed(list(ok)))
     a_start.set_title(f"(f) {u_name} at start-up [{start[0]:g}, {start[1]:g}] s", fontsize=9)
     a_start.text(0.98, 0.97, f"peaks {u_unit.strip('()')}: {peaks}", transform=a_start.transAxes, ha="right",
                  va="top", fontsize=7, wrap=True, bbox={"fc": "white", "ec": "none", "alpha": 0.8, "pad": 1})
@@ -206,7 +208,7 @@ def figures(cfg: ExperimentConfig, results: dict, out: Path, *, title: str | Non
         a_f.plot(r.test_t[w], r.test_err[w], lw=1.0, **style(m))
     if tests:
         fit_ylim(a_f, [r.test_err[opts.window(r.test_t)] for _, r in tests], opts.yscale)
-        a_f.text(0.98, 0.97, "final: " + ", ".join(f"{SHORT.get(m, m)} {r.test_err[-1]:.3g}" for m, r in tests),
+        a_f.text(0.98, 0.97, "final: " + ", ".join(f"{method_registry.short(m)} {r.test_err[-1]:.3g}" for m, r in tests),
                  transform=a_f.transAxes, ha="right", va="top", fontsize=7,
                  bbox={"fc": "white", "ec": "none", "alpha": 0.8, "pad": 1})
     else:

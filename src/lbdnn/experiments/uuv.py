@@ -24,9 +24,11 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import methods as method_registry
 from ..config import ExperimentConfig
 from ..io import save_figure
 from ..metrics import fmt_metric, rms_norm
+from ..seed_figures import function_error_panel, norm_panel
 
 METRIC_KEYS = ("e_pos_rms", "e_ang_rms", "u_lin_rms", "u_ang_rms", "f_lin_rms", "f_ang_rms",
                "e_pos_rms_lost", "e_ang_rms_lost", "f_lin_rms_lost", "f_ang_rms_lost", "e_pos_max", "e_ang_max")
@@ -45,14 +47,8 @@ PAPER_TABLE_III = {
 #: Table III column order (the paper's).
 ORDER = ("tracking", "composite", "observer", "mpc", "pd")
 
-LABELS = {"tracking": "Tracking-error-based Lb-DNN", "composite": "Composite Lb-DNN (this paper)",
-          "observer": "Observer-based", "pd": "Nonlinear PD", "mpc": "Nonlinear MPC"}
-SHORT = {"tracking": "e-based", "composite": "Composite", "observer": "Observer-based", "mpc": "NMPC",
-         "pd": "NPD"}
-COLORS = {"composite": "tab:blue", "tracking": "tab:orange", "observer": "tab:green", "pd": "tab:red",
-          "mpc": "tab:purple"}
-#: drawing order in the figures: the paper's method on top (all below the insets' zorder 5).
-ZORDER = {"composite": 2.5, "tracking": 2.4, "observer": 2.3, "mpc": 2.2, "pd": 2.1}
+#: Table III column headers (the paper's); another method's header is its short name (:mod:`lbdnn.methods`).
+HEADERS = {"tracking": "e-based", "composite": "Composite", "observer": "Observer-based", "mpc": "NMPC", "pd": "NPD"}
 
 ROWS = (
     ("e_pos_rms", "RMS position tracking error norm (m)"),
@@ -71,6 +67,9 @@ ROWS = (
 METRIC_LABELS = {**dict(ROWS), "e_pos_max": "peak position error norm (m)", "e_ang_max": "peak angular error norm (rad)"}
 #: the paper's value of each (method, metric), for tables over seeds.
 PAPER = {m: dict(zip(METRIC_KEYS, v)) for m, v in PAPER_TABLE_III.items()}
+#: the time panels of the figures over seeds: position and attitude errors apart.
+SEED_PANELS = (norm_panel("‖e₁:₃‖ (m)", "e", slice(0, 3)), norm_panel("‖e₄:₆‖ (rad)", "e", slice(3, 6)),
+               function_error_panel("test-set f error (m/s², rad/s²)"))
 
 
 def body_forces(plant, x: np.ndarray, u: np.ndarray) -> np.ndarray:
@@ -126,8 +125,8 @@ def table(cfg: ExperimentConfig, methods: dict) -> str:
     from ..provenance import describe, paper_comparable
 
     with_paper = paper_comparable(cfg.to_dict())     # a changed run is not the paper's experiment
-    cols = [m for m in ORDER if m in methods] + [m for m in methods if m not in ORDER]
-    head = "| | " + " | ".join(f"{SHORT.get(m, m)}" + (" | paper" if with_paper else "") for m in cols) + " |\n"
+    cols = method_registry.ordered(methods, first=ORDER)
+    head = "| | " + " | ".join(f"{HEADERS.get(m) or method_registry.short(m)}" + (" | paper" if with_paper else "") for m in cols) + " |\n"
     head += "|---|" + ("---|---|" if with_paper else "---|") * len(cols) + "\n"
     rows = []
     for i, (key, label) in enumerate(ROWS):
@@ -164,20 +163,19 @@ def figures(cfg: ExperimentConfig, results: dict, out: Path, opts=None) -> list[
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from ..figure_options import DEFAULT, LINESTYLES, fit_ylim, shade
-    from . import common
+    from ..figure_options import DEFAULT, fit_ylim, shade
+    from ..plants import UUV
 
     opts = opts or DEFAULT
     ok = {m: r for m, r in opts.select(results).items() if r is not None}
-    order = [m for m in ORDER if m in ok] + [m for m in ok if m not in ORDER]
+    order = method_registry.ordered(ok, first=ORDER)
     intervals = [iv for iv in cfg.sim.feedback_loss]
     T = cfg.sim.duration
     title = f"UUV — preset {cfg.preset}, seed {cfg.seed}"
     paths: list[Path] = []
 
     def style(m, lw):
-        return {"color": COLORS.get(m), "ls": LINESTYLES.get(m, "-"), "lw": lw, "zorder": ZORDER.get(m, 2),
-                "label": LABELS.get(m, m)}
+        return method_registry.style(m, lw=lw)
 
     # ---- Figure 2: tracking-error norms ------------------------------------------------------
     fig, axes = plt.subplots(2, 1, figsize=(9, 6.4), sharex=True)
@@ -206,7 +204,7 @@ def figures(cfg: ExperimentConfig, results: dict, out: Path, opts=None) -> list[
     plt.close(fig)
 
     # ---- Figure 3: estimation-error norms (left), control norms (right), each beside its zoom -------------
-    plant = common.build_plant(cfg)
+    plant = UUV()   # the plant the runs used (its parameters are not settings)
     tau = {m: body_forces(plant, r.x, r.u) for m, r in ok.items()}
     ferr = {m: r.f_true - r.f_est for m, r in ok.items() if r.f_est is not None}
     zoom = (0.0, min(0.2, T))
@@ -256,7 +254,7 @@ def figures(cfg: ExperimentConfig, results: dict, out: Path, opts=None) -> list[
         for m in order:                      # methods without an estimate (PD, MPC) are in the control panels only
             if m not in ferr:
                 h.append(plt.Line2D([], [], **style(m, 1.2)))
-                lab.append(LABELS.get(m, m) + " (no estimate of f)")
+                lab.append(method_registry.label(m) + " (no estimate of f)")
         fig.legend(h, lab, loc="lower center", ncol=min(len(h), 4), fontsize=9, frameon=False, handlelength=3)
     fig.suptitle(title + " — estimation error: Φ(X, θ̂) with feedback, Φ(X_d, θ̂) without (f̂ for the observer); "
                  "grey: feedback denied", fontsize=10)
@@ -269,7 +267,7 @@ def figures(cfg: ExperimentConfig, results: dict, out: Path, opts=None) -> list[
     ref = next(iter(ok.values()), None)
     for m in reversed(order):   # mplot3d ignores zorder: the last drawn is on top
         r = ok[m]
-        ax.plot(r.x[:, 0], r.x[:, 1], r.x[:, 2], color=COLORS.get(m), lw=0.8, label=LABELS.get(m, m))
+        ax.plot(r.x[:, 0], r.x[:, 1], r.x[:, 2], color=method_registry.color(m), lw=0.8, label=method_registry.label(m))
     if ref is not None:
         lost = np.zeros(len(ref.t), bool) if ref.lost is None else np.asarray(ref.lost, bool)
         xr = ref.x_ref

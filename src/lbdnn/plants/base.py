@@ -32,30 +32,30 @@ class Plant(ABC):
     name: str = "plant"
 
     @abstractmethod
-    def dynamics(self, x, xd, ops=NUMPY):
+    def dynamics(self, x, xdot, ops=NUMPY):
         """Return ``(f, g)`` at ``(x, ẋ)``, written with ``ops`` functions only.
 
-        ``x`` and ``xd`` are indexable length-``n`` vectors (numpy arrays or
+        ``x`` and ``xdot`` are indexable length-``n`` vectors (numpy arrays or
         CasADi symbols).  Must return ``f`` of shape ``(n,)`` and ``g`` of shape
         ``(n, m)`` (CasADi column vector / matrix in symbolic mode).
         """
 
-    def f(self, x, xd) -> np.ndarray:
-        """Drift ``f(x, ẋ)`` at the state ``x`` and its derivative ``xd``, shape ``(n,)``."""
-        return self.fg(x, xd)[0]
+    def f(self, x, xdot) -> np.ndarray:
+        """Drift ``f(x, ẋ)`` at the state ``x`` and its derivative ``xdot``, shape ``(n,)``."""
+        return self.fg(x, xdot)[0]
 
-    def g(self, x, xd) -> np.ndarray:
-        """Input matrix ``g(x, ẋ)`` at the state ``x`` and its derivative ``xd``, shape ``(n, m)``."""
-        return self.fg(x, xd)[1]
+    def g(self, x, xdot) -> np.ndarray:
+        """Input matrix ``g(x, ẋ)`` at the state ``x`` and its derivative ``xdot``, shape ``(n, m)``."""
+        return self.fg(x, xdot)[1]
 
-    def fg(self, x, xd) -> tuple[np.ndarray, np.ndarray]:
-        """Both ``f`` and ``g`` at ``x`` and ``xd`` in one evaluation (what the simulator uses)."""
-        f, g = self.dynamics(np.asarray(x, dtype=float), np.asarray(xd, dtype=float), NUMPY)
+    def fg(self, x, xdot) -> tuple[np.ndarray, np.ndarray]:
+        """Both ``f`` and ``g`` at ``x`` and ``xdot`` in one evaluation (what the simulator uses)."""
+        f, g = self.dynamics(np.asarray(x, dtype=float), np.asarray(xdot, dtype=float), NUMPY)
         return np.asarray(f, dtype=float).reshape(self.n), np.asarray(g, dtype=float).reshape(self.n, self.m)
 
-    def accel(self, x, xd, u) -> np.ndarray:
-        """``ẍ = f + g u`` at the state ``x``, its derivative ``xd`` and the input ``u``."""
-        f, g = self.fg(x, xd)
+    def accel(self, x, xdot, u) -> np.ndarray:
+        """``ẍ = f + g u`` at the state ``x``, its derivative ``xdot`` and the input ``u``."""
+        f, g = self.fg(x, xdot)
         return f + g @ u
 
     def f_batch(self, X: np.ndarray) -> np.ndarray:

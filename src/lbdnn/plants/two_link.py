@@ -42,14 +42,14 @@ class TwoLink(Plant):
         c2 = ops.cos(x[1])
         return ops.matrix([[p.p1 + 2 * p.p3 * c2, p.p2 + p.p3 * c2], [p.p2 + p.p3 * c2, p.p2]])
 
-    def dynamics(self, x, xd, ops=NUMPY):
+    def dynamics(self, x, xdot, ops=NUMPY):
         p = self.params
         s2 = ops.sin(x[1])
         M = self.mass_matrix(x, ops)
-        C = ops.matrix([[-p.p3 * s2 * xd[1], -p.p3 * s2 * (xd[0] + xd[1])], [p.p3 * s2 * xd[0], 0.0]])
+        C = ops.matrix([[-p.p3 * s2 * xdot[1], -p.p3 * s2 * (xdot[0] + xdot[1])], [p.p3 * s2 * xdot[0], 0.0]])
         F = ops.diag([p.f1, p.f2])
-        xd_vec = ops.vector([xd[0], xd[1]])
-        f = -ops.solve(M, ops.matmul(C, xd_vec) + ops.matmul(F, xd_vec))
+        xdot_vec = ops.vector([xdot[0], xdot[1]])
+        f = -ops.solve(M, ops.matmul(C, xdot_vec) + ops.matmul(F, xdot_vec))
         g = ops.solve(M, ops.eye(2))
         return f, g
 

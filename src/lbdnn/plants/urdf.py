@@ -141,10 +141,10 @@ class URDFArm(Plant):
         qd = np.asarray(qd, dtype=float)
         return self._pin.nonLinearEffects(self.model, self.data, np.asarray(q, dtype=float), qd) + self.damping * qd
 
-    def fg(self, x, xd):
+    def fg(self, x, xdot):
         pin, model, data = self._pin, self.model, self.data
         q = np.asarray(x, dtype=float).reshape(self.n)
-        v = np.asarray(xd, dtype=float).reshape(self.n)
+        v = np.asarray(xdot, dtype=float).reshape(self.n)
         # aba(q, v, τ) = M⁻¹(τ − nle): with τ = −B v it is the drift, damping included.
         f = pin.aba(model, data, q, v, -self.damping * v).copy()
         g = np.array(pin.computeMinverse(model, data, q))
@@ -152,14 +152,14 @@ class URDFArm(Plant):
         return f, g
 
     # ------------------------------------------------------------------ both
-    def dynamics(self, x, xd, ops=NUMPY):
+    def dynamics(self, x, xdot, ops=NUMPY):
         if ops is NUMPY or getattr(ops, "name", "") == "numpy":
-            return self.fg(x, xd)
+            return self.fg(x, xdot)
         if self._casadi_fg is None:   # built once: the RNEA from the parsed placements and inertias
             from .rnea_casadi import casadi_fg
 
             self._casadi_fg = casadi_fg(self.model, self.damping)
-        return self._casadi_fg(x, xd)
+        return self._casadi_fg(x, xdot)
 
     def to_dict(self) -> dict:
         return {"name": self.name, "urdf": self.urdf_path, "lock": list(self.lock), "n": self.n,

@@ -24,9 +24,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 
-import numpy as np
 
-from ..references import Reference
 from .base import Plant
 from .ops import NUMPY
 
@@ -253,12 +251,12 @@ class UUV(Plant):
         return ops.vector([a[i] + ops.index(tau_b, i) * self._minv[i] for i in range(6)])
 
     # ---- earth-fixed model (the Plant protocol) ---------------------------------------
-    def dynamics(self, x, xd, ops=NUMPY):
+    def dynamics(self, x, xdot, ops=NUMPY):
         sf, cf, st, ct, ss, cs = _trig(x, ops)
         j1 = _j1(sf, cf, st, ct, ss, cs)
         j2 = _j2(sf, cf, st, ct)
-        dlin = [ops.index(xd, i) for i in range(3)]
-        dang = [ops.index(xd, i) for i in range(3, 6)]
+        dlin = [ops.index(xdot, i) for i in range(3)]
+        dang = [ops.index(xdot, i) for i in range(3, 6)]
         v = _mtv(j1, dlin)  # ν1 = J1ᵀ ṗ
         w = _mv(_j2inv(sf, cf, st, ct), dang)  # ν2 = J2⁻¹ Θ̇
         a = self._body_accel_free(v + w, ops)
@@ -279,27 +277,3 @@ class UUV(Plant):
     def to_dict(self) -> dict:
         p = self.params
         return {"name": self.name, "m": list(p.m), "d1": list(p.d1), "d2": list(p.d2)}
-
-
-class HelixReference(Reference):
-    """Helix ``x_d(t) = [R cos ωt, R sin ωt, ż t, 0, 0, ψ̇ t]`` (paper Appendix IX.2).
-
-    Defaults ``R = 2 m``, ``ω = 0.5 rad/s``, ``ż = z_rate = 0.1 m/s`` (the ``published`` preset
-    uses 0.25), ``ψ̇ = yaw_rate = −0.125 rad/s``.  Returns ``(x_d, ẋ_d, ẍ_d)``.
-    """
-
-    n = 6
-
-    def __init__(self, z_rate: float = 0.1, radius: float = 2.0, omega: float = 0.5, yaw_rate: float = -0.125):
-        self.z_rate = float(z_rate)
-        self.radius = float(radius)
-        self.omega = float(omega)
-        self.yaw_rate = float(yaw_rate)
-
-    def __call__(self, t):
-        R, w = self.radius, self.omega
-        c, s = np.cos(w * t), np.sin(w * t)
-        xd = np.array([R * c, R * s, self.z_rate * t, 0.0, 0.0, self.yaw_rate * t])
-        xdd = np.array([-R * w * s, R * w * c, self.z_rate, 0.0, 0.0, self.yaw_rate])
-        xddd = np.array([-R * w * w * c, -R * w * w * s, 0.0, 0.0, 0.0, 0.0])
-        return xd, xdd, xddd

@@ -1,4 +1,4 @@
-"""The paper's Table II ablation as a sweep: ``lbdnn sweep --ablation [--seeds N] [--duration S] --out DIR``.
+"""The paper's Table II ablation as a sweep: ``lbdnn run ablation`` or ``lbdnn sweep --ablation [--seeds N] [--duration S] --out DIR``.
 
 Two-link, paper preset gains for every run; architectures (3,3), (4,3), (4,4), (5,5), (5,10), (10,10)
 as (hidden layers, neurons) × {tracking, composite} × N seeds.  Writes ``table.md`` in Table II's layout
@@ -11,11 +11,13 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-from . import __version__
-from .errors import SettingsError
-from .io import atomic_write_json, atomic_write_text, save_figure
-from .seed_table import INTERVAL_NOTE, fmt, fmt_stat, stats
-from .sweep import aggregate, expand, run_sweep
+from .._version import __version__
+from ..errors import SettingsError
+from ..io import atomic_write_json, atomic_write_text, save_figure
+from ..methods import color as method_color
+from ..metrics import steady_start
+from ..seed_table import INTERVAL_NOTE, fmt, fmt_stat, stats
+from .sweeps import aggregate, expand, run_sweep
 
 ARCHITECTURES = ((3, 3), (4, 3), (4, 4), (5, 5), (5, 10), (10, 10))
 METHODS = ("tracking", "composite")
@@ -44,7 +46,7 @@ def ablation_spec(seeds: int = 5, duration: float | None = None, architectures=A
     """The sweep mapping of the ablation (``base``, ``runs`` = architectures, ``grid`` = methods × seeds)."""
     if seeds < 1:
         raise SettingsError("--seeds", f"must be ≥ 1, got {seeds}")
-    from .limits import check_count
+    from ..limits import check_count
 
     check_count("--seeds", seeds, "seeds")
     base = {"experiment": "two-link", "preset": "paper"}
@@ -158,7 +160,6 @@ def ablation_figure(numbers: dict, out: Path) -> Path:
     import matplotlib.pyplot as plt
     import numpy as np
 
-    colors = {"tracking": "tab:orange", "composite": "tab:blue"}
     fig, axes = plt.subplots(1, 4, figsize=(18, 4.4))
     names = list(numbers)
     rng = np.random.default_rng(0)
@@ -169,13 +170,13 @@ def ablation_figure(numbers: dict, out: Path) -> Path:
             bp = ax.boxplot([d if d else [np.nan] for d in data], positions=pos, widths=0.3, patch_artist=True,
                             showfliers=False, medianprops={"color": "k"})
             for b in bp["boxes"]:
-                b.set_facecolor(colors[m])
+                b.set_facecolor(method_color(m))
                 b.set_alpha(0.35)
             for p, d in zip(pos, data):
-                ax.scatter(p + rng.uniform(-0.06, 0.06, len(d)), d, s=12, color=colors[m], zorder=3)
-            ax.scatter(pos, [numbers[a]["paper"][m][k] for a in names], marker="x", s=40, color=colors[m],
+                ax.scatter(p + rng.uniform(-0.06, 0.06, len(d)), d, s=12, color=method_color(m), zorder=3)
+            ax.scatter(pos, [numbers[a]["paper"][m][k] for a in names], marker="x", s=40, color=method_color(m),
                        edgecolor=None, linewidths=1.5, zorder=4, label=f"{m} (paper)")
-            ax.plot([], [], "o", color=colors[m], label=f"{m} (ours, seeds)")
+            ax.plot([], [], "o", color=method_color(m), label=f"{m} (ours, seeds)")
         ax.set_xticks(np.arange(len(names)))
         ax.set_xticklabels([n.replace("x", "×") for n in names])
         ax.set_xlabel("architecture (layers × neurons)")
@@ -198,8 +199,6 @@ def run_ablation(out, seeds: int = 5, duration: float | None = None, workers: in
     spec = ablation_spec(seeds, duration, architectures)
     runs = expand(spec)
     dur = runs[0].settings["sim"]["duration"]
-    from .metrics import steady_start
-
     settings = {"seeds": seeds, "duration": dur,
                 "steady_start": steady_start(dur, runs[0].settings["metrics"]["steady_start"]),
                 "architectures": [list(a) for a in architectures]}
