@@ -173,8 +173,17 @@ def gamma_pass(G, Wt, inv_a, deferred, H, y, pv, Kt, Gy, Gv):
             for q in range(p):
                 Wt[i, q] = 0.0
     if n != 2:
+        ww = np.empty(p)
         for j in range(p):
-            row = update_row(G, Wt, inv_a, j)
+            row = G[j]
+            for q in range(p):
+                ww[q] = 0.0
+            for i in range(n):                  # Σ_i W_ij W_iq in the order of update_row: Γ stays symmetric
+                wij = Wt[i, j]
+                for q in range(p):
+                    ww[q] += wij * Wt[i, q]
+            for q in range(p):
+                row[q] = (row[q] - ww[q]) * inv_a
             for i in range(n):
                 s = 0.0
                 for q in range(p):
@@ -390,12 +399,15 @@ class LeastSquaresGain:
 
     @property
     def Gamma(self) -> np.ndarray:
-        """Γ as a full symmetric ``(p, p)`` array: the stored matrix, or, while an update is deferred, a copy
-        with it applied — reading Γ never changes the stored state, so observing leaves the run unchanged."""
-        if not self.state[0]["deferred"]:
-            return self._G
+        """Γ as a full, exactly symmetric ``(p, p)`` copy (a deferred update applied, the upper triangle
+        mirrored: the stored rows may differ from their transposes in the last bit, where the compiler
+        contracted a product differently).  Reading Γ never changes the stored state, so observing leaves
+        the run unchanged."""
         G = self._G.copy()
-        materialize(G, self._Wt, self.state.copy())
+        if self.state[0]["deferred"]:
+            materialize(G, self._Wt, self.state.copy())
+        lower = np.tril_indices(self.p, -1)
+        G[lower] = G.T[lower]
         return G
 
     @Gamma.setter
