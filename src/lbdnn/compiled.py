@@ -24,8 +24,10 @@ Not compiled (:class:`UnsupportedError`; use the numpy simulator): other plants 
 other networks (ResNet), the observer-based/PD/MPC controllers, injected faults.  The test-set
 error history is computed in Python from θ̂ snapshots logged by the kernel.
 
-The numpy classes stay the readable reference; this module mirrors them operation by operation
-(the arithmetic order differs only where a loop replaces a BLAS call), and
+The network, the Γ pass, the small Cholesky solves and Γ̃ are the modules' own kernels
+(``network.py``, ``adaptation/least_squares.py``, ``adaptation/composite.py``); what is still written
+here a second time — the adaptation step around them, the two-link ``f``/``g``, the reference, the
+integrator and the monitor — is the mirror that remains to be removed (issue 12), and
 ``tests/test_compiled.py`` requires agreement to 1e-10 over a 1,000-step noisy closed loop.
 
 Γ is kept as a full symmetric matrix and streamed through once per step.  The rank-n update
@@ -111,239 +113,19 @@ def _build():  # noqa: C901 — the kernels, defined once numba is imported
 
     jit = njit(cache=False, fastmath={"contract", "reassoc"}, error_model="numpy", nogil=True)
 
-    # ------------------------------------------------------------------ activations
-    @jit
-    def act(z, kind):
-        if kind == 0:
-            return math.tanh(z)
-        sg = 0.5 * (1.0 + math.tanh(0.5 * z))
-        if kind == 1:
-            return sg
-        return z * sg
+    # The math is the modules' kernels (one implementation); this module only adds its loop around them.
+    from .adaptation.composite import gamma_tilde_from
+    from .adaptation.least_squares import cholesky_small as cholesky
+    from .adaptation.least_squares import cholesky_solve as chol_solve
+    from .adaptation.least_squares import gamma_pass, symv, update_row
+    from .network import mlp_forward as net_forward
+    from .network import mlp_forward_jacobian as net_forward_jac
 
     @jit
-    def dact(z, s, kind):
-        if kind == 0:
-            return 1.0 - s * s
-        if kind == 1:
-            return s * (1.0 - s)
-        sg = 0.5 * (1.0 + math.tanh(0.5 * z))
-        return sg + z * sg * (1.0 - sg)
-
-    # ------------------------------------------------------------------ network
-    @jit
-    def net_forward(X, theta, offs, rows, k, L, n, kind, Phi, D, out):
-        """Φ(X, θ) into ``out``; Phi[j] holds φ_j = [ς(Φ_{j−1}); 1] (Phi[0] = [X; 1]), D[j] ς' of layer j."""
-        ni = X.shape[0]
-        for a in range(ni):
-            Phi[0, a] = X[a]
-        Phi[0, ni] = 1.0
-        for j in range(k):
-            rj = rows[j]
-            off = offs[j]
-            for b in range(L):
-                base = off + b * rj
-                s = 0.0
-                for a in range(rj):
-                    s += Phi[j, a] * theta[base + a]
-                sv = act(s, kind)
-                Phi[j + 1, b] = sv
-                D[j, b] = dact(s, sv, kind)
-            Phi[j + 1, L] = 1.0
-        off = offs[k]
-        rk = L + 1
-        for i in range(n):
-            base = off + i * rk
-            s = 0.0
-            for a in range(rk):
-                s += Phi[k, a] * theta[base + a]
-            out[i] = s
-
-    @jit
-    def net_forward_jac(X, theta, offs, rows, k, L, n, kind, Phi, D, B, Bn, out, J):
-        """Φ and Φ' = ∂Φ/∂θ (``J``, n×p): block j is ``B_j[i, b] φ_j[a]`` at column ``o_j + a + b·rows_j``."""
-        net_forward(X, theta, offs, rows, k, L, n, kind, Phi, D, out)
-        off = offs[k]
-        rk = L + 1
-        # output block: ∂Φ_i/∂V_k[a, b] = δ_ib φ_k[a]
-        for i in range(n):
-            for c in range(off, offs[k + 1]):
-                J[i, c] = 0.0
-            for a in range(rk):
-                J[i, off + a + i * rk] = Phi[k, a]
-        # B_{k−1}[i, c] = V_k[c, i] ς'(Φ_{k−1})[c]
-        for i in range(n):
-            for c in range(L):
-                B[i, c] = theta[off + c + i * rk] * D[k - 1, c]
-        for j in range(k - 1, -1, -1):
-            rj = rows[j]
-            off = offs[j]
-            for i in range(n):
-                for b in range(L):
-                    bb = B[i, b]
-                    base = off + b * rj
-                    for a in range(rj):
-                        J[i, base + a] = bb * Phi[j, a]
-            if j > 0:
-                # B_{j−1}[i, c] = (Σ_b B_j[i, b] V_j[c, b]) ς'(Φ_{j−1})[c]
-                for i in range(n):
-                    for c in range(L):
-                        s = 0.0
-                        for b in range(L):
-                            s += B[i, b] * theta[off + c + b * rj]
-                        Bn[i, c] = s * D[j - 1, c]
-                for i in range(n):
-                    for c in range(L):
-                        B[i, c] = Bn[i, c]
+    def gamma_tilde(H, Kt, L2, hv, z, Gv, out):
+        gamma_tilde_from(H, Kt, L2, Gv, hv, z, out)
 
     # ------------------------------------------------------------------ small dense helpers
-    @jit
-    def cholesky(S, Lc):
-        """Lower Cholesky factor of the small SPD ``S``; False if not positive definite."""
-        m = S.shape[0]
-        for i in range(m):
-            for j in range(i + 1):
-                s = S[i, j]
-                for q in range(j):
-                    s -= Lc[i, q] * Lc[j, q]
-                if i == j:
-                    if not s > 0.0:
-                        return False
-                    Lc[i, i] = math.sqrt(s)
-                else:
-                    Lc[i, j] = s / Lc[j, j]
-            for j in range(i + 1, m):
-                Lc[i, j] = 0.0
-        return True
-
-    @jit
-    def chol_solve(Lc, b, z):
-        m = b.shape[0]
-        for i in range(m):
-            s = b[i]
-            for q in range(i):
-                s -= Lc[i, q] * z[q]
-            z[i] = s / Lc[i, i]
-        for i in range(m - 1, -1, -1):
-            s = z[i]
-            for q in range(i + 1, m):
-                s -= Lc[q, i] * z[q]
-            z[i] = s / Lc[i, i]
-
-    @jit
-    def symv(G, v, out):
-        """out = G v (rows of the full symmetric G; dot form, vectorized with reassociation)."""
-        p = v.shape[0]
-        for j in range(p):
-            s = 0.0
-            for l in range(p):
-                s += G[j, l] * v[l]
-            out[j] = s
-
-    @jit
-    def update_row(G, Wt, inv_a, j):
-        """Row j of the rank-n update Γ ← (Γ − WWᵀ)/a, in place; returns the row."""
-        n, p = Wt.shape
-        row = G[j]
-        for l in range(p):
-            row[l] *= inv_a
-        for i in range(n):
-            w = Wt[i, j] * inv_a
-            for l in range(p):
-                row[l] -= w * Wt[i, l]
-        return row
-
-    @jit
-    def gamma_pass(G, Wt, inv_a, deferred, H, y, pv, Kt, Gy, Gv):
-        """The step's one pass over Γ.
-
-        Each row first receives the deferred rank-n update of the previous step,
-        ``Γ ← (Γ − WWᵀ)/a`` (``W`` in ``Wt``), and is written back; the products ``K = ΓHᵀ`` (into
-        ``Kt``), ``Γy`` and ``Γv`` are then accumulated from the row while it is in cache.  Without a
-        deferred update ``W = 0, 1/a = 1`` (the rows are rewritten unchanged: one code path).  For
-        n = 2 four rows are processed together so that each element of ``Wt``, ``H``, ``y``, ``v``
-        loaded serves four rows (16 independent reductions: the loop is FMA-bound, not load-bound).
-        """
-        n, p = H.shape
-        if not deferred:
-            inv_a = 1.0
-            for i in range(n):
-                for l in range(p):
-                    Wt[i, l] = 0.0
-        if n != 2:
-            for j in range(p):
-                row = update_row(G, Wt, inv_a, j)
-                for i in range(n):
-                    s = 0.0
-                    for l in range(p):
-                        s += row[l] * H[i, l]
-                    Kt[i, j] = s
-                s0 = 0.0
-                s1 = 0.0
-                for l in range(p):
-                    s0 += row[l] * y[l]
-                    s1 += row[l] * pv[l]
-                Gy[j] = s0
-                Gv[j] = s1
-            return
-        W0, W1, H0, H1 = Wt[0], Wt[1], H[0], H[1]
-        j = 0
-        while j + 3 < p:
-            a0, a1 = W0[j] * inv_a, W1[j] * inv_a
-            b0, b1 = W0[j + 1] * inv_a, W1[j + 1] * inv_a
-            c0, c1 = W0[j + 2] * inv_a, W1[j + 2] * inv_a
-            d0, d1 = W0[j + 3] * inv_a, W1[j + 3] * inv_a
-            ra, rb, rc, rd = G[j], G[j + 1], G[j + 2], G[j + 3]
-            sa0 = sa1 = sa2 = sa3 = 0.0
-            sb0 = sb1 = sb2 = sb3 = 0.0
-            sc0 = sc1 = sc2 = sc3 = 0.0
-            sd0 = sd1 = sd2 = sd3 = 0.0
-            for l in range(p):
-                x0, x1 = W0[l], W1[l]
-                ga = ra[l] * inv_a - a0 * x0 - a1 * x1
-                gb = rb[l] * inv_a - b0 * x0 - b1 * x1
-                gc = rc[l] * inv_a - c0 * x0 - c1 * x1
-                gd = rd[l] * inv_a - d0 * x0 - d1 * x1
-                ra[l] = ga
-                rb[l] = gb
-                rc[l] = gc
-                rd[l] = gd
-                h0, h1, yy, vv = H0[l], H1[l], y[l], pv[l]
-                sa0 += ga * h0
-                sa1 += ga * h1
-                sa2 += ga * yy
-                sa3 += ga * vv
-                sb0 += gb * h0
-                sb1 += gb * h1
-                sb2 += gb * yy
-                sb3 += gb * vv
-                sc0 += gc * h0
-                sc1 += gc * h1
-                sc2 += gc * yy
-                sc3 += gc * vv
-                sd0 += gd * h0
-                sd1 += gd * h1
-                sd2 += gd * yy
-                sd3 += gd * vv
-            Kt[0, j], Kt[1, j], Gy[j], Gv[j] = sa0, sa1, sa2, sa3
-            Kt[0, j + 1], Kt[1, j + 1], Gy[j + 1], Gv[j + 1] = sb0, sb1, sb2, sb3
-            Kt[0, j + 2], Kt[1, j + 2], Gy[j + 2], Gv[j + 2] = sc0, sc1, sc2, sc3
-            Kt[0, j + 3], Kt[1, j + 3], Gy[j + 3], Gv[j + 3] = sd0, sd1, sd2, sd3
-            j += 4
-        while j < p:
-            a0, a1 = W0[j] * inv_a, W1[j] * inv_a
-            ra = G[j]
-            sa0 = sa1 = sa2 = sa3 = 0.0
-            for l in range(p):
-                ga = ra[l] * inv_a - a0 * W0[l] - a1 * W1[l]
-                ra[l] = ga
-                sa0 += ga * H0[l]
-                sa1 += ga * H1[l]
-                sa2 += ga * y[l]
-                sa3 += ga * pv[l]
-            Kt[0, j], Kt[1, j], Gy[j], Gv[j] = sa0, sa1, sa2, sa3
-            j += 1
-
     @jit
     def materialize(G, Wt, sc, ist):
         """Write a deferred rank-n update into G (Γ ← (Γ − WWᵀ)/a), so that G is Γ itself."""
@@ -432,22 +214,6 @@ def _build():  # noqa: C901 — the kernels, defined once numba is imported
         return 0.0
 
     # ------------------------------------------------------------------ adaptation
-    @jit
-    def gamma_tilde(H, Kt, L2, hv, z, Gv, out):
-        """out = Γ̃ v = Γ⁺v − K (I/(Δt α3) + HK)⁻¹ H Γ⁺v from ``Gv = Γ⁺v``, ``L2`` the factor (out may be Gv)."""
-        n, p = H.shape
-        for i in range(n):
-            s = 0.0
-            for l in range(p):
-                s += H[i, l] * Gv[l]
-            hv[i] = s
-        chol_solve(L2, hv, z)
-        for l in range(p):
-            s = Gv[l]
-            for i in range(n):
-                s -= Kt[i, l] * z[i]
-            out[l] = s
-
     @jit
     def adapt_update(dt, H, r, E, theta, G, pv, cand, Kt, Wt, wk, sm, prm, ip, sc, ist):
         """One adaptation step (composite: Γ first, then the semi-implicit θ̂ step; tracking: Γ0 I)."""
