@@ -41,7 +41,7 @@ def _positive(prefix, name, value, allow_zero=False):
 
 @dataclass(frozen=True)
 class Gains:
-    """Controller, observer and adaptation gains (SPEC §3, §5)."""
+    """Controller, observer and adaptation gains."""
 
     alpha1: float = 5.0
     """α1: filtered-error gain, ``r = ė + α1 e``."""
@@ -90,7 +90,7 @@ class Gains:
 
 @dataclass(frozen=True)
 class NetworkConfig:
-    """The DNN Φ (SPEC §2)."""
+    """The DNN Φ."""
 
     architecture: str = "mlp"
     """A registered architecture (:mod:`lbdnn.architectures`): ``mlp`` (the paper's fully connected network) or ``resnet`` (residual blocks, :mod:`lbdnn.network_resnet`)."""
@@ -122,7 +122,7 @@ class NetworkConfig:
 
 @dataclass(frozen=True)
 class SimConfig:
-    """Simulation: time, integrator, noise, feedback loss (SPEC §3, §7)."""
+    """Simulation: time, integrator, noise, feedback loss."""
 
     duration: float = 100.0
     """Length of the run (s)."""
@@ -183,7 +183,7 @@ class SimConfig:
 
 @dataclass(frozen=True)
 class MetricsConfig:
-    """Metric windows and the generalization test set (SPEC §8)."""
+    """Metric windows and the generalization test set."""
 
     steady_start: float | None = 50.0
     """Start (s) of the steady-state window; a shorter run uses its second half."""
@@ -209,7 +209,7 @@ class MetricsConfig:
             raise SettingsError(f"{prefix}test_points_file", f"no such file: {self.test_points_file}")
 
 
-#: Nonlinear MPC baseline (SPEC §4): the NMPC's own settings, so every solver option is configurable.
+#: Nonlinear MPC baseline: the NMPC's own settings, so every solver option is configurable.
 MPCConfig = NMPCSettings
 
 

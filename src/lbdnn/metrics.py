@@ -1,4 +1,4 @@
-"""Metrics of Tables I–III (SPEC §8). Each is a plain function of a :class:`SimulationResult`."""
+"""Metrics of Tables I–III. Each is a plain function of a :class:`SimulationResult`."""
 from __future__ import annotations
 
 import numpy as np

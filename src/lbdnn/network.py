@@ -1,4 +1,4 @@
-"""The DNN Φ(σ, θ) and its analytic Jacobian Φ'(σ, θ) = ∂Φ/∂θ (SPEC §2).
+"""The DNN Φ(σ, θ) and its analytic Jacobian Φ'(σ, θ) = ∂Φ/∂θ.
 
 Layer recursion (paper eq. (phij_dnn)): ``Φ_0 = V_0ᵀ [σ; 1]``,
 ``Φ_j = V_jᵀ [ς(Φ_{j−1}); 1]``, ``Φ = Φ_k``.  ``θ`` stacks ``vec(V_0) … vec(V_k)``

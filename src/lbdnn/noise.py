@@ -1,4 +1,4 @@
-"""Measurement noise at a given SNR (SPEC §7).
+"""Measurement noise at a given SNR.
 
 Per group (positions, velocities), the noise variance is the mean square of
 that group's reference signal over the run divided by ``10^(SNR/10)``.

@@ -11,7 +11,7 @@ Discrete form, once per control period Δt, with ``H = Φ'(X_k, θ̂_k)``:
 
 Why semi-implicit.  Near θ*, the prediction-error term is a gradient step on
 ½‖f̂ − Φ(X, θ̂)‖² with gain ``Δt α3 Γ``: the explicit step is stable only while
-``Δt α3 λ_max(Γ HᵀH) < 2``.  Updating Γ first (SPEC §3) bounds ``Δt λ(Γ⁺HᵀH)``
+``Δt α3 λ_max(Γ HᵀH) < 2``.  Updating Γ first bounds ``Δt λ(Γ⁺HᵀH)``
 by 1, not by 2/α3, so with α3 = 20 the explicit step still oscillates whenever a
 new direction of Φ' is excited with ``‖Φ'‖² ≳ 5`` (seen on the two-link: bursts
 of 8° error recurring through the run).  Treating ``E ≈ E_k − H δθ`` implicitly

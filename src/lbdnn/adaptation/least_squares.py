@@ -29,7 +29,7 @@ applied, and from then on Γ is frozen — the "otherwise 0" branch of the law: 
 trajectory has reached the boundary of the admissible set.
 
 ‖Γ‖ for β is tracked by one warm-started power-iteration step per update
-(SPEC §3: within 0.3 % of the exact norm), capped by ``ū``.
+(within 0.3 % of the exact norm), capped by ``ū``.
 
 One implementation (:func:`gain_step`, a numba kernel; ``fast=False`` runs it eagerly).  Γ is stored
 full and symmetric and streamed through once per step: the rank-n update ``Γ⁺ = (Γ − WWᵀ)/a``

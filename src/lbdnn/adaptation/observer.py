@@ -1,4 +1,4 @@
-"""State-derivative observer (paper eq. (observer_2), SPEC §3), in integral form.
+"""State-derivative observer (paper eq. (observer_2)), in integral form.
 
     d/dt r̂ = g u − ẍ_d + α1 (r − α1 e) + f̂ + α2 r̃
     f̂(t)   = f̂(t0) + k_f (r̃(t) − r̃(t0)) + ∫_{t0}^{t} (k_f α2 + 1) r̃ dτ,   r̃ = r − r̂

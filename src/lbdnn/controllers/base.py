@@ -4,7 +4,7 @@ A controller is a digital controller: call :meth:`Controller.step` once per
 control period with the current time and the measured ``[x, ẋ]`` (length ``2n``)
 and apply the returned ``u`` until the next call (zero-order hold).  Passing
 ``None`` as the measurement means state feedback is lost at that sample; each
-controller then applies its open-loop law (SPEC §7) with its internal states
+controller then applies its open-loop law with its internal states
 frozen.
 """
 from __future__ import annotations
@@ -19,7 +19,7 @@ from ..references import Reference
 
 
 def apply_g_pinv(g: np.ndarray, v: np.ndarray, t: float, cond_limit: float = 1e12) -> np.ndarray:
-    """``g⁺ v`` with ``g⁺ = gᵀ (g gᵀ)⁻¹`` by linear solves (SPEC §1).
+    """``g⁺ v`` with ``g⁺ = gᵀ (g gᵀ)⁻¹`` by linear solves.
 
     Raises :class:`SingularInputMatrixError` naming ``t`` and the condition
     number when ``g`` is singular or worse conditioned than ``cond_limit``.

@@ -1,4 +1,4 @@
-"""Nonlinear model predictive control with the true model (SPEC §4 baseline).
+"""Nonlinear model predictive control with the true model (a baseline of the paper).
 
 The NLP, built once in the constructor with CasADi ``nlpsol`` and solved at
 every control period, is (single shooting, decision variables ``u_0..u_{N−1}``)::
@@ -26,7 +26,7 @@ tolerances relative far from the reference, where the cost is huge).
 Each solve is warm-started from the previous solution shifted by one stage
 (last stage repeated), primal and bound multipliers.  Only ``u_0`` is applied.
 
-While feedback is lost (SPEC §7) the prediction starts from ``x_d(t), ẋ_d(t)`` as if
+While feedback is lost the prediction starts from ``x_d(t), ẋ_d(t)`` as if
 it were the current state.
 
 Robustness: if the solver reports failure or returns non-finite values, the
@@ -71,7 +71,7 @@ class NMPC(Controller):
     settings : NMPCSettings
         Horizon, weights, bounds and solver options.
     alpha1 : float
-        ``α1`` in ``r = ė + α1 e`` (the same value as the other methods, SPEC §4).
+        ``α1`` in ``r = ė + α1 e`` (the same value as the other methods).
 
     Attributes
     ----------
@@ -303,7 +303,7 @@ class NMPC(Controller):
         return self._solve(t, np.asarray(x, dtype=float), np.asarray(xdot, dtype=float))
 
     def _open_loop(self, t):
-        """Feedback lost: predict from ``x_d(t), ẋ_d(t)`` as if it were the current state (SPEC §7)."""
+        """Feedback lost: predict from ``x_d(t), ẋ_d(t)`` as if it were the current state."""
         xr, vr, _ = self.reference(t)
         return self._solve(t, np.asarray(xr, dtype=float), np.asarray(vr, dtype=float))
 

@@ -23,7 +23,7 @@ def _finite_positive(name, value, allow_zero=False):
 
 @dataclass(frozen=True)
 class NMPCSettings:
-    """Settings of :class:`NMPC`; defaults are the paper's two-link MPC (SPEC §5)."""
+    """Settings of :class:`NMPC`; defaults are the paper's two-link MPC."""
 
     horizon: int = 5
     """Prediction horizon ``N`` (number of inputs and of predicted stages), ≥ 1."""

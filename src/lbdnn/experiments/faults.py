@@ -32,7 +32,7 @@ def fault_cases(duration: float) -> dict[str, FaultConfig]:
     T = float(duration)
     return {
         "none": FaultConfig(),
-        # 10 % of the samples lost at random (the controller sees lost feedback, SPEC §7's open-loop law)
+        # 10 % of the samples lost at random (the controller sees lost feedback: the open-loop law)
         "dropout": FaultConfig(dropout=Dropout(probability=0.1)),
         # each entry of [x, ẋ] carries a ±100 σ outlier with probability 1 % per sample (≈ 4 % of samples)
         "spikes": FaultConfig(spikes=Spikes(probability=0.01, magnitude=100.0, units="std")),

@@ -1,4 +1,4 @@
-"""The two-link comparison: Table I and Figure 1 (paper Section V-A, SPEC §5, §8, §9)."""
+"""The two-link comparison: Table I and Figure 1 (paper Section V-A)."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -12,7 +12,7 @@ from ..seed_figures import norm_panel, function_error_panel
 
 METRIC_KEYS = ("e_rms_deg", "u_rms", "f_err_traj", "f_err_test")
 
-#: Table I as published (single runs; SPEC §9).  None: N/A.
+#: Table I as published (single runs).  None: N/A.
 PAPER_TABLE_I = {
     "tracking": (0.629, 10.100, 0.430, 1.215),
     "composite": (0.308, 7.962, 0.131, 0.260),

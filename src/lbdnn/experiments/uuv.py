@@ -1,6 +1,6 @@
-"""The UUV with intermittent loss of feedback: Table III and Figures 2–3 (paper Section V-B, SPEC §6–§9).
+"""The UUV with intermittent loss of feedback: Table III and Figures 2–3 (paper Section V-B).
 
-Metrics (SPEC §8), each an RMS over time of a Euclidean norm, on the true state:
+Metrics, each an RMS over time of a Euclidean norm, on the true state:
 
 - ``e_pos_rms`` / ``e_ang_rms``: ``‖e_{1:3}‖`` (m) and ``‖e_{4:6}‖`` (rad) over the whole run;
 - ``u_lin_rms`` / ``u_ang_rms``: linear (N) and angular (N·m) parts of the body-frame force
@@ -33,9 +33,9 @@ from ..seed_figures import function_error_panel, norm_panel
 METRIC_KEYS = ("e_pos_rms", "e_ang_rms", "u_lin_rms", "u_ang_rms", "f_lin_rms", "f_ang_rms",
                "e_pos_rms_lost", "e_ang_rms_lost", "f_lin_rms_lost", "f_ang_rms_lost", "e_pos_max", "e_ang_max")
 
-#: Table III as published (single runs; SPEC §9), in METRIC_KEYS order for the first six keys:
+#: Table III as published (single runs), in METRIC_KEYS order for the first six keys:
 #: position error (m), angular error (rad), linear / angular control norm (N, N·m; from a differently
-#: scaled model, SPEC §6), linear / angular dynamics estimation error.  None: N/A.
+#: scaled model), linear / angular dynamics estimation error.  None: N/A.
 PAPER_TABLE_III = {
     "tracking": (0.201, 0.037, 0.069, 0.041, 4.370, 2.058),
     "composite": (0.152, 0.012, 0.065, 0.035, 2.585, 1.408),

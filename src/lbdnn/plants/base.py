@@ -1,4 +1,4 @@
-"""The plant protocol: ``ẍ = f(x, ẋ) + g(x, ẋ) u`` (SPEC §1).
+"""The plant protocol: ``ẍ = f(x, ẋ) + g(x, ẋ) u``.
 
 Implement your own plant by subclassing :class:`Plant` and writing
 :meth:`Plant.dynamics` once against the ``ops`` namespace (see

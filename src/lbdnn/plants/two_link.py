@@ -1,4 +1,4 @@
-"""Two-link planar manipulator (paper Appendix IX.1, SPEC §5).
+"""Two-link planar manipulator (paper Appendix IX.1).
 
 ``M(x) ẍ + C(x, ẋ) ẋ + F ẋ = u``, so ``f = −M⁻¹ (C ẋ + F ẋ)`` and ``g = M⁻¹``.
 """

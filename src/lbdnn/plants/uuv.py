@@ -1,4 +1,4 @@
-"""Six-DOF unmanned underwater vehicle in earth-fixed form (paper Appendix IX.2, SPEC §6).
+"""Six-DOF unmanned underwater vehicle in earth-fixed form (paper Appendix IX.2).
 
 State ``x = η = [x, y, z, φ, θ, ψ]`` (earth-fixed position and ZYX Euler angles),
 ``ẋ = η̇ = J(η) ν`` with ``ν = [u, v, w, p, q, r]`` the body-fixed velocities and
