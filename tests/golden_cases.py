@@ -57,21 +57,20 @@ def run_case(name: str, method: str) -> dict:
     res, metrics = run_method(cfg, method)
     if res is None:
         raise AssertionError(f"{name}/{method} failed: {metrics.get('error')}")
-    out = {"x": res.x, "xd": res.xd, "u": res.u, "f_true": res.f_true}
+    series = {"x": res.x, "xd": res.xd, "u": res.u, "f_true": res.f_true}   # one row per control period
     if res.f_est is not None:
-        out["f_est"] = res.f_est
-    if res.theta is not None:
-        out["theta"] = np.asarray(res.theta)
-    if res.test_err is not None:
-        out["test_err"] = res.test_err
+        series["f_est"] = res.f_est
     for key, val in res.diagnostics.items():
-        out[f"diag_{key}"] = val
+        series[f"diag_{key}"] = val
     # Every THIN-th sample and the last one: a change anywhere in the loop propagates to them, and the
-    # golden files stay small (the noise makes the logs incompressible).  The per-sample flags (feedback
-    # lost, each fault) are sparse and kept whole.
+    # golden files stay small (the noise makes the logs incompressible).  θ̂(T), the test-set history and
+    # the per-sample flags (feedback lost, each fault; sparse) are kept whole.
     keep = np.r_[np.arange(0, STEPS, THIN), STEPS - 1]
-    arrays = {k: np.asarray(v, dtype=float)[keep] if np.ndim(v) and len(v) == STEPS else np.asarray(v, dtype=float)
-              for k, v in out.items()}
+    arrays = {k: np.asarray(v, dtype=float)[keep] for k, v in series.items()}
+    if res.theta is not None:
+        arrays["theta"] = np.asarray(res.theta, dtype=float)
+    if res.test_err is not None:
+        arrays["test_err"] = np.asarray(res.test_err, dtype=float)
     arrays["lost"] = np.asarray(res.lost, dtype=float)
     for key, val in res.faults.items():
         arrays[f"fault_{key}"] = np.asarray(val, dtype=float)
