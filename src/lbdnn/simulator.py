@@ -21,6 +21,7 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from .controllers.base import Controller
+from .integrate import rk4
 from .errors import DivergenceError, LbdnnError, SettingsError
 from .faults import FaultConfig, FaultInjector
 from .plants.base import Plant
@@ -66,6 +67,10 @@ class SimulationOptions:
     :class:`Integrator` that owns the truth (e.g. MuJoCo); the logged ``f`` is still ``plant.f``."""
     substeps: int = 4
     """RK4 steps per control period."""
+    engine: str = "compiled"
+    """``"compiled"``: the plant's ``f``, ``g`` and RK4 steps run through CasADi functions traced from its own
+    ``dynamics`` (:meth:`lbdnn.plants.Plant.compile`; a plant that cannot be traced runs eagerly);
+    ``"reference"``: the same equations and steps walked in Python.  Both give the same numbers to rounding."""
     divergence_bound: float = 1e6
     """Stop with :class:`DivergenceError` when ‖[x, ẋ]‖, ‖u‖ or a controller's ‖θ̂‖ exceeds this."""
     test_every: float = 0.5
@@ -83,21 +88,16 @@ class SimulationOptions:
 
 
 def _rk4(plant: Plant, X: np.ndarray, u: np.ndarray, h: float, steps: int, fg0=None) -> np.ndarray:
-    """``steps`` classical RK4 steps of ``[ẋ, f + g u]`` with ``u`` held; ``fg0`` is ``(f, g)`` at ``X``
-    when the caller already has it (the simulator logs ``f`` there), which saves one evaluation."""
+    """``steps`` RK4 steps of ``[ẋ, f + g u]`` with ``u`` held, eagerly; ``fg0`` is ``(f, g)`` at ``X`` when the
+    caller already has it (the simulator logs ``f`` there), which saves one evaluation."""
     n = plant.n
 
     def deriv(Z):
         f, g = plant.fg(Z[:n], Z[n:])
         return np.concatenate((Z[n:], f + g @ u))
 
-    for i in range(steps):
-        k1 = deriv(X) if (i > 0 or fg0 is None) else np.concatenate((X[n:], fg0[0] + fg0[1] @ u))
-        k2 = deriv(X + 0.5 * h * k1)
-        k3 = deriv(X + 0.5 * h * k2)
-        k4 = deriv(X + h * k3)
-        X = X + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
-    return X
+    k1 = None if fg0 is None else np.concatenate((X[n:], fg0[0] + fg0[1] @ u))
+    return rk4(deriv, X, h, steps, k1=k1)
 
 
 def simulate(plant: Plant, controller: Controller, reference: Reference, x0, xd0,
@@ -161,6 +161,7 @@ def simulate(plant: Plant, controller: Controller, reference: Reference, x0, xd0
     if nan_mode:   # a dropped sample arrives as NaN: the controller treats it as lost feedback
         controller.nan_is_lost = True
     P, f_test_plant = plant, plant
+    eager = _select_engine(opt.engine, plant, controller)
     try:
         # Tiny matrices: threads only cost here.  Overflow/NaN inside a step is not warned about: the
         # divergence check after the step stops the run and names the quantity that left its bound.
@@ -210,6 +211,8 @@ def simulate(plant: Plant, controller: Controller, reference: Reference, x0, xd0
                     X = np.asarray(engine.advance(P, X, u, dt, (f, g)), dtype=float).reshape(2 * n)
                 elif opt.integrator == "euler":
                     X = X + dt * np.concatenate((X[n:], f + g @ u))
+                elif P.compiled is not None:
+                    X = P.compiled.advance(X, u, h, substeps)
                 else:
                     X = _rk4(P, X, u, h, substeps, fg0=(f, g))   # k1 from the f, g just logged
                 _check_divergence(tk + dt, X, u, controller, bound)
@@ -217,6 +220,8 @@ def simulate(plant: Plant, controller: Controller, reference: Reference, x0, xd0
                     progress(200)
     finally:
         controller.nan_is_lost = saved_nan_is_lost
+        for obj, cached in eager:
+            obj.__dict__["_compiled"] = cached
     if progress is not None:
         progress(steps % 200)
     xr, vr, _ = reference.sample(t)
@@ -251,6 +256,20 @@ def _engine(opt: SimulationOptions, inj) -> Integrator | None:
                             "slot integrates its own model, which the drift cannot reach")
     integ.reset()
     return integ
+
+
+def _select_engine(engine: str, plant: Plant, controller: Controller) -> list:
+    """Compile the true plant and the controller's model (``"compiled"``) or set their compiled functions
+    aside for this run (``"reference"``); returns what to put back afterwards."""
+    if engine not in ("compiled", "reference"):
+        raise SettingsError("engine", f"must be 'compiled' or 'reference', got {engine!r}")
+    plants = [p for p in {id(p): p for p in (plant, getattr(controller, "plant", None))}.values()
+              if isinstance(p, Plant)]
+    if engine == "compiled":
+        for p in plants:
+            p.compile()
+        return []
+    return [(p, p.__dict__.pop("_compiled")) for p in plants if p.compiled is not None]
 
 
 def _check_divergence(t, X, u, controller, bound):

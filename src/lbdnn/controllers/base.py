@@ -54,7 +54,7 @@ class Controller(ABC):
     def __init__(self, plant: Plant, reference: Reference):
         if reference.n != plant.n:
             raise ValueError(f"reference has n = {reference.n} but the plant has n = {plant.n}")
-        self.plant = plant
+        self.plant = plant.compile() if isinstance(plant, Plant) else plant   # its g, evaluated every step
         self.reference = reference
         self.n = plant.n
         self._t_prev: float | None = None

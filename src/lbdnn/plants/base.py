@@ -48,8 +48,44 @@ class Plant(ABC):
         """Input matrix ``g(x, ẋ)`` at the state ``x`` and its derivative ``xdot``, shape ``(n, m)``."""
         return self.fg(x, xdot)[1]
 
+    def compile(self) -> "Plant":
+        """Evaluate ``fg`` and the simulator's RK4 steps through CasADi functions traced from :meth:`dynamics`
+        (:mod:`lbdnn.plants.compiled_model`), ≈ 10× faster than walking the equations in Python; returns
+        ``self``.  A plant whose equations cannot be traced stays eager (:attr:`compile_note` says why).
+
+        Idempotent; compiling again after an attribute changed rebuilds.  The simulator and the
+        controllers call it; ``engine = "reference"`` runs without it.
+        """
+        cur = self.__dict__.get("_compiled")
+        from .compiled_model import compile_plant, fingerprint
+
+        if cur is not None and cur.fingerprint == fingerprint(self):
+            return self
+        self.__dict__["_compiled"], self.__dict__["_compile_note"] = compile_plant(self)
+        return self
+
+    @property
+    def compiled(self):
+        """The plant's :class:`~lbdnn.plants.compiled_model.CompiledPlant`, or ``None`` (not compiled, or not compilable)."""
+        return self.__dict__.get("_compiled")
+
+    @property
+    def compile_note(self) -> str:
+        """Why :meth:`compile` left this plant eager ("" when compiled or never asked)."""
+        return self.__dict__.get("_compile_note", "")
+
+    def __getstate__(self):
+        # copies and pickles are uncompiled (a copy may change its parameters; CasADi buffers do not pickle)
+        state = dict(self.__dict__)
+        state.pop("_compiled", None)
+        state.pop("_compile_note", None)
+        return state
+
     def fg(self, x, xdot) -> tuple[np.ndarray, np.ndarray]:
         """Both ``f`` and ``g`` at ``x`` and ``xdot`` in one evaluation (what the simulator uses)."""
+        c = self.__dict__.get("_compiled")
+        if c is not None:
+            return c.fg(x, xdot)
         f, g = self.dynamics(np.asarray(x, dtype=float), np.asarray(xdot, dtype=float), NUMPY)
         return np.asarray(f, dtype=float).reshape(self.n), np.asarray(g, dtype=float).reshape(self.n, self.m)
 

@@ -1,0 +1,144 @@
+"""A plant's own equations, compiled: ``f``, ``g`` and the period's RK4 advance as CasADi functions.
+
+A plant writes :meth:`~lbdnn.plants.base.Plant.dynamics` once against the ``ops`` namespace.  Evaluated
+with numpy, each call walks the Python code of the equations (≈ 20 µs for the two-link; a 100 s run calls
+it 170,000 times).  Traced once with CasADi's symbols instead, the same lines become an expression graph
+that CasADi's virtual machine evaluates in a few µs; the integrator (:func:`lbdnn.integrate.rk4`, the
+same function the eager engine runs) is traced over it too, so one call advances a whole control period.
+
+Nothing here is a second model: the graph *is* the plant's ``dynamics``.  Each compiled plant is
+checked against its numpy evaluation at a few random states before it is used; a plant whose equations
+cannot be traced (written with numpy calls instead of ``ops``, or overriding ``fg``) or whose two
+evaluations disagree stays on the eager path, and :func:`compile_plant` says why.
+
+The arrays handed to CasADi are buffers owned by the compiled plant, so one compiled plant must not be
+called from two threads at once (the simulator and each sweep worker hold their own plant objects).
+"""
+from __future__ import annotations
+
+import hashlib
+import pickle
+
+import numpy as np
+
+from ..integrate import rk4
+
+#: agreement demanded between the compiled and the numpy evaluation (only rounding may differ)
+CHECK_RTOL = 1e-9
+#: random states at which they are compared
+CHECK_POINTS = 3
+
+
+class CompiledPlant:
+    """``fg`` and ``advance`` of one plant instance through CasADi functions traced from its ``dynamics``."""
+
+    def __init__(self, plant, fingerprint: bytes):
+        import casadi as ca
+
+        from .ops import casadi_ops
+
+        self.n, self.m = n, m = plant.n, plant.m
+        self.fingerprint = fingerprint
+        ops = casadi_ops()
+        x, xd = ca.SX.sym("x", n), ca.SX.sym("xdot", n)
+        f, g = plant.dynamics(x, xd, ops)
+        f, g = ca.SX(f), ca.SX(g)
+        if f.numel() != n or g.shape != (n, m):
+            raise ValueError(f"traced f has {f.numel()} entries and g shape {g.shape}; the plant says n = {n}, m = {m}")
+        f = ca.reshape(f, n, 1)
+        self._ca = ca
+        self._fg_fn = ca.Function("fg", [x, xd], [f, g])
+        self._x, self._xd = np.zeros(n), np.zeros(n)
+        self._f, self._g = np.zeros(n), np.zeros(n * m)          # g column-major, CasADi's layout
+        self._fg_call = self._bind(self._fg_fn, [self._x, self._xd], [self._f, self._g])
+        self._X, self._u, self._h = np.zeros(2 * n), np.zeros(m), np.zeros(1)
+        self._Xout = np.zeros(2 * n)
+        self._advance: dict[int, object] = {}
+
+    @staticmethod
+    def _bind(fn, args, results):
+        buf, trigger = fn.buffer()
+        for i, a in enumerate(args):
+            buf.set_arg(i, memoryview(a))
+        for i, r in enumerate(results):
+            buf.set_res(i, memoryview(r))
+        return buf, trigger   # the buffer object must stay alive with the trigger
+
+    def fg(self, x, xdot) -> tuple[np.ndarray, np.ndarray]:
+        """``(f, g)`` at ``x`` and ``xdot`` (fresh arrays, shapes ``(n,)`` and ``(n, m)``)."""
+        self._x[:] = x
+        self._xd[:] = xdot
+        self._fg_call[1]()
+        return self._f.copy(), self._g.reshape(self.m, self.n).T.copy()
+
+    def advance(self, X, u, h: float, steps: int) -> np.ndarray:
+        """``[x, ẋ]`` after ``steps`` RK4 steps of size ``h`` from ``X`` with ``u`` held (a fresh array)."""
+        call = self._advance.get(steps)
+        if call is None:
+            call = self._advance[steps] = self._build_advance(steps)
+        self._X[:] = X
+        self._u[:] = u
+        self._h[0] = h
+        call[1]()
+        return self._Xout.copy()
+
+    def _build_advance(self, steps: int):
+        ca, n, fg = self._ca, self.n, self._fg_fn
+        X, u, h = ca.SX.sym("X", 2 * n), ca.SX.sym("u", self.m), ca.SX.sym("h")
+
+        def deriv(Z):
+            f, g = fg(Z[:n], Z[n:])
+            return ca.vertcat(Z[n:], f + ca.mtimes(g, u))
+
+        fn = ca.Function(f"advance{steps}", [X, u, h], [rk4(deriv, X, h, steps)])
+        return self._bind(fn, [self._X, self._u, self._h], [self._Xout])
+
+
+def fingerprint(plant) -> bytes | None:
+    """A digest of the plant's attributes (``None`` when they do not pickle): a compiled plant is stale
+    once they change."""
+    state = {k: v for k, v in vars(plant).items() if k != "_compiled"}
+    try:
+        return hashlib.sha1(pickle.dumps((type(plant).__qualname__, state), protocol=4)).digest()
+    except Exception:   # noqa: BLE001 — any unpicklable attribute: not compiled, the eager path runs
+        return None
+
+
+def compile_plant(plant) -> tuple[CompiledPlant | None, str]:
+    """Compile ``plant`` (or explain why not): ``(compiled, "")`` or ``(None, reason)``."""
+    from .base import Plant
+
+    if type(plant).fg is not Plant.fg:
+        return None, f"{type(plant).__name__} evaluates fg itself"
+    fp = fingerprint(plant)
+    if fp is None:
+        return None, f"{type(plant).__name__}'s attributes do not pickle, so a change to them could not be noticed"
+    try:
+        cp = CompiledPlant(plant, fp)
+    except Exception as exc:  # noqa: BLE001 — a plant that cannot be traced runs eagerly; the reason is kept
+        return None, f"its dynamics could not be traced with CasADi: {type(exc).__name__}: {exc}"
+    reason = _check(plant, cp)
+    return (cp, "") if not reason else (None, reason)
+
+
+def _check(plant, cp: CompiledPlant) -> str:
+    from .ops import NUMPY
+
+    rng = np.random.default_rng(0)
+    n, compared = plant.n, 0
+    for _ in range(CHECK_POINTS):
+        x, xd = rng.normal(0.0, 0.3, n), rng.normal(0.0, 0.3, n)
+        try:
+            with np.errstate(all="ignore"):
+                f0, g0 = plant.dynamics(x, xd, NUMPY)
+                f0 = np.asarray(f0, dtype=float).reshape(n)
+                g0 = np.asarray(g0, dtype=float).reshape(n, plant.m)
+        except Exception:  # noqa: BLE001 — a state the plant refuses is no evidence either way
+            continue
+        f1, g1 = cp.fg(x, xd)
+        for name, a, b in (("f", f0, f1), ("g", g0, g1)):
+            scale = max(1.0, float(np.max(np.abs(a)))) if np.all(np.isfinite(a)) else 1.0
+            if not np.allclose(b, a, rtol=CHECK_RTOL, atol=CHECK_RTOL * scale, equal_nan=True):
+                return f"its compiled {name} differs from its numpy evaluation at x = {x.tolist()}, ẋ = {xd.tolist()}"
+        compared += 1
+    return "" if compared else "its numpy evaluation failed at every check point"
