@@ -34,8 +34,12 @@ def test_bench_quick_writes_json(tmp_path, capsys):
     assert main(["bench", "--quick", "--json", str(out)]) == 0
     data = json.loads(out.read_text())
     assert set(data) >= {"cases", "machine"}
-    assert [c["name"] for c in data["cases"]] == ["two-link 5x5", "uuv 5x5", "two-link 10x10", "panda 5x5"]
-    assert [c["p"] for c in data["cases"]] == [157, 221, 1062, 237]
+    assert [c["name"] for c in data["cases"]] == ["two-link 5x5", "uuv 5x5", "two-link 10x10", "two-link resnet 5x5",
+                                                  "duffing-vdp 2x10", "panda 5x5"]
+    assert [c["p"] for c in data["cases"]][:3] == [157, 221, 1062]
+    from lbdnn.network import MLP
+
+    assert data["cases"][4]["p"] == MLP.count_params(4, 2, 2, 10)   # examples/duffing_vdp.toml: 2 layers of 10
     for case in data["cases"]:
         for key, tp in CASE_KEYS.items():
             assert isinstance(case[key], tp), (key, case[key])
@@ -62,6 +66,17 @@ def test_bench_quick_writes_json(tmp_path, capsys):
         assert best == min(v for v in (case["step_us_median"], case["compiled_pystep_us_median"]) if v is not None)
         assert case["best_step_path"] == ("numpy" if best == case["step_us_median"] else "compiled")
         assert case["best_step_over_floor"] == pytest.approx(best / case["floor_us"])
+
+
+def test_floor_is_a_lower_bound_and_a_ratio_below_it_is_called_a_fault():
+    from lbdnn.bench import _ratio, floor_us
+
+    machine = {"copy_bandwidth_GBps": {"157": 10.0}, "matmul_GFLOPs": 50.0}
+    full, mem, flop = floor_us(157, 2, machine)
+    packed, mem_packed, flop_packed = floor_us(157, 2, machine, packed=True)
+    assert full == max(mem, flop) and packed <= full and flop_packed == flop
+    assert mem_packed == pytest.approx(mem * (157 + 1) / (2 * 157))
+    assert "measurement fault" in _ratio(0.95) and "fault" not in _ratio(1.3)
 
 
 def test_bench_rejects_unknown_case(capsys):

@@ -1,7 +1,8 @@
-"""``lbdnn bench [--json FILE] [--quick]``: how fast is one composite controller step?
+"""``lbdnn bench [--json FILE] [--quick] [--cases …]``: how fast is one composite controller step?
 
-For four cases — two-link 5×5 (p = 157), UUV 5×5 (p = 221), two-link 10×10
-(p = 1062) and the 7-DOF Franka Panda 5×5 (p = 237, Pinocchio plant, ``lbdnn run panda``; needs the
+For six cases — two-link 5×5 (p = 157), UUV 5×5 (p = 221), two-link 10×10 (p = 1062), the two-link with
+a 5-block ResNet, the Duffing–van der Pol user plant of ``examples/`` (2×10; from a repository checkout
+only) and the 7-DOF Franka Panda 5×5 (p = 237, Pinocchio plant, ``lbdnn run panda``; needs the
 ``robots`` extra) — this measures, on one BLAS thread (as the simulator runs):
 
 * the median and p95 wall time of one full composite ``step()`` (network Φ and
@@ -15,9 +16,11 @@ For four cases — two-link 5×5 (p = 157), UUV 5×5 (p = 221), two-link 10×10
   Γ once (16 p² bytes) at the measured copy bandwidth, and the step's
   O(p²) flops (``(4n + 4) p²``: ``K = ΓΦ'ᵀ``, the rank-n update, ``Γ⁺y`` and
   the power-iteration product) at the measured matmul rate; the floor is the
-  larger of the two (a roofline);
-* a full 100 s closed-loop simulation (controller + RK4 plant integration +
-  logging, no measurement noise, no test-set logging).  For p = 1062 a 10 s run
+  larger of the two (a roofline).  Both rates are the best of several tries in thread CPU time, so
+  the floor is a lower bound even on a shared machine: a ratio below 1 is printed as a measurement
+  fault, not a result.  ``floor_packed_us`` is the same floor with Γ stored as its upper triangle;
+* a full 100 s closed-loop simulation on the default engine (controller + the compiled plant's RK4
+  integration + logging, no measurement noise, no test-set logging).  For p = 1062 a 10 s run
   is timed and scaled by 10 (reported as ``sim_scaled_from_s``);
 * where the optional compiled path (:mod:`lbdnn.compiled`, numba) supports the case
   (the two-link cases): the same step replayed in compiled code, each step timed inside the
@@ -57,23 +60,50 @@ class Case:
     sim_seconds: float
     #: control samples recorded and replayed for the step timings.
     steps: int
+    #: the network's registered architecture.
+    architecture: str = "mlp"
+    #: settings file (relative to the repository) instead of the experiment's paper preset.
+    toml: str | None = None
 
+
+#: the user-plant example of docs/own_system.md, as shipped in the repository
+DUFFING_TOML = "examples/duffing_vdp.toml"
 
 CASES = (
     Case("two-link 5x5", "two-link", 5, 5, 100.0, 3000),
     Case("uuv 5x5", "uuv", 5, 5, 100.0, 3000),
     Case("two-link 10x10", "two-link", 10, 10, 10.0, 600),
+    Case("two-link resnet 5x5", "two-link", 5, 5, 100.0, 3000, architecture="resnet"),
+    Case("duffing-vdp 2x10", "custom", 2, 10, 100.0, 3000, toml=DUFFING_TOML),
     Case("panda 5x5", "panda", 5, 5, 100.0, 3000),
 )
+
+
+def _repo_file(rel: str):
+    """``rel`` in the repository this lbdnn was installed from (editable install), or ``None``."""
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[2] / rel
+    return path if path.is_file() else None
 
 
 # ----------------------------------------------------------------------------- building blocks
 
 def _config(case: Case):
+    from .experiments import load_toml
     from .experiments.registry import preset
 
-    cfg = preset(case.experiment, "paper")
-    return replace(cfg, network=replace(cfg.network, hidden_layers=case.hidden_layers, neurons=case.neurons))
+    if case.toml is not None:
+        path = _repo_file(case.toml)
+        if path is None:
+            from .errors import SettingsError
+
+            raise SettingsError("--cases", f"{case.name} needs {case.toml} of lbdnn's repository (not installed here)")
+        cfg = replace(load_toml(path), methods=("composite",))
+    else:
+        cfg = preset(case.experiment, "paper")
+    return replace(cfg, network=replace(cfg.network, hidden_layers=case.hidden_layers, neurons=case.neurons,
+                                        architecture=case.architecture))
 
 
 def _controller(cfg, autodiff=None):
@@ -263,13 +293,17 @@ def _time_sim(cfg, seconds):
 
 # ----------------------------------------------------------------------------- the machine
 
-def _median_time(fn, reps):
-    ts = []
+def _best_cpu_time(fn, reps, inner=1):
+    """The shortest thread CPU time of ``inner`` calls of ``fn``, over ``reps`` tries, per call: time the
+    machine gave this thread, so preemption on a shared machine cannot lower the rate (and so the floor
+    is a lower bound, never above what a step can reach)."""
+    best = float("inf")
     for _ in range(reps):
-        t0 = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t0)
-    return float(np.median(ts))
+        t0 = time.thread_time()
+        for _ in range(inner):
+            fn()
+        best = min(best, time.thread_time() - t0)
+    return best / inner
 
 
 def machine_rates(sizes, quick=False) -> dict:
@@ -280,13 +314,14 @@ def machine_rates(sizes, quick=False) -> dict:
         src = np.random.default_rng(0).random((p, p))
         dst = np.empty_like(src)
         r = max(3, reps if p < 500 else reps // 3)
-        t_copy = _median_time(lambda: np.copyto(dst, src), r)
-        t_inplace = _median_time(lambda: np.multiply(src, 1.0, out=src), r)   # read + write Γ in place
+        inner = max(1, 2_000_000 // src.nbytes)   # ≥ 2 MB per timed try: above the clock's resolution
+        t_copy = _best_cpu_time(lambda: np.copyto(dst, src), r, inner)
+        t_inplace = _best_cpu_time(lambda: np.multiply(src, 1.0, out=src), r, inner)   # read + write Γ in place
         bw[str(p)] = 2 * src.nbytes / min(t_copy, t_inplace)
     m = 256 if quick else 1024
     A = np.random.default_rng(1).random((m, m))
     B = np.random.default_rng(2).random((m, m))
-    t_mm = _median_time(lambda: A @ B, 3 if quick else 7)
+    t_mm = _best_cpu_time(lambda: A @ B, 3 if quick else 7)
     blas = [{k: d.get(k) for k in ("internal_api", "version", "architecture")} for d in threadpool_info()
             if d.get("user_api") == "blas"]
     return {"copy_bandwidth_GBps": {p: v / 1e9 for p, v in bw.items()}, "matmul_GFLOPs": 2 * m ** 3 / t_mm / 1e9,
@@ -296,9 +331,11 @@ def machine_rates(sizes, quick=False) -> dict:
             "numpy": np.__version__}
 
 
-def floor_us(p: int, n: int, machine: dict) -> tuple[float, float, float]:
-    """``(floor, memory part, flop part)`` in µs for one step at ``p`` parameters."""
-    mem = 16.0 * p * p / (machine["copy_bandwidth_GBps"][str(p)] * 1e9) * 1e6
+def floor_us(p: int, n: int, machine: dict, packed: bool = False) -> tuple[float, float, float]:
+    """``(floor, memory part, flop part)`` in µs for one step at ``p`` parameters; ``packed``: with Γ kept as
+    its upper triangle (``p (p + 1) / 2`` entries read and written once), the same flops."""
+    nbytes = 8.0 * p * (p + 1) if packed else 16.0 * p * p
+    mem = nbytes / (machine["copy_bandwidth_GBps"][str(p)] * 1e9) * 1e6
     flops = (4 * n + 4) * p * p
     flop = flops / (machine["matmul_GFLOPs"] * 1e9) * 1e6
     return max(mem, flop), mem, flop
@@ -320,6 +357,7 @@ def bench_case(case: Case, machine: dict, quick: bool, compiled_ok: bool = False
         _, split, _ = _time_steps(ctrl, T, Y, steps, parts=True)
         autodiff = _time_autodiff(cfg, T, Y, steps)
         fl, fl_mem, fl_flop = floor_us(p, n, machine)
+        fl_packed = floor_us(p, n, machine, packed=True)[0]
     sim_s = _time_sim(cfg, sim_seconds) * (100.0 / sim_seconds)
     if compiled_ok:
         with threadpool_limits(limits=1, user_api="blas"):
@@ -341,7 +379,7 @@ def bench_case(case: Case, machine: dict, quick: bool, compiled_ok: bool = False
         "parts_us_median": {k: float(np.median(v)) for k, v in split.items()},
         "parts_us_p95": {k: float(np.percentile(v, 95)) for k, v in split.items()},
         "autodiff_step_us_median": autodiff,
-        "floor_us": fl, "floor_memory_us": fl_mem, "floor_flops_us": fl_flop,
+        "floor_us": fl, "floor_memory_us": fl_mem, "floor_flops_us": fl_flop, "floor_packed_us": fl_packed,
         "sim_100s_s": sim_s, "sim_scaled_from_s": sim_seconds,
         **comp,
     }
@@ -351,10 +389,17 @@ def _fmt(v, spec=".1f", suffix=""):
     return "—" if v is None else f"{v:{spec}}{suffix}"
 
 
+def _ratio(v):
+    """A time over the floor; below 1 it cannot be a result (the floor is a lower bound), so it says so."""
+    if v is None:
+        return "—"
+    return f"{v:.2f}×" + (" (measurement fault: below the floor)" if v < 1.0 else "")
+
+
 def format_table(cases: list[dict]) -> str:
     """Two markdown tables: the numpy reference step by part, then every variant against the floor."""
     head = ("| case | p | step median (µs) | p95 | network | Γ | θ̂ | observer | control | floor (µs) "
-            "| step/floor | 100 s sim (s) |\n" + "|---" * 12 + "|\n")
+            "| step/floor | floor, packed Γ (µs) | 100 s sim (s) |\n" + "|---" * 13 + "|\n")
     rows = []
     for c in cases:
         pm = c["parts_us_median"]
@@ -362,7 +407,8 @@ def format_table(cases: list[dict]) -> str:
         rows.append(
             f"| {c['name']} | {c['p']} | {c['step_us_median']:.1f} | {c['step_us_p95']:.1f} | {pm['network']:.1f} "
             f"| {pm['gamma']:.1f} | {pm['theta']:.1f} | {pm['observer']:.1f} | {pm['control']:.1f} "
-            f"| {c['floor_us']:.1f} | {c['step_us_median'] / c['floor_us']:.2f}× | {c['sim_100s_s']:.2f}{scaled} |")
+            f"| {c['floor_us']:.1f} | {_ratio(c['step_us_median'] / c['floor_us'])} | {c['floor_packed_us']:.1f} "
+            f"| {c['sim_100s_s']:.2f}{scaled} |")
     backends = sorted({b for c in cases for b in c.get("autodiff_step_us_median", {})})
     head2 = ("| case | floor (µs) | numpy step | compiled step() | compiled step()/floor | compiled, in-kernel "
              "| " + "".join(f"autodiff ({b}) step | " for b in backends)
@@ -375,7 +421,7 @@ def format_table(cases: list[dict]) -> str:
         ratio = None if py is None else py / c["floor_us"]
         ad = c.get("autodiff_step_us_median", {})
         rows2.append(
-            f"| {c['name']} | {c['floor_us']:.1f} | {c['step_us_median']:.1f} | {_fmt(py)} | {_fmt(ratio, '.2f', '×')} "
+            f"| {c['name']} | {c['floor_us']:.1f} | {c['step_us_median']:.1f} | {_fmt(py)} | {_ratio(ratio)} "
             f"| {_fmt(c.get('compiled_step_us_median'))} | "
             + "".join(f"{_fmt(ad.get(b))} | " for b in backends)
             + f"{c['sim_100s_s']:.2f}{scaled} | {_fmt(c.get('compiled_sim_100s_s'), '.3f', scaled)} "
@@ -400,13 +446,13 @@ def run_bench(json_path: str | None = None, quick: bool = False, cases: str | No
         from .io import check_output_file
 
         check_output_file(json_path, "--json")
-    # p of each case without building a controller twice.
-    from .experiments.registry import get_experiment
-    from .network import MLP
-    sizes = []
-    for c in selected:
-        n = get_experiment(c.experiment).n
-        sizes.append(MLP.count_params(2 * n, n, c.hidden_layers, c.neurons))
+    if not cases:   # the default run leaves out a case whose file this install lacks, and says so
+        missing = [c for c in selected if c.toml is not None and _repo_file(c.toml) is None]
+        for c in missing:
+            print(f"{c.name}: left out, {c.toml} is not here (run lbdnn bench from a repository checkout)")
+        selected = tuple(c for c in selected if c not in missing)
+    from .experiments.common import build_network
+    sizes = [build_network(_config(c)).num_params for c in selected]
     with threadpool_limits(limits=1, user_api="blas"):
         machine = machine_rates(sorted(set(sizes)), quick)
     from . import compiled

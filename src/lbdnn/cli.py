@@ -38,6 +38,8 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--methods", default=None, help=f"comma-separated: {','.join(method_names())}")
     r.add_argument("--duration", type=float, default=None, help="run length (s)")
     r.add_argument("--integrator", choices=["rk4", "euler"], default=None, help="plant integrator")
+    r.add_argument("--engine", choices=["compiled", "reference"], default=None,
+                   help="plant evaluation: compiled (default) or reference (the same equations in Python)")
     r.add_argument("--snr-db", type=float, default=None, help="measurement SNR in dB (inf: no noise)")
     r.add_argument("--no-noise", action="store_true", help="no measurement noise")
     r.add_argument("--theta0-file", default=None, help="θ̂(0) from a file (one value per line, or .npy)")
@@ -121,6 +123,8 @@ def _config_from_args(args):
         sim["feedback_loss"] = [[a, min(b, args.duration)] for a, b in cfg.sim.feedback_loss if a < args.duration]
     if args.integrator is not None:
         sim["integrator"] = args.integrator
+    if args.engine is not None:
+        sim["engine"] = args.engine
     if args.snr_db is not None:
         sim["snr_db"] = args.snr_db   # validated: only +inf means "no noise"; nan and -inf are refused
     if args.no_noise:
@@ -181,7 +185,7 @@ def _ablation(args) -> int:
     """``lbdnn run ablation``: the paper's Table II on the sweep engine."""
     from .experiments.ablation import run_ablation
 
-    for flag in ("preset", "methods", "integrator", "snr_db", "theta0_file", "test_points_file", "seed"):
+    for flag in ("preset", "methods", "integrator", "engine", "snr_db", "theta0_file", "test_points_file", "seed"):
         if getattr(args, flag) not in (None, False):
             raise SettingsError(f"--{flag.replace('_', '-')}", "does not apply to the ablation (paper preset)")
     if args.seeds is not None and args.seeds < 2:
@@ -225,7 +229,7 @@ def _faults(args) -> int:
     """``lbdnn run faults [--seed N] [--preset P] [--duration S] [--methods …] --out DIR``."""
     from .experiments.faults import DEFAULT_METHODS, run_faults
 
-    for flag in ("integrator", "snr_db", "theta0_file", "test_points_file", "seeds", "workers", "dask"):
+    for flag in ("integrator", "engine", "snr_db", "theta0_file", "test_points_file", "seeds", "workers", "dask"):
         if getattr(args, flag, None) is not None:
             raise SettingsError(f"--{flag.replace('_', '-')}", "does not apply to `lbdnn run faults`")
     if args.no_noise:

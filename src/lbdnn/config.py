@@ -132,6 +132,10 @@ class SimConfig:
     """``rk4`` (``substeps`` RK4 steps per period) or ``euler`` (one forward-Euler step per period)."""
     substeps: int = 4
     """RK4 steps per control period."""
+    engine: str = "compiled"
+    """``compiled``: the plant's f, g and RK4 steps run through functions traced once from its own equations
+    (a plant that cannot be traced runs eagerly); ``reference``: the same equations walked in Python.  Both
+    give the same results to rounding; ``reference`` is for checking."""
     noise: bool = True
     """Add measurement noise."""
     snr_db: float = 50.0
@@ -150,6 +154,8 @@ class SimConfig:
             raise SettingsError(f"{prefix}dt", f"must not exceed duration = {self.duration}, got {self.dt}")
         if self.integrator not in ("rk4", "euler"):
             raise SettingsError(f"{prefix}integrator", f"must be 'rk4' or 'euler', got {self.integrator!r}")
+        if self.engine not in ("compiled", "reference"):
+            raise SettingsError(f"{prefix}engine", f"must be 'compiled' or 'reference', got {self.engine!r}")
         if self.substeps < 1:
             raise SettingsError(f"{prefix}substeps", f"must be ≥ 1, got {self.substeps}")
         from .limits import check_count

@@ -133,6 +133,7 @@ def sim_options(cfg: ExperimentConfig, reference, integrator=None) -> Simulation
     fc = cfg.faults
     scale = fault_scale(cfg, reference) if (fc.spikes.active and fc.spikes.units == "std") else None
     return SimulationOptions(duration=s.duration, dt=s.dt, integrator=integrator or s.integrator, substeps=s.substeps,
+                             engine=s.engine,
                              divergence_bound=s.divergence_bound, test_every=s.test_every,
                              feedback=FeedbackSchedule(tuple(tuple(iv) for iv in s.feedback_loss)),
                              faults=fc, fault_seed=fault_seed(cfg), fault_scale=scale,

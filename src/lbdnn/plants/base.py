@@ -56,6 +56,9 @@ class Plant(ABC):
         Idempotent; compiling again after an attribute changed rebuilds.  The simulator and the
         controllers call it; ``engine = "reference"`` runs without it.
         """
+        if type(self).fg is not Plant.fg:   # its own fg (e.g. Pinocchio's): nothing of ours to compile
+            self.__dict__["_compile_note"] = f"{type(self).__name__} evaluates fg itself"
+            return self
         cur = self.__dict__.get("_compiled")
         from .compiled_model import compile_plant, fingerprint
 

@@ -42,7 +42,7 @@ class CompiledPlant:
         ops = casadi_ops()
         x, xd = ca.SX.sym("x", n), ca.SX.sym("xdot", n)
         f, g = plant.dynamics(x, xd, ops)
-        f, g = ca.SX(f), ca.SX(g)
+        f, g = ca.densify(ca.SX(f)), ca.densify(ca.SX(g))   # the buffers hold every entry, structural zeros too
         if f.numel() != n or g.shape != (n, m):
             raise ValueError(f"traced f has {f.numel()} entries and g shape {g.shape}; the plant says n = {n}, m = {m}")
         f = ca.reshape(f, n, 1)
@@ -90,7 +90,7 @@ class CompiledPlant:
             f, g = fg(Z[:n], Z[n:])
             return ca.vertcat(Z[n:], f + ca.mtimes(g, u))
 
-        fn = ca.Function(f"advance{steps}", [X, u, h], [rk4(deriv, X, h, steps)])
+        fn = ca.Function(f"advance{steps}", [X, u, h], [ca.densify(rk4(deriv, X, h, steps))])
         return self._bind(fn, [self._X, self._u, self._h], [self._Xout])
 
 
@@ -106,10 +106,6 @@ def fingerprint(plant) -> bytes | None:
 
 def compile_plant(plant) -> tuple[CompiledPlant | None, str]:
     """Compile ``plant`` (or explain why not): ``(compiled, "")`` or ``(None, reason)``."""
-    from .base import Plant
-
-    if type(plant).fg is not Plant.fg:
-        return None, f"{type(plant).__name__} evaluates fg itself"
     fp = fingerprint(plant)
     if fp is None:
         return None, f"{type(plant).__name__}'s attributes do not pickle, so a change to them could not be noticed"

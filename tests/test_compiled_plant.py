@@ -1,0 +1,133 @@
+"""Plants compiled from their own ``dynamics`` (lbdnn.plants.compiled_model) against the eager evaluation."""
+import copy
+import pickle
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from lbdnn.errors import SettingsError
+from lbdnn.plants import Plant
+from lbdnn.plants.ops import NUMPY
+from lbdnn.plants.two_link import TwoLink
+from lbdnn.plants.uuv import UUV
+from lbdnn.simulator import SimulationOptions, _rk4, simulate
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "examples"))
+from duffing_vdp import DuffingVanDerPol  # noqa: E402
+
+
+def _eager(plant):
+    c = copy.copy(plant)   # copies are uncompiled
+    assert c.compiled is None
+    return c
+
+
+@pytest.mark.parametrize("make", [TwoLink, UUV, DuffingVanDerPol], ids=["two-link", "uuv", "duffing-vdp"])
+def test_compiled_fg_and_advance_equal_the_eager_ones(make):
+    plant = make().compile()
+    assert plant.compiled is not None, plant.compile_note
+    eager = _eager(plant)
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        x, xd, u = rng.normal(0, 0.5, plant.n), rng.normal(0, 0.5, plant.n), rng.normal(0, 5, plant.m)
+        f0, g0 = eager.fg(x, xd)
+        f1, g1 = plant.fg(x, xd)
+        np.testing.assert_allclose(f1, f0, rtol=1e-13, atol=1e-13)
+        np.testing.assert_allclose(g1, g0, rtol=1e-13, atol=1e-13)
+        X = np.concatenate((x, xd))
+        for steps in (1, 4):
+            np.testing.assert_allclose(plant.compiled.advance(X, u, 0.0025, steps), _rk4(eager, X, u, 0.0025, steps),
+                                       rtol=1e-12, atol=1e-13)
+    f, g = plant.fg(x, xd)
+    f[0] = g[0, 0] = 99.0          # the returned arrays are the caller's, not the compiled plant's buffers
+    assert plant.fg(x, xd)[0][0] != 99.0 and plant.fg(x, xd)[1][0, 0] != 99.0
+
+
+class Branchy(Plant):
+    """A branch on the state: CasADi cannot trace it, so the plant must run eagerly and say why."""
+
+    n = m = 2
+
+    def dynamics(self, x, xdot, ops=NUMPY):
+        k = 1.0 if x[0] > 0 else 2.0
+        return ops.vector([-k * x[0], -xdot[1]]), ops.eye(2)
+
+
+class Impure(Plant):
+    """Its numbers change between calls: the compiled trace cannot agree with it, so it stays eager."""
+
+    n = m = 2
+    calls = 0
+
+    def dynamics(self, x, xdot, ops=NUMPY):
+        Impure.calls += 1
+        return ops.vector([-x[0] * Impure.calls, -xdot[1]]), ops.eye(2)
+
+
+def test_a_plant_that_cannot_be_traced_runs_eagerly_and_says_why():
+    plant = Branchy().compile()
+    assert plant.compiled is None and "could not be traced" in plant.compile_note
+    np.testing.assert_allclose(plant.fg(np.array([-0.5, 0.2]), np.array([0.0, 1.0]))[0], [1.0, -1.0])
+    plant = Impure().compile()
+    assert plant.compiled is None and "differs from its numpy evaluation" in plant.compile_note
+
+
+class Stateful(Plant):
+    n = m = 2
+
+    def __init__(self, k=1.0):
+        self.k = k
+
+    def dynamics(self, x, xdot, ops=NUMPY):
+        return ops.vector([-self.k * x[0], -self.k * x[1]]), ops.eye(2)
+
+
+def test_a_changed_attribute_is_noticed_and_copies_start_uncompiled():
+    plant = Stateful().compile()
+    assert plant.compiled is not None
+    plant.k = 3.0
+    plant.compile()                                     # what the simulator and the controllers call
+    np.testing.assert_allclose(plant.fg([1.0, 2.0], [0, 0])[0], [-3.0, -6.0])
+    assert pickle.loads(pickle.dumps(plant)).compiled is None
+    drifted = TwoLink().compile().with_params(f1=10.6)
+    assert drifted.compiled is None and drifted.params.f1 == 10.6
+
+
+def _short_run(engine, **faults):
+    from lbdnn.experiments import preset
+    from lbdnn.experiments.common import build_controller, sim_options
+    from lbdnn.experiments.registry import build_plant, build_reference
+
+    cfg = preset("two-link", "paper")
+    plant, ref = build_plant(cfg), build_reference(cfg)
+    ctrl = build_controller(cfg, "composite", plant, ref)
+    opt = sim_options(cfg, ref)
+    from dataclasses import replace
+
+    opt = replace(opt, duration=1.0, engine=engine, feedback=type(opt.feedback)(((0.5, 0.7),)))
+    return plant, simulate(plant, ctrl, ref, cfg.x0, cfg.xd0, opt)
+
+
+def test_reference_engine_gives_the_compiled_numbers_and_leaves_the_plant_compiled():
+    plant_c, fast = _short_run("compiled")
+    plant_r, ref = _short_run("reference")
+    assert plant_c.compiled is not None and plant_r.compiled is not None   # set aside for the run, then back
+    for key in ("x", "xd", "u", "f_true", "f_est"):
+        np.testing.assert_allclose(getattr(fast, key), getattr(ref, key), rtol=1e-10, atol=1e-12, err_msg=key)
+    np.testing.assert_allclose(fast.theta, ref.theta, rtol=1e-10, atol=1e-12)
+
+
+def test_an_unknown_engine_is_a_settings_error():
+    from lbdnn.config import SimConfig
+
+    with pytest.raises(SettingsError, match="engine"):
+        SimConfig(engine="gpu").validate()
+    from lbdnn.controllers import PDController
+    from lbdnn.references import TwoLinkReference
+
+    plant = TwoLink()
+    with pytest.raises(SettingsError, match="engine"):
+        simulate(plant, PDController(plant, TwoLinkReference(), 5.0, 5.0), TwoLinkReference(), [0, 0], [0, 0],
+                 SimulationOptions(duration=0.02, engine="fast"))
