@@ -14,33 +14,100 @@ from abc import ABC, abstractmethod
 import numpy as np
 
 from ..errors import ControllerError, LbdnnError, MeasurementError, SingularInputMatrixError  # noqa: F401
+from ..jit import kernel
 from ..plants.base import Plant
 from ..references import Reference
 
 
+@kernel
+def g_pinv_solve(g, v, out):
+    """``out = g⁺ v`` with ``g⁺ = gᵀ (g gᵀ)⁻¹`` (``g`` square: ``g⁻¹ v``), by LU with partial pivoting.
+
+    Returns 0 when done, 1 when ``g`` or ``v`` is not finite, 2 when the solve breaks down (a zero
+    pivot or a non-finite result), 3 when the result is so large against ``v`` that the condition number
+    must be checked (the caller's SVD, only then).
+    """
+    n, m = g.shape
+    for i in range(n):
+        if not np.isfinite(v[i]):
+            return 1
+        for j in range(m):
+            if not np.isfinite(g[i, j]):
+                return 1
+    a = np.empty((n, n))
+    if n == m:
+        a[:, :] = g
+    else:
+        for i in range(n):
+            for k in range(n):
+                acc = 0.0
+                for j in range(m):
+                    acc += g[i, j] * g[k, j]
+                a[i, k] = acc
+    amax = 0.0
+    vmax = 0.0
+    for i in range(n):
+        vmax = max(vmax, abs(v[i]))
+        for k in range(n):
+            amax = max(amax, abs(a[i, k]))
+    sol = v.copy()
+    for c in range(n):                       # elimination with partial pivoting
+        piv = c
+        for i in range(c + 1, n):
+            if abs(a[i, c]) > abs(a[piv, c]):
+                piv = i
+        if a[piv, c] == 0.0:
+            return 2
+        if piv != c:
+            for k in range(n):
+                a[c, k], a[piv, k] = a[piv, k], a[c, k]
+            sol[c], sol[piv] = sol[piv], sol[c]
+        for i in range(c + 1, n):
+            f = a[i, c] / a[c, c]
+            for k in range(c + 1, n):
+                a[i, k] -= f * a[c, k]
+            sol[i] -= f * sol[c]
+    smax = 0.0
+    for c in range(n - 1, -1, -1):
+        acc = sol[c]
+        for k in range(c + 1, n):
+            acc -= a[c, k] * sol[k]
+        sol[c] = acc / a[c, c]
+        if not np.isfinite(sol[c]):
+            return 2
+        smax = max(smax, abs(sol[c]))
+    if n == m:
+        out[:] = sol
+    else:
+        for j in range(m):
+            acc = 0.0
+            for i in range(n):
+                acc += g[i, j] * sol[i]
+            out[j] = acc
+    # a cheap test first; the SVD-based condition number only when it looks bad
+    return 3 if smax * amax > 1e8 * max(vmax, 1e-300) else 0
+
+
 def apply_g_pinv(g: np.ndarray, v: np.ndarray, t: float, cond_limit: float = 1e12) -> np.ndarray:
-    """``g⁺ v`` with ``g⁺ = gᵀ (g gᵀ)⁻¹`` by linear solves.
+    """``g⁺ v`` with ``g⁺ = gᵀ (g gᵀ)⁻¹`` by linear solves (:func:`g_pinv_solve`).
 
     Raises :class:`SingularInputMatrixError` naming ``t`` and the condition
     number when ``g`` is singular or worse conditioned than ``cond_limit``.
     """
-    if not (np.all(np.isfinite(v)) and np.all(np.isfinite(g))):
+    g = np.ascontiguousarray(g, dtype=float)
+    v = np.ascontiguousarray(v, dtype=float)
+    out = np.empty(g.shape[1])
+    status = g_pinv_solve(g, v, out)
+    if status == 0:
+        return out
+    if status == 1:
         what = "g" if not np.all(np.isfinite(g)) else "the commanded acceleration g u"
         raise ControllerError(f"t = {t:g} s: {what} is not finite (state or reference out of range)")
-    square = g.shape[0] == g.shape[1]
-    a = g if square else g @ g.T
-    try:
-        sol = np.linalg.solve(a, v)
-    except np.linalg.LinAlgError:
-        sol = None
-    if sol is None or not np.all(np.isfinite(sol)):
-        raise SingularInputMatrixError(t, float(np.linalg.cond(a)))
-    # A cheap check first; the SVD-based condition number only when it looks bad.
-    if np.abs(sol).max() * np.abs(a).max() > 1e8 * max(np.abs(v).max(), 1e-300):
-        cond = float(np.linalg.cond(a))
-        if cond > cond_limit:
-            raise SingularInputMatrixError(t, cond)
-    return sol if square else g.T @ sol
+    a = g if g.shape[0] == g.shape[1] else g @ g.T
+    cond = float(np.linalg.cond(a))
+    if status == 2 or cond > cond_limit:
+        raise SingularInputMatrixError(t, cond)
+    return out
 
 
 class Controller(ABC):
