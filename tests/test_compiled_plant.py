@@ -131,3 +131,35 @@ def test_an_unknown_engine_is_a_settings_error():
     with pytest.raises(SettingsError, match="engine"):
         simulate(plant, PDController(plant, TwoLinkReference(), 5.0, 5.0), TwoLinkReference(), [0, 0], [0, 0],
                  SimulationOptions(duration=0.02, engine="fast"))
+
+
+def test_references_trace_and_sample_as_written():
+    from duffing_vdp import TwoToneReference
+
+    from lbdnn.references import MultiSineReference, TwoLinkReference
+
+    times = np.linspace(0.0, 20.0, 301)
+    for ref in (TwoLinkReference(), TwoToneReference()):
+        ref.compile()
+        assert ref.compiled is not None, ref.compile_note
+        plain = copy.copy(ref)
+        assert plain.compiled is None
+        for t in (0.0, 0.5, 7.3):
+            for a, b in zip(ref.at(t), plain(t)):
+                np.testing.assert_allclose(a, b, rtol=1e-13, atol=1e-15)
+        for a, b in zip(ref.sample(times), plain.sample(times)):
+            assert a.shape == (times.size, ref.n)
+            np.testing.assert_allclose(a, b, rtol=1e-13, atol=1e-15)
+    multi = MultiSineReference([0.1, 0.2], [[0.1, 0.2], [0.3, 0.1]], [[1, 2], [3, 4]], [[0, 1], [2, 3]]).compile()
+    # numpy reductions over symbols do not trace: it stays as written, and says so
+    assert multi.compiled is None and "could not be traced" in multi.compile_note
+    np.testing.assert_allclose(multi.at(0.3)[0], multi(0.3)[0])
+
+
+def test_a_reference_changed_after_tracing_is_traced_again():
+    from lbdnn.references import TwoLinkReference
+
+    ref = TwoLinkReference().compile()
+    ref.amplitude = 0.5
+    ref.compile()
+    np.testing.assert_allclose(ref.at(1.0)[0], TwoLinkReference(0.5)(1.0)[0], rtol=1e-13)

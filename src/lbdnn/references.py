@@ -7,7 +7,12 @@ import numpy as np
 
 
 class Reference(ABC):
-    """A desired trajectory; :meth:`__call__` returns ``(x_d, ẋ_d, ẍ_d)`` at ``t``."""
+    """A desired trajectory; :meth:`__call__` returns ``(x_d, ẋ_d, ẍ_d)`` at ``t``.
+
+    Controllers and the simulator evaluate it through :meth:`at` and :meth:`sample`, which use the
+    trajectory traced once with CasADi symbols after :meth:`compile` (the same lines as ``__call__``,
+    checked against it; ≈ 1 µs a call instead of ≈ 10) and ``__call__`` itself otherwise.
+    """
 
     n: int
 
@@ -15,10 +20,101 @@ class Reference(ABC):
     def __call__(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(x_d, ẋ_d, ẍ_d)`` at time ``t`` (s), each of shape ``(n,)``."""
 
+    def at(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(x_d, ẋ_d, ẍ_d)`` at ``t``: the traced trajectory when compiled, else :meth:`__call__`."""
+        c = self.__dict__.get("_compiled")
+        return self(t) if c is None else c(t)
+
     def sample(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Arrays of shape ``(len(times), n)`` for ``x_d``, ``ẋ_d``, ``ẍ_d``."""
+        c = self.__dict__.get("_compiled")
+        if c is not None:
+            return c.sample(np.asarray(times, dtype=float))
         out = [self(float(t)) for t in times]
         return tuple(np.array([o[i] for o in out]) for i in range(3))
+
+    def compile(self) -> "Reference":
+        """Trace :meth:`__call__` once with a CasADi symbol for ``t`` and use the trace in :meth:`at` and
+        :meth:`sample` (a trajectory that cannot be traced, or whose trace disagrees with it at a few
+        times, stays as it is; :attr:`compile_note` says why).  Idempotent; returns ``self``."""
+        from .traced import fingerprint
+
+        fp = fingerprint(self)
+        if fp is not None and self.__dict__.get("_compile_fp") == fp:
+            return self                     # traced (or found untraceable) as it is now
+        self.__dict__["_compiled"], self.__dict__["_compile_note"], self.__dict__["_compile_fp"] = None, "", fp
+        if fp is None:
+            self.__dict__["_compile_note"] = f"{type(self).__name__}'s attributes do not pickle"
+            return self
+        try:
+            traced = TracedReference(self)
+        except Exception as exc:  # noqa: BLE001 — an untraceable trajectory runs as written; the reason is kept
+            self.__dict__["_compile_note"] = f"could not be traced with CasADi: {type(exc).__name__}: {exc}"
+            return self
+        self.__dict__["_compiled"], self.__dict__["_compile_note"] = traced.check(self)
+        return self
+
+    @property
+    def compiled(self):
+        """The traced trajectory (:class:`TracedReference`) or ``None``."""
+        return self.__dict__.get("_compiled")
+
+    @property
+    def compile_note(self) -> str:
+        """Why :meth:`compile` left this reference as written ("" when traced or never asked)."""
+        return self.__dict__.get("_compile_note", "")
+
+    def __getstate__(self):
+        # copies and pickles are untraced (CasADi buffers do not pickle)
+        return {k: v for k, v in self.__dict__.items() if not k.startswith("_compile")}
+
+
+class TracedReference:
+    """``(x_d, ẋ_d, ẍ_d)`` of a :class:`Reference` through a CasADi function traced from its ``__call__``."""
+
+    #: agreement demanded with ``__call__`` at the check times (rounding only)
+    CHECK_RTOL = 1e-9
+    CHECK_TIMES = (0.0, 0.37, 1.9, 13.1, 71.3)
+
+    def __init__(self, reference: Reference):
+        import casadi as ca
+
+        from .traced import Buffered, as_column
+
+        n = reference.n
+        t = ca.SX.sym("t")
+        outs = [as_column(v) for v in reference(t)]
+        if len(outs) != 3 or any(o.numel() != n for o in outs):
+            raise ValueError(f"traced (x_d, ẋ_d, ẍ_d) have {[o.numel() for o in outs]} entries; n = {n}")
+        self.n = n
+        self._fn = ca.Function("reference", [t], outs)
+        self._call = Buffered(self._fn)
+
+    def __call__(self, t):
+        return tuple(r.copy() for r in self._call(t))
+
+    def sample(self, times: np.ndarray):
+        """The three signals at every time of ``times`` at once, each ``(len(times), n)``."""
+        if times.size == 0:
+            return tuple(np.zeros((0, self.n)) for _ in range(3))
+        res = self._fn.map(times.size)(times.reshape(1, -1))
+        return tuple(np.array(r, dtype=float).T.reshape(times.size, self.n) for r in res)
+
+    def check(self, reference: Reference):
+        """``(self, "")`` when the trace equals ``__call__`` at the check times, else ``(None, why)``."""
+        from .traced import agrees
+
+        compared = 0
+        for t in self.CHECK_TIMES:
+            try:
+                want = [np.asarray(a, dtype=float).reshape(self.n) for a in reference(t)]
+            except Exception:  # noqa: BLE001 — a time the reference refuses (or a malformed result) is no evidence
+                continue
+            for name, a, b in zip(("x_d", "ẋ_d", "ẍ_d"), want, self(t)):
+                if not agrees(a, b, self.CHECK_RTOL):
+                    return None, f"its traced {name} differs from __call__ at t = {t}"
+            compared += 1
+        return (self, "") if compared else (None, "__call__ failed at every check time")
 
 
 class TwoLinkReference(Reference):

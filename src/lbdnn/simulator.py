@@ -161,7 +161,7 @@ def simulate(plant: Plant, controller: Controller, reference: Reference, x0, xd0
     if nan_mode:   # a dropped sample arrives as NaN: the controller treats it as lost feedback
         controller.nan_is_lost = True
     P, f_test_plant = plant, plant
-    eager = _select_engine(opt.engine, plant, controller)
+    eager = _select_engine(opt.engine, plant, controller, reference)
     try:
         # Tiny matrices: threads only cost here.  Overflow/NaN inside a step is not warned about: the
         # divergence check after the step stops the run and names the quantity that left its bound.
@@ -199,7 +199,7 @@ def simulate(plant: Plant, controller: Controller, reference: Reference, x0, xd0
                 f_true[k] = f
                 if f_est is not None:
                     f_est[k] = controller.f_estimate(X) if not is_lost else controller.f_estimate(
-                        np.concatenate(reference(tk)[:2]))
+                        np.concatenate(reference.at(tk)[:2]))
                 for key, val in controller.diagnostics().items():
                     diag_log.setdefault(key, []).append(val)
                 if has_net and f_test is not None and k % every == 0:
@@ -258,18 +258,19 @@ def _engine(opt: SimulationOptions, inj) -> Integrator | None:
     return integ
 
 
-def _select_engine(engine: str, plant: Plant, controller: Controller) -> list:
-    """Compile the true plant and the controller's model (``"compiled"``) or set their compiled functions
-    aside for this run (``"reference"``); returns what to put back afterwards."""
+def _select_engine(engine: str, plant: Plant, controller: Controller, reference: Reference) -> list:
+    """Compile the true plant, the controller's model and the references (``"compiled"``) or set their
+    traced functions aside for this run (``"reference"``); returns what to put back afterwards."""
     if engine not in ("compiled", "reference"):
         raise SettingsError("engine", f"must be 'compiled' or 'reference', got {engine!r}")
-    plants = [p for p in {id(p): p for p in (plant, getattr(controller, "plant", None))}.values()
-              if isinstance(p, Plant)]
+    objs = [o for o in {id(o): o for o in (plant, getattr(controller, "plant", None), reference,
+                                           getattr(controller, "reference", None))}.values()
+            if isinstance(o, (Plant, Reference))]
     if engine == "compiled":
-        for p in plants:
-            p.compile()
+        for o in objs:
+            o.compile()
         return []
-    return [(p, p.__dict__.pop("_compiled")) for p in plants if p.compiled is not None]
+    return [(o, o.__dict__.pop("_compiled")) for o in objs if o.compiled is not None]
 
 
 def _check_divergence(t, X, u, controller, bound):

@@ -121,8 +121,9 @@ class Controller(ABC):
     def __init__(self, plant: Plant, reference: Reference):
         if reference.n != plant.n:
             raise ValueError(f"reference has n = {reference.n} but the plant has n = {plant.n}")
-        self.plant = plant.compile() if isinstance(plant, Plant) else plant   # its g, evaluated every step
-        self.reference = reference
+        # g and the reference are evaluated every step: through their traced functions where they trace
+        self.plant = plant.compile() if isinstance(plant, Plant) else plant
+        self.reference = reference.compile() if isinstance(reference, Reference) else reference
         self.n = plant.n
         self._t_prev: float | None = None
         self._k = 0
@@ -226,7 +227,7 @@ class Controller(ABC):
 
     def _open_loop(self, t: float) -> np.ndarray:
         """Default open-loop law without feedback: ``u = g⁺(x_d, ẋ_d) ẍ_d``."""
-        xr, vr, ar = self.reference(t)
+        xr, vr, ar = self.reference.at(t)
         return apply_g_pinv(self.plant.g(xr, vr), ar, t)
 
     def _on_lost(self, t: float) -> None:

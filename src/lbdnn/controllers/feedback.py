@@ -60,7 +60,7 @@ class PDController(Controller):
 
     def errors(self, t, x, xdot):
         """``e, r`` and the reference ``(x_d, ẋ_d, ẍ_d)`` at ``t`` for the state ``x`` and its derivative ``xdot``."""
-        xr, vr, ar = self.reference(t)
+        xr, vr, ar = self.reference.at(t)
         e = x - xr
         r = (xdot - vr) + self.alpha1 * e
         return e, r, xr, vr, ar
@@ -204,7 +204,7 @@ class LbDNNController(PDController):
 
     def _open_loop(self, t):
         """``u = g⁺(x_d, ẋ_d) (ẍ_d − Φ(X_d, θ̂(t_loss)))`` (paper eq. (open loop control))."""
-        xr, vr, ar = self.reference(t)
+        xr, vr, ar = self.reference.at(t)
         phi = self.network.forward(np.concatenate((xr, vr)), self.adaptation.theta)
         return apply_g_pinv(self.plant.g(xr, vr), ar - phi, t)
 

@@ -59,12 +59,14 @@ class Plant(ABC):
         if type(self).fg is not Plant.fg:   # its own fg (e.g. Pinocchio's): nothing of ours to compile
             self.__dict__["_compile_note"] = f"{type(self).__name__} evaluates fg itself"
             return self
-        cur = self.__dict__.get("_compiled")
-        from .compiled_model import compile_plant, fingerprint
+        from ..traced import fingerprint
+        from .compiled_model import compile_plant
 
-        if cur is not None and cur.fingerprint == fingerprint(self):
-            return self
-        self.__dict__["_compiled"], self.__dict__["_compile_note"] = compile_plant(self)
+        fp = fingerprint(self)
+        if fp is not None and self.__dict__.get("_compile_fp") == fp:
+            return self                     # compiled (or found uncompilable) as it is now
+        self.__dict__["_compiled"], self.__dict__["_compile_note"] = compile_plant(self, fp)
+        self.__dict__["_compile_fp"] = fp
         return self
 
     @property
@@ -79,10 +81,7 @@ class Plant(ABC):
 
     def __getstate__(self):
         # copies and pickles are uncompiled (a copy may change its parameters; CasADi buffers do not pickle)
-        state = dict(self.__dict__)
-        state.pop("_compiled", None)
-        state.pop("_compile_note", None)
-        return state
+        return {k: v for k, v in self.__dict__.items() if not k.startswith("_compile")}
 
     def fg(self, x, xdot) -> tuple[np.ndarray, np.ndarray]:
         """Both ``f`` and ``g`` at ``x`` and ``xdot`` in one evaluation (what the simulator uses)."""

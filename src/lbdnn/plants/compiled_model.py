@@ -8,20 +8,19 @@ same function the eager engine runs) is traced over it too, so one call advances
 
 Nothing here is a second model: the graph *is* the plant's ``dynamics``.  Each compiled plant is
 checked against its numpy evaluation at a few random states before it is used; a plant whose equations
-cannot be traced (written with numpy calls instead of ``ops``, or overriding ``fg``) or whose two
-evaluations disagree stays on the eager path, and :func:`compile_plant` says why.
+cannot be traced (a branch on the state, a numpy call CasADi cannot stand in for; a plant with its own
+``fg``) or whose two evaluations disagree stays on the eager path, and :func:`compile_plant` says why.
 
-The arrays handed to CasADi are buffers owned by the compiled plant, so one compiled plant must not be
-called from two threads at once (the simulator and each sweep worker hold their own plant objects).
+The arrays handed to CasADi are buffers owned by the compiled plant (:class:`lbdnn.traced.Buffered`), so one
+compiled plant must not be called from two threads at once (the simulator and each sweep worker hold their
+own plant objects).
 """
 from __future__ import annotations
-
-import hashlib
-import pickle
 
 import numpy as np
 
 from ..integrate import rk4
+from ..traced import Buffered, agrees
 
 #: agreement demanded between the compiled and the numpy evaluation (only rounding may differ)
 CHECK_RTOL = 1e-9
@@ -32,55 +31,33 @@ CHECK_POINTS = 3
 class CompiledPlant:
     """``fg`` and ``advance`` of one plant instance through CasADi functions traced from its ``dynamics``."""
 
-    def __init__(self, plant, fingerprint: bytes):
+    def __init__(self, plant):
         import casadi as ca
 
         from .ops import casadi_ops
 
         self.n, self.m = n, m = plant.n, plant.m
-        self.fingerprint = fingerprint
-        ops = casadi_ops()
         x, xd = ca.SX.sym("x", n), ca.SX.sym("xdot", n)
-        f, g = plant.dynamics(x, xd, ops)
+        f, g = plant.dynamics(x, xd, casadi_ops())
         f, g = ca.densify(ca.SX(f)), ca.densify(ca.SX(g))   # the buffers hold every entry, structural zeros too
         if f.numel() != n or g.shape != (n, m):
             raise ValueError(f"traced f has {f.numel()} entries and g shape {g.shape}; the plant says n = {n}, m = {m}")
-        f = ca.reshape(f, n, 1)
         self._ca = ca
-        self._fg_fn = ca.Function("fg", [x, xd], [f, g])
-        self._x, self._xd = np.zeros(n), np.zeros(n)
-        self._f, self._g = np.zeros(n), np.zeros(n * m)          # g column-major, CasADi's layout
-        self._fg_call = self._bind(self._fg_fn, [self._x, self._xd], [self._f, self._g])
-        self._X, self._u, self._h = np.zeros(2 * n), np.zeros(m), np.zeros(1)
-        self._Xout = np.zeros(2 * n)
-        self._advance: dict[int, object] = {}
-
-    @staticmethod
-    def _bind(fn, args, results):
-        buf, trigger = fn.buffer()
-        for i, a in enumerate(args):
-            buf.set_arg(i, memoryview(a))
-        for i, r in enumerate(results):
-            buf.set_res(i, memoryview(r))
-        return buf, trigger   # the buffer object must stay alive with the trigger
+        self._fg_fn = ca.Function("fg", [x, xd], [ca.reshape(f, n, 1), g])
+        self._fg = Buffered(self._fg_fn)          # g comes out column-major, CasADi's layout
+        self._advance: dict[int, Buffered] = {}
 
     def fg(self, x, xdot) -> tuple[np.ndarray, np.ndarray]:
         """``(f, g)`` at ``x`` and ``xdot`` (fresh arrays, shapes ``(n,)`` and ``(n, m)``)."""
-        self._x[:] = x
-        self._xd[:] = xdot
-        self._fg_call[1]()
-        return self._f.copy(), self._g.reshape(self.m, self.n).T.copy()
+        f, g = self._fg(x, xdot)
+        return f.copy(), g.reshape(self.m, self.n).T.copy()
 
     def advance(self, X, u, h: float, steps: int) -> np.ndarray:
         """``[x, ẋ]`` after ``steps`` RK4 steps of size ``h`` from ``X`` with ``u`` held (a fresh array)."""
         call = self._advance.get(steps)
         if call is None:
-            call = self._advance[steps] = self._build_advance(steps)
-        self._X[:] = X
-        self._u[:] = u
-        self._h[0] = h
-        call[1]()
-        return self._Xout.copy()
+            call = self._advance[steps] = Buffered(self._build_advance(steps))
+        return call(X, u, h)[0].copy()
 
     def _build_advance(self, steps: int):
         ca, n, fg = self._ca, self.n, self._fg_fn
@@ -90,27 +67,16 @@ class CompiledPlant:
             f, g = fg(Z[:n], Z[n:])
             return ca.vertcat(Z[n:], f + ca.mtimes(g, u))
 
-        fn = ca.Function(f"advance{steps}", [X, u, h], [ca.densify(rk4(deriv, X, h, steps))])
-        return self._bind(fn, [self._X, self._u, self._h], [self._Xout])
+        return ca.Function(f"advance{steps}", [X, u, h], [ca.densify(rk4(deriv, X, h, steps))])
 
 
-def fingerprint(plant) -> bytes | None:
-    """A digest of the plant's attributes (``None`` when they do not pickle): a compiled plant is stale
-    once they change."""
-    state = {k: v for k, v in vars(plant).items() if k != "_compiled"}
-    try:
-        return hashlib.sha1(pickle.dumps((type(plant).__qualname__, state), protocol=4)).digest()
-    except Exception:   # noqa: BLE001 — any unpicklable attribute: not compiled, the eager path runs
-        return None
-
-
-def compile_plant(plant) -> tuple[CompiledPlant | None, str]:
-    """Compile ``plant`` (or explain why not): ``(compiled, "")`` or ``(None, reason)``."""
-    fp = fingerprint(plant)
+def compile_plant(plant, fp: bytes | None) -> tuple[CompiledPlant | None, str]:
+    """Compile ``plant``, whose attributes have the :func:`~lbdnn.traced.fingerprint` ``fp`` (or explain why
+    not): ``(compiled, "")`` or ``(None, reason)``."""
     if fp is None:
         return None, f"{type(plant).__name__}'s attributes do not pickle, so a change to them could not be noticed"
     try:
-        cp = CompiledPlant(plant, fp)
+        cp = CompiledPlant(plant)
     except Exception as exc:  # noqa: BLE001 — a plant that cannot be traced runs eagerly; the reason is kept
         return None, f"its dynamics could not be traced with CasADi: {type(exc).__name__}: {exc}"
     reason = _check(plant, cp)
@@ -133,8 +99,7 @@ def _check(plant, cp: CompiledPlant) -> str:
             continue
         f1, g1 = cp.fg(x, xd)
         for name, a, b in (("f", f0, f1), ("g", g0, g1)):
-            scale = max(1.0, float(np.max(np.abs(a)))) if np.all(np.isfinite(a)) else 1.0
-            if not np.allclose(b, a, rtol=CHECK_RTOL, atol=CHECK_RTOL * scale, equal_nan=True):
+            if not agrees(a, b, CHECK_RTOL):
                 return f"its compiled {name} differs from its numpy evaluation at x = {x.tolist()}, ẋ = {xd.tolist()}"
         compared += 1
     return "" if compared else "its numpy evaluation failed at every check point"

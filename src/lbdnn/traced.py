@@ -1,0 +1,64 @@
+"""Python functions traced once with CasADi symbols and then called through preallocated buffers.
+
+A plant's ``dynamics`` and a reference's ``__call__`` are plain Python over numbers; evaluating them
+costs µs of interpreter time per call, thousands of times per simulated second.  Called once with CasADi
+symbols instead, the same lines build an expression graph; CasADi's virtual machine then evaluates it
+in a fraction of that (:class:`Buffered`: arguments and results live in numpy arrays bound to the graph
+once, so a call is one copy in, one trigger, one copy out).  Whoever traces a function also checks the
+trace against the Python evaluation before using it (a function that branches on its input, or draws
+random numbers, cannot be traced faithfully), and keeps a :func:`fingerprint` of the object's attributes
+to notice when they change.
+"""
+from __future__ import annotations
+
+import hashlib
+import pickle
+
+import numpy as np
+
+
+def as_column(value):
+    """A traced result (CasADi matrix, numpy object array of symbols, list of symbols) as a dense SX column."""
+    import casadi as ca
+
+    if isinstance(value, (ca.SX, ca.DM)):
+        return ca.densify(ca.vec(ca.SX(value)))
+    items = np.asarray(value, dtype=object).ravel()
+    return ca.densify(ca.vertcat(*[ca.SX(v) for v in items]))
+
+
+class Buffered:
+    """A CasADi function called through numpy buffers (one instance per thread: the buffers are shared)."""
+
+    def __init__(self, fn):
+        self.fn = fn
+        self.args = [np.zeros(fn.nnz_in(i)) for i in range(fn.n_in())]
+        self.results = [np.zeros(fn.nnz_out(i)) for i in range(fn.n_out())]
+        self._buf, self._trigger = fn.buffer()
+        for i, a in enumerate(self.args):
+            self._buf.set_arg(i, memoryview(a))
+        for i, r in enumerate(self.results):
+            self._buf.set_res(i, memoryview(r))
+
+    def __call__(self, *args) -> list[np.ndarray]:
+        """Evaluate at ``args`` (each copied into its buffer); returns the result buffers themselves."""
+        for buf, a in zip(self.args, args):
+            buf[:] = a
+        self._trigger()
+        return self.results
+
+
+def fingerprint(obj) -> bytes | None:
+    """A digest of ``obj``'s attributes (``None`` when they do not pickle): a trace is stale once they change."""
+    state = {k: v for k, v in vars(obj).items() if not k.startswith("_compile")}
+    try:
+        return hashlib.sha1(pickle.dumps((type(obj).__qualname__, state), protocol=4)).digest()
+    except Exception:   # noqa: BLE001 — any unpicklable attribute: not traced, the Python path runs
+        return None
+
+
+def agrees(a, b, rtol: float) -> bool:
+    """``b`` equals ``a`` up to rounding (NaN where ``a`` has NaN)."""
+    a = np.asarray(a, dtype=float)
+    scale = max(1.0, float(np.max(np.abs(a)))) if a.size and np.all(np.isfinite(a)) else 1.0
+    return bool(np.allclose(b, a, rtol=rtol, atol=rtol * scale, equal_nan=True))
