@@ -7,8 +7,7 @@ Part 1 (``long``): composite vs tracking-error law, 1000 s two-link runs, seeds 
 Part 2 (``sweep``): the composite law at 1000 s, paper preset, α3 ∈ {≈0, 5, 20} × k_f ∈ {10, 20, 50},
 seeds 0–2 (α3 must be > 0 — the semi-implicit θ̂ step divides by Δt α3 — so α3 = 1e-6 stands for 0).
 
-Every run uses the compiled closed loop (:func:`lbdnn.compiled.simulate_compiled`, numba; the same law
-as the numpy simulator, agreeing to 1e-10 in tests/test_compiled.py) with the experiment's own plant,
+Every run uses lbdnn's simulator (its default, compiled engine) with the experiment's own plant,
 reference, θ̂(0), noise and test points (:func:`lbdnn.experiments.runner.prepare`).  Nothing is tuned:
 the presets' gains except the two swept ones.  Writes ``OUT/claims_over_time.json`` (every number),
 ``OUT/claims_over_time.png``/``.pdf`` (‖e‖ per window, median and range over the seeds) and
@@ -25,11 +24,11 @@ from pathlib import Path
 
 import numpy as np
 
-from lbdnn.compiled import compile_kernels, simulate_compiled
 from lbdnn.experiments import preset
 from lbdnn.experiments import common
 from lbdnn.experiments.runner import prepare, sim_options
 from lbdnn.io import atomic_write_json, save_figure
+from lbdnn.simulator import simulate
 from lbdnn.metrics import rms_norm
 
 WINDOW = 100.0
@@ -47,15 +46,15 @@ def configure(name: str, seed: int, duration: float, method: str, **gains):
 
 
 def one_run(cfg) -> dict:
-    """Simulate ``cfg``'s single method on the compiled path; the per-window numbers."""
+    """Simulate ``cfg``'s single method; the per-window numbers."""
     (method,) = cfg.methods
     ctx = prepare(cfg)
     ctrl = common.build_controller(cfg, method, ctx["plant"], ctx["reference"], network=ctx["network"],
                                    theta0=ctx["theta0"])
     ctrl.excitation = None     # the excitation monitor only observes (5x the loop's cost); the law is unchanged
     t0 = time.perf_counter()
-    res = simulate_compiled(ctx["plant"], ctrl, ctx["reference"], cfg.x0, cfg.xd0, sim_options(cfg, ctx["plant"], ctx["reference"]),
-                            noise=ctx["noise"], test_points=ctx["test_points"])
+    res = simulate(ctx["plant"], ctrl, ctx["reference"], cfg.x0, cfg.xd0, sim_options(cfg, ctx["plant"], ctx["reference"]),
+                   noise=ctx["noise"], test_points=ctx["test_points"])
     wall = time.perf_counter() - t0
     # windows: the paper's steady window [50, 100] s, then [100, 200], …, [T − 100, T]
     edges = [(50.0, WINDOW)] + [(a, a + WINDOW) for a in np.arange(WINDOW, cfg.sim.duration - 1e-9, WINDOW)]
@@ -162,7 +161,6 @@ def main(argv=None) -> int:
         figure_long(data["long"], out, sorted({r["seed"] for r in data["long"]}))
         figure_sweep(data["sweep"], out, (ALPHA3_ZERO, 5.0, 20.0), (10.0, 20.0, 50.0))
         return 0
-    print(f"compiling the kernels: {compile_kernels():.1f} s", file=sys.stderr)
     seeds = list(range(args.seeds))
     long_runs = []
     for name in ("paper", "published"):

@@ -116,3 +116,24 @@ def test_projection_is_identity_inside_and_for_inward_directions():
 def test_invalid_gamma0_rejected():
     with pytest.raises(ValueError, match="κ0"):
         LeastSquaresGain(3, 3.0, beta0=1.0, kappa0=2.0, lambda_min=1e-3, lambda_max=4.0)
+
+
+@pytest.mark.parametrize("n,p", [(2, 157), (2, 10), (2, 3), (2, 12), (1, 9), (3, 14)])
+@pytest.mark.parametrize("deferred", [True, False])
+def test_gamma_pass_kernel_against_numpy(n, p, deferred):
+    """The single pass over Γ: deferred update written, then ΓHᵀ, Γy, Γv of the updated Γ (any n, any p mod 4)."""
+    from lbdnn.adaptation.least_squares import gamma_pass
+
+    rng = np.random.default_rng(p + 10 * n)
+    A = rng.standard_normal((p, p))
+    G = A @ A.T / p + np.eye(p)
+    Wt, H = rng.standard_normal((n, p)) * 0.1, rng.standard_normal((n, p))
+    y, v = rng.standard_normal(p), rng.standard_normal(p)
+    inv_a = 1.0 / 0.97
+    G_ref = (G - Wt.T @ Wt) * inv_a if deferred else G.copy()
+    Kt, Gy, Gv = np.empty((n, p)), np.empty(p), np.empty(p)
+    Gk, Wk = G.copy(), Wt.copy()
+    gamma_pass(Gk, Wk, inv_a, deferred, H, y, v, Kt, Gy, Gv)
+    for what, got, want in (("Γ after the pass", Gk, G_ref), ("K", Kt, (G_ref @ H.T).T), ("Γy", Gy, G_ref @ y),
+                            ("Γv", Gv, G_ref @ v)):
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-13 * max(1.0, float(np.abs(want).max())), err_msg=what)

@@ -54,18 +54,7 @@ def test_bench_quick_writes_json(tmp_path, capsys):
     for case in data["cases"]:
         # CasADi is a dependency: the autodiff variant always runs
         assert case["autodiff_step_us_median"]["casadi"] > 0
-    by_name = {c["name"]: c for c in data["cases"]}
-    if data["compiled"]["available"]:
-        for name in ("two-link 5x5", "two-link 10x10"):
-            assert by_name[name]["compiled_pystep_us_median"] > 0, name
-        assert by_name["uuv 5x5"]["compiled_pystep_us_median"] is None
-        assert by_name["panda 5x5"]["compiled_pystep_us_median"] is None
-        assert "compiled step()/floor" in printed
-    for case in data["cases"]:
-        best = case["best_step_us_median"]
-        assert best == min(v for v in (case["step_us_median"], case["compiled_pystep_us_median"]) if v is not None)
-        assert case["best_step_path"] == ("numpy" if best == case["step_us_median"] else "compiled")
-        assert case["best_step_over_floor"] == pytest.approx(best / case["floor_us"])
+    assert "CPU/floor" in printed and data["run_two_link_s"] is None   # --quick leaves out the whole run
 
 
 def test_floor_is_a_lower_bound_and_a_ratio_below_it_is_called_a_fault():

@@ -10,8 +10,6 @@ only) and the 7-DOF Franka Panda 5×5 (p = 237, Pinocchio plant, ``lbdnn run pan
 * the same step with the network's Jacobian by automatic differentiation
   (:mod:`lbdnn.autodiff`: CasADi always; torch.func and JAX when installed), keyed by backend
   in ``autodiff_step_us_median``;
-* ``best_step_path`` / ``best_step_us_median`` / ``best_step_over_floor``: the faster of the two
-  ``step()`` a user can call — numpy's, or the compiled one from Python — and its ratio to the floor;
 * the machine's floor for the step: the memory traffic of reading and writing
   Γ once (16 p² bytes) at the measured copy bandwidth, and the step's
   O(p²) flops (``(4n + 4) p²``: ``K = ΓΦ'ᵀ``, the rank-n update, ``Γ⁺y`` and
@@ -22,16 +20,10 @@ only) and the 7-DOF Franka Panda 5×5 (p = 237, Pinocchio plant, ``lbdnn run pan
 * a full 100 s closed-loop simulation on the default engine (controller + the compiled plant's RK4
   integration + logging, no measurement noise, no test-set logging).  For p = 1062 a 10 s run
   is timed and scaled by 10 (reported as ``sim_scaled_from_s``);
-* where the optional compiled path (:mod:`lbdnn.compiled`, numba) supports the case
-  (the two-link cases): the same step replayed in compiled code, each step timed inside the
-  kernel (``compiled_step_us_*``); the same step called from Python one sample at a time
-  through :meth:`lbdnn.compiled.CompiledLoop.step`, as a control loop would
-  (``compiled_pystep_us_*``: what a user's loop gets, dispatch included); and the same
-  simulation by :func:`lbdnn.compiled.simulate_compiled` (``compiled_sim_100s_s``); the one-off compile time is reported separately
-  (``compiled.compile_s``); ``compiled_sim_100s_s_no_excitation`` is the same run
-  with the controller's excitation diagnostics (a windowed exact eigendecomposition
-  once per second, ``adaptation/diagnostics.py``) switched off.  Without numba, or
-  for an unsupported case, those fields are null and ``compiled_note`` says why.
+* the wall time of the 100 s simulation's parts is dominated by the Python loop around the kernels:
+  every law is one numba kernel (:mod:`lbdnn.jit`), the plant and the reference are traced CasADi
+  functions (:meth:`lbdnn.plants.Plant.compile`), and ``sim.engine = "reference"`` runs the same
+  equations in Python for checking.
 
 Step timings replay the measurements of a recorded closed-loop run, so every
 variant sees the same data.  ``--quick`` runs a handful of iterations: it checks
@@ -224,63 +216,6 @@ def _time_autodiff(cfg, T, Y, count):
     return out
 
 
-def _time_pystep(loop, T, Y):
-    """Per-step wall time (µs) of :meth:`CompiledLoop.step` called from Python, as a control loop would."""
-    clock = time.perf_counter_ns
-    loop.reset()
-    out = []
-    for k in range(len(T)):
-        t0 = clock()
-        loop.step(T[k], Y[k])
-        if k:
-            out.append((clock() - t0) / 1e3)
-    return out
-
-
-def _time_compiled(cfg, T, Y, sim_seconds, quick):
-    """Compiled step (µs, replaying ``T, Y``) and 100 s simulation (s); ``None``s and a note if unsupported."""
-    from . import compiled
-
-    plant, ref, ctrl = _controller(cfg)
-    try:
-        loop = compiled.CompiledLoop(ctrl, plant, ref)
-    except compiled.UnsupportedError as exc:
-        return {**_NO_COMPILED, "compiled_note": str(exc)}
-    loop.replay(T, Y)                                          # warm-up (the kernels are already compiled)
-    meds, all_us = [], []
-    for _ in range(1 if quick else 3):
-        loop.reset()
-        _, t_us = loop.replay(T, Y)
-        t_us = t_us[1:]                                        # sample 0 has no adaptation step
-        meds.append(float(np.median(t_us)))
-        all_us.append(t_us)
-    all_us = np.concatenate(all_us)
-    _time_pystep(loop, T[: min(len(T), 50)], Y)              # warm-up of the Python-called step
-    py_us = _time_pystep(loop, T, Y)
-    opt = _sim_options(cfg, sim_seconds)
-    sims, bare = [], []
-    for _ in range(1 if quick else 3):
-        for sink in (sims, bare):
-            plant, ref, ctrl = _controller(cfg)
-            if sink is bare:                  # without the excitation diagnostics (they only observe)
-                ctrl.excitation = None
-            t0 = time.perf_counter()
-            compiled.simulate_compiled(plant, ctrl, ref, cfg.x0, cfg.xd0, opt)
-            sink.append(time.perf_counter() - t0)
-    note = None if np.all(np.isfinite(all_us)) else "no in-kernel clock: step times unavailable"
-    step_med = float(np.median(meds)) if note is None else None
-    return {"compiled_step_us_median": step_med,
-            "compiled_step_us_p95": float(np.percentile(all_us, 95)) if note is None else None,
-            "compiled_pystep_us_median": float(np.median(py_us)), "compiled_pystep_us_p95": float(np.percentile(py_us, 95)),
-            "compiled_sim_100s_s": float(np.median(sims)) * (100.0 / sim_seconds),
-            "compiled_sim_100s_s_no_excitation": float(np.median(bare)) * (100.0 / sim_seconds),
-            "compiled_note": note}
-
-
-_NO_COMPILED = {"compiled_step_us_median": None, "compiled_step_us_p95": None, "compiled_pystep_us_median": None,
-                "compiled_pystep_us_p95": None, "compiled_sim_100s_s": None, "compiled_sim_100s_s_no_excitation": None}
-
-
 def _time_sim(cfg, seconds):
     from .simulator import simulate
 
@@ -343,8 +278,7 @@ def floor_us(p: int, n: int, machine: dict, packed: bool = False) -> tuple[float
 
 # ----------------------------------------------------------------------------- the command
 
-def bench_case(case: Case, machine: dict, quick: bool, compiled_ok: bool = False,
-               compiled_note: str | None = None) -> dict:
+def bench_case(case: Case, machine: dict, quick: bool) -> dict:
     cfg = _config(case)
     steps = 12 if quick else case.steps
     sim_seconds = 0.2 if quick else case.sim_seconds
@@ -358,21 +292,11 @@ def bench_case(case: Case, machine: dict, quick: bool, compiled_ok: bool = False
         autodiff = _time_autodiff(cfg, T, Y, steps)
         fl, fl_mem, fl_flop = floor_us(p, n, machine)
         fl_packed = floor_us(p, n, machine, packed=True)[0]
-    sim_s = _time_sim(cfg, sim_seconds) * (100.0 / sim_seconds)
-    if compiled_ok:
-        with threadpool_limits(limits=1, user_api="blas"):
-            comp = _time_compiled(cfg, T, Y, sim_seconds, quick)
-    else:
-        comp = {**_NO_COMPILED, "compiled_note": compiled_note}
+    with threadpool_limits(limits=1, user_api="blas"):
+        sim_s = _time_sim(cfg, sim_seconds) * (100.0 / sim_seconds)
     st = _stats(total)
-    # the faster of the paths a user can call step() on: numpy, or the compiled step() from Python
-    best_path, best = "numpy", st["median"]
-    py = comp.get("compiled_pystep_us_median")
-    if py is not None and py < best:
-        best_path, best = "compiled", py
     return {
         "name": case.name, "p": p, "n": n,
-        "best_step_path": best_path, "best_step_us_median": best, "best_step_over_floor": best / fl,
         "step_us_median": st["median"], "step_us_p95": st["p95"], "step_count": st["count"],
         # thread CPU time of the same steps: unaffected by preemption on a shared machine
         "step_cpu_us_median": float(np.median(cpu_total)), "step_cpu_us_p95": float(np.percentile(cpu_total, 95)),
@@ -381,7 +305,6 @@ def bench_case(case: Case, machine: dict, quick: bool, compiled_ok: bool = False
         "autodiff_step_us_median": autodiff,
         "floor_us": fl, "floor_memory_us": fl_mem, "floor_flops_us": fl_flop, "floor_packed_us": fl_packed,
         "sim_100s_s": sim_s, "sim_scaled_from_s": sim_seconds,
-        **comp,
     }
 
 
@@ -397,7 +320,7 @@ def _ratio(v):
 
 
 def format_table(cases: list[dict]) -> str:
-    """Two markdown tables: the numpy reference step by part, then every variant against the floor."""
+    """Two markdown tables: the step by part, then the step (wall and thread CPU) and its variants against the floor."""
     head = ("| case | p | step median (µs) | p95 | network | Γ | θ̂ | observer | control | floor (µs) "
             "| step/floor | floor, packed Γ (µs) | 100 s sim (s) |\n" + "|---" * 13 + "|\n")
     rows = []
@@ -410,24 +333,39 @@ def format_table(cases: list[dict]) -> str:
             f"| {c['floor_us']:.1f} | {_ratio(c['step_us_median'] / c['floor_us'])} | {c['floor_packed_us']:.1f} "
             f"| {c['sim_100s_s']:.2f}{scaled} |")
     backends = sorted({b for c in cases for b in c.get("autodiff_step_us_median", {})})
-    head2 = ("| case | floor (µs) | numpy step | compiled step() | compiled step()/floor | compiled, in-kernel "
-             "| " + "".join(f"autodiff ({b}) step | " for b in backends)
-             + "numpy 100 s sim (s) | compiled 100 s sim (s) | compiled sim, no excitation diag (s) |\n"
-             + "|---" * (9 + len(backends)) + "|\n")
+    head2 = ("| case | floor (µs) | step, wall | step, thread CPU | CPU/floor | "
+             + "".join(f"autodiff ({b}) step | " for b in backends)
+             + "100 s sim (s) |\n" + "|---" * (6 + len(backends)) + "|\n")
     rows2 = []
     for c in cases:
         scaled = "" if c["sim_scaled_from_s"] == 100.0 else f" (×{100 / c['sim_scaled_from_s']:g})"
-        py = c.get("compiled_pystep_us_median")
-        ratio = None if py is None else py / c["floor_us"]
         ad = c.get("autodiff_step_us_median", {})
         rows2.append(
-            f"| {c['name']} | {c['floor_us']:.1f} | {c['step_us_median']:.1f} | {_fmt(py)} | {_ratio(ratio)} "
-            f"| {_fmt(c.get('compiled_step_us_median'))} | "
+            f"| {c['name']} | {c['floor_us']:.1f} | {c['step_us_median']:.1f} | {c['step_cpu_us_median']:.1f} "
+            f"| {_ratio(c['step_cpu_us_median'] / c['floor_us'])} | "
             + "".join(f"{_fmt(ad.get(b))} | " for b in backends)
-            + f"{c['sim_100s_s']:.2f}{scaled} | {_fmt(c.get('compiled_sim_100s_s'), '.3f', scaled)} "
-            f"| {_fmt(c.get('compiled_sim_100s_s_no_excitation'), '.3f', scaled)} |")
-    return (head + "\n".join(rows) + "\n\nAll variants, µs per step (medians):\n\n"
+            + f"{c['sim_100s_s']:.2f}{scaled} |")
+    return (head + "\n".join(rows) + "\n\nThe step against the floor, µs (medians):\n\n"
             + head2 + "\n".join(rows2) + "\n")
+
+
+def time_run_two_link() -> float:
+    """Wall time (s) of a whole ``lbdnn run two-link`` (five methods, figures) in a fresh process."""
+    import subprocess
+    import sys
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as out:
+        t0 = time.perf_counter()
+        proc = subprocess.run([sys.executable, "-c", "import sys; from lbdnn.cli import main; sys.exit(main(sys.argv[1:]))",
+                               "run", "two-link", "--out", out, "--no-progress"],
+                              capture_output=True, text=True)
+        wall = time.perf_counter() - t0
+    if proc.returncode != 0:
+        from .errors import LbdnnError
+
+        raise LbdnnError(f"lbdnn run two-link failed during the benchmark: {proc.stderr.strip()[-500:]}")
+    return wall
 
 
 def run_bench(json_path: str | None = None, quick: bool = False, cases: str | None = None) -> int:
@@ -455,22 +393,12 @@ def run_bench(json_path: str | None = None, quick: bool = False, cases: str | No
     sizes = [build_network(_config(c)).num_params for c in selected]
     with threadpool_limits(limits=1, user_api="blas"):
         machine = machine_rates(sorted(set(sizes)), quick)
-    from . import compiled
-
-    comp_info = {"available": compiled.available(), "numba": None, "compile_s": None, "note": None}
-    if comp_info["available"]:
-        comp_info["numba"] = compiled.numba_version()
-        with threadpool_limits(limits=1, user_api="blas"):
-            comp_info["compile_s"] = compiled.compile_kernels()   # the first compile in this process
-    else:
-        comp_info["note"] = "numba is not importable: compiled timings are null (install lbdnn[fast])"
-    results = [bench_case(c, machine, quick, comp_info["available"], comp_info["note"]) for c in selected]
+    results = [bench_case(c, machine, quick) for c in selected]
     print(format_table(results))
-    if comp_info["available"]:
-        print(f"compiled path (numba {comp_info['numba']}): kernels compiled in {comp_info['compile_s']:.1f} s "
-              "(once per process, not included in the compiled timings); — = case not supported by it.")
-    else:
-        print(comp_info["note"] + ".")
+    run_s = None
+    if not quick and not cases:
+        run_s = time_run_two_link()
+        print(f"`lbdnn run two-link` (five methods, figures), one fresh process: {run_s:.1f} s wall.")
     print(f"copy bandwidth (GB/s, at each Γ size): "
           + ", ".join(f"p={p}: {v:.1f}" for p, v in machine["copy_bandwidth_GBps"].items())
           + f"; dgemm {machine['matmul_size']}³: {machine['matmul_GFLOPs']:.1f} GFLOP/s; one BLAS thread."
@@ -478,7 +406,7 @@ def run_bench(json_path: str | None = None, quick: bool = False, cases: str | No
     if json_path:
         from .io import atomic_write_bytes
 
-        payload = {"cases": results, "machine": machine, "quick": quick, "compiled": comp_info}
+        payload = {"cases": results, "machine": machine, "quick": quick, "run_two_link_s": run_s}
         atomic_write_bytes(json_path, (json.dumps(payload, indent=2) + "\n").encode())
         print(f"written {json_path}")
     return 0
