@@ -11,6 +11,13 @@ Faults (:mod:`lbdnn.faults`, ``SimulationOptions.faults``) are injected between 
 the controller (dropout, spikes, a stuck sensor), between the controller's ``u`` and the plant
 (saturation, rate limit; the log keeps the *applied* ``u`` and the command as ``u_cmd``), and in the
 plant itself (parameter drift).  Per-sample fault flags are logged in ``SimulationResult.faults``.
+
+One period of :func:`simulate` is four small parts, each its own object: the measurement chain
+(:class:`_Measurements`: noise, sensor faults, feedback loss), the controller's ``step``, the actuator
+chain (:class:`_Actuator`: saturation, rate limit, anti-windup report) and the integrator
+(:func:`_integrator`), with :class:`_Log` keeping what the result reports.  ``engine = "compiled"``
+(default) runs the plant's and the reference's traced functions (:meth:`lbdnn.plants.Plant.compile`),
+``"reference"`` the same Python equations.
 """
 from __future__ import annotations
 
@@ -137,30 +144,17 @@ def simulate(plant: Plant, controller: Controller, reference: Reference, x0, xd0
         raise SettingsError("noise", f"must have shape ({steps}, {2 * n}), got {noise.shape}")
     faults = opt.faults
     inj = FaultInjector(faults, plant, steps, dt, seed=opt.fault_seed, scale=opt.fault_scale) if faults.active else None
-    meas_faults = inj is not None and faults.measurement_active
     t = np.arange(steps) * dt
-    xs = np.empty((steps, 2 * n))
-    us = np.empty((steps, m))
-    u_cmd = np.empty((steps, m)) if (inj is not None and faults.actuator.active) else None
-    ys = np.full((steps, 2 * n), np.nan) if meas_faults else None
-    f_true = np.empty((steps, n))
-    f_est = np.full((steps, n), np.nan) if controller.has_model else None
-    lost = np.zeros(steps, dtype=bool)
-    diag_log: dict[str, list] = {}
-    every = max(1, int(round(opt.test_every / dt)))
-    test_t, test_err = [], []
-    f_test = plant.f_batch(test_points) if (test_points is not None and hasattr(controller, "model_estimate")) else None
-    has_net = controller.model_estimate(np.zeros(2 * n)) is not None
-    engine = _engine(opt, inj)
-    substeps = 1 if opt.integrator == "euler" else opt.substeps
-    h = dt / substeps
+    sensor = _Measurements(opt, inj, noise, t, n)
+    actuator = _Actuator(inj, controller)
+    log = _Log(plant, controller, steps, test_points, opt.test_every, dt)
+    advance = _integrator(opt, inj, dt)
     bound = opt.divergence_bound
     controller.reset()
-    nan_mode = inj is not None and faults.dropout.active and faults.dropout.mode == "nan"
     saved_nan_is_lost = controller.nan_is_lost
-    if nan_mode:   # a dropped sample arrives as NaN: the controller treats it as lost feedback
+    if sensor.nan_mode:   # a dropped sample arrives as NaN: the controller treats it as lost feedback
         controller.nan_is_lost = True
-    P, f_test_plant = plant, plant
+    P = plant
     eager = _select_engine(opt.engine, plant, controller, reference)
     try:
         # Tiny matrices: threads only cost here.  Overflow/NaN inside a step is not warned about: the
@@ -169,52 +163,18 @@ def simulate(plant: Plant, controller: Controller, reference: Reference, x0, xd0
                                                                         divide="ignore"):
             for k in range(steps):
                 tk = t[k]
-                is_lost = opt.feedback.lost(tk)
-                if inj is None:
-                    meas = None if is_lost else (X if noise is None else X + noise[k])
-                else:
+                if inj is not None:
                     P = inj.plant_at(k, tk)
-                    y = X if noise is None else X + noise[k]
-                    if meas_faults:
-                        y = inj.measure(k, tk, y)
-                    dropped = inj.dropped(k, tk)
-                    meas = None if is_lost else (inj.deliver(y) if dropped else y)
-                    is_lost = is_lost or dropped
-                    if ys is not None and not is_lost:
-                        ys[k] = y
-                lost[k] = is_lost
+                meas, is_lost = sensor(k, tk, X)
                 u = controller.step(tk, meas)
                 u = np.asarray(u, dtype=float)
                 if u.shape != (m,):
                     raise LbdnnError(f"t = {tk:g} s: controller {controller.method!r} returned u of shape {u.shape}; "
                                      f"the plant takes ({m},)")
-                if inj is not None and u_cmd is not None:
-                    u_cmd[k] = u
-                    u = inj.actuate(k, u)
-                    if faults.actuator.report_applied:
-                        controller.report_applied(u)      # anti-windup: states advance with the applied u
-                xs[k] = X
-                us[k] = u
+                u = actuator(k, u)
                 f, g = P.fg(X[:n], X[n:])
-                f_true[k] = f
-                if f_est is not None:
-                    f_est[k] = controller.f_estimate(X) if not is_lost else controller.f_estimate(
-                        np.concatenate(reference.at(tk)[:2]))
-                for key, val in controller.diagnostics().items():
-                    diag_log.setdefault(key, []).append(val)
-                if has_net and f_test is not None and k % every == 0:
-                    if P is not f_test_plant:   # drift: the test set's true f changes with the plant
-                        f_test, f_test_plant = P.f_batch(test_points), P
-                    test_t.append(tk)
-                    test_err.append(float(np.mean(np.linalg.norm(f_test - controller.model_estimate(test_points), axis=1))))
-                if engine is not None:
-                    X = np.asarray(engine.advance(P, X, u, dt, (f, g)), dtype=float).reshape(2 * n)
-                elif opt.integrator == "euler":
-                    X = X + dt * np.concatenate((X[n:], f + g @ u))
-                elif P.compiled is not None:
-                    X = P.compiled.advance(X, u, h, substeps)
-                else:
-                    X = _rk4(P, X, u, h, substeps, fg0=(f, g))   # k1 from the f, g just logged
+                log.record(k, tk, X, u, f, is_lost, P, reference)
+                X = advance(P, X, u, f, g)
                 _check_divergence(tk + dt, X, u, controller, bound)
                 if progress is not None and (k + 1) % 200 == 0:
                     progress(200)
@@ -226,20 +186,138 @@ def simulate(plant: Plant, controller: Controller, reference: Reference, x0, xd0
         progress(steps % 200)
     xr, vr, _ = reference.sample(t)
     controller.finish(t[-1] + dt)   # θ̂(T): the last sample's update, before the final test-set error
-    if has_net and f_test is not None:
-        if P is not f_test_plant:
-            f_test = P.f_batch(test_points)
-        test_t.append(t[-1] + dt)
-        test_err.append(float(np.mean(np.linalg.norm(f_test - controller.model_estimate(test_points), axis=1))))
+    log.test_error(t[-1] + dt, P)
     return SimulationResult(
-        method=controller.method, t=t, x=xs[:, :n], xd=xs[:, n:], x_ref=xr, xd_ref=vr, u=us,
-        f_true=f_true, f_est=f_est, lost=lost,
-        test_t=np.array(test_t) if test_t else None, test_err=np.array(test_err) if test_err else None,
-        diagnostics={k: np.asarray(v, dtype=float) for k, v in diag_log.items()},
+        method=controller.method, t=t, x=log.xs[:, :n], xd=log.xs[:, n:], x_ref=xr, xd_ref=vr, u=log.us,
+        f_true=log.f_true, f_est=log.f_est, lost=sensor.lost,
+        test_t=np.array(log.test_t) if log.test_t else None,
+        test_err=np.array(log.test_err) if log.test_err else None,
+        diagnostics={k: np.asarray(v, dtype=float) for k, v in log.diag.items()},
         final_state=X, theta=getattr(controller, "theta", None),
-        u_cmd=u_cmd, y=ys, faults=dict(inj.flags) if inj is not None else {},
+        u_cmd=actuator.u_cmd, y=sensor.ys, faults=dict(inj.flags) if inj is not None else {},
         metadata=dict(opt.metadata),
     )
+
+
+class _Measurements:
+    """The measurement chain: true state → + noise → sensor faults (spikes, stuck) → feedback loss (the
+    schedule of ``SimulationOptions.feedback`` and the dropouts of ``faults.dropout``, one mask) → what the
+    controller receives (``None`` while lost; all-NaN for a dropout in ``"nan"`` mode)."""
+
+    def __init__(self, opt: SimulationOptions, inj, noise, t: np.ndarray, n: int):
+        self.inj, self.noise = inj, noise
+        self.scheduled = np.array([opt.feedback.lost(tk) for tk in t], dtype=bool)
+        self.lost = np.zeros(t.size, dtype=bool)
+        faults = opt.faults
+        self.sensor_faults = inj is not None and faults.measurement_active
+        self.nan_mode = inj is not None and faults.dropout.active and faults.dropout.mode == "nan"
+        #: the faulty sensor's output where the controller received it (NaN elsewhere), only with sensor faults
+        self.ys = np.full((t.size, 2 * n), np.nan) if self.sensor_faults else None
+
+    def __call__(self, k: int, tk: float, X: np.ndarray):
+        """``(measurement, lost)`` at sample ``k``."""
+        is_lost = bool(self.scheduled[k])
+        y = X if self.noise is None else X + self.noise[k]
+        inj = self.inj
+        if inj is None:
+            meas = None if is_lost else y
+        else:
+            if self.sensor_faults:
+                y = inj.measure(k, tk, y)
+            dropped = inj.dropped(k, tk)
+            meas = None if is_lost else (inj.deliver(y) if dropped else y)
+            is_lost = is_lost or dropped
+            if self.ys is not None and not is_lost:
+                self.ys[k] = y
+        self.lost[k] = is_lost
+        return meas, is_lost
+
+
+class _Actuator:
+    """The actuator chain: commanded ``u`` → saturation, rate limit (``faults.actuator``) → applied ``u``;
+    tells the controller the applied input when ``report_applied`` is set (anti-windup)."""
+
+    def __init__(self, inj, controller: Controller):
+        self.inj, self.controller = inj, controller
+        active = inj is not None and inj.cfg.actuator.active
+        self.report = active and inj.cfg.actuator.report_applied
+        #: the commands, where an actuator fault can make them differ from the applied input
+        self.u_cmd = np.empty((inj.steps, inj.m)) if active else None
+
+    def __call__(self, k: int, u: np.ndarray) -> np.ndarray:
+        if self.u_cmd is None:
+            return u
+        self.u_cmd[k] = u
+        u = self.inj.actuate(k, u)
+        if self.report:
+            self.controller.report_applied(u)      # anti-windup: states advance with the applied u
+        return u
+
+
+class _Log:
+    """What a run keeps per sample: the true state, the applied input, ``f`` and the controller's
+    estimate of it, its diagnostics, and the test-set error every ``test_every`` seconds."""
+
+    def __init__(self, plant, controller, steps, test_points, test_every, dt):
+        n, m = plant.n, plant.m
+        self.controller = controller
+        self.xs = np.empty((steps, 2 * n))
+        self.us = np.empty((steps, m))
+        self.f_true = np.empty((steps, n))
+        self.f_est = np.full((steps, n), np.nan) if controller.has_model else None
+        self.diag: dict[str, list] = {}
+        self.every = max(1, int(round(test_every / dt)))
+        self.test_t, self.test_err = [], []
+        self.points = test_points
+        self.has_net = controller.model_estimate(np.zeros(2 * n)) is not None
+        self.f_test = plant.f_batch(test_points) if (test_points is not None and self.has_net) else None
+        self.f_test_plant = plant
+
+    def record(self, k, tk, X, u, f, is_lost, P, reference):
+        ctrl = self.controller
+        self.xs[k] = X
+        self.us[k] = u
+        self.f_true[k] = f
+        if self.f_est is not None:
+            self.f_est[k] = ctrl.f_estimate(X) if not is_lost else ctrl.f_estimate(
+                np.concatenate(reference.at(tk)[:2]))
+        for key, val in ctrl.diagnostics().items():
+            self.diag.setdefault(key, []).append(val)
+        if self.f_test is not None and k % self.every == 0:
+            self.test_error(tk, P)
+
+    def test_error(self, tk, P):
+        """Log ``mean ‖f − Φ‖`` over the test points at ``tk`` (the plant ``P`` may have drifted)."""
+        if self.f_test is None:
+            return
+        if P is not self.f_test_plant:   # drift: the test set's true f changes with the plant
+            self.f_test, self.f_test_plant = P.f_batch(self.points), P
+        self.test_t.append(tk)
+        self.test_err.append(float(np.mean(np.linalg.norm(self.f_test - self.controller.model_estimate(self.points),
+                                                          axis=1))))
+
+
+def _integrator(opt: SimulationOptions, inj, dt: float):
+    """``advance(P, X, u, f, g) -> X(t + dt)``: the engine in the integrator slot, one Euler step, or
+    ``substeps`` RK4 steps (the plant's compiled advance where it has one)."""
+    engine = _engine(opt, inj)
+    if engine is not None:
+        def advance(P, X, u, f, g):
+            return np.asarray(engine.advance(P, X, u, dt, (f, g)), dtype=float).reshape(X.size)
+    elif opt.integrator == "euler":
+        def advance(P, X, u, f, g):
+            n = X.size // 2
+            return X + dt * np.concatenate((X[n:], f + g @ u))
+    else:
+        substeps = opt.substeps
+        h = dt / substeps
+
+        def advance(P, X, u, f, g):
+            c = P.compiled
+            if c is not None:
+                return c.advance(X, u, h, substeps)
+            return _rk4(P, X, u, h, substeps, fg0=(f, g))   # k1 from the f, g just logged
+    return advance
 
 
 def _engine(opt: SimulationOptions, inj) -> Integrator | None:
