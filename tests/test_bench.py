@@ -46,7 +46,7 @@ def test_bench_quick_writes_json(tmp_path, capsys):
         for key in ("step_us_median", "step_us_p95", "floor_us", "sim_100s_s"):
             assert np.isfinite(case[key]) and case[key] > 0, key
         assert case["step_us_p95"] >= case["step_us_median"]
-        assert set(case["parts_us_median"]) == {"network", "gamma", "theta", "observer", "control"}
+        assert set(case["parts_us_median"]) == {"network", "gamma", "theta", "observer", "diagnostics", "control"}
     m = data["machine"]
     assert m["matmul_GFLOPs"] > 0 and all(v > 0 for v in m["copy_bandwidth_GBps"].values())
     printed = capsys.readouterr().out

@@ -163,9 +163,9 @@ def _time_steps(ctrl, T, Y, count, parts=False):
     """Per-step wall time (µs) of ``ctrl.step`` replaying ``(T, Y)``; optionally per part."""
     ctrl.reset()
     clock, cpu = time.perf_counter_ns, time.thread_time_ns
-    total, split = [], {k: [] for k in ("network", "gamma", "theta", "observer", "control")}
+    total, split = [], {k: [] for k in ("network", "gamma", "theta", "observer", "diagnostics", "control")}
     cpu_total = []
-    sinks = {k: [0] for k in ("network", "gamma", "adapt", "observer")}
+    sinks = {k: [0] for k in ("network", "gamma", "adapt", "observer", "diagnostics")}
     timers = []
     if parts:
         timers = [_Timer(ctrl.network, "forward_and_jacobian", sinks["network"]),
@@ -173,6 +173,8 @@ def _time_steps(ctrl, T, Y, count, parts=False):
                   _Timer(ctrl.adaptation, "update", sinks["adapt"]),
                   _Timer(ctrl.observer, "estimate", sinks["observer"]),
                   _Timer(ctrl.observer, "advance", sinks["observer"])]
+        if getattr(ctrl, "excitation", None) is not None:
+            timers.append(_Timer(ctrl.excitation, "add", sinks["diagnostics"]))
     for tm in timers:
         tm.__enter__()
     try:
@@ -190,12 +192,14 @@ def _time_steps(ctrl, T, Y, count, parts=False):
             total.append(dt_ns / 1e3)
             cpu_total.append((c1 - c0) / 1e3)
             if parts:
-                net, gam, ada, obs = (sinks[k2][0] / 1e3 for k2 in ("network", "gamma", "adapt", "observer"))
+                net, gam, ada, obs, dia = (sinks[k2][0] / 1e3
+                                           for k2 in ("network", "gamma", "adapt", "observer", "diagnostics"))
                 split["network"].append(net)
                 split["gamma"].append(gam)
                 split["theta"].append(ada - gam)
                 split["observer"].append(obs)
-                split["control"].append(dt_ns / 1e3 - net - ada - obs)
+                split["diagnostics"].append(dia)
+                split["control"].append(dt_ns / 1e3 - net - ada - obs - dia)
     finally:
         for tm in reversed(timers):
             tm.__exit__()
@@ -302,6 +306,8 @@ def bench_case(case: Case, machine: dict, quick: bool) -> dict:
         "step_cpu_us_median": float(np.median(cpu_total)), "step_cpu_us_p95": float(np.percentile(cpu_total, 95)),
         "parts_us_median": {k: float(np.median(v)) for k, v in split.items()},
         "parts_us_p95": {k: float(np.percentile(v, 95)) for k, v in split.items()},
+        # the excitation diagnostics' cost is once per window: their mean, not their median, is their share
+        "parts_us_mean": {k: float(np.mean(v)) for k, v in split.items()},
         "autodiff_step_us_median": autodiff,
         "floor_us": fl, "floor_memory_us": fl_mem, "floor_flops_us": fl_flop, "floor_packed_us": fl_packed,
         "sim_100s_s": sim_s, "sim_scaled_from_s": sim_seconds,
@@ -321,15 +327,16 @@ def _ratio(v):
 
 def format_table(cases: list[dict]) -> str:
     """Two markdown tables: the step by part, then the step (wall and thread CPU) and its variants against the floor."""
-    head = ("| case | p | step median (µs) | p95 | network | Γ | θ̂ | observer | control | floor (µs) "
-            "| step/floor | floor, packed Γ (µs) | 100 s sim (s) |\n" + "|---" * 13 + "|\n")
+    head = ("| case | p | step median (µs) | p95 | network | Γ + θ̂ | observer | excitation diag. (mean) "
+            "| the rest | floor (µs) | step/floor | floor, packed Γ (µs) | 100 s sim (s) |\n" + "|---" * 13 + "|\n")
     rows = []
     for c in cases:
         pm = c["parts_us_median"]
         scaled = "" if c["sim_scaled_from_s"] == 100.0 else f" (×{100 / c['sim_scaled_from_s']:g})"
         rows.append(
             f"| {c['name']} | {c['p']} | {c['step_us_median']:.1f} | {c['step_us_p95']:.1f} | {pm['network']:.1f} "
-            f"| {pm['gamma']:.1f} | {pm['theta']:.1f} | {pm['observer']:.1f} | {pm['control']:.1f} "
+            f"| {pm['gamma'] + pm['theta']:.1f} | {pm['observer']:.1f} | {c['parts_us_mean']['diagnostics']:.1f} "
+            f"| {pm['control']:.1f} "
             f"| {c['floor_us']:.1f} | {_ratio(c['step_us_median'] / c['floor_us'])} | {c['floor_packed_us']:.1f} "
             f"| {c['sim_100s_s']:.2f}{scaled} |")
     backends = sorted({b for c in cases for b in c.get("autodiff_step_us_median", {})})
