@@ -18,9 +18,29 @@ def test_cache_lives_outside_the_sources(tmp_path):
             "m.num_params)); print(os.environ['NUMBA_CACHE_DIR'])")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
                          env={"LBDNN_CACHE_DIR": str(tmp_path), "PATH": "/usr/bin:/bin"})
-    assert out.stdout.strip() == str(tmp_path)
+    from lbdnn.jit import kernel_digest
+
+    assert out.stdout.strip() == str(tmp_path / kernel_digest())
     assert any(tmp_path.rglob("*.nbi")), "the compiled kernels were not cached in LBDNN_CACHE_DIR"
     assert not list(PKG.rglob("*.nbi")), "numba cache files next to the sources"
+
+
+def test_editing_a_callee_kernel_starts_a_fresh_cache(tmp_path):
+    """numba would reuse a caller's cached code after its callee's file changed; the digest prevents it."""
+    import shutil
+
+    from lbdnn.jit import kernel_digest
+
+    copy = tmp_path / "lbdnn"
+    shutil.copytree(PKG, copy, ignore=shutil.ignore_patterns("__pycache__"))
+    code = "import lbdnn.jit as j; print(j.kernel_digest())"
+    env = {"PYTHONPATH": str(tmp_path), "PATH": "/usr/bin:/bin", "LBDNN_CACHE_DIR": str(tmp_path / "c")}
+    first = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, env=env).stdout
+    assert first.strip() == kernel_digest()
+    ls = copy / "adaptation" / "least_squares.py"
+    ls.write_text(ls.read_text() + "\n# an edit\n")
+    second = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, env=env).stdout
+    assert second.strip() != first.strip()
 
 
 def test_reference_engine_is_the_same_kernel_run_eagerly():

@@ -4,24 +4,44 @@ Every piece of the control law (network, Γ step, θ̂ step, projection, observe
 plain function over arrays and scalars, decorated with :func:`kernel`.  numba compiles it on first use;
 ``kernel_fn.py_func`` is the same source run eagerly by Python, which is all the *reference* engine is.
 
-Compiled machine code is cached across processes in ``$LBDNN_CACHE_DIR`` or else
+Compiled machine code is cached across processes under ``$LBDNN_CACHE_DIR`` or else
 ``$XDG_CACHE_HOME/lbdnn/numba`` (default ``~/.cache/lbdnn/numba``) — never next to the sources — so a
 second process, and every sweep worker, loads it instead of compiling again.  ``NUMBA_CACHE_DIR`` must be
 set before numba is imported, hence this module is the only place lbdnn imports numba from.
+
+The cache lives in a subfolder named by a digest of every kernel's source file (:func:`kernel_digest`).
+numba checks only the file of the function it loads, and a cached kernel carries its callees compiled
+in: after an edit of ``least_squares.py`` alone, ``composite_step`` (in ``composite.py``) would still run
+the old Γ step.  With the digest, changing any file that defines a kernel starts a fresh cache.
 """
 from __future__ import annotations
 
+import hashlib
 import os
 from pathlib import Path
 
 
+def kernel_digest() -> str:
+    """A digest of the source of every lbdnn module that defines a kernel (``@kernel``)."""
+    root = Path(__file__).resolve().parent
+    h = hashlib.sha1()
+    for path in sorted(root.rglob("*.py")):
+        text = path.read_bytes()
+        if b"@kernel" in text:
+            h.update(path.relative_to(root).as_posix().encode() + b"\0" + text)
+    return h.hexdigest()[:16]
+
+
 def cache_dir() -> Path:
-    """Where compiled kernels are cached (``$LBDNN_CACHE_DIR``, else the user cache directory)."""
+    """Where compiled kernels are cached: ``$LBDNN_CACHE_DIR`` (else the user cache directory), in the
+    subfolder of this version of the kernels' sources."""
     explicit = os.environ.get("LBDNN_CACHE_DIR")
     if explicit:
-        return Path(explicit)
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return Path(base) / "lbdnn" / "numba"
+        base = Path(explicit)
+    else:
+        home = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+        base = Path(home) / "lbdnn" / "numba"
+    return base / kernel_digest()
 
 
 os.environ.setdefault("NUMBA_CACHE_DIR", str(cache_dir()))
