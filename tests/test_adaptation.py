@@ -56,7 +56,7 @@ def test_update_equals_exact_inverse_form(seed, beta0):
     for _ in range(5):
         H = rng.normal(size=(2, p))
         G = gain.Gamma.copy()
-        beta = gain.forgetting(gain.norm_est)
+        beta = gain.forgetting(gain.ub_max)
         a = np.exp(-beta * dt)
         c = dt if beta == 0 else -np.expm1(-beta * dt) / beta
         expected = np.linalg.inv(a * np.linalg.inv(G) + c * H.T @ H)
@@ -71,6 +71,21 @@ def test_gamma_norm_stays_below_kappa_without_excitation():
     ev = np.linalg.eigvalsh(gain.Gamma)
     assert 1.99 < ev[-1] < 2.0 + 1e-9
     assert abs(gain.norm_est - ev[-1]) < 1e-6
+
+
+@given(seed=st.integers(0, 2**31 - 1), p=st.integers(3, 25), n=st.integers(1, 3),
+       dt=st.sampled_from([1e-3, 0.01, 0.05]), gamma0=st.sampled_from([0.1, 1.0, 1.99]),
+       scale=st.sampled_from([0.0, 0.1, 1.0, 10.0]))
+def test_forgetting_never_lets_the_norm_of_gamma_pass_kappa0(seed, p, n, dt, gamma0, scale):
+    """β = β0 (1 − ū/κ0) with the certificate ū ≥ ‖Γ‖: while β0 Δt < 1, ‖Γ‖ ≤ ū < κ0 at every step (the
+    bound the paper's proof assumes), whatever the regressor."""
+    rng = np.random.default_rng(seed)
+    gain = LeastSquaresGain(p, gamma0, beta0=10.0, kappa0=2.0, lambda_min=1e-9, lambda_max=4.0)
+    for _ in range(150):
+        H = rng.normal(size=(n, p)) * scale * (rng.random() < 0.5)
+        gain.update(H, dt)
+        top = np.linalg.eigvalsh(gain.Gamma)[-1]
+        assert top <= gain.ub_max * (1 + 1e-12) and gain.ub_max < 2.0
 
 
 def test_gamma_freezes_at_the_lower_bound():

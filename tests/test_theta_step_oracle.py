@@ -35,7 +35,7 @@ def test_theta_step_equals_dense_inverse_form(seed, n, p, dt, alpha3, fast):
         th = law.theta.copy()
         H = rng.normal(size=(n, p)) * rng.choice([0.1, 1.0, 5.0])
         r, E = rng.normal(size=n), rng.normal(size=n)
-        beta = law.gain.forgetting(law.gain.norm_est)
+        beta = law.gain.forgetting(law.gain.ub_max)
         a = np.exp(-beta * dt)
         c = dt if beta == 0 else -np.expm1(-beta * dt) / beta
         G_plus = np.linalg.inv(a * np.linalg.inv(G) + c * H.T @ H)

@@ -28,8 +28,13 @@ which also re-tightens both certificates.  A candidate outside the bounds is not
 applied, and from then on Γ is frozen — the "otherwise 0" branch of the law: the
 trajectory has reached the boundary of the admissible set.
 
-‖Γ‖ for β is tracked by one warm-started power-iteration step per update
-(within 0.3 % of the exact norm), capped by ``ū``.
+β uses the certificate: ``β = β0 (1 − ū/κ0)``.  An upper bound of ‖Γ‖ is what the paper's proof
+needs (‖Γ‖ ≤ κ0 for all t): with ``ū₀ < κ0`` and ``β0 Δt < 1``, ``ū⁺ = ū e^{β Δt}`` increases towards
+κ0 but never reaches it, so ``λ_max(Γ) ≤ ū < κ0`` at every step.  A power-iteration estimate (a
+*lower* bound) let ‖Γ‖ pass κ0 (by up to 0.16 % on the paper's two-link runs).  ``ū`` is tight where
+Γ's top direction is one the regressor does not excite (most of them, ``p ≫ n``): there ‖Γ‖ grows by
+exactly ``1/a`` per step, as ``ū`` does.  The warm-started power-iteration step per update is kept as
+a diagnostic (``norm_est``, logged as ``gamma_norm``; within 0.3 % of the exact norm).
 
 One implementation (:func:`gain_step`, a numba kernel; ``fast=False`` runs it eagerly).  Γ is stored
 full and symmetric and streamed through once per step: the rank-n update ``Γ⁺ = (Γ − WWᵀ)/a``
@@ -51,7 +56,7 @@ from ..jit import eager, kernel
 GAIN_STATE = np.dtype([
     ("ub_max", "f8"),        # certificate ū ≥ λ_max(Γ)
     ("ub_inv", "f8"),        # certificate ρ̄ ≥ λ_max(Γ⁻¹)
-    ("norm_est", "f8"),      # warm-started power-iteration estimate of ‖Γ‖ (capped by ū)
+    ("norm_est", "f8"),      # warm-started power-iteration estimate of ‖Γ‖ (capped by ū; a diagnostic)
     ("beta", "f8"),          # β used by the last step
     ("inv_a", "f8"),         # 1/a of the deferred update
     ("frozen", "i8"),        # 1 once a candidate left the bounds: Γ is held ("otherwise 0")
@@ -273,7 +278,7 @@ def gain_step(G, H, y, dt, beta0, kappa0, lam_min, lam_max, st, v, Kt, Wt, S, L,
     s0["deferred"] = 0
     if s0["frozen"] != 0:
         return False
-    beta = forgetting(beta0, kappa0, s0["norm_est"])
+    beta = forgetting(beta0, kappa0, s0["ub_max"])     # an upper bound of ‖Γ‖: Γ never passes κ0
     s0["beta"] = beta
     a = math.exp(-beta * dt)
     c = dt if beta * dt < 1e-12 else -math.expm1(-beta * dt) / beta
@@ -461,8 +466,8 @@ class LeastSquaresGain:
         return self._Kt, self._Wt, self._S, self._L
 
     def forgetting(self, norm: float) -> float:
-        """β = β0 (1 − ‖Γ‖/κ0), floored at 0."""
-        return max(0.0, self.beta0 * (1.0 - norm / self.kappa0))
+        """β = β0 (1 − ‖Γ‖/κ0), floored at 0 (the step uses ``norm = ub_max``)."""
+        return forgetting(self.beta0, self.kappa0, norm)
 
     def matvec(self, v: np.ndarray) -> np.ndarray:
         """``Γ v`` for a vector, or ``Γ V`` for a ``(p, k)`` array."""
