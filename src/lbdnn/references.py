@@ -5,8 +5,10 @@ from abc import ABC, abstractmethod
 
 import numpy as np
 
+from .traced import Traceable
 
-class Reference(ABC):
+
+class Reference(Traceable, ABC):
     """A desired trajectory; :meth:`__call__` returns ``(x_d, ẋ_d, ẍ_d)`` at ``t``.
 
     Controllers and the simulator evaluate it through :meth:`at` and :meth:`sample`, which use the
@@ -37,36 +39,14 @@ class Reference(ABC):
         """Trace :meth:`__call__` once with a CasADi symbol for ``t`` and use the trace in :meth:`at` and
         :meth:`sample` (a trajectory that cannot be traced, or whose trace disagrees with it at a few
         times, stays as it is; :attr:`compile_note` says why).  Idempotent; returns ``self``."""
-        from .traced import fingerprint
+        return super().compile()
 
-        fp = fingerprint(self)
-        if fp is not None and self.__dict__.get("_compile_fp") == fp:
-            return self                     # traced (or found untraceable) as it is now
-        self.__dict__["_compiled"], self.__dict__["_compile_note"], self.__dict__["_compile_fp"] = None, "", fp
-        if fp is None:
-            self.__dict__["_compile_note"] = f"{type(self).__name__}'s attributes do not pickle"
-            return self
+    def _trace(self, fp):
         try:
             traced = TracedReference(self)
         except Exception as exc:  # noqa: BLE001 — an untraceable trajectory runs as written; the reason is kept
-            self.__dict__["_compile_note"] = f"could not be traced with CasADi: {type(exc).__name__}: {exc}"
-            return self
-        self.__dict__["_compiled"], self.__dict__["_compile_note"] = traced.check(self)
-        return self
-
-    @property
-    def compiled(self):
-        """The traced trajectory (:class:`TracedReference`) or ``None``."""
-        return self.__dict__.get("_compiled")
-
-    @property
-    def compile_note(self) -> str:
-        """Why :meth:`compile` left this reference as written ("" when traced or never asked)."""
-        return self.__dict__.get("_compile_note", "")
-
-    def __getstate__(self):
-        # copies and pickles are untraced (CasADi buffers do not pickle)
-        return {k: v for k, v in self.__dict__.items() if not k.startswith("_compile")}
+            return None, f"could not be traced with CasADi: {type(exc).__name__}: {exc}"
+        return traced.check(self)
 
 
 class TracedReference:

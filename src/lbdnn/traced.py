@@ -48,6 +48,43 @@ class Buffered:
         return self.results
 
 
+class Traceable:
+    """What a plant and a reference share: ``compile()`` traces the object once (``_trace``, written by
+    each), remembers the result with the :func:`fingerprint` of the attributes it was traced from, and
+    leaves copies and pickles untraced.  The trace and its note live in the instance's ``__dict__``."""
+
+    def _trace(self, fp: bytes) -> tuple[object | None, str]:
+        """``(traced function, "")`` or ``(None, why not)``; ``fp``: the attributes' fingerprint."""
+        raise NotImplementedError
+
+    def compile(self):
+        """Trace once (see the class's own docs); idempotent, and again after an attribute changed;
+        returns ``self``."""
+        fp = fingerprint(self)
+        if fp is not None and self.__dict__.get("_compile_fp") == fp:
+            return self                     # traced (or found untraceable) as it is now
+        if fp is None:
+            traced, note = None, f"{type(self).__name__}'s attributes do not pickle, so a change to them could not be noticed"
+        else:
+            traced, note = self._trace(fp)
+        self.__dict__.update(_compiled=traced, _compile_note=note, _compile_fp=fp)
+        return self
+
+    @property
+    def compiled(self):
+        """The traced functions, or ``None`` (not compiled, or not traceable)."""
+        return self.__dict__.get("_compiled")
+
+    @property
+    def compile_note(self) -> str:
+        """Why :meth:`compile` left this object as written ("" when traced or never asked)."""
+        return self.__dict__.get("_compile_note", "")
+
+    def __getstate__(self):
+        # copies and pickles are untraced (a copy may change its parameters; CasADi buffers do not pickle)
+        return {k: v for k, v in self.__dict__.items() if not k.startswith("_compile")}
+
+
 def fingerprint(obj) -> bytes | None:
     """A digest of ``obj``'s attributes (``None`` when they do not pickle): a trace is stale once they change."""
     state = {k: v for k, v in vars(obj).items() if not k.startswith("_compile")}

@@ -11,10 +11,11 @@ from abc import ABC, abstractmethod
 
 import numpy as np
 
+from ..traced import Traceable
 from .ops import NUMPY
 
 
-class Plant(ABC):
+class Plant(Traceable, ABC):
     """A second-order, fully actuated plant.
 
     Attributes
@@ -56,32 +57,14 @@ class Plant(ABC):
         Idempotent; compiling again after an attribute changed rebuilds.  The simulator and the
         controllers call it; ``engine = "reference"`` runs without it.
         """
+        return super().compile()
+
+    def _trace(self, fp):
         if type(self).fg is not Plant.fg:   # its own fg (e.g. Pinocchio's): nothing of ours to compile
-            self.__dict__["_compile_note"] = f"{type(self).__name__} evaluates fg itself"
-            return self
-        from ..traced import fingerprint
+            return None, f"{type(self).__name__} evaluates fg itself"
         from .compiled_model import compile_plant
 
-        fp = fingerprint(self)
-        if fp is not None and self.__dict__.get("_compile_fp") == fp:
-            return self                     # compiled (or found uncompilable) as it is now
-        self.__dict__["_compiled"], self.__dict__["_compile_note"] = compile_plant(self, fp)
-        self.__dict__["_compile_fp"] = fp
-        return self
-
-    @property
-    def compiled(self):
-        """The plant's :class:`~lbdnn.plants.compiled_model.CompiledPlant`, or ``None`` (not compiled, or not compilable)."""
-        return self.__dict__.get("_compiled")
-
-    @property
-    def compile_note(self) -> str:
-        """Why :meth:`compile` left this plant eager ("" when compiled or never asked)."""
-        return self.__dict__.get("_compile_note", "")
-
-    def __getstate__(self):
-        # copies and pickles are uncompiled (a copy may change its parameters; CasADi buffers do not pickle)
-        return {k: v for k, v in self.__dict__.items() if not k.startswith("_compile")}
+        return compile_plant(self)
 
     def fg(self, x, xdot) -> tuple[np.ndarray, np.ndarray]:
         """Both ``f`` and ``g`` at ``x`` and ``xdot`` in one evaluation (what the simulator uses)."""

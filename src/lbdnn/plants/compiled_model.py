@@ -70,11 +70,8 @@ class CompiledPlant:
         return ca.Function(f"advance{steps}", [X, u, h], [ca.densify(rk4(deriv, X, h, steps))])
 
 
-def compile_plant(plant, fp: bytes | None) -> tuple[CompiledPlant | None, str]:
-    """Compile ``plant``, whose attributes have the :func:`~lbdnn.traced.fingerprint` ``fp`` (or explain why
-    not): ``(compiled, "")`` or ``(None, reason)``."""
-    if fp is None:
-        return None, f"{type(plant).__name__}'s attributes do not pickle, so a change to them could not be noticed"
+def compile_plant(plant) -> tuple[CompiledPlant | None, str]:
+    """Compile ``plant`` (or explain why not): ``(compiled, "")`` or ``(None, reason)``."""
     try:
         cp = CompiledPlant(plant)
     except Exception as exc:  # noqa: BLE001 — a plant that cannot be traced runs eagerly; the reason is kept
