@@ -3,6 +3,7 @@ import dataclasses
 
 import numpy as np
 import pytest
+from hypothesis import given, settings, strategies as st
 
 from lbdnn.experiments import preset
 from lbdnn.controllers import PDController, ObserverBasedController
@@ -146,3 +147,29 @@ def test_ten_by_ten_network_is_stable_at_paper_gains():
     assert not met["diverged"]
     assert np.all(np.isfinite(res.theta))
     assert np.linalg.norm(res.e[-50:], axis=1).max() < 0.05
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), n=st.integers(1, 6), extra=st.integers(0, 3))
+def test_g_pinv_kernel_equals_the_pseudo_inverse(seed, n, extra):
+    """g⁺ v of the kernel (LU with pivoting) against numpy's SVD pseudo-inverse, square and wide g."""
+    from lbdnn.controllers.base import apply_g_pinv
+
+    rng = np.random.default_rng(seed)
+    g = rng.normal(size=(n, n + extra)) + 3 * np.eye(n, n + extra)
+    v = rng.normal(size=n)
+    np.testing.assert_allclose(apply_g_pinv(g, v, 0.0), np.linalg.pinv(g) @ v, rtol=1e-9, atol=1e-12)
+
+
+def test_g_pinv_refuses_bad_shapes_and_values():
+    from lbdnn.controllers.base import apply_g_pinv
+    from lbdnn.errors import ControllerError
+
+    with pytest.raises(ControllerError, match="shape"):
+        apply_g_pinv(np.eye(2), np.ones(3), 0.1)
+    with pytest.raises(ControllerError, match="not finite"):
+        apply_g_pinv(np.array([[1.0, np.nan], [0.0, 1.0]]), np.ones(2), 0.2)
+    with pytest.raises(SingularInputMatrixError, match="t = 0.3 s"):
+        apply_g_pinv(np.zeros((2, 2)), np.ones(2), 0.3)
+    with pytest.raises(SingularInputMatrixError):
+        apply_g_pinv(np.array([[1.0, 0.0], [0.0, 1e-14]]), np.ones(2), 0.4)

@@ -28,9 +28,9 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from .controllers.base import Controller
-from .integrate import rk4
 from .errors import DivergenceError, LbdnnError, SettingsError
 from .faults import FaultConfig, FaultInjector
+from .integrate import rk4
 from .plants.base import Plant
 from .references import Reference
 from .results import SimulationResult

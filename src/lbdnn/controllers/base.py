@@ -97,6 +97,8 @@ def apply_g_pinv(g: np.ndarray, v: np.ndarray, t: float, cond_limit: float = 1e1
     """
     g = np.ascontiguousarray(g, dtype=float)
     v = np.ascontiguousarray(v, dtype=float)
+    if g.ndim != 2 or v.shape != (g.shape[0],):   # the kernel does not check its indices
+        raise ControllerError(f"t = {t:g} s: g⁺ v needs g of shape (n, m) and v of shape (n,), got {g.shape} and {v.shape}")
     out = np.empty(g.shape[1])
     status = g_pinv_solve(g, v, out)
     if status == 0:
