@@ -31,7 +31,8 @@ for title, cls in SECTIONS:
         if dataclasses.is_dataclass(f.type) or f.name in ("gains", "network", "sim", "metrics", "mpc", "robot", "mujoco"):
             continue
         default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
-        out.append(f"| `{f.name}` | `{default!r}` | {docs.get(f.name, '')} |")
+        meaning = " ".join(docs.get(f.name, "").split())   # a table cell is one line
+        out.append(f"| `{f.name}` | `{default!r}` | {meaning} |")
     out.append("")
 
 from lbdnn import limits  # noqa: E402
