@@ -36,11 +36,13 @@ class SingularInputMatrixError(LbdnnError, ArithmeticError):
 
 
 class DivergenceError(LbdnnError, ArithmeticError):
-    """The simulation left its allowed region; names the time and the quantity."""
+    """The simulation left its allowed region; names the time and the quantity (``rule`` says how it left:
+    by default it exceeds ``bound``)."""
 
-    def __init__(self, t: float, quantity: str, value: float, bound: float):
+    def __init__(self, t: float, quantity: str, value: float, bound: float, rule: str = "exceeds the bound"):
         self.t = t
         self.quantity = quantity
         self.value = value
         self.bound = bound
-        super().__init__(f"simulation diverged at t = {t:g} s: {quantity} = {value:.3g} exceeds the bound {bound:.3g}")
+        self.rule = rule
+        super().__init__(f"simulation diverged at t = {t:g} s: {quantity} = {value:.3g} {rule} {bound:.3g}")

@@ -24,13 +24,22 @@ n×n solve on top of the O(n p²) work already done.
 One implementation (:func:`composite_step`, a numba kernel): ``K = Γ⁺Hᵀ`` comes from the gain
 step (:func:`~lbdnn.adaptation.least_squares.gain_step`, O(n²p)), so the θ̂ step costs one product
 ``Γ⁺y`` and an n×n Cholesky solve.  ``fast=False`` runs the same kernels eagerly in Python.
+
+The authors' discretization of the same law, for reproducing their code, is another kernel
+(:func:`composite_euler_step`, :class:`EulerCompositeAdaptation`): explicit Euler of Γ̇ with the exact
+‖Γ‖₂ and no eigenvalue bounds, then ``θ̂ ← θ̂ + Δt proj(Γ⁺y)`` with the new Γ — explicit in E, so
+stable only while ``Δt α3 λ_max(Γ⁺HᵀH) < 2``, and Γ⁺ itself can lose definiteness.
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
+from ..errors import DivergenceError
 from ..jit import eager, kernel
-from .least_squares import LeastSquaresGain, cholesky_small, cholesky_solve, gain_step, gamma_times
+from .least_squares import (EulerGain, LeastSquaresGain, cholesky_small, cholesky_solve, euler_gain_step,
+                            gain_step, gamma_times, symv)
 from .projection import BallProjection, euler_step_clipped, project_out, projection_weight
 
 
@@ -88,6 +97,33 @@ def composite_step(theta, G, H, r, E, dt, alpha3, k_theta, theta_bar, proj_den, 
     return weight > 0.0
 
 
+@kernel
+def composite_euler_step(theta, G, H, r, E, dt, alpha3, k_theta, theta_bar, proj_den, radius,
+                         beta0, kappa0, st, Kt, ev, y, direction, Gg):
+    """The authors' order: Γ by explicit Euler first (:func:`~lbdnn.adaptation.least_squares.euler_gain_step`),
+    then ``θ̂ ← θ̂ + Δt proj(Γ⁺ (Hᵀ(r + α3 E) − k_θ θ̂))`` with the new Γ, and the radial clip.
+
+    Returns ``(projection active, λ_min(Γ⁺))``; a λ_min ≤ 0 leaves θ̂ unchanged (the caller reports the
+    divergence).  ``y``, ``direction``, ``Gg`` (p) are work buffers; ``ev`` receives Γ⁺'s eigenvalues.
+    """
+    n, p = H.shape
+    for q in range(p):                                  # y = Φ'ᵀ(r + α3 E) − k_θ θ̂
+        acc = 0.0
+        for i in range(n):
+            acc += H[i, q] * (r[i] + alpha3 * E[i])
+        y[q] = acc - k_theta * theta[q]
+    lam_min = euler_gain_step(G, H, dt, beta0, kappa0, st, Kt, ev)
+    if not lam_min > 0.0:
+        return False, lam_min
+    symv(G, y, direction)
+    weight = projection_weight(theta, direction, theta_bar, proj_den)
+    if weight > 0.0:
+        symv(G, theta, Gg)
+        project_out(theta, direction, weight, Gg)
+    euler_step_clipped(theta, direction, dt, radius)
+    return weight > 0.0, lam_min
+
+
 class CompositeAdaptation:
     """θ̂ and Γ of the composite Lb-DNN."""
 
@@ -124,3 +160,37 @@ class CompositeAdaptation:
 
     def diagnostics(self) -> dict:
         return {"theta_norm": float(np.sqrt(self.theta @ self.theta)), **self.gain.diagnostics()}
+
+
+class EulerCompositeAdaptation(CompositeAdaptation):
+    """The composite law in the authors' discretization (``gains.adaptation_step = "euler"``).
+
+    Parameters as for :class:`CompositeAdaptation`, with an :class:`~lbdnn.adaptation.least_squares.EulerGain`
+    as ``gain``.  A step that leaves Γ not positive definite raises
+    :class:`~lbdnn.errors.DivergenceError` naming the step (its time is unknown here: ``nan``, which the
+    controller replaces by the sample's).
+    """
+
+    #: what a loss of definiteness is called in the error
+    QUANTITY = 'λ_min(Γ) after the explicit-Euler Γ step (gains.adaptation_step = "euler")'
+
+    def __init__(self, theta0, gain: EulerGain, alpha3, k_theta, projection, fast: bool = True):
+        if not isinstance(gain, EulerGain):
+            raise TypeError(f"the explicit-Euler composite law steps an EulerGain, got {type(gain).__name__}")
+        super().__init__(theta0, gain, alpha3, k_theta, projection, fast)
+
+    def kernel_args(self, n: int) -> tuple:
+        """What follows ``(θ, Γ, H, r, E, Δt)`` in :func:`composite_euler_step` for an n-row regressor."""
+        pr, g = self.projection, self.gain
+        return (self.alpha3, self.k_theta, pr.theta_bar, pr._den, pr.radius, g.beta0, g.kappa0, g.state,
+                g._buffers(n)[0], g._ev, *self._work)
+
+    def update(self, dt: float, H: np.ndarray, r: np.ndarray, E: np.ndarray) -> None:
+        H = np.ascontiguousarray(H, dtype=float)
+        step = composite_euler_step if self.fast else eager(composite_euler_step)
+        active, lam_min = step(self.theta, self.gain._G, H, np.ascontiguousarray(r, dtype=float),
+                               np.ascontiguousarray(E, dtype=float), float(dt), *self.kernel_args(H.shape[0]))
+        if active:
+            self.projection.active_steps += 1
+        if not lam_min > 0.0:
+            raise DivergenceError(math.nan, self.QUANTITY, float(lam_min), 0.0, rule="is not above the bound")

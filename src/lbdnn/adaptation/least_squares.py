@@ -506,3 +506,75 @@ class LeastSquaresGain:
     def diagnostics(self) -> dict:
         return {"gamma_norm": self.norm_est, "lambda_min_gamma_lb": 1.0 / self.ub_inv, "beta": self.beta,
                 "gamma_frozen": float(self.frozen)}
+
+
+@kernel
+def euler_gain_step(G, H, dt, beta0, kappa0, st, Kt, ev):
+    """The authors' discretization of eq. (13): one explicit-Euler step of ``Γ̇ = βΓ − ΓHᵀHΓ``.
+
+        β = β0 (1 − ‖Γ‖₂/κ0),      Γ ← Γ + Δt (βΓ − K Kᵀ),      K = ΓHᵀ
+
+    with the exact spectral norm of the Γ before the step (``st["norm_est"]``, kept exact here).  After the
+    step the new Γ's eigenvalues are computed (``ev``, ascending; O(p³), which the exact ‖Γ‖₂ of the next
+    step needs anyway), so its definiteness is known for free.  No eigenvalue bounds are applied (the
+    authors' code has none); returns λ_min(Γ⁺), which the caller must check: the step is not positive
+    definite when ``Δt λ(Γ) ‖H‖² > 1 + Δtβ`` in some direction, and an indefinite Γ diverges.
+
+    ``forgetting`` floors β at 0, as the authors' formula does not; it never acts here while Δt β0 ≤ 1, as
+    then ``λ_max(Γ⁺) ≤ (1 + Δtβ) λ_max(Γ) < κ0`` whenever ``λ_max(Γ) < κ0``.  ``Kt`` (n×p) is a work buffer
+    (afterwards ``(Γ_old Hᵀ)ᵀ``); ``st`` the :data:`GAIN_STATE` record (no deferred update is ever made).
+    """
+    s0 = st[0]
+    n, p = H.shape
+    beta = forgetting(beta0, kappa0, s0["norm_est"])
+    s0["beta"] = beta
+    for i in range(n):                                   # K = ΓHᵀ (rows of Kt)
+        for j in range(p):
+            acc = 0.0
+            for q in range(p):
+                acc += G[j, q] * H[i, q]
+            Kt[i, j] = acc
+    for j in range(p):
+        for q in range(p):
+            acc = 0.0
+            for i in range(n):
+                acc += Kt[i, j] * Kt[i, q]
+            G[j, q] += dt * (beta * G[j, q] - acc)
+    w = np.linalg.eigvalsh(G)
+    for q in range(p):
+        ev[q] = w[q]
+    s0["norm_est"] = max(abs(w[0]), w[p - 1])            # ‖Γ⁺‖₂, exact, for the next step's β
+    s0["ub_max"] = w[p - 1]
+    s0["ub_inv"] = 1.0 / w[0] if w[0] > 0.0 else math.inf
+    s0["updates"] += 1
+    return w[0]
+
+
+class EulerGain(LeastSquaresGain):
+    """Γ(t) stepped by explicit Euler with the exact ‖Γ‖₂ (:func:`euler_gain_step`), as the authors' code does.
+
+    For reproducing that code (``gains.adaptation_step = "euler"``).  Parameters as for
+    :class:`LeastSquaresGain`; ``lambda_min`` and ``lambda_max`` only check Γ(0): the step applies no bounds,
+    and a Γ that is no longer positive definite is the caller's to report (:meth:`update` returns λ_min).
+    Every step costs an O(p³) symmetric eigendecomposition (≈ the exact norm's cost); its eigenvalues are
+    kept, so the diagnostics' λ(Γ) are exact and free.
+    """
+
+    def reset(self) -> None:
+        super().reset()
+        self._ev = (np.full(self.p, self._scalar0) if self._scalar0 is not None
+                    else np.linalg.eigvalsh(self.Gamma))
+
+    def kernel_args(self, n: int) -> tuple:
+        """What follows ``(G, H, dt)`` in :func:`euler_gain_step` for an n-row regressor."""
+        return (self.beta0, self.kappa0, self.state, self._buffers(n)[0], self._ev)
+
+    def update(self, H: np.ndarray, dt: float) -> float:
+        """One Euler step of Γ over ``dt`` with regressor ``H = Φ'`` (n×p); returns λ_min of the new Γ."""
+        H = np.ascontiguousarray(H, dtype=float)
+        step = euler_gain_step if self.fast else eager(euler_gain_step)
+        return float(step(self._G, H, float(dt), *self.kernel_args(H.shape[0])))
+
+    def exact_eigenvalues(self) -> np.ndarray:
+        """All eigenvalues of Γ, ascending: those the last step computed (no extra work)."""
+        return self._ev.copy()
