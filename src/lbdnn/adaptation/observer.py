@@ -6,6 +6,11 @@
 with ``r̂(t0) = r(t0)`` and ``f̂(t0) = 0``.  ``ṙ̃`` is never needed.  States step
 once per control period by forward Euler (stable at the paper's gains:
 the error dynamics ``ṙ̃ = f̃ − α2 r̃`` have ``Δt·α2 = 0.1``).
+
+Timing of f̂ (:data:`TIMINGS`).  ``same-sample`` (default): the f̂ used at sample k is formed from r_k and
+r̂_k, as the law reads.  ``previous-sample``: it is formed from r_{k−1} and r̂_k — at the end of the
+previous sample, as the authors' code does — one sample older in r.  Both are first-order
+discretizations of the same observer (they differ by O(Δt)); ``r̃ = r_k − r̂_k`` drives the step in both.
 """
 from __future__ import annotations
 
@@ -14,13 +19,17 @@ import numpy as np
 from ..jit import kernel
 
 
+#: When f̂ is formed (module docstring): from the ``r`` of the sample where it is used, or of the one before.
+TIMINGS = ("same-sample", "previous-sample")
+
+
 @kernel
-def observer_estimate(r, r_hat, integral, r_tilde0, k_f, r_tilde, f_hat):
-    """``r̃ = r − r̂`` and ``f̂ = k_f (r̃ − r̃(t0)) + ∫(k_f α2 + 1) r̃`` at the current sample."""
+def observer_estimate(r, r_f, r_hat, integral, r_tilde0, k_f, r_tilde, f_hat):
+    """``r̃ = r − r̂`` and ``f̂ = k_f (r_f − r̂ − r̃(t0)) + ∫(k_f α2 + 1) r̃`` at the current sample; ``r_f`` is
+    ``r`` (same-sample timing) or the previous sample's ``r`` (previous-sample timing)."""
     for i in range(r.shape[0]):
-        rt = r[i] - r_hat[i]
-        r_tilde[i] = rt
-        f_hat[i] = k_f * (rt - r_tilde0[i]) + integral[i]
+        r_tilde[i] = r[i] - r_hat[i]
+        f_hat[i] = k_f * ((r_f[i] - r_hat[i]) - r_tilde0[i]) + integral[i]
 
 
 @kernel
@@ -33,11 +42,19 @@ def observer_advance(dt, e, r, gu, xdd_ref, alpha1, alpha2, k_f, r_tilde, f_hat,
 
 
 class StateDerivativeObserver:
-    """Estimates ``f(x, ẋ)`` from ``r`` and the applied input."""
+    """Estimates ``f(x, ẋ)`` from ``r`` and the applied input.
 
-    def __init__(self, n: int, alpha1: float, alpha2: float, k_f: float):
+    ``n`` is the number of coordinates, ``alpha1``, ``alpha2``, ``k_f`` the gains of the law above;
+    ``timing`` (one of :data:`TIMINGS`) is the sample whose ``r`` forms f̂.
+    """
+
+    def __init__(self, n: int, alpha1: float, alpha2: float, k_f: float, timing: str = "same-sample"):
+        if timing not in TIMINGS:
+            raise ValueError(f"observer timing must be one of {list(TIMINGS)}, got {timing!r}")
         self.n = n
         self.alpha1, self.alpha2, self.k_f = float(alpha1), float(alpha2), float(k_f)
+        self.timing = timing
+        self._keeps_r = timing == "previous-sample"   # decided once: advance() keeps its r to form f̂
         self.reset()
 
     def reset(self) -> None:
@@ -46,6 +63,7 @@ class StateDerivativeObserver:
         self.r_tilde0 = np.zeros(self.n)
         self.f_hat = np.zeros(self.n)
         self._r_tilde = np.zeros(self.n)
+        self._r_f = None        # previous-sample timing: the r of the last advance, which forms f̂
         self.started = False
 
     def estimate(self, r: np.ndarray) -> np.ndarray:
@@ -54,7 +72,8 @@ class StateDerivativeObserver:
         if not self.started:
             self.r_hat[:] = r
             self.started = True
-        observer_estimate(r, self.r_hat, self.integral, self.r_tilde0, self.k_f, self._r_tilde, self.f_hat)
+        r_f = r if self._r_f is None else self._r_f
+        observer_estimate(r, r_f, self.r_hat, self.integral, self.r_tilde0, self.k_f, self._r_tilde, self.f_hat)
         return self.f_hat
 
     def advance(self, dt: float, e: np.ndarray, r: np.ndarray, gu: np.ndarray, xdd_ref: np.ndarray) -> None:
@@ -63,6 +82,8 @@ class StateDerivativeObserver:
         observer_advance(float(dt), c(e, dtype=float), c(r, dtype=float), c(gu, dtype=float),
                          c(xdd_ref, dtype=float), self.alpha1, self.alpha2, self.k_f, self._r_tilde, self.f_hat,
                          self.r_hat, self.integral)
+        if self._keeps_r:
+            self._r_f = np.array(r, dtype=float)
 
     def state(self) -> dict:
         return {"r_hat": self.r_hat.copy(), "integral": self.integral.copy(), "f_hat": self.f_hat.copy()}
