@@ -69,14 +69,32 @@ class Gains:
     """θ̄: radius of the projection ball for θ̂ (not given in the paper; well above ‖θ̂(0)‖ ≈ √(p/12))."""
     proj_eps: float = 1.0
     """ε: width of the projection's boundary layer; ‖θ̂‖ ≤ θ̄ + ε always."""
+    adaptation_step: str = "exact"
+    """Discretization of the composite law's Γ and θ̂ steps: ``exact`` (the exact rank-n step of Γ within its
+    eigenvalue bounds, then the semi-implicit θ̂ step) or ``euler`` (the authors' code: explicit Euler of Γ̇
+    with the exact ‖Γ‖₂ and no eigenvalue bounds, then explicit Euler of θ̂ with the new Γ; an O(p³)
+    eigendecomposition per step, and a Γ that loses positive definiteness ends the run as diverged;
+    docs/reproducing.md)."""
+    observer_timing: str = "same-sample"
+    """When the observer forms f̂ (observer-based and composite methods): ``same-sample`` (from r and r̂ of the
+    sample where f̂ is used) or ``previous-sample`` (from the previous sample's r, as the authors' code)."""
 
     @property
     def gamma_max_value(self) -> float:
         return 2.0 * self.kappa0 if self.gamma_max is None else self.gamma_max
 
     def validate(self, prefix="gains.") -> None:
+        from .adaptation.observer import TIMINGS
+        from .controllers.feedback import ADAPTATION_STEPS
+
+        choices = {"adaptation_step": tuple(ADAPTATION_STEPS), "observer_timing": TIMINGS}
         for f in fields(self):
             v = getattr(self, f.name)
+            if f.name in choices:
+                if v not in choices[f.name]:
+                    raise SettingsError(f"{prefix}{f.name}", f"must be one of {list(choices[f.name])}, got {v!r}"
+                                        + did_you_mean(v, choices[f.name]))
+                continue
             if v is None:
                 continue
             _positive(prefix, f.name, v, allow_zero=f.name in ("k_theta",))

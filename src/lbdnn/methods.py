@@ -45,7 +45,8 @@ def _composite(cfg: ExperimentConfig, plant, reference, network, theta0):
     return composite_controller(plant, reference, network, theta0, alpha1=g.alpha1, alpha2=g.alpha2, alpha3=g.alpha3,
                                 k_r=g.k_r, k_f=g.k_f, k_theta=g.k_theta, gamma0=g.gamma0, beta0=g.beta0,
                                 kappa0=g.kappa0, gamma_min=g.gamma_min, gamma_max=g.gamma_max_value,
-                                theta_bar=g.theta_bar, proj_eps=g.proj_eps)
+                                theta_bar=g.theta_bar, proj_eps=g.proj_eps, adaptation_step=g.adaptation_step,
+                                observer_timing=g.observer_timing)
 
 
 def _tracking(cfg: ExperimentConfig, plant, reference, network, theta0):
@@ -56,7 +57,7 @@ def _tracking(cfg: ExperimentConfig, plant, reference, network, theta0):
 
 def _observer(cfg: ExperimentConfig, plant, reference, network, theta0):
     g = cfg.gains
-    return ObserverBasedController(plant, reference, g.alpha1, g.k_r, g.alpha2, g.k_f)
+    return ObserverBasedController(plant, reference, g.alpha1, g.k_r, g.alpha2, g.k_f, g.observer_timing)
 
 
 def _pd(cfg: ExperimentConfig, plant, reference, network, theta0):

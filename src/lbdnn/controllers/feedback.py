@@ -13,11 +13,17 @@ import numpy as np
 
 from ..adaptation import (BallProjection, CompositeAdaptation, LeastSquaresGain, StateDerivativeObserver,
                           TrackingAdaptation)
+from ..adaptation.composite import EulerCompositeAdaptation
 from ..adaptation.diagnostics import ExcitationMonitor
+from ..adaptation.least_squares import EulerGain
+from ..errors import DivergenceError
 from ..network import Network
 from ..plants.base import Plant
 from ..references import Reference
 from .base import Controller, apply_g_pinv
+
+#: The discretizations of the composite law (``gains.adaptation_step``): the Γ gain and θ̂ law of each.
+ADAPTATION_STEPS = {"exact": (LeastSquaresGain, CompositeAdaptation), "euler": (EulerGain, EulerCompositeAdaptation)}
 
 
 @dataclass
@@ -111,15 +117,16 @@ class ObserverBasedController(PDController):
     """Observer-based disturbance rejection (Han 2009): ``w = f̂`` from the observer.
 
     ``plant``, ``reference``, ``alpha1``, ``k_r``: as for :class:`PDController`; ``alpha2`` and ``k_f``:
-    the state-derivative observer's gains α2 and k_f.
+    the state-derivative observer's gains α2 and k_f; ``observer_timing`` the sample whose ``r`` forms f̂
+    (:data:`lbdnn.adaptation.observer.TIMINGS`).
     """
 
     method = "observer"
     has_model = True
 
-    def __init__(self, plant, reference, alpha1, k_r, alpha2, k_f):
+    def __init__(self, plant, reference, alpha1, k_r, alpha2, k_f, observer_timing: str = "same-sample"):
         super().__init__(plant, reference, alpha1, k_r)
-        self.observer = StateDerivativeObserver(plant.n, alpha1, alpha2, k_f)
+        self.observer = StateDerivativeObserver(plant.n, alpha1, alpha2, k_f, observer_timing)
 
     def reset(self):
         super().reset()
@@ -198,7 +205,10 @@ class LbDNNController(PDController):
         s = self._prev
         if self.observer is not None:
             self.observer.advance(dt, s.e, s.r, s.gu, s.xdd_ref)
-        self.adaptation.update(dt, s.H, s.r, s.E)
+        try:
+            self.adaptation.update(dt, s.H, s.r, s.E)
+        except DivergenceError as exc:   # the law knows its step, not the clock: the time is this sample's
+            raise DivergenceError(self._t_prev + dt, exc.quantity, exc.value, exc.bound, exc.rule) from None
         if self.excitation is not None:
             self.excitation.add(s.H, dt)
 
@@ -229,7 +239,8 @@ def composite_controller(plant, reference, network, theta0, *, alpha1, alpha2, a
                          gamma0, beta0, kappa0, gamma_min, gamma_max, theta_bar, proj_eps,
                          excitation_window: float | None = 1.0,
                          excitation_threshold: float = 1e-6,
-                         excitation_gamma: bool = True) -> LbDNNController:
+                         excitation_gamma: bool = True, adaptation_step: str = "exact",
+                         observer_timing: str = "same-sample") -> LbDNNController:
     """The paper's composite Lb-DNN controller.
 
     ``plant`` and ``reference``: the system and its desired trajectory; ``network`` is Φ and ``theta0`` θ̂(0).
@@ -244,10 +255,18 @@ def composite_controller(plant, reference, network, theta0, *, alpha1, alpha2, a
     λ_min/λ_max(Γ), once per window; docs/diagnostics.md).  ``excitation_gamma=False`` leaves out
     the exact λ(Γ) — an O(p³) ``eigvalsh`` per window, ≈ 80 ms at p = 1062, too long for a hard
     real-time step — keeping the per-step certified bounds ``gamma_norm`` and ``lambda_min_gamma_lb``.
+
+    ``adaptation_step`` (a key of :data:`ADAPTATION_STEPS`) picks the discretization of the Γ and θ̂
+    steps: ``exact`` (the rank-n step of Γ with its bounds, the semi-implicit θ̂ step) or ``euler`` (the
+    authors' explicit Euler with the exact ‖Γ‖₂, no eigenvalue bounds; a Γ that loses definiteness ends
+    the run as diverged).  ``observer_timing``: as for :class:`ObserverBasedController`.
     """
-    gain = LeastSquaresGain(network.num_params, gamma0, beta0, kappa0, gamma_min, gamma_max)
-    adapt = CompositeAdaptation(theta0, gain, alpha3, k_theta, BallProjection(theta_bar, proj_eps))
-    obs = StateDerivativeObserver(plant.n, alpha1, alpha2, k_f)
+    if adaptation_step not in ADAPTATION_STEPS:
+        raise ValueError(f"adaptation_step must be one of {list(ADAPTATION_STEPS)}, got {adaptation_step!r}")
+    gain_cls, law_cls = ADAPTATION_STEPS[adaptation_step]
+    gain = gain_cls(network.num_params, gamma0, beta0, kappa0, gamma_min, gamma_max)
+    adapt = law_cls(theta0, gain, alpha3, k_theta, BallProjection(theta_bar, proj_eps))
+    obs = StateDerivativeObserver(plant.n, alpha1, alpha2, k_f, observer_timing)
     mon = None if excitation_window is None else ExcitationMonitor(
         network.num_params, excitation_window, excitation_threshold, gain=gain if excitation_gamma else None)
     return LbDNNController(plant, reference, network, adapt, alpha1, k_r, observer=obs, method="composite",
