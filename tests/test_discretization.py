@@ -189,8 +189,8 @@ def test_euler_divergence_through_the_cli_has_no_traceback(tmp_path, capsys):
 
 def test_ten_by_ten_euler_keeps_gamma_definite_early():
     """The 10×10 network at α3 = 20 (p = 1062): the authors' order (Γ first, the new Γ in the θ̂ step)
-    survives t = 0; its Γ stays positive definite over the first 0.3 s (the longer run is in
-    docs/reproducing.md)."""
+    survives t = 0 and its Γ stays positive definite over the first 0.3 s.  Over 100 s (too long for a
+    test: ≈ 90 ms a sample) it loses definiteness at t = 41.37 s and is reported so (docs/reproducing.md)."""
     cfg = from_dict({"sim": {"duration": 0.3}, "network": {"hidden_layers": 10, "neurons": 10},
                      "gains": {"adaptation_step": "euler"}})
     ctx = prepare(cfg)
