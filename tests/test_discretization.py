@@ -235,3 +235,4 @@ def test_previous_sample_timing_through_feedback_loss():
     for method in ("composite", "observer"):
         res, met = run_method(cfg, method)
         assert not met["diverged"] and res.lost.sum() == 50 and np.all(np.isfinite(res.u))
+
