@@ -68,7 +68,7 @@ def diagnostics_figure(results: dict, out, title: str = "", intervals=(), stem: 
     if rank_required is not None:
         a_r.axhline(rank_required, color="k", lw=0.8, ls="-.", label=f"verdict needs > {rank_required:g} in every window")
     panels = ((a_g, "eigenvalues of Γ", "Least-squares gain Γ", True),
-              (a_b, "β (1/s)", "Forgetting factor β = β0 (1 − ‖Γ‖/κ0)", False),
+              (a_b, "β (1/s)", "Forgetting factor β = β0 (1 − ū/κ0), ū ≥ ‖Γ‖ certified", False),
               (a_t, "‖θ̂‖", "Weight norm ‖θ̂‖", False),
               (a_e, "λ_max(W)", "Window information W = ∫_window Φ'ᵀΦ' dt: λ_max", True),
               (a_l, "λ_min(W) / λ_max(W)", "Full-rank excitation level λ_min/λ_max", True),
