@@ -37,7 +37,7 @@ def test_compiled_fg_and_advance_equal_the_eager_ones(make):
         np.testing.assert_allclose(f1, f0, rtol=1e-13, atol=1e-13)
         np.testing.assert_allclose(g1, g0, rtol=1e-13, atol=1e-13)
         X = np.concatenate((x, xd))
-        for steps in (1, 4):
+        for steps in (1, 4, 11):
             np.testing.assert_allclose(plant.compiled.advance(X, u, 0.0025, steps), _rk4(eager, X, u, 0.0025, steps),
                                        rtol=1e-12, atol=1e-13)
     f, g = plant.fg(x, xd)

@@ -52,12 +52,19 @@ class CompiledPlant:
         f, g = self._fg(x, xdot)
         return f.copy(), g.reshape(self.m, self.n).T.copy()
 
+    #: up to this many RK4 steps are traced as one function; more (``sim.substeps`` allows 1000) repeat
+    #: the one-step function, so that a large count cannot blow up the graph or the time to build it
+    UNROLL = 8
+
     def advance(self, X, u, h: float, steps: int) -> np.ndarray:
         """``[x, ẋ]`` after ``steps`` RK4 steps of size ``h`` from ``X`` with ``u`` held (a fresh array)."""
-        call = self._advance.get(steps)
+        unrolled = steps if steps <= self.UNROLL else 1
+        call = self._advance.get(unrolled)
         if call is None:
-            call = self._advance[steps] = Buffered(self._build_advance(steps))
-        return call(X, u, h)[0].copy()
+            call = self._advance[unrolled] = Buffered(self._build_advance(unrolled))
+        for _ in range(steps // unrolled):
+            X = call(X, u, h)[0]
+        return X.copy()
 
     def _build_advance(self, steps: int):
         ca, n, fg = self._ca, self.n, self._fg_fn
