@@ -100,9 +100,14 @@ def apply_g_pinv(g: np.ndarray, v: np.ndarray, t: float, cond_limit: float = 1e1
     if g.ndim != 2 or v.shape != (g.shape[0],):   # the kernel does not check its indices
         raise ControllerError(f"t = {t:g} s: g⁺ v needs g of shape (n, m) and v of shape (n,), got {g.shape} and {v.shape}")
     out = np.empty(g.shape[1])
-    status = g_pinv_solve(g, v, out)
+    check_pinv_status(g_pinv_solve(g, v, out), g, t, cond_limit)
+    return out
+
+
+def check_pinv_status(status: int, g: np.ndarray, t: float, cond_limit: float = 1e12) -> None:
+    """Raise what a :func:`g_pinv_solve` status means at time ``t`` (nothing for a clean solve)."""
     if status == 0:
-        return out
+        return
     if status == 1:
         what = "g" if not np.all(np.isfinite(g)) else "the commanded acceleration g u"
         raise ControllerError(f"t = {t:g} s: {what} is not finite (state or reference out of range)")
@@ -110,7 +115,6 @@ def apply_g_pinv(g: np.ndarray, v: np.ndarray, t: float, cond_limit: float = 1e1
     cond = float(np.linalg.cond(a))
     if status == 2 or cond > cond_limit:
         raise SingularInputMatrixError(t, cond)
-    return out
 
 
 class Controller(ABC):

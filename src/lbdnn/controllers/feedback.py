@@ -20,10 +20,47 @@ from ..errors import DivergenceError
 from ..network import Network
 from ..plants.base import Plant
 from ..references import Reference
-from .base import Controller, apply_g_pinv
+from ..jit import kernel
+from .base import Controller, apply_g_pinv, check_pinv_status, g_pinv_solve
 
 #: The discretizations of the composite law (``gains.adaptation_step``): the Γ gain and θ̂ law of each.
 ADAPTATION_STEPS = {"exact": (LeastSquaresGain, CompositeAdaptation), "euler": (EulerGain, EulerCompositeAdaptation)}
+
+
+@kernel
+def tracking_errors(x, xdot, x_d, xdot_d, alpha1, e, r):
+    """``e = x − x_d`` and ``r = ė + α1 e`` into ``e``, ``r``."""
+    for i in range(x.shape[0]):
+        ei = x[i] - x_d[i]
+        e[i] = ei
+        r[i] = (xdot[i] - xdot_d[i]) + alpha1 * ei
+
+
+@kernel
+def input_effect(g, u, gu):
+    """``gu = g u``: what the input does to ẍ (the observer integrates it; one order of the sum, so an
+    applied input reported back equal to the command gives the same bits)."""
+    n, m = g.shape
+    for i in range(n):
+        acc = 0.0
+        for j in range(m):
+            acc += g[i, j] * u[j]
+        gu[i] = acc
+
+
+@kernel
+def control_input(xddot_d, e, r, w, alpha1, k_r, g, u, gu):
+    """The control law (module docstring): ``v = ẍ_d − (α1 + k_r) r + (α1² − 1) e − w``, ``u = g⁺ v`` and
+    ``g u`` into ``u``, ``gu``; returns :func:`~lbdnn.controllers.base.g_pinv_solve`'s status."""
+    n = g.shape[0]
+    v = np.empty(n)
+    c_r = alpha1 + k_r
+    c_e = alpha1 * alpha1 - 1.0
+    for i in range(n):
+        v[i] = xddot_d[i] - c_r * r[i] + c_e * e[i] - w[i]
+    status = g_pinv_solve(g, v, u)
+    input_effect(g, u, gu)
+    return status
 
 
 @dataclass
@@ -59,6 +96,7 @@ class PDController(Controller):
         self.alpha1 = float(alpha1)
         self.k_r = float(k_r)
         self._pending = False   # previous sample was closed-loop: its data advance the states
+        self._no_w = np.zeros(self.n)   # w = 0: the PD law
 
     def reset(self) -> None:
         super().reset()
@@ -67,8 +105,9 @@ class PDController(Controller):
     def errors(self, t, x, xdot):
         """``e, r`` and the reference ``(x_d, ẋ_d, ẍ_d)`` at ``t`` for the state ``x`` and its derivative ``xdot``."""
         xr, vr, ar = self.reference.at(t)
-        e = x - xr
-        r = (xdot - vr) + self.alpha1 * e
+        e, r = np.empty(self.n), np.empty(self.n)
+        tracking_errors(np.ascontiguousarray(x, dtype=float), np.ascontiguousarray(xdot, dtype=float),
+                        np.ascontiguousarray(xr, dtype=float), np.ascontiguousarray(vr, dtype=float), self.alpha1, e, r)
         return e, r, xr, vr, ar
 
     def _compensation(self, t, X, e, r) -> np.ndarray | None:
@@ -86,13 +125,13 @@ class PDController(Controller):
         e, r, xr, vr, ar = self.errors(t, x, xdot)
         X = np.concatenate((x, xdot))
         w = self._compensation(t, X, e, r)
-        v = ar - (self.alpha1 + self.k_r) * r + (self.alpha1 ** 2 - 1.0) * e
-        if w is not None:
-            v -= w
-        g = self.plant.g(x, xdot)
-        u = apply_g_pinv(g, v, t)
+        g = np.ascontiguousarray(self.plant.g(x, xdot), dtype=float)
+        u, gu = np.empty(g.shape[1]), np.empty(self.n)
+        w = self._no_w if w is None else np.ascontiguousarray(w, dtype=float)
+        status = control_input(np.ascontiguousarray(ar, dtype=float), e, r, w, self.alpha1, self.k_r, g, u, gu)
+        check_pinv_status(status, g, t)
         self._g = g
-        self._store(e, r, g @ u, ar)
+        self._store(e, r, gu, ar)
         self._pending = True
         return u
 
@@ -100,7 +139,9 @@ class PDController(Controller):
         # anti-windup: the stored sample's g u becomes g u_applied
         prev = getattr(self, "_prev", None)
         if self._pending and prev is not None:
-            prev.gu = self._g @ u
+            gu = np.empty(self.n)
+            input_effect(self._g, np.ascontiguousarray(u, dtype=float), gu)
+            prev.gu = gu
 
     def _catch_up(self, dt):
         # The last sample with feedback advances the states over its own period before the outage (or the
