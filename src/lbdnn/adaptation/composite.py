@@ -39,7 +39,7 @@ import numpy as np
 from ..errors import DivergenceError
 from ..jit import eager, kernel
 from .least_squares import (EulerGain, LeastSquaresGain, cholesky_small, cholesky_solve, euler_gain_step,
-                            gain_step, gamma_times, symv)
+                            gain_step, gamma_times, matvec, symv)
 from .projection import BallProjection, euler_step_clipped, project_out, projection_weight
 
 
@@ -48,11 +48,7 @@ def gamma_tilde_from(H, Kt, L, Gv, hv, z, out):
     """``out = Γ̃ v = Γ⁺v − K (I/(Δt α3) + HK)⁻¹ H Γ⁺ v`` from ``Gv = Γ⁺v`` (Woodbury; ``out`` may be ``Gv``);
     ``Kt = (Γ⁺Hᵀ)ᵀ``, ``L`` the Cholesky factor of the n×n matrix."""
     n, p = H.shape
-    for i in range(n):
-        acc = 0.0
-        for q in range(p):
-            acc += H[i, q] * Gv[q]
-        hv[i] = acc
+    matvec(H, Gv, hv)
     cholesky_solve(L, hv, z)
     for q in range(p):
         acc = Gv[q]

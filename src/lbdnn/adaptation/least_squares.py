@@ -110,14 +110,18 @@ def cholesky_solve(L, b, z):
 
 
 @kernel
-def symv(G, v, out):
-    """``out = G v`` (rows of the full symmetric G: contiguous dots)."""
-    p = G.shape[0]
-    for r in range(p):
+def matvec(A, v, out):
+    """``out = A v``, one contiguous dot per row of ``A`` (any shape)."""
+    rows, cols = A.shape
+    for r in range(rows):
         s = 0.0
-        for c in range(p):
-            s += G[r, c] * v[c]
+        for c in range(cols):
+            s += A[r, c] * v[c]
         out[r] = s
+
+
+#: ``Γ v``: Γ is stored full and symmetric, so its product is the plain row-by-row one
+symv = matvec
 
 
 @kernel

@@ -15,7 +15,7 @@ from ..adaptation import (BallProjection, CompositeAdaptation, LeastSquaresGain,
                           TrackingAdaptation)
 from ..adaptation.composite import EulerCompositeAdaptation
 from ..adaptation.diagnostics import ExcitationMonitor
-from ..adaptation.least_squares import EulerGain
+from ..adaptation.least_squares import EulerGain, matvec
 from ..errors import DivergenceError
 from ..network import Network
 from ..plants.base import Plant
@@ -37,18 +37,6 @@ def tracking_errors(x, xdot, x_d, xdot_d, alpha1, e, r):
 
 
 @kernel
-def input_effect(g, u, gu):
-    """``gu = g u``: what the input does to ẍ (the observer integrates it; one order of the sum, so an
-    applied input reported back equal to the command gives the same bits)."""
-    n, m = g.shape
-    for i in range(n):
-        acc = 0.0
-        for j in range(m):
-            acc += g[i, j] * u[j]
-        gu[i] = acc
-
-
-@kernel
 def control_input(xddot_d, e, r, w, alpha1, k_r, g, u, gu):
     """The control law (module docstring): ``v = ẍ_d − (α1 + k_r) r + (α1² − 1) e − w``, ``u = g⁺ v`` and
     ``g u`` into ``u``, ``gu``; returns :func:`~lbdnn.controllers.base.g_pinv_solve`'s status."""
@@ -59,7 +47,7 @@ def control_input(xddot_d, e, r, w, alpha1, k_r, g, u, gu):
     for i in range(n):
         v[i] = xddot_d[i] - c_r * r[i] + c_e * e[i] - w[i]
     status = g_pinv_solve(g, v, u)
-    input_effect(g, u, gu)
+    matvec(g, u, gu)   # g u: the same kernel as report_applied's, so reporting the command back is bit for bit
     return status
 
 
@@ -140,7 +128,7 @@ class PDController(Controller):
         prev = getattr(self, "_prev", None)
         if self._pending and prev is not None:
             gu = np.empty(self.n)
-            input_effect(self._g, np.ascontiguousarray(u, dtype=float), gu)
+            matvec(self._g, np.ascontiguousarray(u, dtype=float), gu)
             prev.gu = gu
 
     def _catch_up(self, dt):
