@@ -173,3 +173,24 @@ def test_g_pinv_refuses_bad_shapes_and_values():
         apply_g_pinv(np.zeros((2, 2)), np.ones(2), 0.3)
     with pytest.raises(SingularInputMatrixError):
         apply_g_pinv(np.array([[1.0, 0.0], [0.0, 1e-14]]), np.ones(2), 0.4)
+
+
+def test_a_reference_or_g_of_the_wrong_shape_is_named_not_read_out_of_bounds():
+    """The control-law kernels do not check indices: shapes are checked before them."""
+    from lbdnn.errors import ControllerError
+    from lbdnn.references import Reference
+
+    class Short(Reference):
+        n = 2
+
+        def __call__(self, t):
+            return np.zeros(1), np.zeros(1), np.zeros(1)
+
+    class WideG(TwoLink):
+        def fg(self, x, xdot):
+            return np.zeros(2), np.eye(3)
+
+    with pytest.raises(ControllerError, match=r"x_d must have shape \(2,\), got \(1,\)"):
+        PDController(TwoLink(), Short(), 5.0, 5.0).step(0.0, np.zeros(4))
+    with pytest.raises(ControllerError, match=r"g must have shape \(2, 2\), got \(3, 3\)"):
+        PDController(WideG(), TwoLinkReference(), 5.0, 5.0).step(0.0, np.zeros(4))

@@ -16,7 +16,7 @@ from ..adaptation import (BallProjection, CompositeAdaptation, LeastSquaresGain,
 from ..adaptation.composite import EulerCompositeAdaptation
 from ..adaptation.diagnostics import ExcitationMonitor
 from ..adaptation.least_squares import EulerGain, matvec
-from ..errors import DivergenceError
+from ..errors import ControllerError, DivergenceError
 from ..network import Network
 from ..plants.base import Plant
 from ..references import Reference
@@ -25,6 +25,15 @@ from .base import Controller, apply_g_pinv, check_pinv_status, g_pinv_solve
 
 #: The discretizations of the composite law (``gains.adaptation_step``): the Γ gain and θ̂ law of each.
 ADAPTATION_STEPS = {"exact": (LeastSquaresGain, CompositeAdaptation), "euler": (EulerGain, EulerCompositeAdaptation)}
+
+
+def _shaped(t, what: str, value, shape: tuple) -> np.ndarray:
+    """``value`` as a contiguous float array of ``shape`` — the kernels below do not check their indices,
+    so a reference or a ``g`` of another shape must stop here, named, not be read out of bounds."""
+    a = np.ascontiguousarray(value, dtype=float)
+    if a.shape != shape:
+        raise ControllerError(f"t = {t:g} s: {what} must have shape {shape}, got {a.shape}")
+    return a
 
 
 @kernel
@@ -92,10 +101,11 @@ class PDController(Controller):
 
     def errors(self, t, x, xdot):
         """``e, r`` and the reference ``(x_d, ẋ_d, ẍ_d)`` at ``t`` for the state ``x`` and its derivative ``xdot``."""
-        xr, vr, ar = self.reference.at(t)
+        n = (self.n,)
+        xr, vr, ar = (_shaped(t, what, v, n) for what, v in zip(("x_d", "ẋ_d", "ẍ_d"), self.reference.at(t)))
         e, r = np.empty(self.n), np.empty(self.n)
-        tracking_errors(np.ascontiguousarray(x, dtype=float), np.ascontiguousarray(xdot, dtype=float),
-                        np.ascontiguousarray(xr, dtype=float), np.ascontiguousarray(vr, dtype=float), self.alpha1, e, r)
+        tracking_errors(np.ascontiguousarray(x, dtype=float), np.ascontiguousarray(xdot, dtype=float), xr, vr,
+                        self.alpha1, e, r)
         return e, r, xr, vr, ar
 
     def _compensation(self, t, X, e, r) -> np.ndarray | None:
@@ -113,10 +123,11 @@ class PDController(Controller):
         e, r, xr, vr, ar = self.errors(t, x, xdot)
         X = np.concatenate((x, xdot))
         w = self._compensation(t, X, e, r)
-        g = np.ascontiguousarray(self.plant.g(x, xdot), dtype=float)
-        u, gu = np.empty(g.shape[1]), np.empty(self.n)
+        m = self.plant.m
+        g = _shaped(t, "g", self.plant.g(x, xdot), (self.n, m))
+        u, gu = np.empty(m), np.empty(self.n)
         w = self._no_w if w is None else np.ascontiguousarray(w, dtype=float)
-        status = control_input(np.ascontiguousarray(ar, dtype=float), e, r, w, self.alpha1, self.k_r, g, u, gu)
+        status = control_input(ar, e, r, w, self.alpha1, self.k_r, g, u, gu)
         check_pinv_status(status, g, t)
         self._g = g
         self._store(e, r, gu, ar)
