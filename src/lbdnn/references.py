@@ -41,7 +41,7 @@ class Reference(Traceable, ABC):
         times, stays as it is; :attr:`compile_note` says why).  Idempotent; returns ``self``."""
         return super().compile()
 
-    def _trace(self, fp):
+    def _trace(self):
         try:
             traced = TracedReference(self)
         except Exception as exc:  # noqa: BLE001 — an untraceable trajectory runs as written; the reason is kept

@@ -21,6 +21,7 @@ chain (:class:`_Actuator`: saturation, rate limit, anti-windup report) and the i
 """
 from __future__ import annotations
 
+from contextlib import nullcontext
 from dataclasses import dataclass, field
 from typing import Protocol, runtime_checkable
 
@@ -34,6 +35,7 @@ from .integrate import rk4
 from .plants.base import Plant
 from .references import Reference
 from .results import SimulationResult
+from .traced import untraced
 
 
 @dataclass(frozen=True)
@@ -155,12 +157,12 @@ def simulate(plant: Plant, controller: Controller, reference: Reference, x0, xd0
     if sensor.nan_mode:   # a dropped sample arrives as NaN: the controller treats it as lost feedback
         controller.nan_is_lost = True
     P = plant
-    eager = _select_engine(opt.engine, plant, controller, reference)
+    traces = _select_engine(opt.engine, plant, controller, reference)
     try:
         # Tiny matrices: threads only cost here.  Overflow/NaN inside a step is not warned about: the
         # divergence check after the step stops the run and names the quantity that left its bound.
         with threadpool_limits(limits=1, user_api="blas"), np.errstate(over="ignore", invalid="ignore",
-                                                                        divide="ignore"):
+                                                                        divide="ignore"), traces:
             for k in range(steps):
                 tk = t[k]
                 if inj is not None:
@@ -180,8 +182,6 @@ def simulate(plant: Plant, controller: Controller, reference: Reference, x0, xd0
                     progress(200)
     finally:
         controller.nan_is_lost = saved_nan_is_lost
-        for obj, cached in eager:
-            obj.__dict__["_compiled"] = cached
     if progress is not None:
         progress(steps % 200)
     xr, vr, _ = reference.sample(t)
@@ -336,19 +336,19 @@ def _engine(opt: SimulationOptions, inj) -> Integrator | None:
     return integ
 
 
-def _select_engine(engine: str, plant: Plant, controller: Controller, reference: Reference) -> list:
-    """Compile the true plant, the controller's model and the references (``"compiled"``) or set their
-    traced functions aside for this run (``"reference"``); returns what to put back afterwards."""
+def _select_engine(engine: str, plant: Plant, controller: Controller, reference: Reference):
+    """Compile the true plant, the controller's model and the references (``"compiled"``), or run with their
+    traces set aside (``"reference"``); returns the context to run the loop in."""
     if engine not in ("compiled", "reference"):
         raise SettingsError("engine", f"must be 'compiled' or 'reference', got {engine!r}")
     objs = [o for o in {id(o): o for o in (plant, getattr(controller, "plant", None), reference,
                                            getattr(controller, "reference", None))}.values()
             if isinstance(o, (Plant, Reference))]
-    if engine == "compiled":
-        for o in objs:
-            o.compile()
-        return []
-    return [(o, o.__dict__.pop("_compiled")) for o in objs if o.compiled is not None]
+    if engine == "reference":
+        return untraced(objs)
+    for o in objs:
+        o.compile()
+    return nullcontext()
 
 
 def _check_divergence(t, X, u, controller, bound):

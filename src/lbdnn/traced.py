@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import hashlib
 import pickle
+from contextlib import contextmanager
 
 import numpy as np
 
@@ -53,8 +54,8 @@ class Traceable:
     each), remembers the result with the :func:`fingerprint` of the attributes it was traced from, and
     leaves copies and pickles untraced.  The trace and its note live in the instance's ``__dict__``."""
 
-    def _trace(self, fp: bytes) -> tuple[object | None, str]:
-        """``(traced function, "")`` or ``(None, why not)``; ``fp``: the attributes' fingerprint."""
+    def _trace(self) -> tuple[object | None, str]:
+        """``(traced function, "")`` or ``(None, why not)``."""
         raise NotImplementedError
 
     def compile(self):
@@ -66,7 +67,7 @@ class Traceable:
         if fp is None:
             traced, note = None, f"{type(self).__name__}'s attributes do not pickle, so a change to them could not be noticed"
         else:
-            traced, note = self._trace(fp)
+            traced, note = self._trace()
         self.__dict__.update(_compiled=traced, _compile_note=note, _compile_fp=fp)
         return self
 
@@ -86,12 +87,23 @@ class Traceable:
 
 
 def fingerprint(obj) -> bytes | None:
-    """A digest of ``obj``'s attributes (``None`` when they do not pickle): a trace is stale once they change."""
-    state = {k: v for k, v in vars(obj).items() if not k.startswith("_compile")}
+    """A digest of ``obj``'s pickled state (``None`` when it does not pickle): a trace is stale once it
+    changes.  The state is ``__getstate__``'s, so the trace itself never enters it."""
     try:
-        return hashlib.sha1(pickle.dumps((type(obj).__qualname__, state), protocol=4)).digest()
+        return hashlib.sha1(pickle.dumps((type(obj).__qualname__, obj.__getstate__()), protocol=4)).digest()
     except Exception:   # noqa: BLE001 — any unpicklable attribute: not traced, the Python path runs
         return None
+
+
+@contextmanager
+def untraced(objs):
+    """Run with the traces of ``objs`` set aside (the Python equations evaluated instead), then put back."""
+    saved = [(o, o.__dict__.pop("_compiled")) for o in objs if o.compiled is not None]
+    try:
+        yield
+    finally:
+        for o, traced in saved:
+            o.__dict__["_compiled"] = traced
 
 
 def agrees(a, b, rtol: float) -> bool:

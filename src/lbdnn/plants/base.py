@@ -59,7 +59,7 @@ class Plant(Traceable, ABC):
         """
         return super().compile()
 
-    def _trace(self, fp):
+    def _trace(self):
         if type(self).fg is not Plant.fg:   # its own fg (e.g. Pinocchio's): nothing of ours to compile
             return None, f"{type(self).__name__} evaluates fg itself"
         from .compiled_model import compile_plant
