@@ -58,6 +58,17 @@ def gamma_tilde_from(H, Kt, L, Gv, hv, z, out):
 
 
 @kernel
+def adaptation_target(theta, H, r, E, alpha3, k_theta, y):
+    """``y = Φ'ᵀ(r + α3 E) − k_θ θ̂``: the vector eq. (12) multiplies by Γ (both discretizations)."""
+    n, p = H.shape
+    for q in range(p):
+        acc = 0.0
+        for i in range(n):
+            acc += H[i, q] * (r[i] + alpha3 * E[i])
+        y[q] = acc - k_theta * theta[q]
+
+
+@kernel
 def composite_step(theta, G, H, r, E, dt, alpha3, k_theta, theta_bar, proj_den, radius,
                    beta0, kappa0, lam_min, lam_max, st, v, Kt, Wt, S, L, Gy, Gv, y, direction, Gg, hv, z):
     """Steps 1–3 of the module docstring (Γ first, then the semi-implicit θ̂ step, projection, clip).
@@ -66,13 +77,7 @@ def composite_step(theta, G, H, r, E, dt, alpha3, k_theta, theta_bar, proj_den, 
     are work buffers; the rest as for :func:`~lbdnn.adaptation.least_squares.gain_step`.
     """
     n, p = H.shape
-    for i in range(n):
-        hv[i] = r[i] + alpha3 * E[i]
-    for q in range(p):                                  # y = Φ'ᵀ(r + α3 E) − k_θ θ̂
-        acc = 0.0
-        for i in range(n):
-            acc += H[i, q] * hv[i]
-        y[q] = acc - k_theta * theta[q]
+    adaptation_target(theta, H, r, E, alpha3, k_theta, y)
     gain_step(G, H, y, dt, beta0, kappa0, lam_min, lam_max, st, v, Kt, Wt, S, L, Gy, Gv)   # 1. Γ first
     for i in range(n):                                  # S = I/(Δt α3) + H K,  K = Γ⁺Hᵀ
         for m in range(n):
@@ -102,12 +107,7 @@ def composite_euler_step(theta, G, H, r, E, dt, alpha3, k_theta, theta_bar, proj
     Returns ``(projection active, λ_min(Γ⁺))``; a λ_min ≤ 0 leaves θ̂ unchanged (the caller reports the
     divergence).  ``y``, ``direction``, ``Gg`` (p) are work buffers; ``ev`` receives Γ⁺'s eigenvalues.
     """
-    n, p = H.shape
-    for q in range(p):                                  # y = Φ'ᵀ(r + α3 E) − k_θ θ̂
-        acc = 0.0
-        for i in range(n):
-            acc += H[i, q] * (r[i] + alpha3 * E[i])
-        y[q] = acc - k_theta * theta[q]
+    adaptation_target(theta, H, r, E, alpha3, k_theta, y)
     lam_min = euler_gain_step(G, H, dt, beta0, kappa0, st, Kt, ev)
     if not lam_min > 0.0:
         return False, lam_min

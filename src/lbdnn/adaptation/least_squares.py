@@ -533,11 +533,7 @@ def euler_gain_step(G, H, dt, beta0, kappa0, st, Kt, ev):
     beta = forgetting(beta0, kappa0, s0["norm_est"])
     s0["beta"] = beta
     for i in range(n):                                   # K = ΓHᵀ (rows of Kt)
-        for j in range(p):
-            acc = 0.0
-            for q in range(p):
-                acc += G[j, q] * H[i, q]
-            Kt[i, j] = acc
+        matvec(G, H[i], Kt[i])
     for j in range(p):
         for q in range(p):
             acc = 0.0
