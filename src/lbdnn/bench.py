@@ -20,10 +20,13 @@ only) and the 7-DOF Franka Panda 5×5 (p = 237, Pinocchio plant, ``lbdnn run pan
 * a full 100 s closed-loop simulation on the default engine (controller + the compiled plant's RK4
   integration + logging, no measurement noise, no test-set logging).  For p = 1062 a 10 s run
   is timed and scaled by 10 (reported as ``sim_scaled_from_s``);
-* the wall time of the 100 s simulation's parts is dominated by the Python loop around the kernels:
-  every law is one numba kernel (:mod:`lbdnn.jit`), the plant and the reference are traced CasADi
-  functions (:meth:`lbdnn.plants.Plant.compile`), and ``sim.engine = "reference"`` runs the same
-  equations in Python for checking.
+* in a full run (no ``--quick``, no ``--cases``), the wall time of a whole ``lbdnn run two-link`` in a
+  fresh process (``run_two_link_s``).
+
+The default engine is what is timed: every law is one numba kernel (:mod:`lbdnn.jit`), the plant and the
+reference are traced CasADi functions (:meth:`lbdnn.plants.Plant.compile`).  The ``gamma`` part stays in
+the JSON for its readers but is 0 for the composite law, whose Γ step runs inside its θ̂ kernel: the
+table shows ``Γ + θ̂`` as one.
 
 Step timings replay the measurements of a recorded closed-loop run, so every
 variant sees the same data.  ``--quick`` runs a handful of iterations: it checks
