@@ -172,8 +172,9 @@ def gamma_pass(G, Wt, inv_a, deferred, H, y, pv, Kt, Gy, Gv):
     Each row first receives the deferred update of the previous step, ``Γ ← (Γ − WWᵀ)/a`` (``W`` in
     ``Wt``), and is written back; ``K = ΓHᵀ`` (into ``Kt``), ``Γy`` and ``Γv`` are then accumulated from
     the row while it is in cache.  Without a deferred update ``W = 0, 1/a = 1`` (one code path).  For
-    n = 2 four rows go together, so that each loaded element of ``Wt``, ``H``, ``y``, ``v`` serves four
-    rows (16 independent reductions: FMA-bound, not load-bound).
+    n = 2 two rows go together, so that each loaded element of ``Wt``, ``H``, ``y``, ``v`` serves two
+    rows: 8 independent reductions fit AVX2's 16 registers (four rows, 16 reductions, spilled: 30 %
+    slower at p = 157, 60 % at p = 1062, measured on Zen 3).
     """
     n, p = H.shape
     if not deferred:
@@ -208,26 +209,18 @@ def gamma_pass(G, Wt, inv_a, deferred, H, y, pv, Kt, Gy, Gv):
         return
     W0, W1, H0, H1 = Wt[0], Wt[1], H[0], H[1]
     j = 0
-    while j + 3 < p:
+    while j + 1 < p:
         a0, a1 = W0[j], W1[j]
         b0, b1 = W0[j + 1], W1[j + 1]
-        c0, c1 = W0[j + 2], W1[j + 2]
-        d0, d1 = W0[j + 3], W1[j + 3]
-        ra, rb, rc, rd = G[j], G[j + 1], G[j + 2], G[j + 3]
+        ra, rb = G[j], G[j + 1]
         sa0 = sa1 = sa2 = sa3 = 0.0
         sb0 = sb1 = sb2 = sb3 = 0.0
-        sc0 = sc1 = sc2 = sc3 = 0.0
-        sd0 = sd1 = sd2 = sd3 = 0.0
         for q in range(p):
             x0, x1 = W0[q], W1[q]
             ga = (ra[q] - (a0 * x0 + a1 * x1)) * inv_a      # symmetric in (j, q): see update_row
             gb = (rb[q] - (b0 * x0 + b1 * x1)) * inv_a
-            gc = (rc[q] - (c0 * x0 + c1 * x1)) * inv_a
-            gd = (rd[q] - (d0 * x0 + d1 * x1)) * inv_a
             ra[q] = ga
             rb[q] = gb
-            rc[q] = gc
-            rd[q] = gd
             h0, h1, yy, vv = H0[q], H1[q], y[q], pv[q]
             sa0 += ga * h0
             sa1 += ga * h1
@@ -237,20 +230,10 @@ def gamma_pass(G, Wt, inv_a, deferred, H, y, pv, Kt, Gy, Gv):
             sb1 += gb * h1
             sb2 += gb * yy
             sb3 += gb * vv
-            sc0 += gc * h0
-            sc1 += gc * h1
-            sc2 += gc * yy
-            sc3 += gc * vv
-            sd0 += gd * h0
-            sd1 += gd * h1
-            sd2 += gd * yy
-            sd3 += gd * vv
         Kt[0, j], Kt[1, j], Gy[j], Gv[j] = sa0, sa1, sa2, sa3
         Kt[0, j + 1], Kt[1, j + 1], Gy[j + 1], Gv[j + 1] = sb0, sb1, sb2, sb3
-        Kt[0, j + 2], Kt[1, j + 2], Gy[j + 2], Gv[j + 2] = sc0, sc1, sc2, sc3
-        Kt[0, j + 3], Kt[1, j + 3], Gy[j + 3], Gv[j + 3] = sd0, sd1, sd2, sd3
-        j += 4
-    while j < p:
+        j += 2
+    if j < p:
         a0, a1 = W0[j], W1[j]
         ra = G[j]
         sa0 = sa1 = sa2 = sa3 = 0.0
@@ -262,7 +245,6 @@ def gamma_pass(G, Wt, inv_a, deferred, H, y, pv, Kt, Gy, Gv):
             sa2 += ga * y[q]
             sa3 += ga * pv[q]
         Kt[0, j], Kt[1, j], Gy[j], Gv[j] = sa0, sa1, sa2, sa3
-        j += 1
 
 
 @kernel
