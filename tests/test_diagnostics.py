@@ -158,8 +158,8 @@ def test_composite_without_exact_gamma_spectrum_keeps_the_window_and_the_certifi
         ctrl = composite_controller(plant, ref, net, theta0, excitation_gamma=exact, **kw)
         calls = []
         gain = ctrl.adaptation.gain
-        exact_eig = gain.exact_eigenvalues
-        gain.exact_eigenvalues = lambda: calls.append(1) or exact_eig()
+        job = gain.spectrum_job
+        gain.spectrum_job = lambda: calls.append(1) or job()
         res = simulate(plant, ctrl, ref, cfg.x0, cfg.xd0, common.sim_options(cfg, ref), noise=common.noise_for(cfg, ref))
         runs.append((res, len(calls)))
     (with_g, n_with), (without, n_without) = runs
@@ -168,3 +168,34 @@ def test_composite_without_exact_gamma_spectrum_keeps_the_window_and_the_certifi
     for key in EXCITATION_KEYS + ("gamma_norm", "lambda_min_gamma_lb"):
         np.testing.assert_array_equal(without.diagnostics[key], with_g.diagnostics[key])
     assert np.array_equal(without.u, with_g.u)
+
+
+def test_background_windows_log_the_same_as_computed_in_the_step_and_pickle():
+    """The decompositions run on the diagnostics thread; the log is rebuilt to what the step would have
+    logged, bit for bit, and a monitor with windows in flight still pickles (they are finished first)."""
+    import pickle
+
+    cfg = _two_link(2.5)
+    ref = registry.build_reference(cfg)
+    runs = []
+    for background in (True, False):
+        plant, net = registry.build_plant(cfg), common.build_network(cfg)
+        ctrl = common.build_controller(cfg, "composite", plant, ref, network=net,
+                                       theta0=common.initial_weights(cfg, net))
+        ctrl.excitation = ExcitationMonitor(net.num_params, window=0.5, gain=ctrl.adaptation.gain,
+                                            background=background)
+        runs.append((simulate(plant, ctrl, ref, cfg.x0, cfg.xd0, common.sim_options(cfg, ref),
+                              noise=common.noise_for(cfg, ref)), ctrl))
+    (bg, ctrl_bg), (fg, _) = runs
+    assert set(bg.diagnostics) == set(fg.diagnostics)
+    for key in fg.diagnostics:
+        np.testing.assert_array_equal(bg.diagnostics[key], fg.diagnostics[key], err_msg=key)
+    assert np.isfinite(bg.diagnostics["lambda_min_gamma"][-1]) and bg.diagnostics["excitation_windows"][-1] == 4
+    mon = ctrl_bg.excitation
+    rng = np.random.default_rng(0)
+    for _ in range(50):                                  # one more window, closed and (maybe) in flight
+        mon.add(rng.standard_normal((2, mon.p)), 0.01)
+    copy = pickle.loads(pickle.dumps(mon))
+    assert copy.windows == mon.windows == 6
+    np.testing.assert_array_equal(copy.last_spectrum, mon.last_spectrum)
+    assert mon.values()["excitation_max"] == copy.values()["excitation_max"]

@@ -186,6 +186,7 @@ def simulate(plant: Plant, controller: Controller, reference: Reference, x0, xd0
         progress(steps % 200)
     xr, vr, _ = reference.sample(t)
     controller.finish(t[-1] + dt)   # θ̂(T): the last sample's update, before the final test-set error
+    controller.settle_diagnostics(log.diag)   # values computed off the control step, where they belong
     log.test_error(t[-1] + dt, P)
     return SimulationResult(
         method=controller.method, t=t, x=log.xs[:, :n], xd=log.xs[:, n:], x_ref=xr, xd_ref=vr, u=log.us,

@@ -9,7 +9,7 @@ online, cheaply:
   ``W = ∫_window Φ'ᵀΦ' dt`` (the same ``Φ'ᵀΦ'`` that drives ``d/dt Γ⁻¹``) by storing its factor, the
   ``n`` rows ``√Δt Φ'`` — O(n p) per step, well inside the step's O(n p²) budget;
 - once per window (tumbling windows of ``window`` seconds of closed-loop data, default 1 s) it
-  computes the exact spectrum of ``W = ZᵀZ`` (``eigvalsh`` of ``ZᵀZ``, or of the smaller Gram matrix
+  computes — on a diagnostics thread, off the control step (``background=True``) — the exact spectrum of ``W = ZᵀZ`` (``eigvalsh`` of ``ZᵀZ``, or of the smaller Gram matrix
   ``ZZᵀ`` when the window holds fewer than ``p`` rows) and, when it watches a least-squares
   gain, the exact extreme eigenvalues of Γ (:meth:`LeastSquaresGain.exact_eigenvalues`); it then
   starts a new window.  Between windows the last values are held, so every logged sample has a value
@@ -37,6 +37,62 @@ import numpy as np
 EXCITATION_KEYS = ("excitation_min", "excitation_max", "excitation_rank", "excitation_windows")
 
 
+def _window_values(Z: np.ndarray | None, rows: int, p: int, rel_threshold: float, gamma_job) -> dict:
+    """The values of one closed window: the exact spectrum of ``ZᵀZ`` (``Z``'s first ``rows`` rows) and,
+    with ``gamma_job``, Γ's exact extremes.  Runs on the diagnostics thread; never raises for bad data."""
+    if Z is None or rows == 0:
+        ev = np.zeros(p)
+    elif not np.isfinite(Z[:rows]).all():            # non-finite data: no spectrum
+        ev = np.full(p, np.nan)
+    else:
+        ev = _spectrum(Z[:rows], p)
+    top = float(ev[-1])
+    out = {"excitation_min": float(ev[0]), "excitation_max": top,
+           "excitation_rank": (float(np.count_nonzero(ev > rel_threshold * top)) if top > 0
+                               else (0.0 if top == top else math.nan)),
+           "spectrum": ev}
+    if gamma_job is not None:
+        lo, hi = gamma_job()
+        out["lambda_min_gamma"], out["lambda_max_gamma"] = float(lo), float(hi)
+    return out
+
+
+def _spectrum(Z: np.ndarray, p: int) -> np.ndarray:
+    """All ``p`` eigenvalues (ascending) of ``ZᵀZ``: through the smaller Gram matrix ``ZZᵀ`` when ``Z`` has
+    fewer rows ``m`` than ``p`` (its nonzero eigenvalues are those of ``ZᵀZ``, the other ``p − m`` are 0)."""
+    m = Z.shape[0]
+    if m < p:
+        ev = np.linalg.eigvalsh(Z @ Z.T)
+        return np.concatenate((np.zeros(p - m), np.maximum(ev, 0.0)))
+    return np.linalg.eigvalsh(Z.T @ Z)
+
+
+_WORKER = None
+
+
+def _worker():
+    """The one diagnostics thread of the process (LAPACK releases the GIL: the control loop goes on)."""
+    global _WORKER
+    if _WORKER is None:
+        from concurrent.futures import ThreadPoolExecutor
+
+        _WORKER = ThreadPoolExecutor(max_workers=1, thread_name_prefix="lbdnn-diagnostics")
+    return _WORKER
+
+
+class _Done:
+    """A result already computed (the ``background=False`` path), with the interface of a future."""
+
+    def __init__(self, value):
+        self.value = value
+
+    def done(self) -> bool:
+        return True
+
+    def result(self):
+        return self.value
+
+
 class ExcitationMonitor:
     """Windowed excitation ``∫_window Φ'ᵀΦ' dt`` and exact Γ extremes, computed once per window.
 
@@ -52,9 +108,18 @@ class ExcitationMonitor:
         error along it moves ``Φ`` over the window — is at least 0.1 % of the best-excited direction's).
     gain : LeastSquaresGain, optional
         Also report the exact λ_min(Γ), λ_max(Γ) of this gain at each window end.
+    background : bool
+        Compute each closed window's decompositions on a diagnostics thread (default), not in the
+        control step that closes the window.  The step then only hands over the window's rows and a
+        copy of Γ; :meth:`values` shows a window's numbers once they are computed (a step or more
+        later — they describe the window as it closed, never a later Γ), and a simulation's log is
+        rebuilt after the run (:meth:`settle`) so that it is the same as with ``background=False``,
+        bit for bit.  At most one window is in flight: a step that closes a window while the previous
+        one is still being decomposed waits for it.
     """
 
-    def __init__(self, p: int, window: float = 1.0, rel_threshold: float = 1e-6, gain=None):
+    def __init__(self, p: int, window: float = 1.0, rel_threshold: float = 1e-6, gain=None,
+                 background: bool = True):
         if not (isinstance(window, (int, float)) and math.isfinite(window) and window > 0):
             raise ValueError(f"excitation window must be a positive number of seconds, got {window!r}")
         if not (0 < rel_threshold < 1):
@@ -63,28 +128,45 @@ class ExcitationMonitor:
         self.window = float(window)
         self.rel_threshold = float(rel_threshold)
         self.gain = gain
+        self.background = bool(background)
         self._Z: np.ndarray | None = None     # rows √Δt·Φ' of the open window (allocated on first use)
+        self._spare: np.ndarray | None = None  # the other buffer: the window being decomposed
+        self._history: list = []              # one future (or _Done) per closed window
         self.reset()
 
+    def __getstate__(self):   # futures do not pickle: finish them
+        state = self.__dict__.copy()
+        state["_history"] = [_Done(f.result()) for f in self._history]
+        return state
+
     def reset(self) -> None:
+        for f in self._history:                # nothing of the previous run may land in this one
+            f.result()
+        self._history = []
+        self._published = 0
         self._rows = 0
         self._elapsed = 0.0
         self.windows = 0
-        #: the last completed window's full spectrum of W (ascending), or None.
-        self.last_spectrum: np.ndarray | None = None
         nan = float("nan")
         self._values = {"excitation_min": nan, "excitation_max": nan, "excitation_rank": nan,
                         "excitation_windows": 0.0}
         if self.gain is not None:
-            ev = self._gamma_extremes()
-            self._values.update(lambda_min_gamma=ev[0], lambda_max_gamma=ev[1])
+            lo, hi = self._gamma_job()()
+            self._values.update(lambda_min_gamma=float(lo), lambda_max_gamma=float(hi))
+        self._initial = dict(self._values)
 
-    def _gamma_extremes(self) -> tuple[float, float]:
+    def _gamma_job(self):
+        """A function giving Γ's exact extremes as Γ is now (a snapshot: Γ may move on before it runs)."""
         scalar = getattr(self.gain, "_scalar0", None)
         if self.gain.updates == 0 and scalar is not None:      # Γ(0) = γ0 I: known spectrum, no O(p³)
-            return float(scalar), float(scalar)
-        ev = self.gain.exact_eigenvalues()
-        return float(ev[0]), float(ev[-1])
+            return lambda: (float(scalar), float(scalar))
+        spectrum = self.gain.spectrum_job()
+        return lambda: (lambda ev: (ev[0], ev[-1]))(spectrum())
+
+    @property
+    def last_spectrum(self) -> np.ndarray | None:
+        """The last closed window's full spectrum of W (ascending), or None (waits for it if in flight)."""
+        return self._history[-1].result()["spectrum"] if self._history else None
 
     def add(self, H: np.ndarray, dt: float) -> bool:
         """Add ``dt · HᵀH`` (``H = Φ'``, n×p) to the window; close it when it is full. True if it closed.
@@ -121,37 +203,57 @@ class ExcitationMonitor:
         the ``m × m`` Gram matrix ``ZZᵀ`` and the other ``p − m`` are exactly 0: the O(min(m, p)³)
         route is taken.
         """
-        m = self._rows
-        if m == 0:
+        if self._rows == 0:
             return np.zeros(self.p)
-        Z = self._Z[:m]
-        if m < self.p:
-            ev = np.linalg.eigvalsh(Z @ Z.T)
-            return np.concatenate((np.zeros(self.p - m), np.maximum(ev, 0.0)))
-        return np.linalg.eigvalsh(Z.T @ Z)
+        return _spectrum(self._Z[: self._rows], self.p)
 
     def _close(self) -> None:
-        if not np.isfinite(self._Z[: self._rows]).all():       # non-finite data: no spectrum (never raise)
-            ev = np.full(self.p, np.nan)
+        if self._history:
+            self._history[-1].result()          # the spare buffer is free again (at most one in flight)
+        Z, rows = self._Z, self._rows
+        job = self._gamma_job() if self.gain is not None else None
+        if self.background:
+            self._Z, self._spare = self._spare, Z          # the next window fills the other buffer
+            self._history.append(_worker().submit(_window_values, Z, rows, self.p, self.rel_threshold, job))
         else:
-            ev = self.window_spectrum()                        # exact, once per window
-        top = float(ev[-1])
-        self.last_spectrum = ev
+            self._history.append(_Done(_window_values(Z, rows, self.p, self.rel_threshold, job)))
         self.windows += 1
-        self._values["excitation_min"] = float(ev[0])
-        self._values["excitation_max"] = top
-        self._values["excitation_rank"] = (float(np.count_nonzero(ev > self.rel_threshold * top)) if top > 0
-                                           else (0.0 if top == top else math.nan))
         self._values["excitation_windows"] = float(self.windows)
-        if self.gain is not None:
-            lo, hi = self._gamma_extremes()
-            self._values["lambda_min_gamma"], self._values["lambda_max_gamma"] = lo, hi
         self._rows = 0
         self._elapsed = 0.0
 
+    def _publish(self, wait: bool = False) -> None:
+        """Move the newest computed window's values into the held values."""
+        last = None
+        for w in range(self._published, len(self._history)):
+            f = self._history[w]
+            if not (wait or f.done()):
+                break
+            last = f.result()
+            self._published = w + 1
+        if last is not None:
+            self._values.update({k: v for k, v in last.items() if k != "spectrum"})
+
     def values(self) -> dict:
-        """The held diagnostics (the same keys at every sample)."""
+        """The held diagnostics (the same keys at every sample): ``excitation_windows`` counts the windows
+        closed so far; the other values are those of the newest window computed."""
+        self._publish()
         return dict(self._values)
+
+    def settle(self, diag: dict) -> None:
+        """Rewrite a simulation's per-sample log ``diag`` (lists or arrays by key, as logged from
+        :meth:`values`) so that each window's values hold from the sample at which it closed — what a
+        monitor with ``background=False`` logs.  Waits for the windows still in flight."""
+        self._publish(wait=True)
+        if "excitation_windows" not in diag:
+            return
+        count = np.asarray(diag["excitation_windows"], dtype=float).astype(int)
+        results = [f.result() for f in self._history]
+        for key in self._initial:
+            if key == "excitation_windows":
+                continue
+            col = [self._initial[key] if c == 0 else results[c - 1][key] for c in count]
+            diag[key] = col
 
 
 # ----------------------------------------------------------------------------- run summary

@@ -487,7 +487,18 @@ class LeastSquaresGain:
         For diagnostics (:class:`lbdnn.adaptation.diagnostics.ExcitationMonitor` calls it once per
         window, not per step); it changes nothing (the certificates and the trajectory are untouched).
         """
-        return np.linalg.eigvalsh(self.Gamma)
+        return self.spectrum_job()()
+
+    def spectrum_job(self):
+        """A function returning :meth:`exact_eigenvalues` of Γ as it is now: Γ's storage is copied here
+        (O(p²)) and decomposed when the function runs (O(p³)), e.g. on another thread while Γ moves on."""
+        G, Wt, st = self._G.copy(), self._Wt.copy(), self.state.copy()
+
+        def spectrum() -> np.ndarray:
+            if st[0]["deferred"]:
+                materialize(G, Wt, st)
+            return np.linalg.eigvalsh(G, UPLO="U")   # the triangle the Gamma property mirrors
+        return spectrum
 
     def diagnostics(self) -> dict:
         return {"gamma_norm": self.norm_est, "lambda_min_gamma_lb": 1.0 / self.ub_inv, "beta": self.beta,
@@ -560,3 +571,8 @@ class EulerGain(LeastSquaresGain):
     def exact_eigenvalues(self) -> np.ndarray:
         """All eigenvalues of Γ, ascending: those the last step computed (no extra work)."""
         return self._ev.copy()
+
+    def spectrum_job(self):
+        """A function returning :meth:`exact_eigenvalues` as they are now."""
+        ev = self._ev.copy()
+        return lambda: ev

@@ -262,3 +262,7 @@ class Controller(ABC):
     def diagnostics(self) -> dict:
         """Scalars worth logging each step (e.g. λ_min(Γ)); empty by default."""
         return {}
+
+    def settle_diagnostics(self, diag: dict) -> None:
+        """After a run: complete the per-sample log ``diag`` of :meth:`diagnostics` (keyed lists), where
+        values computed off the control step arrived late (default: nothing to do)."""

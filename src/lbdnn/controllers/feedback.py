@@ -274,6 +274,10 @@ class LbDNNController(PDController):
             d.update(self.excitation.values())
         return d
 
+    def settle_diagnostics(self, diag):
+        if self.excitation is not None:
+            self.excitation.settle(diag)
+
 
 def composite_controller(plant, reference, network, theta0, *, alpha1, alpha2, alpha3, k_r, k_f, k_theta,
                          gamma0, beta0, kappa0, gamma_min, gamma_max, theta_bar, proj_eps,
