@@ -9,10 +9,11 @@ online, cheaply:
   ``W = ∫_window Φ'ᵀΦ' dt`` (the same ``Φ'ᵀΦ'`` that drives ``d/dt Γ⁻¹``) by storing its factor, the
   ``n`` rows ``√Δt Φ'`` — O(n p) per step, well inside the step's O(n p²) budget;
 - once per window (tumbling windows of ``window`` seconds of closed-loop data, default 1 s) it
-  computes — on a diagnostics thread, off the control step (``background=True``) — the exact spectrum of ``W = ZᵀZ`` (``eigvalsh`` of ``ZᵀZ``, or of the smaller Gram matrix
+  computes the exact spectrum of ``W = ZᵀZ`` (``eigvalsh`` of ``ZᵀZ``, or of the smaller Gram matrix
   ``ZZᵀ`` when the window holds fewer than ``p`` rows) and, when it watches a least-squares
   gain, the exact extreme eigenvalues of Γ (:meth:`LeastSquaresGain.exact_eigenvalues`); it then
-  starts a new window.  Between windows the last values are held, so every logged sample has a value
+  starts a new window (for large ``p`` on a diagnostics thread, off the control step: ``background``).
+  Between windows the last values are held, so every logged sample has a value
   (NaN before the first window closes).
 
 Logged per sample (keys of :meth:`ExcitationMonitor.values`): ``excitation_min`` /
@@ -93,6 +94,10 @@ class _Done:
         return self.value
 
 
+#: from this many parameters on, a monitor decomposes its windows on the diagnostics thread by default
+BACKGROUND_FROM = 400
+
+
 class ExcitationMonitor:
     """Windowed excitation ``∫_window Φ'ᵀΦ' dt`` and exact Γ extremes, computed once per window.
 
@@ -108,18 +113,21 @@ class ExcitationMonitor:
         error along it moves ``Φ`` over the window — is at least 0.1 % of the best-excited direction's).
     gain : LeastSquaresGain, optional
         Also report the exact λ_min(Γ), λ_max(Γ) of this gain at each window end.
-    background : bool
-        Compute each closed window's decompositions on a diagnostics thread (default), not in the
-        control step that closes the window.  The step then only hands over the window's rows and a
-        copy of Γ; :meth:`values` shows a window's numbers once they are computed (a step or more
-        later — they describe the window as it closed, never a later Γ), and a simulation's log is
-        rebuilt after the run (:meth:`settle`) so that it is the same as with ``background=False``,
-        bit for bit.  At most one window is in flight: a step that closes a window while the previous
-        one is still being decomposed waits for it.
+    background : bool, optional
+        Compute each closed window's decompositions on a diagnostics thread, not in the control step
+        that closes the window.  The step then only hands over the window's rows and a copy of Γ;
+        :meth:`values` shows a window's numbers once they are computed (a step or more later — they
+        describe the window as it closed, never a later Γ), and a simulation's log is rebuilt after the
+        run (:meth:`settle`) so that it is the same as with ``background=False``, bit for bit.  At most
+        one window is in flight: a step that closes a window while the previous one is still being
+        decomposed waits for it.  Default (``None``): on for ``p ≥`` :data:`BACKGROUND_FROM`.  Measured
+        on a 2-core machine: at p = 1062 a 10 s two-link run takes 0.97 s instead of 1.56 s and its worst
+        step 30 ms instead of 100 ms; at p = 157 the thread gains nothing (a window costs ≈ 2 ms) and its
+        hand-offs of Python's interpreter lock lengthen the 95th-percentile step by ≈ 50 µs.
     """
 
     def __init__(self, p: int, window: float = 1.0, rel_threshold: float = 1e-6, gain=None,
-                 background: bool = True):
+                 background: bool | None = None):
         if not (isinstance(window, (int, float)) and math.isfinite(window) and window > 0):
             raise ValueError(f"excitation window must be a positive number of seconds, got {window!r}")
         if not (0 < rel_threshold < 1):
@@ -128,7 +136,7 @@ class ExcitationMonitor:
         self.window = float(window)
         self.rel_threshold = float(rel_threshold)
         self.gain = gain
-        self.background = bool(background)
+        self.background = self.p >= BACKGROUND_FROM if background is None else bool(background)
         self._Z: np.ndarray | None = None     # rows √Δt·Φ' of the open window (allocated on first use)
         self._spare: np.ndarray | None = None  # the other buffer: the window being decomposed
         self._history: list = []              # one future (or _Done) per closed window
