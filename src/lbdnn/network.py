@@ -144,6 +144,10 @@ class Network(ABC):
 
     def _check(self, x, theta):
         """``(x, θ)`` as float arrays of shapes ``(input_size,)`` and ``(num_params,)``, else a named error."""
+        if (type(x) is np.ndarray and type(theta) is np.ndarray and x.dtype == np.float64 == theta.dtype
+                and x.shape == (self.input_size,) and theta.shape == (self.num_params,)
+                and x.flags.c_contiguous and theta.flags.c_contiguous):
+            return x, theta                             # the controller's own arrays: nothing to convert
         x = np.ascontiguousarray(x, dtype=float)        # one compiled specialization of the kernels
         theta = np.ascontiguousarray(theta, dtype=float)
         name = type(self).__name__

@@ -126,14 +126,25 @@ symv = matvec
 
 @kernel
 def update_row(G, Wt, inv_a, j):
-    """Row j of the rank-n update Γ ← (Γ − WWᵀ)/a, in place; returns the row."""
+    """Row j of the rank-n update Γ ← (Γ − WWᵀ)/a, in place; returns the row.
+
+    The terms ``W_ij W_iq`` are subtracted two rows of ``W`` at a time, ``(Γ_jq − (W_0j W_0q + W_1j W_1q)
+    − …)/a`` — the order :func:`gamma_pass` takes, and symmetric in (j, q): Γ stays exactly symmetric.
+    """
     n, p = Wt.shape
     row = G[j]
-    for q in range(p):                  # (Γ_jq − Σ_i W_ij W_iq)/a: the same rounding as entry (q, j) —
-        acc = 0.0                       # Γ stays exactly symmetric
-        for i in range(n):
-            acc += Wt[i, j] * Wt[i, q]
-        row[q] = (row[q] - acc) * inv_a
+    i = 0
+    while i + 1 < n:
+        a, b, wa, wb = Wt[i, j], Wt[i + 1, j], Wt[i], Wt[i + 1]
+        for q in range(p):
+            row[q] -= a * wa[q] + b * wb[q]
+        i += 2
+    if i < n:
+        a, wa = Wt[i, j], Wt[i]
+        for q in range(p):
+            row[q] -= a * wa[q]
+    for q in range(p):
+        row[q] *= inv_a
     return row
 
 
@@ -183,22 +194,8 @@ def gamma_pass(G, Wt, inv_a, deferred, H, y, pv, Kt, Gy, Gv):
             for q in range(p):
                 Wt[i, q] = 0.0
     if n != 2:
-        ww = np.empty(p)
         for j in range(p):
-            row = G[j]
-            for q in range(p):
-                ww[q] = 0.0
-            for i in range(n):                  # Σ_i W_ij W_iq in the order of update_row: Γ stays symmetric
-                wij = Wt[i, j]
-                for q in range(p):
-                    ww[q] += wij * Wt[i, q]
-            for q in range(p):
-                row[q] = (row[q] - ww[q]) * inv_a
-            for i in range(n):
-                s = 0.0
-                for q in range(p):
-                    s += row[q] * H[i, q]
-                Kt[i, j] = s
+            row = update_row(G, Wt, inv_a, j)   # in cache for the products that follow
             s0 = 0.0
             s1 = 0.0
             for q in range(p):
@@ -206,6 +203,26 @@ def gamma_pass(G, Wt, inv_a, deferred, H, y, pv, Kt, Gy, Gv):
                 s1 += row[q] * pv[q]
             Gy[j] = s0
             Gv[j] = s1
+            i = 0
+            while i + 2 < n:                    # three rows of H per pass over the row
+                ha, hb, hc = H[i], H[i + 1], H[i + 2]
+                sa = 0.0
+                sb = 0.0
+                sc = 0.0
+                for q in range(p):
+                    g = row[q]
+                    sa += g * ha[q]
+                    sb += g * hb[q]
+                    sc += g * hc[q]
+                Kt[i, j], Kt[i + 1, j], Kt[i + 2, j] = sa, sb, sc
+                i += 3
+            while i < n:
+                ha = H[i]
+                sa = 0.0
+                for q in range(p):
+                    sa += row[q] * ha[q]
+                Kt[i, j] = sa
+                i += 1
         return
     W0, W1, H0, H1 = Wt[0], Wt[1], H[0], H[1]
     j = 0
@@ -297,13 +314,9 @@ def gain_step(G, H, y, dt, beta0, kappa0, lam_min, lam_max, st, v, Kt, Wt, S, L,
     inv_a = 1.0 / a
     if not (ub_max < lam_max and 1.0 / ub_inv > lam_min):
         # Certificates inconclusive (rare): exact extreme eigenvalues of the candidate.
-        cand = np.empty((p, p))
+        cand = G.copy()
         for j in range(p):
-            for q in range(p):
-                acc = 0.0
-                for i in range(n):
-                    acc += Wt[i, j] * Wt[i, q]
-                cand[j, q] = (G[j, q] - acc) * inv_a
+            update_row(cand, Wt, inv_a, j)
         ev = np.linalg.eigvalsh(cand)
         s0["exact_checks"] += 1
         if not (lam_min < ev[0] and ev[p - 1] < lam_max):

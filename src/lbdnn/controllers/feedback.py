@@ -30,6 +30,8 @@ ADAPTATION_STEPS = {"exact": (LeastSquaresGain, CompositeAdaptation), "euler": (
 def _shaped(t, what: str, value, shape: tuple) -> np.ndarray:
     """``value`` as a contiguous float array of ``shape`` — the kernels below do not check their indices,
     so a reference or a ``g`` of another shape must stop here, named, not be read out of bounds."""
+    if type(value) is np.ndarray and value.dtype == np.float64 and value.shape == shape and value.flags.c_contiguous:
+        return value                 # the traced functions' results: nothing to convert
     a = np.ascontiguousarray(value, dtype=float)
     if a.shape != shape:
         raise ControllerError(f"t = {t:g} s: {what} must have shape {shape}, got {a.shape}")
