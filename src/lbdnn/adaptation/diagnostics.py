@@ -12,7 +12,7 @@ online, cheaply:
   computes the exact spectrum of ``W = ZᵀZ`` (``eigvalsh`` of ``ZᵀZ``, or of the smaller Gram matrix
   ``ZZᵀ`` when the window holds fewer than ``p`` rows) and, when it watches a least-squares
   gain, the exact extreme eigenvalues of Γ (:meth:`LeastSquaresGain.exact_eigenvalues`); it then
-  starts a new window (for large ``p`` on a diagnostics thread, off the control step: ``background``).
+  starts a new window (on a diagnostics thread, off the control step: ``background``).
   Between windows the last values are held, so every logged sample has a value
   (NaN before the first window closes).
 
@@ -34,19 +34,19 @@ import math
 
 import numpy as np
 
+from ..jit import kernel
+
 #: keys every LbDNN controller with a monitor logs each sample (with a gain: also lambda_min_gamma, lambda_max_gamma).
 EXCITATION_KEYS = ("excitation_min", "excitation_max", "excitation_rank", "excitation_windows")
 
 
 def _window_values(Z: np.ndarray | None, rows: int, p: int, rel_threshold: float, gamma_job) -> dict:
     """The values of one closed window: the exact spectrum of ``ZᵀZ`` (``Z``'s first ``rows`` rows) and,
-    with ``gamma_job``, Γ's exact extremes.  Runs on the diagnostics thread; never raises for bad data."""
-    if Z is None or rows == 0:
-        ev = np.zeros(p)
-    elif not np.isfinite(Z[:rows]).all():            # non-finite data: no spectrum
-        ev = np.full(p, np.nan)
-    else:
-        ev = _spectrum(Z[:rows], p)
+    with ``gamma_job``, Γ's exact extremes.  Runs on the diagnostics thread (the decompositions compiled,
+    without the interpreter lock); never raises for bad data."""
+    ev = np.zeros(p)
+    if Z is not None and rows > 0:
+        window_eigenvalues(Z, rows, ev)
     top = float(ev[-1])
     out = {"excitation_min": float(ev[0]), "excitation_max": top,
            "excitation_rank": (float(np.count_nonzero(ev > rel_threshold * top)) if top > 0
@@ -58,14 +58,26 @@ def _window_values(Z: np.ndarray | None, rows: int, p: int, rel_threshold: float
     return out
 
 
-def _spectrum(Z: np.ndarray, p: int) -> np.ndarray:
-    """All ``p`` eigenvalues (ascending) of ``ZᵀZ``: through the smaller Gram matrix ``ZZᵀ`` when ``Z`` has
-    fewer rows ``m`` than ``p`` (its nonzero eigenvalues are those of ``ZᵀZ``, the other ``p − m`` are 0)."""
-    m = Z.shape[0]
-    if m < p:
-        ev = np.linalg.eigvalsh(Z @ Z.T)
-        return np.concatenate((np.zeros(p - m), np.maximum(ev, 0.0)))
-    return np.linalg.eigvalsh(Z.T @ Z)
+@kernel
+def window_eigenvalues(Z, rows, ev):
+    """All ``p`` eigenvalues (ascending) of ``ZᵀZ`` for ``Z``'s first ``rows`` rows, into ``ev`` (NaN for
+    non-finite data): through the smaller Gram matrix ``ZZᵀ`` when ``rows < p`` (its nonzero eigenvalues
+    are those of ``ZᵀZ``, the other ``p − rows`` are 0)."""
+    p = ev.shape[0]
+    Zr = Z[:rows]
+    for i in range(rows):
+        for q in range(p):
+            if not np.isfinite(Zr[i, q]):
+                ev[:] = np.nan
+                return
+    if rows < p:
+        e = np.linalg.eigvalsh(Zr @ Zr.T)
+        for i in range(p - rows):
+            ev[i] = 0.0
+        for i in range(rows):
+            ev[p - rows + i] = max(e[i], 0.0)
+    else:
+        ev[:] = np.linalg.eigvalsh(Zr.T @ Zr)
 
 
 _WORKER = None
@@ -94,10 +106,6 @@ class _Done:
         return self.value
 
 
-#: from this many parameters on, a monitor decomposes its windows on the diagnostics thread by default
-BACKGROUND_FROM = 400
-
-
 class ExcitationMonitor:
     """Windowed excitation ``∫_window Φ'ᵀΦ' dt`` and exact Γ extremes, computed once per window.
 
@@ -113,21 +121,23 @@ class ExcitationMonitor:
         error along it moves ``Φ`` over the window — is at least 0.1 % of the best-excited direction's).
     gain : LeastSquaresGain, optional
         Also report the exact λ_min(Γ), λ_max(Γ) of this gain at each window end.
-    background : bool, optional
+    background : bool
         Compute each closed window's decompositions on a diagnostics thread, not in the control step
         that closes the window.  The step then only hands over the window's rows and a copy of Γ;
         :meth:`values` shows a window's numbers once they are computed (a step or more later — they
         describe the window as it closed, never a later Γ), and a simulation's log is rebuilt after the
         run (:meth:`settle`) so that it is the same as with ``background=False``, bit for bit.  At most
         one window is in flight: a step that closes a window while the previous one is still being
-        decomposed waits for it.  Default (``None``): on for ``p ≥`` :data:`BACKGROUND_FROM`.  Measured
-        on a 2-core machine: at p = 1062 a 10 s two-link run takes 0.97 s instead of 1.56 s and its worst
-        step 30 ms instead of 100 ms; at p = 157 the thread gains nothing (a window costs ≈ 2 ms) and its
-        hand-offs of Python's interpreter lock lengthen the 95th-percentile step by ≈ 50 µs.
+        decomposed waits for it.  The decompositions are compiled and run without Python's interpreter
+        lock, so the control loop is not held up by them.  Measured on a 2-core machine (two-link,
+        replaying a run through ``step()``): at p = 157 the 99.9th-percentile step is 0.2 ms instead of
+        2.3 ms (the windows' decompositions), the median unchanged; at p = 1062 a 10 s run takes 0.9–1.0 s
+        instead of 1.57 s, its worst step 31–39 ms instead of 89–93 ms (Γ's copy and, when the thread
+        falls behind, the wait).  ``False`` computes them in the closing step.
     """
 
     def __init__(self, p: int, window: float = 1.0, rel_threshold: float = 1e-6, gain=None,
-                 background: bool | None = None):
+                 background: bool = True):
         if not (isinstance(window, (int, float)) and math.isfinite(window) and window > 0):
             raise ValueError(f"excitation window must be a positive number of seconds, got {window!r}")
         if not (0 < rel_threshold < 1):
@@ -136,7 +146,7 @@ class ExcitationMonitor:
         self.window = float(window)
         self.rel_threshold = float(rel_threshold)
         self.gain = gain
-        self.background = self.p >= BACKGROUND_FROM if background is None else bool(background)
+        self.background = bool(background)
         self._Z: np.ndarray | None = None     # rows √Δt·Φ' of the open window (allocated on first use)
         self._spare: np.ndarray | None = None  # the other buffer: the window being decomposed
         self._history: list = []              # one future (or _Done) per closed window
@@ -211,9 +221,10 @@ class ExcitationMonitor:
         the ``m × m`` Gram matrix ``ZZᵀ`` and the other ``p − m`` are exactly 0: the O(min(m, p)³)
         route is taken.
         """
-        if self._rows == 0:
-            return np.zeros(self.p)
-        return _spectrum(self._Z[: self._rows], self.p)
+        ev = np.zeros(self.p)
+        if self._rows:
+            window_eigenvalues(self._Z, self._rows, ev)
+        return ev
 
     def _close(self) -> None:
         if self._history:

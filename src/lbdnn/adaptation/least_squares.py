@@ -371,6 +371,18 @@ def gain_step(G, H, y, dt, beta0, kappa0, lam_min, lam_max, st, v, Kt, Wt, S, L,
     return True
 
 
+@kernel
+def gamma_spectrum(G, Wt, st):
+    """All eigenvalues of Γ, ascending, from its storage (overwritten): the deferred update written, the
+    upper triangle mirrored (as :attr:`LeastSquaresGain.Gamma` reads it), then LAPACK's ``eigvalsh``."""
+    materialize(G, Wt, st)
+    p = G.shape[0]
+    for j in range(p):
+        for q in range(j):
+            G[j, q] = G[q, j]
+    return np.linalg.eigvalsh(G)
+
+
 class LeastSquaresGain:
     """Γ(t) for the composite law.
 
@@ -504,14 +516,10 @@ class LeastSquaresGain:
 
     def spectrum_job(self):
         """A function returning :meth:`exact_eigenvalues` of Γ as it is now: Γ's storage is copied here
-        (O(p²)) and decomposed when the function runs (O(p³)), e.g. on another thread while Γ moves on."""
+        (O(p²)) and decomposed when the function runs (O(p³), compiled, without Python's interpreter
+        lock), e.g. on another thread while Γ moves on."""
         G, Wt, st = self._G.copy(), self._Wt.copy(), self.state.copy()
-
-        def spectrum() -> np.ndarray:
-            if st[0]["deferred"]:
-                materialize(G, Wt, st)
-            return np.linalg.eigvalsh(G, UPLO="U")   # the triangle the Gamma property mirrors
-        return spectrum
+        return lambda: gamma_spectrum(G, Wt, st)
 
     def diagnostics(self) -> dict:
         return {"gamma_norm": self.norm_est, "lambda_min_gamma_lb": 1.0 / self.ub_inv, "beta": self.beta,
