@@ -21,6 +21,8 @@ chain (:class:`_Actuator`: saturation, rate limit, anti-windup report) and the i
 """
 from __future__ import annotations
 
+import math
+
 from contextlib import nullcontext
 from dataclasses import dataclass, field
 from typing import Protocol, runtime_checkable
@@ -353,14 +355,14 @@ def _select_engine(engine: str, plant: Plant, controller: Controller, reference:
 
 
 def _check_divergence(t, X, u, controller, bound):
-    nx = float(np.sqrt(X @ X))
-    if not np.isfinite(nx) or nx > bound:
+    nx = math.sqrt(X.dot(X))   # (math on a float from .dot: a fraction of np.sqrt(X @ X) on tiny arrays)
+    if not math.isfinite(nx) or nx > bound:
         raise DivergenceError(t, "‖[x, ẋ]‖", nx, bound)
-    nu = float(np.sqrt(u @ u))
-    if not np.isfinite(nu) or nu > bound:
+    nu = math.sqrt(u.dot(u))
+    if not math.isfinite(nu) or nu > bound:
         raise DivergenceError(t, "‖u‖", nu, bound)
     theta = getattr(controller, "theta", None)
     if theta is not None:
-        nt = float(np.sqrt(theta @ theta))
-        if not np.isfinite(nt) or nt > bound:
+        nt = math.sqrt(theta.dot(theta))
+        if not math.isfinite(nt) or nt > bound:
             raise DivergenceError(t, "‖θ̂‖", nt, bound)

@@ -155,7 +155,7 @@ class CompositeAdaptation:
             self.projection.active_steps += 1
 
     def diagnostics(self) -> dict:
-        return {"theta_norm": float(np.sqrt(self.theta @ self.theta)), **self.gain.diagnostics()}
+        return {"theta_norm": math.sqrt(self.theta.dot(self.theta)), **self.gain.diagnostics()}
 
 
 class EulerCompositeAdaptation(CompositeAdaptation):

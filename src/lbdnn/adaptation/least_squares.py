@@ -66,6 +66,9 @@ GAIN_STATE = np.dtype([
     ("deferred", "i8"),      # 1 while Γ⁺ = (G − WWᵀ)·inv_a is not yet written into G
 ])
 
+#: position of each field of :data:`GAIN_STATE` in ``state.item(0)``
+_FIELD = {name: i for i, name in enumerate(GAIN_STATE.names)}
+
 
 @kernel
 def forgetting(beta0, kappa0, norm):
@@ -522,8 +525,9 @@ class LeastSquaresGain:
         return lambda: gamma_spectrum(G, Wt, st)
 
     def diagnostics(self) -> dict:
-        return {"gamma_norm": self.norm_est, "lambda_min_gamma_lb": 1.0 / self.ub_inv, "beta": self.beta,
-                "gamma_frozen": float(self.frozen)}
+        st = self.state.item(0)   # one read of the record (logged every step)
+        return {"gamma_norm": st[_FIELD["norm_est"]], "lambda_min_gamma_lb": 1.0 / st[_FIELD["ub_inv"]],
+                "beta": st[_FIELD["beta"]], "gamma_frozen": float(st[_FIELD["frozen"]] != 0)}
 
 
 @kernel

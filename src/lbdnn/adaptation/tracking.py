@@ -6,6 +6,8 @@ One implementation, :func:`tracking_step` (a numba kernel; ``.py_func`` runs it 
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from ..jit import kernel
@@ -57,4 +59,4 @@ class TrackingAdaptation:
             self.projection.active_steps += 1
 
     def diagnostics(self) -> dict:
-        return {"theta_norm": float(np.sqrt(self.theta @ self.theta))}
+        return {"theta_norm": math.sqrt(self.theta.dot(self.theta))}

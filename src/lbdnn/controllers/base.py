@@ -167,7 +167,7 @@ class Controller(ABC):
         if y.shape != (2 * self.n,):
             raise MeasurementError(
                 f"step {self._k} (t = {t:g}): measurement must have shape ({2 * self.n},) = [x, ẋ], got {y.shape}")
-        if not math.isfinite(float(y @ y)) and not np.all(np.isfinite(y)):   # the dot: one cheap test first
+        if not math.isfinite(y.dot(y)) and not np.all(np.isfinite(y)):   # the dot: one cheap test first
             bad = [i for i in range(y.size) if not np.isfinite(y[i])]
             if self.nan_is_lost and np.all(np.isnan(y[bad])):
                 return None
