@@ -199,3 +199,23 @@ def test_background_windows_log_the_same_as_computed_in_the_step_and_pickle():
     assert copy.windows == mon.windows == 6
     np.testing.assert_array_equal(copy.last_spectrum, mon.last_spectrum)
     assert mon.values()["excitation_max"] == copy.values()["excitation_max"]
+
+
+def test_a_failing_decomposition_is_nan_not_a_traceback(monkeypatch):
+    """LAPACK that cannot complete a window's decomposition leaves NaN in the log, as non-finite data does,
+    on the thread and in the step alike; the loop goes on."""
+    import lbdnn.adaptation.diagnostics as diag
+
+    def broken(Z, rows, ev):
+        raise np.linalg.LinAlgError("did not converge")
+
+    monkeypatch.setattr(diag, "window_eigenvalues", broken)
+    for background in (True, False):
+        mon = ExcitationMonitor(6, window=0.05, background=background)
+        rng = np.random.default_rng(0)
+        for _ in range(10):
+            mon.add(rng.standard_normal((2, 6)), 0.01)
+        diag_log = {"excitation_windows": [1.0], "excitation_max": [0.0], "excitation_min": [0.0],
+                    "excitation_rank": [0.0]}
+        mon.settle(diag_log)
+        assert mon.windows == 2 and np.isnan(diag_log["excitation_max"][0]) and np.isnan(mon.values()["excitation_rank"])

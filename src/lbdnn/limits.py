@@ -168,7 +168,8 @@ def estimate_memory(settings: dict) -> list[tuple[str, int, str]]:
     """What one run of ``settings`` (``cfg.to_dict()``) holds at its peak: ``[(field, bytes, what), …]``.
 
     Deliberately an upper estimate of the large arrays only (8-byte doubles): Γ and the matrices made
-    beside it (Γ(0), the identity it starts from, the excitation monitor's copy) for the composite law;
+    beside it (Γ(0), the identity it starts from, the copy of Γ an excitation window is decomposed from
+    and LAPACK's own copy of it) for the composite law, and the monitor's two buffers of window rows;
     every method's per-step log (kept until the figures are drawn); the noise; the test set with the
     network's activations over it.
     """
@@ -181,9 +182,10 @@ def estimate_memory(settings: dict) -> list[tuple[str, int, str]]:
     parts = []
     width = net["neurons"]
     if any(m in ("composite", "tracking") for m in methods):
-        mats = 4 if "composite" in methods else 1
+        mats = 5 if "composite" in methods else 1
+        rows = 2 * n * (math.ceil(1.25 / float(sim["dt"])) + 2)   # two 1 s windows of √Δt·Φ' rows
         field = "network.neurons" if net["neurons"] >= net["hidden_layers"] else "network.hidden_layers"
-        parts.append((field, mats * p * p * dbl + 8 * n * p * dbl,
+        parts.append((field, mats * p * p * dbl + (8 * n + rows) * p * dbl,
                       f"Γ and the matrices beside it: {mats} × p² doubles with p = {p:,} network parameters"))
     log_width = 10 * n + 16   # x, ẋ, references, u, u_cmd, y, f, f̂, lost and the diagnostics
     field = "sim.duration" if float(sim["dt"]) >= 0.01 else "sim.dt"

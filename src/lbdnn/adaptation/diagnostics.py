@@ -43,17 +43,24 @@ EXCITATION_KEYS = ("excitation_min", "excitation_max", "excitation_rank", "excit
 def _window_values(Z: np.ndarray | None, rows: int, p: int, rel_threshold: float, gamma_job) -> dict:
     """The values of one closed window: the exact spectrum of ``ZᵀZ`` (``Z``'s first ``rows`` rows) and,
     with ``gamma_job``, Γ's exact extremes.  Runs on the diagnostics thread (the decompositions compiled,
-    without the interpreter lock); never raises for bad data."""
+    without the interpreter lock).  Never raises: non-finite data, or a decomposition LAPACK cannot
+    complete, give NaN (a diagnostic must not stop the loop it watches)."""
     ev = np.zeros(p)
     if Z is not None and rows > 0:
-        window_eigenvalues(Z, rows, ev)
+        try:
+            window_eigenvalues(Z, rows, ev)
+        except (np.linalg.LinAlgError, ValueError, ArithmeticError):
+            ev[:] = np.nan
     top = float(ev[-1])
     out = {"excitation_min": float(ev[0]), "excitation_max": top,
            "excitation_rank": (float(np.count_nonzero(ev > rel_threshold * top)) if top > 0
                                else (0.0 if top == top else math.nan)),
            "spectrum": ev}
     if gamma_job is not None:
-        lo, hi = gamma_job()
+        try:
+            lo, hi = gamma_job()
+        except (np.linalg.LinAlgError, ValueError, ArithmeticError):
+            lo = hi = math.nan
         out["lambda_min_gamma"], out["lambda_max_gamma"] = float(lo), float(hi)
     return out
 
