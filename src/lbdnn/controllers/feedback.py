@@ -286,7 +286,7 @@ def composite_controller(plant, reference, network, theta0, *, alpha1, alpha2, a
                          excitation_window: float | None = 1.0,
                          excitation_threshold: float = 1e-6,
                          excitation_gamma: bool = True, adaptation_step: str = "exact",
-                         observer_timing: str = "same-sample") -> LbDNNController:
+                         observer_timing: str = "same-sample", excitation_background: bool = True) -> LbDNNController:
     """The paper's composite Lb-DNN controller.
 
     ``plant`` and ``reference``: the system and its desired trajectory; ``network`` is Φ and ``theta0`` θ̂(0).
@@ -301,6 +301,8 @@ def composite_controller(plant, reference, network, theta0, *, alpha1, alpha2, a
     λ_min/λ_max(Γ), once per window; docs/diagnostics.md).  ``excitation_gamma=False`` leaves out
     the exact λ(Γ) — an O(p³) ``eigvalsh`` per window, ≈ 80 ms at p = 1062, too long for a hard
     real-time step — keeping the per-step certified bounds ``gamma_norm`` and ``lambda_min_gamma_lb``.
+    ``excitation_background`` (default True) runs each window's decompositions on the diagnostics
+    thread instead of in the step that closes the window (the logged values are the same).
 
     ``adaptation_step`` (a key of :data:`ADAPTATION_STEPS`) picks the discretization of the Γ and θ̂
     steps: ``exact`` (the rank-n step of Γ with its bounds, the semi-implicit θ̂ step) or ``euler`` (the
@@ -314,25 +316,27 @@ def composite_controller(plant, reference, network, theta0, *, alpha1, alpha2, a
     adapt = law_cls(theta0, gain, alpha3, k_theta, BallProjection(theta_bar, proj_eps))
     obs = StateDerivativeObserver(plant.n, alpha1, alpha2, k_f, observer_timing)
     mon = None if excitation_window is None else ExcitationMonitor(
-        network.num_params, excitation_window, excitation_threshold, gain=gain if excitation_gamma else None)
+        network.num_params, excitation_window, excitation_threshold, gain=gain if excitation_gamma else None,
+        background=excitation_background)
     return LbDNNController(plant, reference, network, adapt, alpha1, k_r, observer=obs, method="composite",
                            excitation=mon)
 
 
 def tracking_controller(plant, reference, network, theta0, *, alpha1, k_r, k_theta, gamma0, theta_bar,
                         proj_eps, excitation_window: float | None = 1.0,
-                        excitation_threshold: float = 1e-6) -> LbDNNController:
+                        excitation_threshold: float = 1e-6, excitation_background: bool = True) -> LbDNNController:
     """The tracking-error-based Lb-DNN baseline (constant Γ = γ0 I).
 
     ``plant``, ``reference``, ``network``, ``theta0``, ``alpha1``, ``k_r``, ``k_theta``, ``gamma0``,
     ``theta_bar``, ``proj_eps``: as for :func:`composite_controller` (``gamma0`` is the constant Γ's scale).
 
-    ``excitation_window`` / ``excitation_threshold``: its regressor's excitation diagnostics, as for
-    :func:`composite_controller` (no Γ extremes: Γ = γ0 I is constant).
+    ``excitation_window`` / ``excitation_threshold`` / ``excitation_background``: its regressor's
+    excitation diagnostics, as for :func:`composite_controller` (no Γ extremes: Γ = γ0 I is constant).
     """
     adapt = TrackingAdaptation(theta0, gamma0, k_theta, BallProjection(theta_bar, proj_eps))
     mon = None if excitation_window is None else ExcitationMonitor(network.num_params, excitation_window,
-                                                                   excitation_threshold)
+                                                                   excitation_threshold,
+                                                                   background=excitation_background)
     return LbDNNController(plant, reference, network, adapt, alpha1, k_r, observer=None, method="tracking",
                            excitation=mon)
 
