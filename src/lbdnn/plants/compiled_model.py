@@ -11,12 +11,6 @@ checked against its numpy evaluation at a few random states before it is used; a
 cannot be traced (a branch on the state, a numpy call CasADi cannot stand in for; a plant with its own
 ``fg``) or whose two evaluations disagree stays on the eager path, and :func:`compile_plant` says why.
 
-The advance, a graph of a thousand instructions and more, runs as machine code: its instruction list
-is written out as a numba kernel (:mod:`lbdnn.sx_numba`; two-link, one period: 7.7 µs in CasADi's
-machine, 2.5 µs compiled), checked against CasADi's evaluation at a random state, and CasADi's machine
-kept where it cannot be translated or disagrees.  ``f`` and ``g`` alone are too small to gain (the call
-costs more than the arithmetic) and stay on CasADi's machine.
-
 The arrays handed to CasADi are buffers owned by the compiled plant (:class:`lbdnn.traced.Buffered`), so one
 compiled plant must not be called from two threads at once (the simulator and each sweep worker hold their
 own plant objects).
@@ -67,7 +61,7 @@ class CompiledPlant:
         unrolled = steps if steps <= self.UNROLL else 1
         call = self._advance.get(unrolled)
         if call is None:
-            call = self._advance[unrolled] = _machine_code(self._build_advance(unrolled), self.n, self.m)
+            call = self._advance[unrolled] = Buffered(self._build_advance(unrolled))
         for _ in range(steps // unrolled):
             X = call(X, u, h)[0]
         return X.copy()
@@ -81,23 +75,6 @@ class CompiledPlant:
             return ca.vertcat(Z[n:], f + ca.mtimes(g, u))
 
         return ca.Function(f"advance{steps}", [X, u, h], [ca.densify(rk4(deriv, X, h, steps))])
-
-
-def _machine_code(fn, n: int, m: int):
-    """``fn`` (an advance) as its numba kernel where it translates and agrees with CasADi's machine, else
-    on CasADi's machine."""
-    from ..sx_numba import Compiled, Untranslatable
-
-    vm = Buffered(fn)
-    try:
-        compiled = Compiled(fn)
-    except Untranslatable:
-        return vm
-    rng = np.random.default_rng(1)
-    X, u, h = rng.normal(0.0, 0.3, 2 * n), rng.normal(0.0, 1.0, m), 1e-3
-    with np.errstate(all="ignore"):
-        ok = agrees(vm(X, u, h)[0], compiled(X, u, h)[0], CHECK_RTOL)
-    return compiled if ok else vm
 
 
 def compile_plant(plant) -> tuple[CompiledPlant | None, str]:
