@@ -219,3 +219,28 @@ def test_a_failing_decomposition_is_nan_not_a_traceback(monkeypatch):
                     "excitation_rank": [0.0]}
         mon.settle(diag_log)
         assert mon.windows == 2 and np.isnan(diag_log["excitation_max"][0]) and np.isnan(mon.values()["excitation_rank"])
+
+
+def test_a_forked_child_gets_its_own_diagnostics_thread():
+    """A process forked after a window was decomposed on the thread (multiprocessing's default on Linux)
+    must not queue its windows to the parent's executor, whose thread it does not have: that would hang."""
+    import multiprocessing as mp
+
+    rng = np.random.default_rng(0)
+    mon = ExcitationMonitor(5, window=0.05)
+    for _ in range(6):
+        mon.add(rng.standard_normal((2, 5)), 0.01)
+    assert mon.windows == 1 and mon.last_spectrum is not None      # the parent's thread has run
+    ctx = mp.get_context("fork")
+    with ctx.Pool(1) as pool:
+        windows = pool.apply_async(_child_windows).get(timeout=60)
+    assert windows == 2
+
+
+def _child_windows():
+    mon = ExcitationMonitor(5, window=0.05)
+    rng = np.random.default_rng(1)
+    for _ in range(11):
+        mon.add(rng.standard_normal((2, 5)), 0.01)
+    assert mon.last_spectrum is not None
+    return mon.windows

@@ -31,6 +31,7 @@ numbers behind it (docs/diagnostics.md explains the criterion and what it can an
 from __future__ import annotations
 
 import math
+import os
 
 import numpy as np
 
@@ -88,6 +89,17 @@ def window_eigenvalues(Z, rows, ev):
 
 
 _WORKER = None
+
+
+def _forget_worker() -> None:
+    """In a forked child: the parent's thread does not exist here, and its executor would queue jobs that
+    never run (a hang at the first window).  The child starts its own on first use."""
+    global _WORKER
+    _WORKER = None
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_forget_worker)
 
 
 def _worker():
