@@ -133,7 +133,8 @@ def test_invalid_gamma0_rejected():
         LeastSquaresGain(3, 3.0, beta0=1.0, kappa0=2.0, lambda_min=1e-3, lambda_max=4.0)
 
 
-@pytest.mark.parametrize("n,p", [(2, 157), (2, 10), (2, 3), (2, 12), (1, 9), (3, 14)])
+@pytest.mark.parametrize("n,p", [(2, 157), (2, 10), (2, 3), (2, 12), (1, 9), (3, 14), (4, 11), (5, 8), (6, 21),
+                                 (7, 30)])
 @pytest.mark.parametrize("deferred", [True, False])
 def test_gamma_pass_kernel_against_numpy(n, p, deferred):
     """The single pass over Γ: deferred update written, then ΓHᵀ, Γy, Γv of the updated Γ (any n, any p mod 4)."""
@@ -142,6 +143,7 @@ def test_gamma_pass_kernel_against_numpy(n, p, deferred):
     rng = np.random.default_rng(p + 10 * n)
     A = rng.standard_normal((p, p))
     G = A @ A.T / p + np.eye(p)
+    G = 0.5 * (G + G.T)                      # exactly symmetric, as Γ is kept
     Wt, H = rng.standard_normal((n, p)) * 0.1, rng.standard_normal((n, p))
     y, v = rng.standard_normal(p), rng.standard_normal(p)
     inv_a = 1.0 / 0.97
@@ -152,3 +154,13 @@ def test_gamma_pass_kernel_against_numpy(n, p, deferred):
     for what, got, want in (("Γ after the pass", Gk, G_ref), ("K", Kt, (G_ref @ H.T).T), ("Γy", Gy, G_ref @ y),
                             ("Γv", Gv, G_ref @ v)):
         np.testing.assert_allclose(got, want, rtol=0, atol=1e-13 * max(1.0, float(np.abs(want).max())), err_msg=what)
+    # the pass keeps Γ exactly symmetric, and writes the same Γ as materialize (the order both share)
+    assert np.array_equal(Gk, Gk.T)
+    if deferred:
+        from lbdnn.adaptation.least_squares import GAIN_STATE, materialize
+
+        st = np.zeros(1, dtype=GAIN_STATE)
+        st[0]["deferred"], st[0]["inv_a"] = 1, inv_a
+        Gm = G.copy()
+        materialize(Gm, Wt.copy(), st)
+        np.testing.assert_array_equal(Gm, Gk)
