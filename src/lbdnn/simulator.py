@@ -30,6 +30,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 from threadpoolctl import threadpool_limits
 
+from . import loop
 from .controllers.base import Controller
 from .errors import DivergenceError, LbdnnError, SettingsError
 from .faults import FaultConfig, FaultInjector
@@ -165,7 +166,13 @@ def simulate(plant: Plant, controller: Controller, reference: Reference, x0, xd0
         # divergence check after the step stops the run and names the quantity that left its bound.
         with threadpool_limits(limits=1, user_api="blas"), np.errstate(over="ignore", invalid="ignore",
                                                                         divide="ignore"), traces:
-            for k in range(steps):
+            why_not = loop.unsupported(plant, controller, reference, opt, inj,
+                                       None if isinstance(opt.integrator, str) else opt.integrator)
+            if not why_not:   # every period compiled: the same kernels, no Python per period
+                X = loop.run(plant, controller, reference, opt, X, noise, sensor.scheduled, t, log, progress,
+                             _check_divergence)
+                sensor.lost[:] = sensor.scheduled
+            for k in range(steps if why_not else 0):
                 tk = t[k]
                 if inj is not None:
                     P = inj.plant_at(k, tk)

@@ -1,0 +1,572 @@
+"""The closed loop compiled: every period of :func:`lbdnn.simulator.simulate` without Python.
+
+:func:`closed_loop` is one numba kernel that runs the periods ``k0 … k1 − 1`` of a simulation: the
+measurement, the controller's sample, the log and the plant's RK4 period.  It calls the kernels the
+controller objects call — the network's Φ and Φ′ (:mod:`lbdnn.network`, :mod:`lbdnn.network_resnet`),
+the adaptation laws (:mod:`lbdnn.adaptation`), the observer, ``tracking_errors`` and ``control_input``
+(:mod:`lbdnn.controllers.feedback`) — in the order their Python methods do, and it runs the traced
+graphs of the plant and the reference through the tape interpreter (:mod:`lbdnn.tape`), so nothing is
+compiled per plant and the kernel is cached like every other.  Its state is the controller objects'
+own arrays (θ̂, Γ and its certificates, the observer, the stored sample), read before and written
+back after each chunk, so a run can leave the loop at any period and go on in Python.
+
+The loop returns to Python at a chunk's end (progress, the test-set error every ``test_every``), when
+an excitation window closes (its decompositions go to the diagnostics thread), and at anything that
+raises: a non-finite measurement, a singular ``g``, a lost definiteness or a divergence — Python then
+raises the error the Python loop would have, with the same message (:func:`run`).
+
+:func:`unsupported` says when the loop cannot run a simulation (faults, an engine in the integrator
+slot, a plant or reference that does not trace or whose graph the tape cannot run, a controller other
+than the four built-in laws on an MLP or ResNet, …); :func:`lbdnn.simulator.simulate` then runs its
+Python loop, with the same numbers to rounding.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .adaptation.composite import CompositeAdaptation, EulerCompositeAdaptation, composite_euler_step, composite_step
+from .adaptation.least_squares import GAIN_STATE
+from .adaptation.observer import observer_advance, observer_estimate
+from .adaptation.tracking import TrackingAdaptation, tracking_step
+from .controllers.feedback import LbDNNController, ObserverBasedController, PDController, control_input, tracking_errors
+from .controllers.base import g_pinv_solve
+from .jit import kernel
+from .network import MLP, mlp_forward, mlp_forward_jacobian
+from .network_resnet import ResNet, resnet_forward, resnet_forward_jacobian
+from .tape import Untranslatable, make_tape, run_tape
+
+#: what a chunk ended on (the kernel's return code)
+DONE, WINDOW, MEASUREMENT, PINV, DEFINITENESS, DIVERGED = 0, 1, 2, 3, 4, 5
+#: laws, by code
+NO_LAW, TRACKING, COMPOSITE, COMPOSITE_EULER = 0, 1, 2, 3
+#: networks, by code
+NO_NET, NET_MLP, NET_RESNET = 0, 1, 2
+#: the integer state (si) and the float state (sf) of a run, by index
+PENDING, HAS_PREV, OBS_STARTED, OBS_HAS_RF, Z_ROWS, WINDOWS, PROJ_ACTIVE, K_AT, STATUS = range(9)
+T_PREV, Z_ELAPSED, LAM = range(3)
+
+
+@kernel
+def _net_fj(code, x, theta, offs, rows, k, L, nout, kind, Phi, D, h, B, Bn, y, J):
+    if code == NET_MLP:
+        mlp_forward_jacobian(x, theta, offs, rows, k, L, nout, kind, Phi, D, B, Bn, y, J)
+    else:
+        resnet_forward_jacobian(x, theta, offs, k, L, nout, kind, Phi, D, h, B, Bn, y, J)
+
+
+@kernel
+def _net_f(code, x, theta, offs, rows, k, L, nout, kind, Phi, D, h, y):
+    if code == NET_MLP:
+        mlp_forward(x, theta, offs, rows, k, L, nout, kind, Phi, D, y)
+    else:
+        resnet_forward(x, theta, offs, k, L, nout, kind, Phi, D, h, y)
+
+
+@kernel
+def _fg(tape, w, X, n, f, g):
+    """``f``, ``g`` at ``X = [x, ẋ]`` through a plant's fg tape (``g`` comes out column-major)."""
+    op, a, b, o, c = tape
+    out = np.empty(n + g.size)
+    run_tape(op, a, b, o, c, w, X, out)
+    m = g.shape[1]
+    for i in range(n):
+        f[i] = out[i]
+        for j in range(m):
+            g[i, j] = out[n + j * n + i]
+
+
+@kernel
+def _ref(tape, w, t, xr, vr, ar):
+    op, a, b, o, c = tape
+    n = xr.shape[0]
+    tt = np.empty(1)
+    tt[0] = t
+    out = np.empty(3 * n)
+    run_tape(op, a, b, o, c, w, tt, out)
+    for i in range(n):
+        xr[i] = out[i]
+        vr[i] = out[n + i]
+        ar[i] = out[2 * n + i]
+
+
+@kernel
+def _advance(dt, si, sf, law, has_obs, obs_prev, theta, G, st, lv, lKt, lWt, lS, lL, lGy, lGv, lev, w1, w2, w3, hv,
+             z, fp, e_s, r_s, gu_s, xdd_s, H_s, E_s, alpha1, alpha2, k_f, r_tilde, f_hat, r_hat, integral, r_f,
+             Z, window):
+    """What the controller's ``_advance`` does with the stored sample over ``dt``: the observer, the law,
+    the excitation window.  Returns a chunk code (DONE, WINDOW or DEFINITENESS)."""
+    if has_obs:
+        observer_advance(dt, e_s, r_s, gu_s, xdd_s, alpha1, alpha2, k_f, r_tilde, f_hat, r_hat, integral)
+        if obs_prev:
+            r_f[:] = r_s
+            si[OBS_HAS_RF] = 1
+    if law == TRACKING:
+        if tracking_step(theta, H_s, r_s, dt, fp[9], fp[1], fp[2], fp[3], fp[4], w1, w2):
+            si[PROJ_ACTIVE] += 1
+    elif law == COMPOSITE:
+        if composite_step(theta, G, H_s, r_s, E_s, dt, fp[0], fp[1], fp[2], fp[3], fp[4], fp[5], fp[6], fp[7], fp[8],
+                          st, lv, lKt, lWt, lS, lL, lGy, lGv, w1, w2, w3, hv, z):
+            si[PROJ_ACTIVE] += 1
+    elif law == COMPOSITE_EULER:
+        active, lam = composite_euler_step(theta, G, H_s, r_s, E_s, dt, fp[0], fp[1], fp[2], fp[3], fp[4], fp[5],
+                                           fp[6], st, lKt, lev, w1, w2, w3)
+        if active:
+            si[PROJ_ACTIVE] += 1
+        if not lam > 0.0:
+            sf[LAM] = lam
+            return DEFINITENESS
+    if law != NO_LAW and Z.shape[0] > 0:          # the excitation monitor's rows √Δt Φ'
+        n = H_s.shape[0]
+        rows = si[Z_ROWS]
+        sq = math.sqrt(dt)
+        for i in range(n):
+            for q in range(H_s.shape[1]):
+                Z[rows + i, q] = H_s[i, q] * sq
+        si[Z_ROWS] = rows + n
+        sf[Z_ELAPSED] += dt
+        if sf[Z_ELAPSED] >= window * (1.0 - 1e-9):
+            si[WINDOWS] += 1
+            return WINDOW
+    return DONE
+
+
+@kernel
+def closed_loop(k0, k1, dt, times, X, noise, lost, bound,
+                plant_fg, plant_w, adv_tape, adv_w, adv_h, adv_calls,
+                model_fg, model_w, ref_tape, ref_w, log_ref_tape, log_ref_w,
+                alpha1, k_r, law, net, has_obs, obs_prev,
+                theta, offs, rows, nk, nL, nout, nkind, Phi, D, nh, B, Bn,
+                G, st, lv, lKt, lWt, lS, lL, lGy, lGv, lev, w1, w2, w3, hv, z, fp,
+                alpha2, k_f, r_tilde, f_hat, r_hat, integral, r_tilde0, r_f,
+                e_s, r_s, gu_s, xdd_s, H_s, E_s, g_s, Z, window, si, sf,
+                xs, us, f_true, f_est, d_theta, d_gamma, d_lmin, d_beta, d_frozen, d_windows):
+    """Periods ``k0 … k1 − 1`` (module docstring).  Returns ``(code, k)``: ``k`` the period the code
+    concerns (for DONE, ``k1``)."""
+    n = xs.shape[1] // 2
+    m = us.shape[1]
+    y = np.empty(2 * n)
+    xr, vr, ar = np.empty(n), np.empty(n), np.empty(n)
+    e, r, gu, u, w = np.empty(n), np.empty(n), np.empty(n), np.empty(m), np.zeros(n)
+    phi, fk = np.empty(n), np.empty(n)
+    g, gt = np.empty((n, m)), np.empty((n, m))
+    H = np.empty(H_s.shape)
+    Xd = np.empty(2 * n)
+    Xn = np.empty(2 * n)
+    hh = np.empty(1)
+    hh[0] = adv_h
+    for k in range(k0, k1):
+        si[K_AT] = k
+        t = times[k]
+        code = DONE
+        if not lost[k]:
+            for i in range(2 * n):
+                y[i] = X[i] + noise[k, i]
+            for i in range(2 * n):
+                if not np.isfinite(y[i]):
+                    return MEASUREMENT, k
+            if si[PENDING] == 1 and si[HAS_PREV] == 1:
+                code = _advance(t - sf[T_PREV], si, sf, law, has_obs, obs_prev, theta, G, st, lv, lKt, lWt, lS,
+                                lL, lGy, lGv, lev, w1, w2, w3, hv, z, fp, e_s, r_s, gu_s, xdd_s, H_s, E_s, alpha1,
+                                alpha2, k_f, r_tilde, f_hat, r_hat, integral, r_f, Z, window)
+                if code == DEFINITENESS:
+                    return DEFINITENESS, k
+            _ref(ref_tape, ref_w, t, xr, vr, ar)
+            tracking_errors(y[:n], y[n:], xr, vr, alpha1, e, r)
+            if net != NO_NET:
+                _net_fj(net, y, theta, offs, rows, nk, nL, nout, nkind, Phi, D, nh, B, Bn, phi, H)
+                for i in range(n):
+                    w[i] = phi[i]
+            if has_obs:
+                if si[OBS_STARTED] == 0:
+                    r_hat[:] = r
+                    si[OBS_STARTED] = 1
+                if si[OBS_HAS_RF] == 1:
+                    observer_estimate(r, r_f, r_hat, integral, r_tilde0, k_f, r_tilde, f_hat)
+                else:
+                    observer_estimate(r, r, r_hat, integral, r_tilde0, k_f, r_tilde, f_hat)
+                if net != NO_NET:
+                    for i in range(n):
+                        E_s[i] = f_hat[i] - phi[i]
+                else:
+                    for i in range(n):
+                        w[i] = f_hat[i]
+            _fg(model_fg, model_w, y, n, fk, g)
+            status = control_input(ar, e, r, w, alpha1, k_r, g, u, gu)
+            if status != 0:
+                g_s[:, :] = g
+                si[STATUS] = status
+                if status != 3 or _ill_conditioned(g):
+                    return PINV, k
+            e_s[:] = e
+            r_s[:] = r
+            gu_s[:] = gu
+            xdd_s[:] = ar
+            if net != NO_NET:
+                H_s[:, :] = H
+            g_s[:, :] = g
+            si[PENDING] = 1
+        else:
+            if si[PENDING] == 1 and si[HAS_PREV] == 1:   # _catch_up: the last sample's own period
+                code = _advance(t - sf[T_PREV], si, sf, law, has_obs, obs_prev, theta, G, st, lv, lKt, lWt, lS,
+                                lL, lGy, lGv, lev, w1, w2, w3, hv, z, fp, e_s, r_s, gu_s, xdd_s, H_s, E_s, alpha1,
+                                alpha2, k_f, r_tilde, f_hat, r_hat, integral, r_f, Z, window)
+                if code == DEFINITENESS:
+                    return DEFINITENESS, k
+            si[PENDING] = 0
+            _ref(ref_tape, ref_w, t, xr, vr, ar)           # the open-loop law at the desired state
+            for i in range(n):
+                Xd[i] = xr[i]
+                Xd[n + i] = vr[i]
+            _fg(model_fg, model_w, Xd, n, fk, gt)
+            v = ar.copy()
+            if net != NO_NET:
+                _net_f(net, Xd, theta, offs, rows, nk, nL, nout, nkind, Phi, D, nh, phi)
+                for i in range(n):
+                    v[i] = ar[i] - phi[i]
+            status = g_pinv_solve(gt, v, u)
+            if status != 0:
+                g_s[:, :] = gt
+                si[STATUS] = status
+                if status != 3 or _ill_conditioned(gt):
+                    return PINV, k
+        sf[T_PREV] = t
+        si[HAS_PREV] = 1
+        # the log, as the Python loop keeps it
+        _fg(plant_fg, plant_w, X, n, fk, gt)
+        for i in range(2 * n):
+            xs[k, i] = X[i]
+        for j in range(m):
+            us[k, j] = u[j]
+        for i in range(n):
+            f_true[k, i] = fk[i]
+        if net != NO_NET:
+            if lost[k]:
+                _ref(log_ref_tape, log_ref_w, t, xr, vr, ar)
+                for i in range(n):
+                    Xd[i] = xr[i]
+                    Xd[n + i] = vr[i]
+                _net_f(net, Xd, theta, offs, rows, nk, nL, nout, nkind, Phi, D, nh, phi)
+            else:
+                _net_f(net, X, theta, offs, rows, nk, nL, nout, nkind, Phi, D, nh, phi)
+            for i in range(n):
+                f_est[k, i] = phi[i]
+            d_theta[k] = math.sqrt(theta.dot(theta))
+        elif has_obs:
+            for i in range(n):
+                f_est[k, i] = f_hat[i]
+        if law == COMPOSITE or law == COMPOSITE_EULER:
+            s0 = st[0]
+            d_gamma[k] = s0["norm_est"]
+            d_lmin[k] = 1.0 / s0["ub_inv"]
+            d_beta[k] = s0["beta"]
+            d_frozen[k] = 1.0 if s0["frozen"] != 0 else 0.0
+        d_windows[k] = si[WINDOWS]
+        # the plant's period: the traced RK4 steps, u held
+        for i in range(2 * n):
+            Xn[i] = X[i]
+        for _ in range(adv_calls):
+            xin = np.concatenate((Xn, u, hh))
+            run_tape(adv_tape[0], adv_tape[1], adv_tape[2], adv_tape[3], adv_tape[4], adv_w, xin, Xn)
+        for i in range(2 * n):
+            X[i] = Xn[i]
+        nx = math.sqrt(X.dot(X))
+        nu = math.sqrt(u.dot(u))
+        nt = math.sqrt(theta.dot(theta)) if net != NO_NET else 0.0
+        if not (math.isfinite(nx) and nx <= bound and math.isfinite(nu) and nu <= bound
+                and math.isfinite(nt) and nt <= bound):
+            return DIVERGED, k
+        if code == WINDOW:
+            return WINDOW, k
+    return DONE, k1
+
+
+@kernel
+def _ill_conditioned(g):
+    """The cheap test of ``g_pinv_solve`` flagged ``g``: its condition number, as ``check_pinv_status``
+    computes it, against the same limit."""
+    if g.shape[0] == g.shape[1]:
+        return np.linalg.cond(g) > 1e12
+    return np.linalg.cond(g @ g.T) > 1e12
+
+
+# ----------------------------------------------------------------------------- the driver
+
+#: False: every simulation takes the Python loop (the tests compare the two loops with it)
+ENABLED = True
+
+
+def unsupported(plant, controller, reference, opt, inj, integrator_engine) -> str:
+    """Why :func:`run` cannot run this simulation ("" when it can)."""
+    if not ENABLED:
+        return "lbdnn.loop.ENABLED is False"
+    if opt.engine != "compiled":
+        return "the reference engine was asked for"
+    if inj is not None:
+        return "faults are injected"
+    if integrator_engine is not None or opt.integrator != "rk4":
+        return f"integrator {opt.integrator!r}"
+    kind = type(controller)
+    if kind not in (PDController, ObserverBasedController, LbDNNController):
+        return f"controller {kind.__name__}"
+    if controller.nan_is_lost:
+        return "NaN measurements stand for lost feedback"
+    if isinstance(controller, LbDNNController):
+        if type(controller.network) not in (MLP, ResNet):
+            return f"network {type(controller.network).__name__}"
+        if type(controller.adaptation) not in (CompositeAdaptation, EulerCompositeAdaptation, TrackingAdaptation):
+            return f"adaptation {type(controller.adaptation).__name__}"
+        if not controller.adaptation.__dict__.get("fast", True):
+            return "the adaptation runs eagerly"
+    parts = (controller, getattr(controller, "adaptation", None), getattr(getattr(controller, "adaptation", None),
+             "gain", None), getattr(controller, "observer", None), getattr(controller, "network", None),
+             getattr(controller, "excitation", None))
+    for obj in parts:
+        for name, value in (vars(obj).items() if obj is not None else ()):
+            if callable(value) and callable(getattr(type(obj), name, None)):   # a method replaced on the instance
+                return f"{type(obj).__name__}.{name} is replaced on the instance"
+    for what, obj in (("plant", plant), ("the controller's plant", controller.plant)):
+        if obj.compiled is None:
+            return f"{what} is not traced ({obj.compile_note or 'not compiled'})"
+    for what, obj in (("reference", reference), ("the controller's reference", controller.reference)):
+        if obj.compiled is None:
+            return f"{what} is not traced ({obj.compile_note or 'not compiled'})"
+    try:
+        _tapes(plant, controller, reference, opt.substeps)
+    except Untranslatable as exc:
+        return str(exc)
+    return ""
+
+
+def _tapes(plant, controller, reference, substeps):
+    """The tapes a run needs, made once per traced object and kept with its trace."""
+    cp = plant.compiled
+    unrolled = substeps if substeps <= cp.UNROLL else 1
+    cache = cp.__dict__.setdefault("_tapes", {})
+    if ("advance", unrolled) not in cache:
+        cache[("advance", unrolled)] = make_tape(cp._build_advance(unrolled))
+    out = {"advance": cache[("advance", unrolled)], "advance_calls": substeps // unrolled}
+    for key, obj in (("plant_fg", plant), ("model_fg", controller.plant)):
+        c = obj.compiled.__dict__.setdefault("_tapes", {})
+        if "fg" not in c:
+            c["fg"] = make_tape(obj.compiled._fg_fn)
+        out[key] = c["fg"]
+    for key, obj in (("ref", controller.reference), ("log_ref", reference)):
+        c = obj.compiled.__dict__.setdefault("_tapes", {})
+        if "at" not in c:
+            c["at"] = make_tape(obj.compiled._fn)
+        out[key] = c["at"]
+    return out
+
+
+def _work(tape):
+    return np.zeros(max(1, tape.work))
+
+
+def run(plant, controller, reference, opt, X, noise, lost, t, log, progress, check_divergence) -> np.ndarray:
+    """Run the whole simulation's periods through :func:`closed_loop`, keeping ``controller`` and ``log``
+    exactly as :func:`lbdnn.simulator.simulate`'s Python loop leaves them; returns the final state.
+    Errors are raised as that loop raises them (the same types and messages)."""
+    from .adaptation.least_squares import EulerGain
+    from .controllers.base import check_pinv_status
+    from .controllers.feedback import Sample
+    from .errors import ControllerError, DivergenceError, LbdnnError
+
+    n, m = plant.n, plant.m
+    steps, dt = t.size, opt.dt
+    tp = _tapes(plant, controller, reference, opt.substeps)
+    ctrl = controller
+    lbdnn = isinstance(ctrl, LbDNNController)
+    obs = getattr(ctrl, "observer", None)
+    f64, i64 = np.float64, np.int64
+    d1, d2 = np.zeros(1), np.zeros((1, 1))
+    # the network
+    if lbdnn:
+        nw = ctrl.network
+        theta = ctrl.adaptation.theta
+        p = nw.num_params
+        if isinstance(nw, MLP):
+            net, offs, rws, nk, nL, nout, nkind, Phi, D = (NET_MLP,) + nw.kernel_args()
+            nh = d1
+        else:
+            offs, nk, nL, nout, nkind, Phi, D, nh = nw.kernel_args()
+            net, rws = NET_RESNET, np.zeros(1, dtype=i64)
+        B, Bn = nw._B, nw._Bn
+    else:
+        p, theta, net = 1, np.zeros(1), NO_NET
+        offs, rws, nk, nL, nout, nkind, Phi, D, nh, B, Bn = (np.zeros(1, dtype=i64), np.zeros(1, dtype=i64), 0, 0,
+                                                             0, 0, d2, d2, d1, d2, d2)
+    # the law
+    fp = np.zeros(10)
+    G, st = d2, np.zeros(1, dtype=GAIN_STATE)
+    lv, lKt, lWt, lS, lL, lGy, lGv, lev, w1, w2, w3 = d1, d2, d2, d2, d2, d1, d1, d1, d1, d1, d1
+    hv, z = np.empty(n), np.empty(n)
+    law = NO_LAW
+    if lbdnn:
+        ad = ctrl.adaptation
+        pr = ad.projection
+        fp[1:5] = ad.k_theta, pr.theta_bar, pr._den, pr.radius
+        if isinstance(ad, TrackingAdaptation):
+            law, fp[9] = TRACKING, ad.gamma0
+            w1, w2 = ad._work
+        else:
+            gn = ad.gain
+            fp[0], fp[5], fp[6], fp[7], fp[8] = ad.alpha3, gn.beta0, gn.kappa0, gn.lambda_min, gn.lambda_max
+            G, st = gn._G, gn.state
+            lKt, lWt, lS, lL = gn._buffers(n)
+            lv, lGy, lGv = gn._v, gn._Gy, gn._Gv
+            w1, w2, w3 = ad._work
+            if isinstance(gn, EulerGain):
+                law, lev = COMPOSITE_EULER, gn._ev
+            else:
+                law = COMPOSITE
+    # the observer
+    if obs is not None:
+        has_obs, obs_prev = 1, int(obs._keeps_r)
+        alpha2, k_f = obs.alpha2, obs.k_f
+        r_tilde, f_hat, r_hat, integral, r_tilde0 = obs._r_tilde, obs.f_hat, obs.r_hat, obs.integral, obs.r_tilde0
+        r_f = np.zeros(n) if obs._r_f is None else np.array(obs._r_f, dtype=f64)
+    else:
+        has_obs, obs_prev, alpha2, k_f = 0, 0, 0.0, 0.0
+        r_tilde = f_hat = r_hat = integral = r_tilde0 = r_f = np.zeros(n)
+    # the stored sample
+    prev = getattr(ctrl, "_prev", None) if ctrl._pending else None
+    e_s, r_s, gu_s, xdd_s = (np.zeros(n) for _ in range(4))
+    H_s, E_s, g_s = np.zeros((n, p)), np.zeros(n), np.zeros((n, m))
+    if prev is not None:
+        e_s[:], r_s[:], gu_s[:], xdd_s[:] = prev.e, prev.r, prev.gu, prev.xdd_ref
+        if prev.H is not None:
+            H_s[:] = prev.H
+        if prev.E is not None:
+            E_s[:] = prev.E
+    # the excitation monitor
+    mon = getattr(ctrl, "excitation", None)
+    window = mon.window if mon is not None else 1.0
+    # the scalar state
+    si = np.zeros(9, dtype=i64)
+    sf = np.zeros(3)
+    si[PENDING] = int(bool(ctrl._pending))
+    si[HAS_PREV] = int(ctrl._t_prev is not None)
+    sf[T_PREV] = ctrl._t_prev if ctrl._t_prev is not None else 0.0
+    if obs is not None:
+        si[OBS_STARTED], si[OBS_HAS_RF] = int(obs.started), int(obs._r_f is not None)
+    if lbdnn:
+        si[PROJ_ACTIVE] = ctrl.adaptation.projection.active_steps
+    # the log's columns this controller has (in the order its diagnostics() gives them)
+    keys = list(ctrl.diagnostics())
+    d_theta, d_gamma, d_lmin, d_beta, d_frozen, d_windows = (np.full(steps, np.nan) for _ in range(6))
+    f_est = log.f_est if log.f_est is not None else np.zeros((1, n))
+    noise_arr = noise if noise is not None else np.zeros((1, 2 * n))
+    noise_view = noise_arr if noise is not None else np.broadcast_to(noise_arr, (steps, 2 * n))
+    noise_view = np.ascontiguousarray(noise_view)
+    Xc = np.array(X, dtype=f64)
+    ws = {k: _work(tp[k]) for k in ("plant_fg", "advance", "model_fg", "ref", "log_ref")}
+    test_every = log.every if log.f_test is not None else 0
+
+    def z_buffer():
+        if mon is None:
+            return np.zeros((0, 1))
+        need = n * (int(1.25 * mon.window / dt) + 2)
+        if mon._Z is None or mon._Z.shape[0] < max(need, mon._rows + n) or mon._Z.shape[1] != mon.p:
+            Z = np.empty((max(need, 2 * (mon._rows + n)), mon.p))
+            if mon._Z is not None and mon._rows:
+                Z[: mon._rows] = mon._Z[: mon._rows]
+            mon._Z = Z
+        return mon._Z
+
+    Z = z_buffer()
+    if mon is not None:
+        si[Z_ROWS], sf[Z_ELAPSED], si[WINDOWS] = mon._rows, mon._elapsed, mon.windows
+
+    def write_back(k_end):
+        ctrl._pending = bool(si[PENDING])
+        ctrl._t_prev = float(sf[T_PREV]) if si[HAS_PREV] else None
+        ctrl._k = k_end
+        if si[PENDING]:
+            if lbdnn:
+                ctrl._prev = Sample(e_s.copy(), r_s.copy(), gu_s.copy(), xdd_s.copy(), H_s.copy(),
+                                    E_s.copy() if has_obs else None)
+            else:
+                ctrl._prev = Sample(e_s.copy(), r_s.copy(), gu_s.copy(), xdd_s.copy())
+            ctrl._g = g_s.copy()
+        if obs is not None:
+            obs.started = bool(si[OBS_STARTED])
+            obs._r_f = r_f.copy() if si[OBS_HAS_RF] else None
+        if lbdnn:
+            ctrl.adaptation.projection.active_steps = int(si[PROJ_ACTIVE])
+        if mon is not None:
+            mon._rows, mon._elapsed = int(si[Z_ROWS]), float(sf[Z_ELAPSED])
+
+    k = 0
+    next_progress = 200
+    while k < steps:
+        k1 = steps
+        if test_every:
+            k1 = min(k1, (k // test_every) * test_every + 1 if k % test_every == 0 else
+                     ((k // test_every) + 1) * test_every + 1)
+        if progress is not None:
+            k1 = min(k1, next_progress)
+        try:
+            code, kk = closed_loop(k, k1, dt, t, Xc, noise_view, lost, float(opt.divergence_bound),
+                                   tp["plant_fg"].arrays(), ws["plant_fg"], tp["advance"].arrays(), ws["advance"],
+                                   float(dt / opt.substeps), int(tp["advance_calls"]),
+                                   tp["model_fg"].arrays(), ws["model_fg"], tp["ref"].arrays(), ws["ref"],
+                                   tp["log_ref"].arrays(), ws["log_ref"],
+                                   float(ctrl.alpha1), float(ctrl.k_r), law, net, has_obs, obs_prev,
+                                   theta, offs, rws, nk, nL, nout, nkind, Phi, D, nh, B, Bn,
+                                   G, st, lv, lKt, lWt, lS, lL, lGy, lGv, lev, w1, w2, w3, hv, z, fp,
+                                   alpha2, k_f, r_tilde, f_hat, r_hat, integral, r_tilde0, r_f,
+                                   e_s, r_s, gu_s, xdd_s, H_s, E_s, g_s, Z, window, si, sf,
+                                   log.xs, log.us, log.f_true, f_est, d_theta, d_gamma, d_lmin, d_beta, d_frozen,
+                                   d_windows)
+        except LbdnnError:
+            raise
+        except (ArithmeticError, ValueError, TypeError, IndexError, MemoryError, np.linalg.LinAlgError) as exc:
+            kk = int(si[K_AT])
+            write_back(kk)
+            tk = float(t[kk])
+            dtk = None if not si[HAS_PREV] else tk - float(sf[T_PREV])
+            raise ControllerError(f"step {kk} (t = {tk:g} s, dt = {dtk!r}): {ctrl.method} controller failed: "
+                                  f"{type(exc).__name__}: {exc}") from exc
+        kk = int(kk)
+        if code == DONE:
+            k = kk
+        elif code == WINDOW:
+            k = kk + 1
+            mon.windows = int(si[WINDOWS]) - 1        # _close counts it
+            mon._rows, mon._elapsed = int(si[Z_ROWS]), float(sf[Z_ELAPSED])
+            mon._close()
+            si[Z_ROWS], sf[Z_ELAPSED] = 0, 0.0
+            Z = z_buffer()
+        else:
+            write_back(kk)
+            tk = float(t[kk])
+            if code == MEASUREMENT:
+                ctrl._k = kk
+                ctrl._validate(tk, Xc + (noise_arr[kk] if noise is not None else 0.0))
+                raise ControllerError(f"step {kk} (t = {tk:g} s): the measurement was refused by the compiled loop")
+            if code == PINV:
+                check_pinv_status(int(si[STATUS]), g_s, tk)
+                raise ControllerError(f"t = {tk:g} s: g⁺ v failed (status {int(si[STATUS])})")
+            if code == DEFINITENESS:
+                t_prev = float(sf[T_PREV])
+                raise DivergenceError(t_prev + (tk - t_prev), ctrl.adaptation.QUANTITY, float(sf[LAM]), 0.0,
+                                      rule="is not above the bound")
+            if code == DIVERGED:
+                check_divergence(tk + dt, Xc, log.us[kk], ctrl, opt.divergence_bound)
+                raise DivergenceError(tk + dt, "‖[x, ẋ]‖", float(np.sqrt(Xc @ Xc)), opt.divergence_bound)
+        if test_every and (k - 1) % test_every == 0:
+            write_back(k)
+            log.test_error(float(t[k - 1]), plant)
+        if progress is not None and k >= next_progress:
+            progress(200)
+            next_progress += 200
+    write_back(steps)
+    columns = {"theta_norm": d_theta, "gamma_norm": d_gamma, "lambda_min_gamma_lb": d_lmin, "beta": d_beta,
+               "gamma_frozen": d_frozen, "excitation_windows": d_windows}
+    for key in keys:
+        log.diag[key] = columns[key].tolist() if key in columns else [math.nan] * steps
+    if mon is not None:
+        mon._values["excitation_windows"] = float(mon.windows)
+    return Xc

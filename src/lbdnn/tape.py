@@ -1,0 +1,212 @@
+"""A traced CasADi graph as data: its instruction list ("tape"), run by one compiled interpreter.
+
+CasADi evaluates a traced SX function by walking its instructions (``w[o] = w[a] * w[b]`` …).  The same
+list, stored as integer and float arrays, is run here by :func:`run_tape`, a numba kernel: the plant's
+and the reference's graphs can then be evaluated inside compiled code (the simulator's compiled loop)
+with nothing compiled per plant — the interpreter is compiled once, the graph is its data.  Each
+instruction is the same IEEE operation CasADi performs, in the same order, so the results are CasADi's
+bit for bit (tested).  A graph with an instruction not listed in :data:`OPS` has no tape
+(:class:`Untranslatable`); its owner keeps CasADi's own evaluation.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .jit import kernel
+
+# The instruction codes of CasADi 3.6–3.7 (``casadi.OP_*``), checked against the installed CasADi when a
+# tape is made; as literals here so that the interpreter's branches are compile-time constants.
+OP_ASSIGN, OP_ADD, OP_SUB, OP_MUL, OP_DIV, OP_NEG, OP_EXP, OP_LOG, OP_POW, OP_CONSTPOW = 0, 1, 2, 3, 4, 5, 6, 7, 8, 9
+OP_SQRT, OP_SQ, OP_TWICE, OP_SIN, OP_COS, OP_TAN, OP_ASIN, OP_ACOS, OP_ATAN = 10, 11, 12, 13, 14, 15, 16, 17, 18
+OP_LT, OP_LE, OP_EQ, OP_NE, OP_NOT, OP_AND, OP_OR, OP_FLOOR, OP_CEIL = 19, 20, 21, 22, 23, 24, 25, 26, 27
+OP_FABS, OP_SIGN, OP_IF_ELSE_ZERO, OP_FMIN, OP_FMAX, OP_INV = 29, 30, 32, 34, 35, 36
+OP_SINH, OP_COSH, OP_TANH, OP_ATAN2, OP_CONST, OP_INPUT, OP_OUTPUT = 37, 38, 39, 43, 44, 45, 46
+
+#: the instructions :func:`run_tape` executes, by their ``casadi.OP_*`` names
+OPS = {"ASSIGN": OP_ASSIGN, "ADD": OP_ADD, "SUB": OP_SUB, "MUL": OP_MUL, "DIV": OP_DIV, "NEG": OP_NEG,
+       "EXP": OP_EXP, "LOG": OP_LOG, "POW": OP_POW, "CONSTPOW": OP_CONSTPOW, "SQRT": OP_SQRT, "SQ": OP_SQ,
+       "TWICE": OP_TWICE, "SIN": OP_SIN, "COS": OP_COS, "TAN": OP_TAN, "ASIN": OP_ASIN, "ACOS": OP_ACOS,
+       "ATAN": OP_ATAN, "LT": OP_LT, "LE": OP_LE, "EQ": OP_EQ, "NE": OP_NE, "NOT": OP_NOT, "AND": OP_AND,
+       "OR": OP_OR, "FLOOR": OP_FLOOR, "CEIL": OP_CEIL, "FABS": OP_FABS, "SIGN": OP_SIGN,
+       "IF_ELSE_ZERO": OP_IF_ELSE_ZERO, "FMIN": OP_FMIN, "FMAX": OP_FMAX, "INV": OP_INV, "SINH": OP_SINH,
+       "COSH": OP_COSH, "TANH": OP_TANH, "ATAN2": OP_ATAN2, "CONST": OP_CONST, "INPUT": OP_INPUT,
+       "OUTPUT": OP_OUTPUT}
+
+
+class Untranslatable(ValueError):
+    """The graph holds an instruction :func:`run_tape` does not execute."""
+
+
+@dataclass(frozen=True)
+class Tape:
+    """One SX function as arrays: instruction ``k`` is ``op[k]`` on work slots ``a[k]``, ``b[k]`` into
+    ``o[k]`` (for an input, ``a`` indexes the flat input vector; for an output, ``o`` the flat output
+    vector), with the constant ``c[k]``.  ``sizes_in`` / ``sizes_out``: the nonzeros of each argument."""
+
+    op: np.ndarray
+    a: np.ndarray
+    b: np.ndarray
+    o: np.ndarray
+    c: np.ndarray
+    work: int
+    sizes_in: tuple[int, ...]
+    sizes_out: tuple[int, ...]
+
+    def arrays(self) -> tuple:
+        """``(op, a, b, o, c)`` — what :func:`run_tape` takes before its work, input and output vectors."""
+        return self.op, self.a, self.b, self.o, self.c
+
+
+def make_tape(fn) -> Tape:
+    """The tape of the CasADi SX function ``fn`` (:class:`Untranslatable` when it cannot be run here)."""
+    import casadi as ca
+
+    if not fn.is_a("SXFunction"):
+        raise Untranslatable(f"{fn.name()} is not an SX function")
+    for name, code in OPS.items():
+        if getattr(ca, f"OP_{name}") != code:
+            raise Untranslatable(f"this CasADi numbers OP_{name} differently ({getattr(ca, f'OP_{name}')})")
+    known = set(OPS.values())
+    K = fn.n_instructions()
+    op, a, b, o = (np.zeros(K, dtype=np.int64) for _ in range(4))
+    c = np.zeros(K)
+    sizes_in = tuple(fn.nnz_in(i) for i in range(fn.n_in()))
+    sizes_out = tuple(fn.nnz_out(i) for i in range(fn.n_out()))
+    off_in, off_out = np.cumsum((0,) + sizes_in), np.cumsum((0,) + sizes_out)
+    for k in range(K):
+        code = fn.instruction_id(k)
+        if code not in known:
+            raise Untranslatable(f"{fn.name()}: CasADi instruction {code} is not run by the tape interpreter")
+        i, out = fn.instruction_input(k), fn.instruction_output(k)
+        op[k] = code
+        if code == OP_INPUT:
+            a[k], o[k] = off_in[i[0]] + i[1], out[0]
+        elif code == OP_OUTPUT:
+            a[k], o[k] = i[0], off_out[out[0]] + out[1]
+        elif code == OP_CONST:
+            c[k], o[k] = fn.instruction_constant(k), out[0]
+        else:
+            a[k], o[k] = i[0], out[0]
+            b[k] = i[1] if len(i) > 1 else 0
+    return Tape(op, a, b, o, c, int(fn.sz_w()), sizes_in, sizes_out)
+
+
+@kernel
+def _sign(x):
+    return 1.0 if x > 0.0 else (-1.0 if x < 0.0 else (0.0 if x == 0.0 else x))
+
+
+@kernel
+def _fmin(x, y):
+    if x != x:
+        return y
+    if y != y:
+        return x
+    return x if x <= y else y
+
+
+@kernel
+def _fmax(x, y):
+    if x != x:
+        return y
+    if y != y:
+        return x
+    return x if x >= y else y
+
+
+@kernel
+def run_tape(op, a, b, o, c, w, x, y):
+    """Run a tape: ``x`` the inputs' nonzeros end to end, ``y`` the outputs' (zeroed first: CasADi never
+    writes a structural zero), ``w`` a work vector of the tape's ``work`` slots.  Returns the number of
+    the first instruction it could not run, or −1."""
+    for i in range(y.shape[0]):
+        y[i] = 0.0
+    for k in range(op.shape[0]):
+        q = op[k]
+        # the common ones first: a graph of f, g and RK4 is mostly products and sums
+        if q == OP_MUL:
+            w[o[k]] = w[a[k]] * w[b[k]]
+        elif q == OP_ADD:
+            w[o[k]] = w[a[k]] + w[b[k]]
+        elif q == OP_SUB:
+            w[o[k]] = w[a[k]] - w[b[k]]
+        elif q == OP_CONST:
+            w[o[k]] = c[k]
+        elif q == OP_INPUT:
+            w[o[k]] = x[a[k]]
+        elif q == OP_OUTPUT:
+            y[o[k]] = w[a[k]]
+        elif q == OP_DIV:
+            w[o[k]] = w[a[k]] / w[b[k]]
+        elif q == OP_NEG:
+            w[o[k]] = -w[a[k]]
+        elif q == OP_SQ:
+            w[o[k]] = w[a[k]] * w[a[k]]
+        elif q == OP_SIN:
+            w[o[k]] = math.sin(w[a[k]])
+        elif q == OP_COS:
+            w[o[k]] = math.cos(w[a[k]])
+        elif q == OP_TWICE:
+            w[o[k]] = 2.0 * w[a[k]]
+        elif q == OP_INV:
+            w[o[k]] = 1.0 / w[a[k]]
+        elif q == OP_ASSIGN:
+            w[o[k]] = w[a[k]]
+        elif q == OP_TANH:
+            w[o[k]] = math.tanh(w[a[k]])
+        elif q == OP_EXP:
+            w[o[k]] = math.exp(w[a[k]])
+        elif q == OP_SQRT:
+            w[o[k]] = np.sqrt(w[a[k]])
+        elif q == OP_FABS:
+            w[o[k]] = abs(w[a[k]])
+        elif q == OP_POW or q == OP_CONSTPOW:
+            w[o[k]] = np.power(w[a[k]], w[b[k]])
+        elif q == OP_LOG:
+            w[o[k]] = np.log(w[a[k]])
+        elif q == OP_TAN:
+            w[o[k]] = math.tan(w[a[k]])
+        elif q == OP_ASIN:
+            w[o[k]] = np.arcsin(w[a[k]])
+        elif q == OP_ACOS:
+            w[o[k]] = np.arccos(w[a[k]])
+        elif q == OP_ATAN:
+            w[o[k]] = math.atan(w[a[k]])
+        elif q == OP_ATAN2:
+            w[o[k]] = math.atan2(w[a[k]], w[b[k]])
+        elif q == OP_SINH:
+            w[o[k]] = math.sinh(w[a[k]])
+        elif q == OP_COSH:
+            w[o[k]] = math.cosh(w[a[k]])
+        elif q == OP_LT:
+            w[o[k]] = 1.0 if w[a[k]] < w[b[k]] else 0.0
+        elif q == OP_LE:
+            w[o[k]] = 1.0 if w[a[k]] <= w[b[k]] else 0.0
+        elif q == OP_EQ:
+            w[o[k]] = 1.0 if w[a[k]] == w[b[k]] else 0.0
+        elif q == OP_NE:
+            w[o[k]] = 1.0 if w[a[k]] != w[b[k]] else 0.0
+        elif q == OP_NOT:
+            w[o[k]] = 1.0 if w[a[k]] == 0.0 else 0.0
+        elif q == OP_AND:
+            w[o[k]] = 1.0 if (w[a[k]] != 0.0 and w[b[k]] != 0.0) else 0.0
+        elif q == OP_OR:
+            w[o[k]] = 1.0 if (w[a[k]] != 0.0 or w[b[k]] != 0.0) else 0.0
+        elif q == OP_FLOOR:
+            w[o[k]] = np.floor(w[a[k]])
+        elif q == OP_CEIL:
+            w[o[k]] = np.ceil(w[a[k]])
+        elif q == OP_SIGN:
+            w[o[k]] = _sign(w[a[k]])
+        elif q == OP_IF_ELSE_ZERO:
+            w[o[k]] = w[b[k]] if w[a[k]] != 0.0 else 0.0
+        elif q == OP_FMIN:
+            w[o[k]] = _fmin(w[a[k]], w[b[k]])
+        elif q == OP_FMAX:
+            w[o[k]] = _fmax(w[a[k]], w[b[k]])
+        else:
+            return k
+    return -1
