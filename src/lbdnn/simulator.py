@@ -161,42 +161,44 @@ def simulate(plant: Plant, controller: Controller, reference: Reference, x0, xd0
         controller.nan_is_lost = True
     P = plant
     traces = _select_engine(opt.engine, plant, controller, reference)
-    try:
-        # Tiny matrices: threads only cost here.  Overflow/NaN inside a step is not warned about: the
-        # divergence check after the step stops the run and names the quantity that left its bound.
-        with threadpool_limits(limits=1, user_api="blas"), np.errstate(over="ignore", invalid="ignore",
-                                                                        divide="ignore"), traces:
-            why_not = loop.unsupported(plant, controller, reference, opt, inj,
-                                       None if isinstance(opt.integrator, str) else opt.integrator)
-            if not why_not:   # every period compiled: the same kernels, no Python per period
-                X = loop.run(plant, controller, reference, opt, X, noise, sensor.scheduled, t, log, progress,
-                             _check_divergence)
-                sensor.lost[:] = sensor.scheduled
-            for k in range(steps if why_not else 0):
-                tk = t[k]
-                if inj is not None:
-                    P = inj.plant_at(k, tk)
-                meas, is_lost = sensor(k, tk, X)
-                u = controller.step(tk, meas)
-                u = np.asarray(u, dtype=float)
-                if u.shape != (m,):
-                    raise LbdnnError(f"t = {tk:g} s: controller {controller.method!r} returned u of shape {u.shape}; "
-                                     f"the plant takes ({m},)")
-                u = actuator(k, u)
-                f, g = P.fg(X[:n], X[n:])
-                log.record(k, tk, X, u, f, is_lost, P, reference)
-                X = advance(P, X, u, f, g)
-                _check_divergence(tk + dt, X, u, controller, bound)
-                if progress is not None and (k + 1) % 200 == 0:
-                    progress(200)
-    finally:
-        controller.nan_is_lost = saved_nan_is_lost
-    if progress is not None:
-        progress(steps % 200)
-    xr, vr, _ = reference.sample(t)
-    controller.finish(t[-1] + dt)   # θ̂(T): the last sample's update, before the final test-set error
-    controller.settle_diagnostics(log.diag)   # values computed off the control step, where they belong
-    log.test_error(t[-1] + dt, P)
+    # Tiny matrices: threads only cost here.  One BLAS thread until the diagnostics thread's last windows are
+    # in (settle): LAPACK's rounding depends on its thread count, and the log must not depend on when they end.
+    with threadpool_limits(limits=1, user_api="blas"):
+        try:
+            # Overflow/NaN inside a step is not warned about: the divergence check after the step stops the run
+            # and names the quantity that left its bound.
+            with np.errstate(over="ignore", invalid="ignore", divide="ignore"), traces:
+                why_not = loop.unsupported(plant, controller, reference, opt, inj,
+                                           None if isinstance(opt.integrator, str) else opt.integrator)
+                if not why_not:   # every period compiled: the same kernels, no Python per period
+                    X = loop.run(plant, controller, reference, opt, X, noise, sensor.scheduled, t, log, progress,
+                                 _check_divergence)
+                    sensor.lost[:] = sensor.scheduled
+                for k in range(steps if why_not else 0):
+                    tk = t[k]
+                    if inj is not None:
+                        P = inj.plant_at(k, tk)
+                    meas, is_lost = sensor(k, tk, X)
+                    u = controller.step(tk, meas)
+                    u = np.asarray(u, dtype=float)
+                    if u.shape != (m,):
+                        raise LbdnnError(f"t = {tk:g} s: controller {controller.method!r} returned u of shape "
+                                         f"{u.shape}; the plant takes ({m},)")
+                    u = actuator(k, u)
+                    f, g = P.fg(X[:n], X[n:])
+                    log.record(k, tk, X, u, f, is_lost, P, reference)
+                    X = advance(P, X, u, f, g)
+                    _check_divergence(tk + dt, X, u, controller, bound)
+                    if progress is not None and (k + 1) % 200 == 0:
+                        progress(200)
+        finally:
+            controller.nan_is_lost = saved_nan_is_lost
+        if progress is not None:
+            progress(steps % 200)
+        xr, vr, _ = reference.sample(t)
+        controller.finish(t[-1] + dt)   # θ̂(T): the last sample's update, before the final test-set error
+        controller.settle_diagnostics(log.diag)   # values computed off the control step, where they belong
+        log.test_error(t[-1] + dt, P)
     return SimulationResult(
         method=controller.method, t=t, x=log.xs[:, :n], xd=log.xs[:, n:], x_ref=xr, xd_ref=vr, u=log.us,
         f_true=log.f_true, f_est=log.f_est, lost=sensor.lost,

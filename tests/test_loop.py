@@ -1,0 +1,143 @@
+"""The compiled closed loop (lbdnn.loop) against the Python loop of simulate(): the same numbers, bit for
+bit, for every law, network, plant and feature it runs; the same errors; and the cases it leaves to
+Python, each named."""
+import dataclasses
+
+import numpy as np
+import pytest
+
+import lbdnn.loop as loop
+from lbdnn.errors import DivergenceError, MeasurementError
+from lbdnn.experiments import common, preset, registry
+from lbdnn.simulator import simulate
+from lbdnn.tape import make_tape, run_tape
+from lbdnn.traced import Buffered
+
+
+def _setup(experiment="two-link", method="composite", duration=3.0, preset_name="paper", **changes):
+    cfg = preset(experiment, preset_name)
+    sim = dataclasses.replace(cfg.sim, duration=duration, **changes.pop("sim", {}))
+    gains = dataclasses.replace(cfg.gains, **changes.pop("gains", {}))
+    network = dataclasses.replace(cfg.network, **changes.pop("network", {}))
+    return dataclasses.replace(cfg, sim=sim, gains=gains, network=network, methods=(method,), **changes)
+
+
+def _simulate(cfg, method, compiled: bool, noise=None, test_points=True):
+    loop.ENABLED = compiled
+    try:
+        ref = registry.build_reference(cfg)
+        plant = registry.build_plant(cfg)
+        kw = {}
+        if method in ("composite", "tracking"):
+            net = common.build_network(cfg)
+            kw = dict(network=net, theta0=common.initial_weights(cfg, net))
+        ctrl = common.build_controller(cfg, method, plant, ref, **kw)
+        opt = common.sim_options(cfg, ref)
+        why = loop.unsupported(plant, ctrl, ref, opt, None, None)
+        res = simulate(plant, ctrl, ref, cfg.x0, cfg.xd0, opt,
+                       noise=common.noise_for(cfg, ref) if noise is None else noise,
+                       test_points=common.test_set(cfg, ref) if test_points and method in ("composite", "tracking")
+                       else None)
+        return res, ctrl, why
+    finally:
+        loop.ENABLED = True
+
+
+def _same(a, b):
+    for field in ("t", "x", "xd", "x_ref", "xd_ref", "u", "f_true", "f_est", "lost", "test_t", "test_err",
+                  "final_state", "theta"):
+        va, vb = getattr(a, field), getattr(b, field)
+        if va is None or vb is None:
+            assert va is None and vb is None, field
+        else:
+            np.testing.assert_array_equal(va, vb, err_msg=field)
+    assert list(a.diagnostics) == list(b.diagnostics)
+    for key in a.diagnostics:
+        np.testing.assert_array_equal(a.diagnostics[key], b.diagnostics[key], err_msg=key)
+
+
+CASES = [
+    ("two-link", "composite", {}),
+    ("two-link", "composite", {"gains": {"adaptation_step": "euler", "observer_timing": "previous-sample"}}),
+    ("two-link", "composite", {"network": {"architecture": "resnet"}}),
+    ("two-link", "tracking", {}),
+    ("two-link", "observer", {"gains": {"observer_timing": "previous-sample"}}),
+    ("two-link", "pd", {}),
+    ("two-link", "composite", {"sim": {"feedback_loss": ((0.7, 1.3), (2.2, 2.4))}}),
+    ("two-link", "tracking", {"sim": {"feedback_loss": ((0.7, 1.3),), "substeps": 10}}),
+    ("uuv", "composite", {"sim": {"feedback_loss": ((1.0, 1.5),)}}),
+    ("uuv", "observer", {"sim": {"feedback_loss": ()}}),
+]
+
+
+@pytest.mark.parametrize("experiment,method,changes", CASES)
+def test_the_compiled_loop_is_the_python_loop_bit_for_bit(experiment, method, changes):
+    cfg = _setup(experiment, method, **changes)
+    (fast, ctrl_f, why), (slow, ctrl_s, _) = (_simulate(cfg, method, True), _simulate(cfg, method, False))
+    assert why == "", why
+    _same(fast, slow)
+    # the controller is left as the Python loop leaves it: the next steps agree too
+    assert ctrl_f._k == ctrl_s._k and ctrl_f._t_prev == ctrl_s._t_prev and ctrl_f._pending == ctrl_s._pending
+    meas = np.concatenate((fast.final_state[:cfg.n], fast.final_state[cfg.n:]))
+    t_next = fast.t[-1] + 2 * cfg.sim.dt
+    np.testing.assert_array_equal(ctrl_f.step(t_next, meas), ctrl_s.step(t_next, meas))
+
+
+def test_a_non_finite_measurement_raises_what_the_python_loop_raises():
+    cfg = _setup(duration=0.5)
+    ref = registry.build_reference(cfg)
+    noise = common.noise_for(cfg, ref).copy()
+    noise[17, 1] = np.nan
+    messages = []
+    for compiled in (True, False):
+        with pytest.raises(MeasurementError) as info:
+            _simulate(cfg, "composite", compiled, noise=noise)
+        messages.append(str(info.value))
+    assert messages[0] == messages[1] and "step 17" in messages[0]
+
+
+def test_a_divergence_raises_what_the_python_loop_raises():
+    cfg = _setup(duration=0.5, sim={"divergence_bound": 1.0})
+    messages = []
+    for compiled in (True, False):
+        with pytest.raises(DivergenceError) as info:
+            _simulate(cfg, "tracking", compiled)
+        messages.append(str(info.value))
+    assert messages[0] == messages[1]
+
+
+def test_what_the_loop_leaves_to_python_is_named():
+    cfg = _setup(duration=0.2)
+    ref = registry.build_reference(cfg)
+    plant = registry.build_plant(cfg)
+    net = common.build_network(cfg)
+    ctrl = common.build_controller(cfg, "composite", plant, ref, network=net, theta0=common.initial_weights(cfg, net))
+    opt = common.sim_options(cfg, ref)
+    assert loop.unsupported(plant, ctrl, ref, opt, None, None) == ""
+    assert "reference engine" in loop.unsupported(plant, ctrl, ref, dataclasses.replace(opt, engine="reference"),
+                                                  None, None)
+    assert "faults" in loop.unsupported(plant, ctrl, ref, opt, object(), None)
+    assert "integrator" in loop.unsupported(plant, ctrl, ref, dataclasses.replace(opt, integrator="euler"), None,
+                                            None)
+    ctrl.adaptation.update = lambda *a: None        # a user's own code on the instance must run
+    assert "CompositeAdaptation.update is replaced" in loop.unsupported(plant, ctrl, ref, opt, None, None)
+
+
+@pytest.mark.parametrize("experiment", ["two-link", "uuv"])
+def test_a_tape_is_casadis_evaluation_bit_for_bit(experiment):
+    cfg = _setup(experiment, duration=0.1, sim={"feedback_loss": ()})
+    plant = registry.build_plant(cfg).compile()
+    ref = registry.build_reference(cfg).compile()
+    rng = np.random.default_rng(0)
+    for fn, args in ((plant.compiled._fg_fn, lambda: (rng.normal(0, 0.5, plant.n), rng.normal(0, 0.5, plant.n))),
+                     (plant.compiled._build_advance(4),
+                      lambda: (rng.normal(0, 0.5, 2 * plant.n), rng.normal(0, 1, plant.m), np.array([2.5e-3]))),
+                     (ref.compiled._fn, lambda: (np.array([rng.uniform(0, 100)]),))):
+        tape, vm = make_tape(fn), Buffered(fn)
+        w = np.zeros(max(1, tape.work))
+        for _ in range(5):
+            a = args()
+            want = np.concatenate([r.copy() for r in vm(*a)])
+            got = np.empty(want.size)
+            assert run_tape(*tape.arrays(), w, np.concatenate(a), got) == -1
+            np.testing.assert_array_equal(got, want)
