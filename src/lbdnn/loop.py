@@ -120,6 +120,8 @@ def _advance(dt, si, sf, law, has_obs, obs_prev, theta, G, st, lv, lKt, lWt, lS,
     if law != NO_LAW and Z.shape[0] > 0:          # the excitation monitor's rows √Δt Φ'
         n = H_s.shape[0]
         rows = si[Z_ROWS]
+        if rows + n > Z.shape[0]:                    # cannot happen at a fixed Δt; never write past the buffer
+            raise IndexError("the excitation window's row buffer is full")
         sq = math.sqrt(dt)
         for i in range(n):
             for q in range(H_s.shape[1]):
@@ -326,16 +328,23 @@ def unsupported(plant, controller, reference, opt, inj, integrator_engine) -> st
         for name, value in (vars(obj).items() if obj is not None else ()):
             if callable(value) and callable(getattr(type(obj), name, None)):   # a method replaced on the instance
                 return f"{type(obj).__name__}.{name} is replaced on the instance"
-    for what, obj in (("plant", plant), ("the controller's plant", controller.plant)):
-        if obj.compiled is None:
-            return f"{what} is not traced ({obj.compile_note or 'not compiled'})"
-    for what, obj in (("reference", reference), ("the controller's reference", controller.reference)):
-        if obj.compiled is None:
-            return f"{what} is not traced ({obj.compile_note or 'not compiled'})"
+    for what, obj in (("plant", plant), ("the controller's plant", controller.plant), ("reference", reference),
+                      ("the controller's reference", controller.reference)):
+        if getattr(obj, "compiled", None) is None:
+            return f"{what} is not traced ({getattr(obj, 'compile_note', '') or 'not compiled'})"
+    sizes = (controller.plant.n, controller.plant.m, controller.reference.n, reference.n)
+    if sizes != (plant.n, plant.m, plant.n, plant.n):
+        return "the controller's model, the reference and the plant differ in size"
     try:
-        _tapes(plant, controller, reference, opt.substeps)
+        tp = _tapes(plant, controller, reference, opt.substeps)
     except Untranslatable as exc:
         return str(exc)
+    n, m = plant.n, plant.m
+    expected = {"plant_fg": ((n, n), (n, n * m)), "model_fg": ((n, n), (n, n * m)), "ref": ((1,), (n, n, n)),
+                "log_ref": ((1,), (n, n, n)), "advance": ((2 * n, m, 1), (2 * n,))}
+    for key, (ins, outs) in expected.items():   # the kernel reads and writes by these sizes, unchecked
+        if (tp[key].sizes_in, tp[key].sizes_out) != (ins, outs):
+            return f"the traced {key} has inputs {tp[key].sizes_in} and outputs {tp[key].sizes_out}"
     return ""
 
 
@@ -360,6 +369,62 @@ def _tapes(plant, controller, reference, substeps):
     return out
 
 
+def _network_part(ctrl):
+    """``(code, θ̂, p, the network's arguments of closed_loop)`` (placeholders without a network)."""
+    if not isinstance(ctrl, LbDNNController):
+        i1, d1, d2 = np.zeros(1, dtype=np.int64), np.zeros(1), np.zeros((1, 1))
+        return NO_NET, np.zeros(1), 1, (i1, i1, 0, 0, 0, 0, d2, d2, d1, d2, d2)
+    nw = ctrl.network
+    if isinstance(nw, MLP):
+        offs, rows, k, L, nout, kind, Phi, D = nw.kernel_args()
+        code, h = NET_MLP, np.zeros(1)
+    else:
+        offs, k, L, nout, kind, Phi, D, h = nw.kernel_args()
+        code, rows = NET_RESNET, np.zeros(1, dtype=np.int64)
+    return code, ctrl.adaptation.theta, nw.num_params, (offs, rows, k, L, nout, kind, Phi, D, h, nw._B, nw._Bn)
+
+
+def _law_part(ctrl, n):
+    """``(code, fp, the law's arrays of closed_loop)``: ``fp`` = [α3, k_θ, θ̄, the projection's boundary
+    layer, its clip radius, β0, κ0, λ_min, λ_max, γ0]."""
+    from .adaptation.least_squares import EulerGain
+
+    d1, d2 = np.zeros(1), np.zeros((1, 1))
+    fp = np.zeros(10)
+    G, st = d2, np.zeros(1, dtype=GAIN_STATE)
+    v, Kt, Wt, S, L, Gy, Gv, ev, w1, w2, w3 = d1, d2, d2, d2, d2, d1, d1, d1, d1, d1, d1
+    code = NO_LAW
+    if isinstance(ctrl, LbDNNController):
+        ad = ctrl.adaptation
+        pr = ad.projection
+        fp[1:5] = ad.k_theta, pr.theta_bar, pr._den, pr.radius
+        if isinstance(ad, TrackingAdaptation):
+            code, fp[9] = TRACKING, ad.gamma0
+            w1, w2 = ad._work
+        else:
+            gn = ad.gain
+            fp[0], fp[5], fp[6], fp[7], fp[8] = ad.alpha3, gn.beta0, gn.kappa0, gn.lambda_min, gn.lambda_max
+            G, st = gn._G, gn.state
+            Kt, Wt, S, L = gn._buffers(n)
+            v, Gy, Gv = gn._v, gn._Gy, gn._Gv
+            w1, w2, w3 = ad._work
+            code = COMPOSITE_EULER if isinstance(gn, EulerGain) else COMPOSITE
+            if code == COMPOSITE_EULER:
+                ev = gn._ev
+    return code, fp, (G, st, v, Kt, Wt, S, L, Gy, Gv, ev, w1, w2, w3, np.empty(n), np.empty(n))
+
+
+def _observer_part(obs, n):
+    """``(has one, previous-sample timing, its gains and arrays of closed_loop)``; the last array is the
+    ``r`` that forms f̂ under previous-sample timing (a copy: written back after the run)."""
+    if obs is None:
+        z = np.zeros(n)
+        return 0, 0, (0.0, 0.0, z, z, z, z, z, np.zeros(n))
+    r_f = np.zeros(n) if obs._r_f is None else np.array(obs._r_f, dtype=float)
+    return 1, int(obs._keeps_r), (obs.alpha2, obs.k_f, obs._r_tilde, obs.f_hat, obs.r_hat, obs.integral,
+                                  obs.r_tilde0, r_f)
+
+
 def _work(tape):
     return np.zeros(max(1, tape.work))
 
@@ -368,7 +433,6 @@ def run(plant, controller, reference, opt, X, noise, lost, t, log, progress, che
     """Run the whole simulation's periods through :func:`closed_loop`, keeping ``controller`` and ``log``
     exactly as :func:`lbdnn.simulator.simulate`'s Python loop leaves them; returns the final state.
     Errors are raised as that loop raises them (the same types and messages)."""
-    from .adaptation.least_squares import EulerGain
     from .controllers.base import check_pinv_status
     from .controllers.feedback import Sample
     from .errors import ControllerError, DivergenceError, LbdnnError
@@ -379,57 +443,10 @@ def run(plant, controller, reference, opt, X, noise, lost, t, log, progress, che
     ctrl = controller
     lbdnn = isinstance(ctrl, LbDNNController)
     obs = getattr(ctrl, "observer", None)
-    f64, i64 = np.float64, np.int64
-    d1, d2 = np.zeros(1), np.zeros((1, 1))
-    # the network
-    if lbdnn:
-        nw = ctrl.network
-        theta = ctrl.adaptation.theta
-        p = nw.num_params
-        if isinstance(nw, MLP):
-            net, offs, rws, nk, nL, nout, nkind, Phi, D = (NET_MLP,) + nw.kernel_args()
-            nh = d1
-        else:
-            offs, nk, nL, nout, nkind, Phi, D, nh = nw.kernel_args()
-            net, rws = NET_RESNET, np.zeros(1, dtype=i64)
-        B, Bn = nw._B, nw._Bn
-    else:
-        p, theta, net = 1, np.zeros(1), NO_NET
-        offs, rws, nk, nL, nout, nkind, Phi, D, nh, B, Bn = (np.zeros(1, dtype=i64), np.zeros(1, dtype=i64), 0, 0,
-                                                             0, 0, d2, d2, d1, d2, d2)
-    # the law
-    fp = np.zeros(10)
-    G, st = d2, np.zeros(1, dtype=GAIN_STATE)
-    lv, lKt, lWt, lS, lL, lGy, lGv, lev, w1, w2, w3 = d1, d2, d2, d2, d2, d1, d1, d1, d1, d1, d1
-    hv, z = np.empty(n), np.empty(n)
-    law = NO_LAW
-    if lbdnn:
-        ad = ctrl.adaptation
-        pr = ad.projection
-        fp[1:5] = ad.k_theta, pr.theta_bar, pr._den, pr.radius
-        if isinstance(ad, TrackingAdaptation):
-            law, fp[9] = TRACKING, ad.gamma0
-            w1, w2 = ad._work
-        else:
-            gn = ad.gain
-            fp[0], fp[5], fp[6], fp[7], fp[8] = ad.alpha3, gn.beta0, gn.kappa0, gn.lambda_min, gn.lambda_max
-            G, st = gn._G, gn.state
-            lKt, lWt, lS, lL = gn._buffers(n)
-            lv, lGy, lGv = gn._v, gn._Gy, gn._Gv
-            w1, w2, w3 = ad._work
-            if isinstance(gn, EulerGain):
-                law, lev = COMPOSITE_EULER, gn._ev
-            else:
-                law = COMPOSITE
-    # the observer
-    if obs is not None:
-        has_obs, obs_prev = 1, int(obs._keeps_r)
-        alpha2, k_f = obs.alpha2, obs.k_f
-        r_tilde, f_hat, r_hat, integral, r_tilde0 = obs._r_tilde, obs.f_hat, obs.r_hat, obs.integral, obs.r_tilde0
-        r_f = np.zeros(n) if obs._r_f is None else np.array(obs._r_f, dtype=f64)
-    else:
-        has_obs, obs_prev, alpha2, k_f = 0, 0, 0.0, 0.0
-        r_tilde = f_hat = r_hat = integral = r_tilde0 = r_f = np.zeros(n)
+    net, theta, p, net_args = _network_part(ctrl)
+    law, fp, law_args = _law_part(ctrl, n)
+    has_obs, obs_prev, obs_args = _observer_part(obs, n)
+    r_f = obs_args[-1]
     # the stored sample
     prev = getattr(ctrl, "_prev", None) if ctrl._pending else None
     e_s, r_s, gu_s, xdd_s = (np.zeros(n) for _ in range(4))
@@ -444,7 +461,7 @@ def run(plant, controller, reference, opt, X, noise, lost, t, log, progress, che
     mon = getattr(ctrl, "excitation", None)
     window = mon.window if mon is not None else 1.0
     # the scalar state
-    si = np.zeros(9, dtype=i64)
+    si = np.zeros(9, dtype=np.int64)
     sf = np.zeros(3)
     si[PENDING] = int(bool(ctrl._pending))
     si[HAS_PREV] = int(ctrl._t_prev is not None)
@@ -460,7 +477,7 @@ def run(plant, controller, reference, opt, X, noise, lost, t, log, progress, che
     noise_arr = noise if noise is not None else np.zeros((1, 2 * n))
     noise_view = noise_arr if noise is not None else np.broadcast_to(noise_arr, (steps, 2 * n))
     noise_view = np.ascontiguousarray(noise_view)
-    Xc = np.array(X, dtype=f64)
+    Xc = np.array(X, dtype=float)
     ws = {k: _work(tp[k]) for k in ("plant_fg", "advance", "model_fg", "ref", "log_ref")}
     test_every = log.every if log.f_test is not None else 0
 
@@ -514,9 +531,7 @@ def run(plant, controller, reference, opt, X, noise, lost, t, log, progress, che
                                    tp["model_fg"].arrays(), ws["model_fg"], tp["ref"].arrays(), ws["ref"],
                                    tp["log_ref"].arrays(), ws["log_ref"],
                                    float(ctrl.alpha1), float(ctrl.k_r), law, net, has_obs, obs_prev,
-                                   theta, offs, rws, nk, nL, nout, nkind, Phi, D, nh, B, Bn,
-                                   G, st, lv, lKt, lWt, lS, lL, lGy, lGv, lev, w1, w2, w3, hv, z, fp,
-                                   alpha2, k_f, r_tilde, f_hat, r_hat, integral, r_tilde0, r_f,
+                                   theta, *net_args, *law_args, fp, *obs_args,
                                    e_s, r_s, gu_s, xdd_s, H_s, E_s, g_s, Z, window, si, sf,
                                    log.xs, log.us, log.f_true, f_est, d_theta, d_gamma, d_lmin, d_beta, d_frozen,
                                    d_windows)
