@@ -28,10 +28,11 @@ import numpy as np
 
 from .adaptation.composite import CompositeAdaptation, EulerCompositeAdaptation, composite_euler_step, composite_step
 from .adaptation.least_squares import GAIN_STATE
-from .adaptation.observer import observer_advance, observer_estimate
+from .adaptation.diagnostics import window_add
+from .adaptation.observer import observer_advance
 from .adaptation.tracking import TrackingAdaptation, tracking_step
-from .controllers.feedback import LbDNNController, ObserverBasedController, PDController, control_input, tracking_errors
-from .controllers.base import g_pinv_solve
+from .controllers.feedback import (LbDNNController, ObserverBasedController, PDController, closed_sample,
+                                  open_loop_input)
 from .jit import kernel
 from .network import MLP, mlp_forward, mlp_forward_jacobian
 from .network_resnet import ResNet, resnet_forward, resnet_forward_jacobian
@@ -44,7 +45,7 @@ NO_LAW, TRACKING, COMPOSITE, COMPOSITE_EULER = 0, 1, 2, 3
 #: networks, by code
 NO_NET, NET_MLP, NET_RESNET = 0, 1, 2
 #: the integer state (si) and the float state (sf) of a run, by index
-PENDING, HAS_PREV, OBS_STARTED, OBS_HAS_RF, Z_ROWS, WINDOWS, PROJ_ACTIVE, K_AT, STATUS = range(9)
+PENDING, HAS_PREV, Z_ROWS, WINDOWS, PROJ_ACTIVE, K_AT, STATUS = range(7)
 T_PREV, Z_ELAPSED, LAM = range(3)
 
 
@@ -92,16 +93,14 @@ def _ref(tape, w, t, xr, vr, ar):
 
 
 @kernel
-def _advance(dt, si, sf, law, has_obs, obs_prev, theta, G, st, lv, lKt, lWt, lS, lL, lGy, lGv, lev, w1, w2, w3, hv,
-             z, fp, e_s, r_s, gu_s, xdd_s, H_s, E_s, alpha1, alpha2, k_f, r_tilde, f_hat, r_hat, integral, r_f,
-             Z, window):
+def _advance(dt, si, sf, law, has_obs, obs_keeps_r, obs_flags, r_f, theta, G, st, lv, lKt, lWt, lS, lL, lGy, lGv,
+             lev, w1, w2, w3, hv, z, fp, e_s, r_s, gu_s, xdd_s, H_s, E_s, alpha1, alpha2, k_f, r_tilde, f_hat, r_hat,
+             integral, Z, window):
     """What the controller's ``_advance`` does with the stored sample over ``dt``: the observer, the law,
     the excitation window.  Returns a chunk code (DONE, WINDOW or DEFINITENESS)."""
     if has_obs:
-        observer_advance(dt, e_s, r_s, gu_s, xdd_s, alpha1, alpha2, k_f, r_tilde, f_hat, r_hat, integral)
-        if obs_prev:
-            r_f[:] = r_s
-            si[OBS_HAS_RF] = 1
+        observer_advance(dt, e_s, r_s, gu_s, xdd_s, alpha1, alpha2, k_f, obs_keeps_r, obs_flags, r_f, r_tilde, f_hat,
+                         r_hat, integral)
     if law == TRACKING:
         if tracking_step(theta, H_s, r_s, dt, fp[9], fp[1], fp[2], fp[3], fp[4], w1, w2):
             si[PROJ_ACTIVE] += 1
@@ -117,18 +116,11 @@ def _advance(dt, si, sf, law, has_obs, obs_prev, theta, G, st, lv, lKt, lWt, lS,
         if not lam > 0.0:
             sf[LAM] = lam
             return DEFINITENESS
-    if law != NO_LAW and Z.shape[0] > 0:          # the excitation monitor's rows √Δt Φ'
-        n = H_s.shape[0]
-        rows = si[Z_ROWS]
-        if rows + n > Z.shape[0]:                    # cannot happen at a fixed Δt; never write past the buffer
-            raise IndexError("the excitation window's row buffer is full")
-        sq = math.sqrt(dt)
-        for i in range(n):
-            for q in range(H_s.shape[1]):
-                Z[rows + i, q] = H_s[i, q] * sq
-        si[Z_ROWS] = rows + n
-        sf[Z_ELAPSED] += dt
-        if sf[Z_ELAPSED] >= window * (1.0 - 1e-9):
+    if law != NO_LAW and Z.shape[0] > 0:          # the excitation monitor's window
+        rows, elapsed, full = window_add(Z, si[Z_ROWS], sf[Z_ELAPSED], H_s, dt, window)
+        si[Z_ROWS] = rows
+        sf[Z_ELAPSED] = elapsed
+        if full:
             si[WINDOWS] += 1
             return WINDOW
     return DONE
@@ -138,10 +130,10 @@ def _advance(dt, si, sf, law, has_obs, obs_prev, theta, G, st, lv, lKt, lWt, lS,
 def closed_loop(k0, k1, dt, times, X, noise, lost, bound,
                 plant_fg, plant_w, adv_tape, adv_w, adv_h, adv_calls,
                 model_fg, model_w, ref_tape, ref_w, log_ref_tape, log_ref_w,
-                alpha1, k_r, law, net, has_obs, obs_prev,
+                alpha1, k_r, law, net, has_obs, obs_keeps_r,
                 theta, offs, rows, nk, nL, nout, nkind, Phi, D, nh, B, Bn,
                 G, st, lv, lKt, lWt, lS, lL, lGy, lGv, lev, w1, w2, w3, hv, z, fp,
-                alpha2, k_f, r_tilde, f_hat, r_hat, integral, r_tilde0, r_f,
+                obs_flags, r_f, r_hat, integral, r_tilde0, k_f, r_tilde, f_hat, alpha2,
                 e_s, r_s, gu_s, xdd_s, H_s, E_s, g_s, Z, window, si, sf,
                 xs, us, f_true, f_est, d_theta, d_gamma, d_lmin, d_beta, d_frozen, d_windows):
     """Periods ``k0 … k1 − 1`` (module docstring).  Returns ``(code, k)``: ``k`` the period the code
@@ -150,84 +142,54 @@ def closed_loop(k0, k1, dt, times, X, noise, lost, bound,
     m = us.shape[1]
     y = np.empty(2 * n)
     xr, vr, ar = np.empty(n), np.empty(n), np.empty(n)
-    e, r, gu, u, w = np.empty(n), np.empty(n), np.empty(n), np.empty(m), np.zeros(n)
-    phi, fk = np.empty(n), np.empty(n)
+    u = np.empty(m)
+    phi, fk = np.zeros(n), np.empty(n)
     g, gt = np.empty((n, m)), np.empty((n, m))
-    H = np.empty(H_s.shape)
     Xd = np.empty(2 * n)
     Xn = np.empty(2 * n)
     hh = np.empty(1)
     hh[0] = adv_h
+    has_net = net != NO_NET
     for k in range(k0, k1):
         si[K_AT] = k
         t = times[k]
         code = DONE
-        if not lost[k]:
+        if not lost[k]:                                  # the measurement is checked before anything moves
             for i in range(2 * n):
                 y[i] = X[i] + noise[k, i]
             for i in range(2 * n):
                 if not np.isfinite(y[i]):
                     return MEASUREMENT, k
-            if si[PENDING] == 1 and si[HAS_PREV] == 1:
-                code = _advance(t - sf[T_PREV], si, sf, law, has_obs, obs_prev, theta, G, st, lv, lKt, lWt, lS,
-                                lL, lGy, lGv, lev, w1, w2, w3, hv, z, fp, e_s, r_s, gu_s, xdd_s, H_s, E_s, alpha1,
-                                alpha2, k_f, r_tilde, f_hat, r_hat, integral, r_f, Z, window)
-                if code == DEFINITENESS:
-                    return DEFINITENESS, k
+        if si[PENDING] == 1 and si[HAS_PREV] == 1:      # the stored sample's period (or, lost, _catch_up)
+            code = _advance(t - sf[T_PREV], si, sf, law, has_obs, obs_keeps_r, obs_flags, r_f, theta, G, st, lv,
+                            lKt, lWt, lS, lL, lGy, lGv, lev, w1, w2, w3, hv, z, fp, e_s, r_s, gu_s, xdd_s, H_s, E_s,
+                            alpha1, alpha2, k_f, r_tilde, f_hat, r_hat, integral, Z, window)
+            if code == DEFINITENESS:
+                return DEFINITENESS, k
+        if not lost[k]:
             _ref(ref_tape, ref_w, t, xr, vr, ar)
-            tracking_errors(y[:n], y[n:], xr, vr, alpha1, e, r)
-            if net != NO_NET:
-                _net_fj(net, y, theta, offs, rows, nk, nL, nout, nkind, Phi, D, nh, B, Bn, phi, H)
-                for i in range(n):
-                    w[i] = phi[i]
-            if has_obs:
-                if si[OBS_STARTED] == 0:
-                    r_hat[:] = r
-                    si[OBS_STARTED] = 1
-                if si[OBS_HAS_RF] == 1:
-                    observer_estimate(r, r_f, r_hat, integral, r_tilde0, k_f, r_tilde, f_hat)
-                else:
-                    observer_estimate(r, r, r_hat, integral, r_tilde0, k_f, r_tilde, f_hat)
-                if net != NO_NET:
-                    for i in range(n):
-                        E_s[i] = f_hat[i] - phi[i]
-                else:
-                    for i in range(n):
-                        w[i] = f_hat[i]
             _fg(model_fg, model_w, y, n, fk, g)
-            status = control_input(ar, e, r, w, alpha1, k_r, g, u, gu)
+            if has_net:
+                _net_fj(net, y, theta, offs, rows, nk, nL, nout, nkind, Phi, D, nh, B, Bn, phi, H_s)
+            status = closed_sample(y[:n], y[n:], xr, vr, ar, g, phi, has_net, has_obs, alpha1, k_r,
+                                   obs_flags, r_f, r_hat, integral, r_tilde0, k_f, r_tilde, f_hat,
+                                   e_s, r_s, gu_s, xdd_s, E_s, u)
+            g_s[:, :] = g
             if status != 0:
-                g_s[:, :] = g
                 si[STATUS] = status
                 if status != 3 or _ill_conditioned(g):
                     return PINV, k
-            e_s[:] = e
-            r_s[:] = r
-            gu_s[:] = gu
-            xdd_s[:] = ar
-            if net != NO_NET:
-                H_s[:, :] = H
-            g_s[:, :] = g
             si[PENDING] = 1
         else:
-            if si[PENDING] == 1 and si[HAS_PREV] == 1:   # _catch_up: the last sample's own period
-                code = _advance(t - sf[T_PREV], si, sf, law, has_obs, obs_prev, theta, G, st, lv, lKt, lWt, lS,
-                                lL, lGy, lGv, lev, w1, w2, w3, hv, z, fp, e_s, r_s, gu_s, xdd_s, H_s, E_s, alpha1,
-                                alpha2, k_f, r_tilde, f_hat, r_hat, integral, r_f, Z, window)
-                if code == DEFINITENESS:
-                    return DEFINITENESS, k
             si[PENDING] = 0
             _ref(ref_tape, ref_w, t, xr, vr, ar)           # the open-loop law at the desired state
             for i in range(n):
                 Xd[i] = xr[i]
                 Xd[n + i] = vr[i]
             _fg(model_fg, model_w, Xd, n, fk, gt)
-            v = ar.copy()
-            if net != NO_NET:
+            if has_net:
                 _net_f(net, Xd, theta, offs, rows, nk, nL, nout, nkind, Phi, D, nh, phi)
-                for i in range(n):
-                    v[i] = ar[i] - phi[i]
-            status = g_pinv_solve(gt, v, u)
+            status = open_loop_input(ar, phi, gt, u)
             if status != 0:
                 g_s[:, :] = gt
                 si[STATUS] = status
@@ -243,17 +205,17 @@ def closed_loop(k0, k1, dt, times, X, noise, lost, bound,
             us[k, j] = u[j]
         for i in range(n):
             f_true[k, i] = fk[i]
-        if net != NO_NET:
+        if has_net:
             if lost[k]:
                 _ref(log_ref_tape, log_ref_w, t, xr, vr, ar)
                 for i in range(n):
                     Xd[i] = xr[i]
                     Xd[n + i] = vr[i]
-                _net_f(net, Xd, theta, offs, rows, nk, nL, nout, nkind, Phi, D, nh, phi)
+                _net_f(net, Xd, theta, offs, rows, nk, nL, nout, nkind, Phi, D, nh, fk)
             else:
-                _net_f(net, X, theta, offs, rows, nk, nL, nout, nkind, Phi, D, nh, phi)
+                _net_f(net, X, theta, offs, rows, nk, nL, nout, nkind, Phi, D, nh, fk)
             for i in range(n):
-                f_est[k, i] = phi[i]
+                f_est[k, i] = fk[i]
             d_theta[k] = math.sqrt(theta.dot(theta))
         elif has_obs:
             for i in range(n):
@@ -275,7 +237,7 @@ def closed_loop(k0, k1, dt, times, X, noise, lost, bound,
             X[i] = Xn[i]
         nx = math.sqrt(X.dot(X))
         nu = math.sqrt(u.dot(u))
-        nt = math.sqrt(theta.dot(theta)) if net != NO_NET else 0.0
+        nt = math.sqrt(theta.dot(theta)) if has_net else 0.0
         if not (math.isfinite(nx) and nx <= bound and math.isfinite(nu) and nu <= bound
                 and math.isfinite(nt) and nt <= bound):
             return DIVERGED, k
@@ -414,15 +376,12 @@ def _law_part(ctrl, n):
     return code, fp, (G, st, v, Kt, Wt, S, L, Gy, Gv, ev, w1, w2, w3, np.empty(n), np.empty(n))
 
 
-def _observer_part(obs, n):
-    """``(has one, previous-sample timing, its gains and arrays of closed_loop)``; the last array is the
-    ``r`` that forms f̂ under previous-sample timing (a copy: written back after the run)."""
+def _observer_part(ctrl):
+    """``(has one, keeps r (previous-sample timing), the observer's arrays and α2 of closed_loop)``."""
+    obs = ctrl.observer
     if obs is None:
-        z = np.zeros(n)
-        return 0, 0, (0.0, 0.0, z, z, z, z, z, np.zeros(n))
-    r_f = np.zeros(n) if obs._r_f is None else np.array(obs._r_f, dtype=float)
-    return 1, int(obs._keeps_r), (obs.alpha2, obs.k_f, obs._r_tilde, obs.f_hat, obs.r_hat, obs.integral,
-                                  obs.r_tilde0, r_f)
+        return 0, 0, (*ctrl._no_obs, 0.0)
+    return 1, int(obs._keeps_r), (*obs.kernel_args(), obs.alpha2)
 
 
 def _work(tape):
@@ -434,7 +393,6 @@ def run(plant, controller, reference, opt, X, noise, lost, t, log, progress, che
     exactly as :func:`lbdnn.simulator.simulate`'s Python loop leaves them; returns the final state.
     Errors are raised as that loop raises them (the same types and messages)."""
     from .controllers.base import check_pinv_status
-    from .controllers.feedback import Sample
     from .errors import ControllerError, DivergenceError, LbdnnError
 
     n, m = plant.n, plant.m
@@ -442,32 +400,20 @@ def run(plant, controller, reference, opt, X, noise, lost, t, log, progress, che
     tp = _tapes(plant, controller, reference, opt.substeps)
     ctrl = controller
     lbdnn = isinstance(ctrl, LbDNNController)
-    obs = getattr(ctrl, "observer", None)
     net, theta, p, net_args = _network_part(ctrl)
     law, fp, law_args = _law_part(ctrl, n)
-    has_obs, obs_prev, obs_args = _observer_part(obs, n)
-    r_f = obs_args[-1]
-    # the stored sample
-    prev = getattr(ctrl, "_prev", None) if ctrl._pending else None
-    e_s, r_s, gu_s, xdd_s = (np.zeros(n) for _ in range(4))
-    H_s, E_s, g_s = np.zeros((n, p)), np.zeros(n), np.zeros((n, m))
-    if prev is not None:
-        e_s[:], r_s[:], gu_s[:], xdd_s[:] = prev.e, prev.r, prev.gu, prev.xdd_ref
-        if prev.H is not None:
-            H_s[:] = prev.H
-        if prev.E is not None:
-            E_s[:] = prev.E
+    has_obs, obs_keeps_r, obs_args = _observer_part(ctrl)
+    s = ctrl._prev                                  # the stored sample: the controller's arrays, in place
+    sample_args = (s.e, s.r, s.gu, s.xdd_ref, s.H, s.E, s.g)
     # the excitation monitor
     mon = getattr(ctrl, "excitation", None)
     window = mon.window if mon is not None else 1.0
     # the scalar state
-    si = np.zeros(9, dtype=np.int64)
+    si = np.zeros(7, dtype=np.int64)
     sf = np.zeros(3)
     si[PENDING] = int(bool(ctrl._pending))
     si[HAS_PREV] = int(ctrl._t_prev is not None)
     sf[T_PREV] = ctrl._t_prev if ctrl._t_prev is not None else 0.0
-    if obs is not None:
-        si[OBS_STARTED], si[OBS_HAS_RF] = int(obs.started), int(obs._r_f is not None)
     if lbdnn:
         si[PROJ_ACTIVE] = ctrl.adaptation.projection.active_steps
     # the log's columns this controller has (in the order its diagnostics() gives them)
@@ -500,16 +446,6 @@ def run(plant, controller, reference, opt, X, noise, lost, t, log, progress, che
         ctrl._pending = bool(si[PENDING])
         ctrl._t_prev = float(sf[T_PREV]) if si[HAS_PREV] else None
         ctrl._k = k_end
-        if si[PENDING]:
-            if lbdnn:
-                ctrl._prev = Sample(e_s.copy(), r_s.copy(), gu_s.copy(), xdd_s.copy(), H_s.copy(),
-                                    E_s.copy() if has_obs else None)
-            else:
-                ctrl._prev = Sample(e_s.copy(), r_s.copy(), gu_s.copy(), xdd_s.copy())
-            ctrl._g = g_s.copy()
-        if obs is not None:
-            obs.started = bool(si[OBS_STARTED])
-            obs._r_f = r_f.copy() if si[OBS_HAS_RF] else None
         if lbdnn:
             ctrl.adaptation.projection.active_steps = int(si[PROJ_ACTIVE])
         if mon is not None:
@@ -530,9 +466,8 @@ def run(plant, controller, reference, opt, X, noise, lost, t, log, progress, che
                                    float(dt / opt.substeps), int(tp["advance_calls"]),
                                    tp["model_fg"].arrays(), ws["model_fg"], tp["ref"].arrays(), ws["ref"],
                                    tp["log_ref"].arrays(), ws["log_ref"],
-                                   float(ctrl.alpha1), float(ctrl.k_r), law, net, has_obs, obs_prev,
-                                   theta, *net_args, *law_args, fp, *obs_args,
-                                   e_s, r_s, gu_s, xdd_s, H_s, E_s, g_s, Z, window, si, sf,
+                                   float(ctrl.alpha1), float(ctrl.k_r), law, net, has_obs, obs_keeps_r,
+                                   theta, *net_args, *law_args, fp, *obs_args, *sample_args, Z, window, si, sf,
                                    log.xs, log.us, log.f_true, f_est, d_theta, d_gamma, d_lmin, d_beta, d_frozen,
                                    d_windows)
         except LbdnnError:
@@ -562,7 +497,7 @@ def run(plant, controller, reference, opt, X, noise, lost, t, log, progress, che
                 ctrl._validate(tk, Xc + (noise_arr[kk] if noise is not None else 0.0))
                 raise ControllerError(f"step {kk} (t = {tk:g} s): the measurement was refused by the compiled loop")
             if code == PINV:
-                check_pinv_status(int(si[STATUS]), g_s, tk)
+                check_pinv_status(int(si[STATUS]), s.g, tk)
                 raise ControllerError(f"t = {tk:g} s: g⁺ v failed (status {int(si[STATUS])})")
             if code == DEFINITENESS:
                 t_prev = float(sf[T_PREV])

@@ -67,6 +67,21 @@ def _window_values(Z: np.ndarray | None, rows: int, p: int, rel_threshold: float
 
 
 @kernel
+def window_add(Z, rows, elapsed, H, dt, window):
+    """One sample into the open window: the rows ``√Δt · H`` stacked in ``Z`` from row ``rows``, ``Δt`` added
+    to the window's ``elapsed`` time.  Returns ``(rows, elapsed, full)``; ``Z`` must have room for them."""
+    n, p = H.shape
+    if rows + n > Z.shape[0]:
+        raise IndexError("the excitation window's row buffer is full")
+    sq = math.sqrt(dt)
+    for i in range(n):
+        for q in range(p):
+            Z[rows + i, q] = H[i, q] * sq
+    elapsed += dt
+    return rows + n, elapsed, elapsed >= window * (1.0 - 1e-9)
+
+
+@kernel
 def window_eigenvalues(Z, rows, ev):
     """All ``p`` eigenvalues (ascending) of ``ZᵀZ`` for ``Z``'s first ``rows`` rows, into ``ev`` (NaN for
     non-finite data): through the smaller Gram matrix ``ZZᵀ`` when ``rows < p`` (its nonzero eigenvalues
@@ -218,10 +233,9 @@ class ExcitationMonitor:
             if self._Z is not None:
                 Z[: self._rows] = self._Z[: self._rows]
             self._Z = Z
-        np.multiply(H, math.sqrt(dt), out=self._Z[self._rows: self._rows + n])
-        self._rows += n
-        self._elapsed += dt
-        if self._elapsed >= self.window * (1.0 - 1e-9):
+        self._rows, self._elapsed, full = window_add(self._Z, self._rows, self._elapsed,
+                                                     np.ascontiguousarray(H, dtype=float), float(dt), self.window)
+        if full:
             self._close()
             return True
         return False

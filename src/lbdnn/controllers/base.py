@@ -167,6 +167,8 @@ class Controller(ABC):
         if y.shape != (2 * self.n,):
             raise MeasurementError(
                 f"step {self._k} (t = {t:g}): measurement must have shape ({2 * self.n},) = [x, ẋ], got {y.shape}")
+        if not y.flags.c_contiguous:     # the kernels are compiled for contiguous arrays
+            y = y.copy()
         if not math.isfinite(y.dot(y)) and not np.all(np.isfinite(y)):   # the dot: one cheap test first
             bad = [i for i in range(y.size) if not np.isfinite(y[i])]
             if self.nan_is_lost and np.all(np.isnan(y[bad])):
@@ -232,10 +234,9 @@ class Controller(ABC):
     def _closed_loop(self, t: float, dt: float | None, x: np.ndarray, xdot: np.ndarray) -> np.ndarray:
         """``dt`` is the time since the previous call (``None`` on the first)."""
 
+    @abstractmethod
     def _open_loop(self, t: float) -> np.ndarray:
-        """Default open-loop law without feedback: ``u = g⁺(x_d, ẋ_d) ẍ_d``."""
-        xr, vr, ar = self.reference.at(t)
-        return apply_g_pinv(self.plant.g(xr, vr), ar, t)
+        """The input without feedback at ``t`` (the feedback laws: ``u = g⁺(x_d, ẋ_d)(ẍ_d − w(X_d))``)."""
 
     def _on_lost(self, t: float) -> None:
         """Hook: a lost sample; internal states stay frozen."""

@@ -21,7 +21,8 @@ from ..network import Network
 from ..plants.base import Plant
 from ..references import Reference
 from ..jit import kernel
-from .base import Controller, apply_g_pinv, check_pinv_status, g_pinv_solve
+from ..adaptation.observer import observer_estimate
+from .base import Controller, check_pinv_status, g_pinv_solve
 
 #: The discretizations of the composite law (``gains.adaptation_step``): the Γ gain and θ̂ law of each.
 ADAPTATION_STEPS = {"exact": (LeastSquaresGain, CompositeAdaptation), "euler": (EulerGain, EulerCompositeAdaptation)}
@@ -62,9 +63,46 @@ def control_input(xddot_d, e, r, w, alpha1, k_r, g, u, gu):
     return status
 
 
+@kernel
+def closed_sample(x, xdot, xr, vr, ar, g, phi, has_net, has_obs, alpha1, k_r,
+                  flags, r_f, r_hat, integral, r_tilde0, k_f, r_tilde, f_hat, e, r, gu, xdd_ref, E, u):
+    """A sample with feedback, once the states have advanced to it: ``e``, ``r``, the observer's f̂, the
+    compensation ``w`` (Φ for a network, else f̂ for an observer, else 0), ``E = f̂ − Φ`` when there are
+    both, and the control law into ``u``; ``e``, ``r``, ``g u``, ``ẍ_d`` and ``E`` are the stored sample
+    (:class:`Sample`).  ``phi`` is Φ(X, θ̂) (ignored without a network), ``flags`` … ``f_hat`` the observer's
+    arrays (ignored without one).  Returns :func:`control_input`'s status."""
+    n = e.shape[0]
+    tracking_errors(x, xdot, xr, vr, alpha1, e, r)
+    if has_obs:
+        observer_estimate(r, flags, r_f, r_hat, integral, r_tilde0, k_f, r_tilde, f_hat)
+    w = np.empty(n)
+    for i in range(n):
+        if has_net:
+            w[i] = phi[i]
+            if has_obs:
+                E[i] = f_hat[i] - phi[i]
+        elif has_obs:
+            w[i] = f_hat[i]
+        else:
+            w[i] = 0.0
+        xdd_ref[i] = ar[i]
+    return control_input(ar, e, r, w, alpha1, k_r, g, u, gu)
+
+
+@kernel
+def open_loop_input(ar, phi, g, u):
+    """The open-loop law without feedback, ``u = g⁺(x_d, ẋ_d) (ẍ_d − Φ(X_d, θ̂(t_loss)))`` (paper eq. (open
+    loop control); ``phi`` = 0 without a network); returns :func:`~lbdnn.controllers.base.g_pinv_solve`'s status."""
+    v = np.empty(ar.shape[0])
+    for i in range(ar.shape[0]):
+        v[i] = ar[i] - phi[i]
+    return g_pinv_solve(g, v, u)
+
+
 @dataclass
 class Sample:
-    """What a closed-loop sample leaves for the update of the controller's states at the next sample."""
+    """What a closed-loop sample leaves for the update of the controller's states at the next sample
+    (the controller's arrays, written in place at every sample with feedback)."""
 
     e: np.ndarray
     """Tracking error ``e = x − x_d``."""
@@ -74,10 +112,17 @@ class Sample:
     """``g u`` of the input held over the period (the applied one after :meth:`Controller.report_applied`)."""
     xdd_ref: np.ndarray
     """Desired acceleration ``ẍ_d``."""
-    H: np.ndarray | None = None
-    """Regressor ``Φ'(X, θ̂)`` (the Lb-DNN laws)."""
-    E: np.ndarray | None = None
-    """Prediction error ``E = f̂ − Φ`` (the composite law)."""
+    H: np.ndarray
+    """Regressor ``Φ'(X, θ̂)`` (the Lb-DNN laws; 0 × 0 otherwise)."""
+    E: np.ndarray
+    """Prediction error ``E = f̂ − Φ`` (the composite law; unused otherwise)."""
+    g: np.ndarray
+    """``g(x, ẋ)``, for the ``g u`` of an applied input."""
+
+    @classmethod
+    def zeros(cls, n: int, m: int, p: int = 0) -> "Sample":
+        z = np.zeros
+        return cls(z(n), z(n), z(n), z(n), z((n, p) if p else (0, 0)), z(n), z((n, m)))
 
 
 class PDController(Controller):
@@ -89,13 +134,21 @@ class PDController(Controller):
     """
 
     method = "pd"
+    #: the observer of f̂ (the observer-based and composite laws), None for PD and the tracking-error law
+    observer: StateDerivativeObserver | None = None
 
     def __init__(self, plant: Plant, reference: Reference, alpha1: float, k_r: float):
         super().__init__(plant, reference)
         self.alpha1 = float(alpha1)
         self.k_r = float(k_r)
         self._pending = False   # previous sample was closed-loop: its data advance the states
-        self._no_w = np.zeros(self.n)   # w = 0: the PD law
+        z = np.zeros(self.n)
+        self._no_obs = (np.zeros(2, dtype=np.int64), z, z, z, z, 0.0, z, z)   # closed_sample's, without observer
+        self._prev = Sample.zeros(self.n, plant.m, self._num_params())
+        self._zero_phi = np.zeros(self.n)
+
+    def _num_params(self) -> int:
+        return 0
 
     def reset(self) -> None:
         super().reset()
@@ -103,46 +156,58 @@ class PDController(Controller):
 
     def errors(self, t, x, xdot):
         """``e, r`` and the reference ``(x_d, ẋ_d, ẍ_d)`` at ``t`` for the state ``x`` and its derivative ``xdot``."""
-        n = (self.n,)
-        xr, vr, ar = (_shaped(t, what, v, n) for what, v in zip(("x_d", "ẋ_d", "ẍ_d"), self.reference.at(t)))
+        xr, vr, ar = self._reference_at(t)
         e, r = np.empty(self.n), np.empty(self.n)
         tracking_errors(np.ascontiguousarray(x, dtype=float), np.ascontiguousarray(xdot, dtype=float), xr, vr,
                         self.alpha1, e, r)
         return e, r, xr, vr, ar
 
-    def _compensation(self, t, X, e, r) -> np.ndarray | None:
-        return None
+    def _reference_at(self, t):
+        n = (self.n,)
+        return tuple(_shaped(t, what, v, n) for what, v in zip(("x_d", "ẋ_d", "ẍ_d"), self.reference.at(t)))
+
+    def _g_at(self, t, x, xdot):
+        return _shaped(t, "g", self.plant.g(x, xdot), (self.n, self.plant.m))
+
+    def _phi(self, X, H_out) -> np.ndarray:
+        """Φ(X, θ̂), with Φ' into ``H_out`` (0 without a network)."""
+        return self._zero_phi
+
+    def _phi_open_loop(self, X) -> np.ndarray:
+        """Φ(X_d, θ̂) of the open-loop law (0 without a network)."""
+        return self._zero_phi
 
     def _advance(self, dt: float) -> None:
         """Step internal states over ``dt`` with the data stored at the previous sample."""
 
-    def _store(self, e, r, gu, ar) -> None:
-        """Keep what :meth:`_advance` needs at the next sample."""
-
     def _closed_loop(self, t, dt, x, xdot):
         if self._pending and dt is not None:
             self._advance(dt)
-        e, r, xr, vr, ar = self.errors(t, x, xdot)
-        X = np.concatenate((x, xdot))
-        w = self._compensation(t, X, e, r)
-        m = self.plant.m
-        g = _shaped(t, "g", self.plant.g(x, xdot), (self.n, m))
-        u, gu = np.empty(m), np.empty(self.n)
-        w = self._no_w if w is None else np.ascontiguousarray(w, dtype=float)
-        status = control_input(ar, e, r, w, self.alpha1, self.k_r, g, u, gu)
+        xr, vr, ar = self._reference_at(t)
+        g = self._g_at(t, x, xdot)
+        s = self._prev
+        phi = self._phi(np.concatenate((x, xdot)), s.H)
+        obs = self.observer.kernel_args() if self.observer is not None else self._no_obs
+        u = np.empty(self.plant.m)
+        status = closed_sample(x, xdot, xr, vr, ar, g, phi, self._num_params() > 0, self.observer is not None,
+                               self.alpha1, self.k_r, *obs, s.e, s.r, s.gu, s.xdd_ref, s.E, u)
         check_pinv_status(status, g, t)
-        self._g = g
-        self._store(e, r, gu, ar)
+        s.g[:, :] = g
         self._pending = True
+        return u
+
+    def _open_loop(self, t):
+        xr, vr, ar = self._reference_at(t)
+        phi = self._phi_open_loop(np.concatenate((xr, vr)))
+        g = self._g_at(t, xr, vr)
+        u = np.empty(self.plant.m)
+        check_pinv_status(open_loop_input(ar, phi, g, u), g, t)
         return u
 
     def _applied(self, u):
         # anti-windup: the stored sample's g u becomes g u_applied
-        prev = getattr(self, "_prev", None)
-        if self._pending and prev is not None:
-            gu = np.empty(self.n)
-            matvec(self._g, np.ascontiguousarray(u, dtype=float), gu)
-            prev.gu = gu
+        if self._pending:
+            matvec(self._prev.g, np.ascontiguousarray(u, dtype=float), self._prev.gu)
 
     def _catch_up(self, dt):
         # The last sample with feedback advances the states over its own period before the outage (or the
@@ -174,12 +239,6 @@ class ObserverBasedController(PDController):
         super().reset()
         self.observer.reset()
 
-    def _compensation(self, t, X, e, r):
-        return self.observer.estimate(r).copy()
-
-    def _store(self, e, r, gu, ar):
-        self._prev = Sample(e, r, gu, ar)
-
     def _advance(self, dt):
         s = self._prev
         self.observer.advance(dt, s.e, s.r, s.gu, s.xdd_ref)
@@ -208,18 +267,18 @@ class LbDNNController(PDController):
     def __init__(self, plant, reference, network: Network, adaptation, alpha1, k_r,
                  observer: StateDerivativeObserver | None = None, method: str = "lbdnn",
                  excitation: ExcitationMonitor | None = None):
-        super().__init__(plant, reference, alpha1, k_r)
         if network.input_size != 2 * plant.n or network.output_size != plant.n:
             raise ValueError(f"network maps {network.input_size} → {network.output_size}, "
                              f"the plant needs {2 * plant.n} → {plant.n}")
         self.network = network
+        super().__init__(plant, reference, alpha1, k_r)
         self.adaptation = adaptation
         self.observer = observer
         self.method = method
-        p = network.num_params
-        self._H = [np.empty((plant.n, p)), np.empty((plant.n, p))]   # Φ' of this and the previous sample
-        self._slot = 0
         self.excitation = excitation
+
+    def _num_params(self) -> int:
+        return self.network.num_params
 
     @property
     def theta(self) -> np.ndarray:
@@ -233,15 +292,14 @@ class LbDNNController(PDController):
         if self.excitation is not None:
             self.excitation.reset()
 
-    def _compensation(self, t, X, e, r):
-        self._slot ^= 1
-        phi, H = self.network.forward_and_jacobian(X, self.adaptation.theta, out=self._H[self._slot])
-        self._phi = phi
-        self._E = None if self.observer is None else self.observer.estimate(r) - phi
-        return phi
+    def _phi(self, X, H_out):
+        phi, H = self.network.forward_and_jacobian(X, self.adaptation.theta, out=H_out)
+        if H is not H_out:              # a network of one's own may not fill the buffer it is given
+            H_out[...] = H
+        return _shaped(0.0, "Φ", phi, (self.n,))
 
-    def _store(self, e, r, gu, ar):
-        self._prev = Sample(e, r, gu, ar, self._H[self._slot], self._E)
+    def _phi_open_loop(self, X):
+        return _shaped(0.0, "Φ", self.network.forward(X, self.adaptation.theta), (self.n,))
 
     def _advance(self, dt):
         s = self._prev
@@ -253,12 +311,6 @@ class LbDNNController(PDController):
             raise DivergenceError(self._t_prev + dt, exc.quantity, exc.value, exc.bound, exc.rule) from None
         if self.excitation is not None:
             self.excitation.add(s.H, dt)
-
-    def _open_loop(self, t):
-        """``u = g⁺(x_d, ẋ_d) (ẍ_d − Φ(X_d, θ̂(t_loss)))`` (paper eq. (open loop control))."""
-        xr, vr, ar = self.reference.at(t)
-        phi = self.network.forward(np.concatenate((xr, vr)), self.adaptation.theta)
-        return apply_g_pinv(self.plant.g(xr, vr), ar - phi, t)
 
     def model_estimate(self, X):
         X = np.asarray(X, dtype=float)
