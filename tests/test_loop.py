@@ -9,6 +9,7 @@ import pytest
 import lbdnn.loop as loop
 from lbdnn.errors import DivergenceError, MeasurementError
 from lbdnn.experiments import common, preset, registry
+from lbdnn.faults import Actuator, Drift, Dropout, FaultConfig, FaultInjector, Spikes, StuckSensor
 from lbdnn.simulator import simulate
 from lbdnn.tape import make_tape, run_tape
 from lbdnn.traced import Buffered
@@ -22,7 +23,7 @@ def _setup(experiment="two-link", method="composite", duration=3.0, preset_name=
     return dataclasses.replace(cfg, sim=sim, gains=gains, network=network, methods=(method,), **changes)
 
 
-def _simulate(cfg, method, compiled: bool, noise=None, test_points=True):
+def _simulate(cfg, method, compiled: bool, noise=None, test_points=True, nan_is_lost=False):
     loop.ENABLED = compiled
     try:
         ref = registry.build_reference(cfg)
@@ -32,8 +33,12 @@ def _simulate(cfg, method, compiled: bool, noise=None, test_points=True):
             net = common.build_network(cfg)
             kw = dict(network=net, theta0=common.initial_weights(cfg, net))
         ctrl = common.build_controller(cfg, method, plant, ref, **kw)
+        ctrl.nan_is_lost = nan_is_lost
         opt = common.sim_options(cfg, ref)
-        why = loop.unsupported(plant, ctrl, ref, opt, None, None)
+        steps = int(round(opt.duration / opt.dt))
+        inj = FaultInjector(opt.faults, plant, steps, opt.dt, seed=opt.fault_seed, scale=opt.fault_scale) \
+            if opt.faults.active else None
+        why = loop.unsupported(plant, ctrl, ref, opt, inj, None)
         res = simulate(plant, ctrl, ref, cfg.x0, cfg.xd0, opt,
                        noise=common.noise_for(cfg, ref) if noise is None else noise,
                        test_points=common.test_set(cfg, ref) if test_points and method in ("composite", "tracking")
@@ -45,12 +50,15 @@ def _simulate(cfg, method, compiled: bool, noise=None, test_points=True):
 
 def _same(a, b):
     for field in ("t", "x", "xd", "x_ref", "xd_ref", "u", "f_true", "f_est", "lost", "test_t", "test_err",
-                  "final_state", "theta"):
+                  "final_state", "theta", "u_cmd", "y"):
         va, vb = getattr(a, field), getattr(b, field)
         if va is None or vb is None:
             assert va is None and vb is None, field
         else:
             np.testing.assert_array_equal(va, vb, err_msg=field)
+    assert list(a.faults) == list(b.faults)
+    for key in a.faults:
+        np.testing.assert_array_equal(a.faults[key], b.faults[key], err_msg=key)
     assert list(a.diagnostics) == list(b.diagnostics)
     for key in a.diagnostics:
         np.testing.assert_array_equal(a.diagnostics[key], b.diagnostics[key], err_msg=key)
@@ -67,6 +75,22 @@ CASES = [
     ("two-link", "tracking", {"sim": {"feedback_loss": ((0.7, 1.3),), "substeps": 10}}),
     ("uuv", "composite", {"sim": {"feedback_loss": ((1.0, 1.5),)}}),
     ("uuv", "observer", {"sim": {"feedback_loss": ()}}),
+    # every fault but drift, in the compiled loop too: dropouts (lost and NaN), spikes, a stuck sensor, the
+    # actuator's saturation and rate limit, with and without anti-windup
+    ("two-link", "composite", {"faults": FaultConfig(
+        dropout=Dropout(probability=0.05, intervals=((1.0, 1.2),), mode="nan"),
+        spikes=Spikes(probability=0.01, magnitude=0.2, units="absolute"),
+        stuck=StuckSensor(start=1.5, duration=0.4, entries=(0, 3)),
+        actuator=Actuator(limit=(20.0, 8.0), rate=400.0, report_applied=True))}),
+    ("two-link", "tracking", {"faults": FaultConfig(dropout=Dropout(probability=0.1),
+                                                    actuator=Actuator(limit=10.0))}),
+    ("two-link", "observer", {"faults": FaultConfig(spikes=Spikes(probability=0.02, magnitude=3.0),
+                                                    actuator=Actuator(rate=200.0, report_applied=True))}),
+    ("two-link", "pd", {"faults": FaultConfig(stuck=StuckSensor(start=0.5, duration=1.0),
+                                              actuator=Actuator(limit=5.0, report_applied=True))}),
+    ("uuv", "composite", {"sim": {"feedback_loss": ((2.0, 2.3),)}, "faults": FaultConfig(spikes=Spikes(probability=0.01, magnitude=2.0),
+                                                stuck=StuckSensor(start=1.0, duration=0.5, entries=(2,)),
+                                                actuator=Actuator(limit=50.0, rate=1000.0, report_applied=True))}),
 ]
 
 
@@ -96,6 +120,24 @@ def test_a_non_finite_measurement_raises_what_the_python_loop_raises():
     assert messages[0] == messages[1] and "step 17" in messages[0]
 
 
+def test_nan_measurements_that_stand_for_lost_feedback_are_lost_in_both_loops():
+    cfg = _setup(duration=1.0)
+    ref = registry.build_reference(cfg)
+    noise = common.noise_for(cfg, ref).copy()
+    noise[40:55, :] = np.nan                         # all NaN: lost feedback
+    noise[70, 1] = np.nan                            # one NaN entry: lost too (no inf among them)
+    (fast, _, why), (slow, _, _) = (_simulate(cfg, "composite", c, noise=noise, nan_is_lost=True) for c in (True, False))
+    assert why == ""
+    _same(fast, slow)
+    noise[90, 0] = np.inf                            # an inf is an error, not a loss
+    messages = []
+    for compiled in (True, False):
+        with pytest.raises(MeasurementError) as info:
+            _simulate(cfg, "composite", compiled, noise=noise, nan_is_lost=True)
+        messages.append(str(info.value))
+    assert messages[0] == messages[1] and "step 90" in messages[0]
+
+
 def test_a_divergence_raises_what_the_python_loop_raises():
     cfg = _setup(duration=0.5, sim={"divergence_bound": 1.0})
     messages = []
@@ -116,7 +158,9 @@ def test_what_the_loop_leaves_to_python_is_named():
     assert loop.unsupported(plant, ctrl, ref, opt, None, None) == ""
     assert "reference engine" in loop.unsupported(plant, ctrl, ref, dataclasses.replace(opt, engine="reference"),
                                                   None, None)
-    assert "faults" in loop.unsupported(plant, ctrl, ref, opt, object(), None)
+    drift = FaultConfig(drift=Drift(parameters=("p1",), factor=2.0, t_start=0.05, t_end=0.1))
+    inj = FaultInjector(drift, plant, 80, opt.dt)
+    assert "drift" in loop.unsupported(plant, ctrl, ref, opt, inj, None)
     assert "integrator" in loop.unsupported(plant, ctrl, ref, dataclasses.replace(opt, integrator="euler"), None,
                                             None)
     ctrl.adaptation.update = lambda *a: None        # a user's own code on the instance must run

@@ -1,24 +1,25 @@
 """The closed loop compiled: every period of :func:`lbdnn.simulator.simulate` without Python.
 
 :func:`closed_loop` is one numba kernel that runs the periods ``k0 … k1 − 1`` of a simulation: the
-measurement, the controller's sample, the log and the plant's RK4 period.  It calls the kernels the
-controller objects call — the network's Φ and Φ′ (:mod:`lbdnn.network`, :mod:`lbdnn.network_resnet`),
-the adaptation laws (:mod:`lbdnn.adaptation`), the observer, ``tracking_errors`` and ``control_input``
-(:mod:`lbdnn.controllers.feedback`) — in the order their Python methods do, and it runs the traced
-graphs of the plant and the reference through the tape interpreter (:mod:`lbdnn.tape`), so nothing is
-compiled per plant and the kernel is cached like every other.  Its state is the controller objects'
-own arrays (θ̂, Γ and its certificates, the observer, the stored sample), read before and written
-back after each chunk, so a run can leave the loop at any period and go on in Python.
+measurement chain (noise, the sensor's faults, feedback loss and dropouts), the controller's sample, the
+actuator chain (saturation, rate limit, the applied input reported back), the log and the plant's RK4
+period.  The controller's sample is the code its ``step()`` runs — :func:`~lbdnn.controllers.feedback.closed_sample`
+or :func:`~lbdnn.controllers.feedback.open_loop_input` after the stored sample's advance (the observer, the
+law, the excitation window) — with the network's Φ and Φ′ (:mod:`lbdnn.network`, :mod:`lbdnn.network_resnet`),
+and the traced graphs of the plant and the reference run through the tape interpreter (:mod:`lbdnn.tape`),
+so nothing is compiled per plant and the kernel is cached like every other.  Its state is the controller
+objects' own arrays (θ̂, Γ and its certificates, the observer, the stored sample), so a run can leave the
+loop at any period and go on in Python.
 
 The loop returns to Python at a chunk's end (progress, the test-set error every ``test_every``), when
 an excitation window closes (its decompositions go to the diagnostics thread), and at anything that
-raises: a non-finite measurement, a singular ``g``, a lost definiteness or a divergence — Python then
-raises the error the Python loop would have, with the same message (:func:`run`).
+raises: a non-finite measurement, a singular ``g``, a lost definiteness, a refused applied input or a
+divergence — Python then raises the error the Python loop would have, with the same message (:func:`run`).
 
-:func:`unsupported` says when the loop cannot run a simulation (faults, an engine in the integrator
+:func:`unsupported` says when the loop cannot run a simulation (plant drift, an engine in the integrator
 slot, a plant or reference that does not trace or whose graph the tape cannot run, a controller other
 than the four built-in laws on an MLP or ResNet, …); :func:`lbdnn.simulator.simulate` then runs its
-Python loop, with the same numbers to rounding.
+Python loop, with the same numbers.
 """
 from __future__ import annotations
 
@@ -27,7 +28,7 @@ import math
 import numpy as np
 
 from .adaptation.composite import CompositeAdaptation, EulerCompositeAdaptation, composite_euler_step, composite_step
-from .adaptation.least_squares import GAIN_STATE
+from .adaptation.least_squares import GAIN_STATE, matvec
 from .adaptation.diagnostics import window_add
 from .adaptation.observer import observer_advance
 from .adaptation.tracking import TrackingAdaptation, tracking_step
@@ -39,13 +40,13 @@ from .network_resnet import ResNet, resnet_forward, resnet_forward_jacobian
 from .tape import Untranslatable, make_tape, run_tape
 
 #: what a chunk ended on (the kernel's return code)
-DONE, WINDOW, MEASUREMENT, PINV, DEFINITENESS, DIVERGED = 0, 1, 2, 3, 4, 5
+DONE, WINDOW, MEASUREMENT, PINV, DEFINITENESS, DIVERGED, APPLIED = 0, 1, 2, 3, 4, 5, 6
 #: laws, by code
 NO_LAW, TRACKING, COMPOSITE, COMPOSITE_EULER = 0, 1, 2, 3
 #: networks, by code
 NO_NET, NET_MLP, NET_RESNET = 0, 1, 2
 #: the integer state (si) and the float state (sf) of a run, by index
-PENDING, HAS_PREV, Z_ROWS, WINDOWS, PROJ_ACTIVE, K_AT, STATUS = range(7)
+PENDING, HAS_PREV, Z_ROWS, WINDOWS, PROJ_ACTIVE, K_AT, STATUS, STUCK_HELD = range(8)
 T_PREV, Z_ELAPSED, LAM = range(3)
 
 
@@ -135,12 +136,20 @@ def closed_loop(k0, k1, dt, times, X, noise, lost, bound,
                 G, st, lv, lKt, lWt, lS, lL, lGy, lGv, lev, w1, w2, w3, hv, z, fp,
                 obs_flags, r_f, r_hat, integral, r_tilde0, k_f, r_tilde, f_hat, alpha2,
                 e_s, r_s, gu_s, xdd_s, H_s, E_s, g_s, Z, window, si, sf,
-                xs, us, f_true, f_est, d_theta, d_gamma, d_lmin, d_beta, d_frozen, d_windows):
+                xs, us, f_true, f_est, d_theta, d_gamma, d_lmin, d_beta, d_frozen, d_windows,
+                y, nan_lost, spike, spike_any, stuck_on, stuck_idx, stuck_val, ys,
+                limit, rate, u_prev, report, u_cmd, saturated, rate_limited):
     """Periods ``k0 … k1 − 1`` (module docstring).  Returns ``(code, k)``: ``k`` the period the code
-    concerns (for DONE, ``k1``)."""
+    concerns (for DONE, ``k1``).  ``y`` receives each measurement; the sensor's faults (``spike`` rows
+    added where ``spike_any``, the ``stuck_idx`` entries held while ``stuck_on``), the actuator's
+    (``limit``, ``rate``; empty when off) and their logs (``ys``, ``u_cmd``, the flags; 0 rows when off)
+    as :mod:`lbdnn.faults` applies them."""
     n = xs.shape[1] // 2
     m = us.shape[1]
-    y = np.empty(2 * n)
+    sensor = spike.shape[0] > 0 or stuck_idx.shape[0] > 0
+    step_max = np.empty(m)
+    for j in range(rate.shape[0]):
+        step_max[j] = rate[j] * dt
     xr, vr, ar = np.empty(n), np.empty(n), np.empty(n)
     u = np.empty(m)
     phi, fk = np.zeros(n), np.empty(n)
@@ -154,19 +163,43 @@ def closed_loop(k0, k1, dt, times, X, noise, lost, bound,
         si[K_AT] = k
         t = times[k]
         code = DONE
-        if not lost[k]:                                  # the measurement is checked before anything moves
+        ctrl_lost = lost[k]
+        if sensor or not lost[k]:                       # the measurement chain (faults see lost samples too)
             for i in range(2 * n):
                 y[i] = X[i] + noise[k, i]
+            if spike.shape[0] > 0 and spike_any[k]:
+                for i in range(2 * n):
+                    y[i] = y[i] + spike[k, i]
+            if stuck_idx.shape[0] > 0:
+                if stuck_on[k]:
+                    if si[STUCK_HELD] == 0:
+                        for j in range(stuck_idx.shape[0]):
+                            stuck_val[j] = y[stuck_idx[j]]
+                        si[STUCK_HELD] = 1
+                    for j in range(stuck_idx.shape[0]):
+                        y[stuck_idx[j]] = stuck_val[j]
+                else:
+                    si[STUCK_HELD] = 0
+        if not lost[k]:                                  # the measurement is checked before anything moves
+            if ys.shape[0] > 0:
+                for i in range(2 * n):
+                    ys[k, i] = y[i]
             for i in range(2 * n):
                 if not np.isfinite(y[i]):
-                    return MEASUREMENT, k
+                    if not nan_lost:
+                        return MEASUREMENT, k
+                    for j in range(2 * n):
+                        if np.isinf(y[j]):
+                            return MEASUREMENT, k
+                    ctrl_lost = True                     # all-NaN entries stand for lost feedback
+                    break
         if si[PENDING] == 1 and si[HAS_PREV] == 1:      # the stored sample's period (or, lost, _catch_up)
             code = _advance(t - sf[T_PREV], si, sf, law, has_obs, obs_keeps_r, obs_flags, r_f, theta, G, st, lv,
                             lKt, lWt, lS, lL, lGy, lGv, lev, w1, w2, w3, hv, z, fp, e_s, r_s, gu_s, xdd_s, H_s, E_s,
                             alpha1, alpha2, k_f, r_tilde, f_hat, r_hat, integral, Z, window)
             if code == DEFINITENESS:
                 return DEFINITENESS, k
-        if not lost[k]:
+        if not ctrl_lost:
             _ref(ref_tape, ref_w, t, xr, vr, ar)
             _fg(model_fg, model_w, y, n, fk, g)
             if has_net:
@@ -197,6 +230,39 @@ def closed_loop(k0, k1, dt, times, X, noise, lost, bound,
                     return PINV, k
         sf[T_PREV] = t
         si[HAS_PREV] = 1
+        if u_cmd.shape[0] > 0:                           # the actuator chain: saturation, rate limit
+            for j in range(m):
+                u_cmd[k, j] = u[j]
+            if limit.shape[0] > 0:
+                sat = False
+                for j in range(m):
+                    a = u[j]
+                    if a > limit[j]:
+                        a = limit[j]
+                    elif a < -limit[j]:
+                        a = -limit[j]
+                    if a != u[j]:
+                        sat = True
+                    u[j] = a
+                saturated[k] = sat
+            if rate.shape[0] > 0:
+                lim = False
+                for j in range(m):
+                    d = u[j] - u_prev[j]
+                    if abs(d) > step_max[j]:
+                        u[j] = u_prev[j] + (step_max[j] if d > step_max[j] else -step_max[j])
+                        lim = True
+                rate_limited[k] = lim
+            for j in range(m):
+                u_prev[j] = u[j]
+            if report:                                   # anti-windup: the stored sample's g u is g u_applied
+                for j in range(m):
+                    if not np.isfinite(u[j]):
+                        for jj in range(m):
+                            us[k, jj] = u[jj]
+                        return APPLIED, k
+                if si[PENDING] == 1:
+                    matvec(g_s, u, gu_s)
         # the log, as the Python loop keeps it
         _fg(plant_fg, plant_w, X, n, fk, gt)
         for i in range(2 * n):
@@ -267,15 +333,13 @@ def unsupported(plant, controller, reference, opt, inj, integrator_engine) -> st
         return "lbdnn.loop.ENABLED is False"
     if opt.engine != "compiled":
         return "the reference engine was asked for"
-    if inj is not None:
-        return "faults are injected"
+    if inj is not None and inj.cfg.drift.active:
+        return "the plant drifts (faults.drift)"
     if integrator_engine is not None or opt.integrator != "rk4":
         return f"integrator {opt.integrator!r}"
     kind = type(controller)
     if kind not in (PDController, ObserverBasedController, LbDNNController):
         return f"controller {kind.__name__}"
-    if controller.nan_is_lost:
-        return "NaN measurements stand for lost feedback"
     if isinstance(controller, LbDNNController):
         if type(controller.network) not in (MLP, ResNet):
             return f"network {type(controller.network).__name__}"
@@ -384,14 +448,47 @@ def _observer_part(ctrl):
     return 1, int(obs._keeps_r), (*obs.kernel_args(), obs.alpha2)
 
 
+def _fault_part(sensor, actuator, nan_is_lost, t, n, m):
+    """The measurement buffer and the fault arguments of :func:`closed_loop` (empty arrays for a fault
+    that is off), from the simulator's measurement and actuator chains."""
+    inj = sensor.inj
+    none_f, none_b = np.zeros((0, 2 * n)), np.zeros(0, dtype=np.bool_)
+    spike, spike_any, stuck_on, stuck_idx = none_f, none_b, none_b, np.zeros(0, dtype=np.int64)
+    limit = rate = np.zeros(0)
+    u_cmd, saturated, rate_limited, report = np.zeros((0, m)), none_b, none_b, False
+    if inj is not None:
+        if inj.spike is not None:
+            spike = np.ascontiguousarray(inj.spike, dtype=float)
+            spike_any = np.ascontiguousarray(spike.any(axis=1))
+        st = inj.cfg.stuck
+        if st.active:
+            stuck_idx = np.ascontiguousarray(inj._stuck_idx, dtype=np.int64)
+            stuck_on = np.array([st.on(float(tk)) for tk in t], dtype=np.bool_)
+        if inj.limit is not None:
+            limit, saturated = np.ascontiguousarray(inj.limit, dtype=float), inj.flags["saturated"]
+        if inj.rate is not None:
+            rate, rate_limited = np.ascontiguousarray(inj.rate, dtype=float), inj.flags["rate_limited"]
+        if actuator.u_cmd is not None:
+            u_cmd, report = actuator.u_cmd, bool(actuator.report)
+        u_prev = inj._u_prev
+    else:
+        u_prev = np.zeros(m)
+    ys = sensor.ys if sensor.ys is not None else none_f
+    return (np.empty(2 * n), bool(nan_is_lost), spike, spike_any, stuck_on, stuck_idx,
+            np.zeros(stuck_idx.shape[0]), ys, limit, rate, u_prev, report, u_cmd, saturated, rate_limited)
+
+
 def _work(tape):
     return np.zeros(max(1, tape.work))
 
 
-def run(plant, controller, reference, opt, X, noise, lost, t, log, progress, check_divergence) -> np.ndarray:
-    """Run the whole simulation's periods through :func:`closed_loop`, keeping ``controller`` and ``log``
-    exactly as :func:`lbdnn.simulator.simulate`'s Python loop leaves them; returns the final state.
-    Errors are raised as that loop raises them (the same types and messages)."""
+def run(plant, controller, reference, opt, X, noise, lost, t, log, progress, check_divergence, sensor,
+        actuator) -> np.ndarray:
+    """Run the whole simulation's periods through :func:`closed_loop`, keeping ``controller``, ``log`` and
+    the measurement and actuator chains (``sensor``, ``actuator``: their logs and fault flags) exactly as
+    :func:`lbdnn.simulator.simulate`'s Python loop leaves them; returns the final state.  ``lost`` is the
+    feedback-loss mask (schedule and dropouts).  Errors are raised as that loop raises them (the same
+    types and messages)."""
     from .controllers.base import check_pinv_status
     from .errors import ControllerError, DivergenceError, LbdnnError
 
@@ -409,8 +506,8 @@ def run(plant, controller, reference, opt, X, noise, lost, t, log, progress, che
     mon = getattr(ctrl, "excitation", None)
     window = mon.window if mon is not None else 1.0
     # the scalar state
-    si = np.zeros(7, dtype=np.int64)
-    sf = np.zeros(3)
+    si = np.zeros(STUCK_HELD + 1, dtype=np.int64)
+    sf = np.zeros(LAM + 1)
     si[PENDING] = int(bool(ctrl._pending))
     si[HAS_PREV] = int(ctrl._t_prev is not None)
     sf[T_PREV] = ctrl._t_prev if ctrl._t_prev is not None else 0.0
@@ -424,6 +521,7 @@ def run(plant, controller, reference, opt, X, noise, lost, t, log, progress, che
     noise_view = noise_arr if noise is not None else np.broadcast_to(noise_arr, (steps, 2 * n))
     noise_view = np.ascontiguousarray(noise_view)
     Xc = np.array(X, dtype=float)
+    faults = _fault_part(sensor, actuator, ctrl.nan_is_lost, t, n, m)
     ws = {k: _work(tp[k]) for k in ("plant_fg", "advance", "model_fg", "ref", "log_ref")}
     test_every = log.every if log.f_test is not None else 0
 
@@ -469,7 +567,7 @@ def run(plant, controller, reference, opt, X, noise, lost, t, log, progress, che
                                    float(ctrl.alpha1), float(ctrl.k_r), law, net, has_obs, obs_keeps_r,
                                    theta, *net_args, *law_args, fp, *obs_args, *sample_args, Z, window, si, sf,
                                    log.xs, log.us, log.f_true, f_est, d_theta, d_gamma, d_lmin, d_beta, d_frozen,
-                                   d_windows)
+                                   d_windows, *faults)
         except LbdnnError:
             raise
         except (ArithmeticError, ValueError, TypeError, IndexError, MemoryError, np.linalg.LinAlgError) as exc:
@@ -494,7 +592,7 @@ def run(plant, controller, reference, opt, X, noise, lost, t, log, progress, che
             tk = float(t[kk])
             if code == MEASUREMENT:
                 ctrl._k = kk
-                ctrl._validate(tk, Xc + (noise_arr[kk] if noise is not None else 0.0))
+                ctrl._validate(tk, faults[0].copy())
                 raise ControllerError(f"step {kk} (t = {tk:g} s): the measurement was refused by the compiled loop")
             if code == PINV:
                 check_pinv_status(int(si[STATUS]), s.g, tk)
@@ -503,6 +601,9 @@ def run(plant, controller, reference, opt, X, noise, lost, t, log, progress, che
                 t_prev = float(sf[T_PREV])
                 raise DivergenceError(t_prev + (tk - t_prev), ctrl.adaptation.QUANTITY, float(sf[LAM]), 0.0,
                                       rule="is not above the bound")
+            if code == APPLIED:
+                ctrl.report_applied(log.us[kk].copy())
+                raise ControllerError(f"step {kk} (t = {tk:g} s): the applied input was refused by the compiled loop")
             if code == DIVERGED:
                 check_divergence(tk + dt, Xc, log.us[kk], ctrl, opt.divergence_bound)
                 raise DivergenceError(tk + dt, "‖[x, ẋ]‖", float(np.sqrt(Xc @ Xc)), opt.divergence_bound)
@@ -513,6 +614,11 @@ def run(plant, controller, reference, opt, X, noise, lost, t, log, progress, che
             progress(200)
             next_progress += 200
     write_back(steps)
+    inj = sensor.inj
+    if inj is not None:                 # the flags that do not depend on the run, as the chain sets them
+        for key, value in (("dropout", inj.drop), ("spike", faults[3]), ("stuck", faults[4])):
+            if key in inj.flags:
+                inj.flags[key][:] = value
     columns = {"theta_norm": d_theta, "gamma_norm": d_gamma, "lambda_min_gamma_lb": d_lmin, "beta": d_beta,
                "gamma_frozen": d_frozen, "excitation_windows": d_windows}
     for key in keys:

@@ -177,9 +177,10 @@ def simulate(plant: Plant, controller: Controller, reference: Reference, x0, xd0
                 why_not = loop.unsupported(plant, controller, reference, opt, inj,
                                            None if isinstance(opt.integrator, str) else opt.integrator)
                 if not why_not:   # every period compiled: the same kernels, no Python per period
-                    X = loop.run(plant, controller, reference, opt, X, noise, sensor.scheduled, t, log, progress,
-                                 _check_divergence)
-                    sensor.lost[:] = sensor.scheduled
+                    lost = sensor.scheduled | inj.drop if inj is not None else sensor.scheduled
+                    X = loop.run(plant, controller, reference, opt, X, noise, lost, t, log, progress,
+                                 _check_divergence, sensor, actuator)
+                    sensor.lost[:] = lost
                 for k in range(steps if why_not else 0):
                     tk = t[k]
                     if inj is not None:
