@@ -23,7 +23,8 @@ def _setup(experiment="two-link", method="composite", duration=3.0, preset_name=
     return dataclasses.replace(cfg, sim=sim, gains=gains, network=network, methods=(method,), **changes)
 
 
-def _simulate(cfg, method, compiled: bool, noise=None, test_points=True, nan_is_lost=False):
+def _simulate(cfg, method, compiled: bool, noise=None, test_points=True, nan_is_lost=False,
+              compiled_step=True):
     loop.ENABLED = compiled
     try:
         ref = registry.build_reference(cfg)
@@ -34,6 +35,7 @@ def _simulate(cfg, method, compiled: bool, noise=None, test_points=True, nan_is_
             kw = dict(network=net, theta0=common.initial_weights(cfg, net))
         ctrl = common.build_controller(cfg, method, plant, ref, **kw)
         ctrl.nan_is_lost = nan_is_lost
+        ctrl.compiled_step = compiled_step
         opt = common.sim_options(cfg, ref)
         steps = int(round(opt.duration / opt.dt))
         inj = FaultInjector(opt.faults, plant, steps, opt.dt, seed=opt.fault_seed, scale=opt.fault_scale) \
@@ -100,6 +102,10 @@ def test_the_compiled_loop_is_the_python_loop_bit_for_bit(experiment, method, ch
     (fast, ctrl_f, why), (slow, ctrl_s, _) = (_simulate(cfg, method, True), _simulate(cfg, method, False))
     assert why == "", why
     _same(fast, slow)
+    # step() through the controllers' Python methods (compiled_step = False): the same numbers again
+    methods, ctrl_m, _ = _simulate(cfg, method, False, compiled_step=False)
+    assert ctrl_m._ctl is None or ctrl_m._ctl[1] is None
+    _same(fast, methods)
     # the controller is left as the Python loop leaves it: the next steps agree too
     assert ctrl_f._k == ctrl_s._k and ctrl_f._t_prev == ctrl_s._t_prev and ctrl_f._pending == ctrl_s._pending
     meas = np.concatenate((fast.final_state[:cfg.n], fast.final_state[cfg.n:]))

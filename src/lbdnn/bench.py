@@ -6,7 +6,8 @@ only) and the 7-DOF Franka Panda 5×5 (p = 237, Pinocchio plant, ``lbdnn run pan
 ``robots`` extra) — this measures, on one BLAS thread (as the simulator runs):
 
 * the median and p95 wall time of one full composite ``step()`` (network Φ and
-  Φ', Γ update, θ̂ update, observer, control law), and of each of those parts;
+  Φ', Γ update, θ̂ update, observer, control law: one compiled sample), and, through its Python methods
+  (``compiled_step = False``, ``step_python_us_median``), each of those parts;
 * the same step with the network's Jacobian by automatic differentiation
   (:mod:`lbdnn.autodiff`: CasADi always; torch.func and JAX when installed), keyed by backend
   in ``autodiff_step_us_median``;
@@ -180,6 +181,9 @@ def _time_steps(ctrl, T, Y, count, parts=False):
             timers.append(_Timer(ctrl.excitation, "add", sinks["diagnostics"]))
     for tm in timers:
         tm.__enter__()
+    compiled = ctrl.compiled_step
+    if parts:
+        ctrl.compiled_step = False      # the parts are the Python methods': the compiled sample is one call
     try:
         n = min(count, len(T))
         for k in range(n):
@@ -204,6 +208,7 @@ def _time_steps(ctrl, T, Y, count, parts=False):
                 split["diagnostics"].append(dia)
                 split["control"].append(dt_ns / 1e3 - net - ada - obs - dia)
     finally:
+        ctrl.compiled_step = compiled
         for tm in reversed(timers):
             tm.__exit__()
     return total, split, cpu_total
@@ -295,7 +300,7 @@ def bench_case(case: Case, machine: dict, quick: bool) -> dict:
         p, n = ctrl.network.num_params, ctrl.n
         _time_steps(ctrl, T, Y, min(steps, 50))                 # warm-up
         total, _, cpu_total = _time_steps(ctrl, T, Y, steps)
-        _, split, _ = _time_steps(ctrl, T, Y, steps, parts=True)
+        python_total, split, _ = _time_steps(ctrl, T, Y, steps, parts=True)
         autodiff = _time_autodiff(cfg, T, Y, steps)
         fl, fl_mem, fl_flop = floor_us(p, n, machine)
         fl_packed = floor_us(p, n, machine, packed=True)[0]
@@ -307,6 +312,8 @@ def bench_case(case: Case, machine: dict, quick: bool) -> dict:
         "step_us_median": st["median"], "step_us_p95": st["p95"], "step_count": st["count"],
         # thread CPU time of the same steps: unaffected by preemption on a shared machine
         "step_cpu_us_median": float(np.median(cpu_total)), "step_cpu_us_p95": float(np.percentile(cpu_total, 95)),
+        # the parts are timed on step() through the Python methods (compiled_step = False), whose total this is
+        "step_python_us_median": float(np.median(python_total)),
         "parts_us_median": {k: float(np.median(v)) for k, v in split.items()},
         "parts_us_p95": {k: float(np.percentile(v, 95)) for k, v in split.items()},
         # the excitation diagnostics' cost is once per window: their mean, not their median, is their share
@@ -330,14 +337,16 @@ def _ratio(v):
 
 def format_table(cases: list[dict]) -> str:
     """Two markdown tables: the step by part, then the step (wall and thread CPU) and its variants against the floor."""
-    head = ("| case | p | step median (µs) | p95 | network | Γ + θ̂ | observer | excitation diag. (mean) "
-            "| the rest | floor (µs) | step/floor | floor, packed Γ (µs) | 100 s sim (s) |\n" + "|---" * 13 + "|\n")
+    head = ("| case | p | step median (µs) | p95 | step, Python methods | network | Γ + θ̂ | observer "
+            "| excitation diag. (mean) | the rest | floor (µs) | step/floor | floor, packed Γ (µs) | 100 s sim (s) |\n"
+            + "|---" * 14 + "|\n")
     rows = []
     for c in cases:
         pm = c["parts_us_median"]
         scaled = "" if c["sim_scaled_from_s"] == 100.0 else f" (×{100 / c['sim_scaled_from_s']:g})"
         rows.append(
-            f"| {c['name']} | {c['p']} | {c['step_us_median']:.1f} | {c['step_us_p95']:.1f} | {pm['network']:.1f} "
+            f"| {c['name']} | {c['p']} | {c['step_us_median']:.1f} | {c['step_us_p95']:.1f} "
+            f"| {_fmt(c.get('step_python_us_median'))} | {pm['network']:.1f} "
             f"| {pm['gamma'] + pm['theta']:.1f} | {pm['observer']:.1f} | {c['parts_us_mean']['diagnostics']:.1f} "
             f"| {pm['control']:.1f} "
             f"| {c['floor_us']:.1f} | {_ratio(c['step_us_median'] / c['floor_us'])} | {c['floor_packed_us']:.1f} "

@@ -27,142 +27,45 @@ import math
 
 import numpy as np
 
-from .adaptation.composite import CompositeAdaptation, EulerCompositeAdaptation, composite_euler_step, composite_step
-from .adaptation.least_squares import GAIN_STATE, matvec
-from .adaptation.diagnostics import window_add
-from .adaptation.observer import observer_advance
-from .adaptation.tracking import TrackingAdaptation, tracking_step
-from .controllers.feedback import (LbDNNController, ObserverBasedController, PDController, closed_sample,
-                                  open_loop_input)
+from .adaptation.least_squares import matvec
+from .controllers.feedback import PDController
+from .controllers.sample import (APPLIED, COMPOSITE, COMPOSITE_EULER, DEFINITENESS, DIVERGED, DONE, HAS_PREV, K_AT,
+                                 LAM, MEASUREMENT, NO_NET, PENDING, PINV, STATUS, STUCK_HELD, T_PREV, WINDOW, WINDOWS,
+                                 controller_sample, network_f, tape_fg, tape_reference, work)
 from .jit import kernel
-from .network import MLP, mlp_forward, mlp_forward_jacobian
-from .network_resnet import ResNet, resnet_forward, resnet_forward_jacobian
 from .tape import Untranslatable, make_tape, run_tape
 
-#: what a chunk ended on (the kernel's return code)
-DONE, WINDOW, MEASUREMENT, PINV, DEFINITENESS, DIVERGED, APPLIED = 0, 1, 2, 3, 4, 5, 6
-#: laws, by code
-NO_LAW, TRACKING, COMPOSITE, COMPOSITE_EULER = 0, 1, 2, 3
-#: networks, by code
-NO_NET, NET_MLP, NET_RESNET = 0, 1, 2
-#: the integer state (si) and the float state (sf) of a run, by index
-PENDING, HAS_PREV, Z_ROWS, WINDOWS, PROJ_ACTIVE, K_AT, STATUS, STUCK_HELD = range(8)
-T_PREV, Z_ELAPSED, LAM = range(3)
-
 
 @kernel
-def _net_fj(code, x, theta, offs, rows, k, L, nout, kind, Phi, D, h, B, Bn, y, J):
-    if code == NET_MLP:
-        mlp_forward_jacobian(x, theta, offs, rows, k, L, nout, kind, Phi, D, B, Bn, y, J)
-    else:
-        resnet_forward_jacobian(x, theta, offs, k, L, nout, kind, Phi, D, h, B, Bn, y, J)
-
-
-@kernel
-def _net_f(code, x, theta, offs, rows, k, L, nout, kind, Phi, D, h, y):
-    if code == NET_MLP:
-        mlp_forward(x, theta, offs, rows, k, L, nout, kind, Phi, D, y)
-    else:
-        resnet_forward(x, theta, offs, k, L, nout, kind, Phi, D, h, y)
-
-
-@kernel
-def _fg(tape, w, X, n, f, g):
-    """``f``, ``g`` at ``X = [x, ẋ]`` through a plant's fg tape (``g`` comes out column-major)."""
-    op, a, b, o, c = tape
-    out = np.empty(n + g.size)
-    run_tape(op, a, b, o, c, w, X, out)
-    m = g.shape[1]
-    for i in range(n):
-        f[i] = out[i]
-        for j in range(m):
-            g[i, j] = out[n + j * n + i]
-
-
-@kernel
-def _ref(tape, w, t, xr, vr, ar):
-    op, a, b, o, c = tape
-    n = xr.shape[0]
-    tt = np.empty(1)
-    tt[0] = t
-    out = np.empty(3 * n)
-    run_tape(op, a, b, o, c, w, tt, out)
-    for i in range(n):
-        xr[i] = out[i]
-        vr[i] = out[n + i]
-        ar[i] = out[2 * n + i]
-
-
-@kernel
-def _advance(dt, si, sf, law, has_obs, obs_keeps_r, obs_flags, r_f, theta, G, st, lv, lKt, lWt, lS, lL, lGy, lGv,
-             lev, w1, w2, w3, hv, z, fp, e_s, r_s, gu_s, xdd_s, H_s, E_s, alpha1, alpha2, k_f, r_tilde, f_hat, r_hat,
-             integral, Z, window):
-    """What the controller's ``_advance`` does with the stored sample over ``dt``: the observer, the law,
-    the excitation window.  Returns a chunk code (DONE, WINDOW or DEFINITENESS)."""
-    if has_obs:
-        observer_advance(dt, e_s, r_s, gu_s, xdd_s, alpha1, alpha2, k_f, obs_keeps_r, obs_flags, r_f, r_tilde, f_hat,
-                         r_hat, integral)
-    if law == TRACKING:
-        if tracking_step(theta, H_s, r_s, dt, fp[9], fp[1], fp[2], fp[3], fp[4], w1, w2):
-            si[PROJ_ACTIVE] += 1
-    elif law == COMPOSITE:
-        if composite_step(theta, G, H_s, r_s, E_s, dt, fp[0], fp[1], fp[2], fp[3], fp[4], fp[5], fp[6], fp[7], fp[8],
-                          st, lv, lKt, lWt, lS, lL, lGy, lGv, w1, w2, w3, hv, z):
-            si[PROJ_ACTIVE] += 1
-    elif law == COMPOSITE_EULER:
-        active, lam = composite_euler_step(theta, G, H_s, r_s, E_s, dt, fp[0], fp[1], fp[2], fp[3], fp[4], fp[5],
-                                           fp[6], st, lKt, lev, w1, w2, w3)
-        if active:
-            si[PROJ_ACTIVE] += 1
-        if not lam > 0.0:
-            sf[LAM] = lam
-            return DEFINITENESS
-    if law != NO_LAW and Z.shape[0] > 0:          # the excitation monitor's window
-        rows, elapsed, full = window_add(Z, si[Z_ROWS], sf[Z_ELAPSED], H_s, dt, window)
-        si[Z_ROWS] = rows
-        sf[Z_ELAPSED] = elapsed
-        if full:
-            si[WINDOWS] += 1
-            return WINDOW
-    return DONE
-
-
-@kernel
-def closed_loop(k0, k1, dt, times, X, noise, lost, bound,
-                plant_fg, plant_w, adv_tape, adv_w, adv_h, adv_calls,
-                model_fg, model_w, ref_tape, ref_w, log_ref_tape, log_ref_w,
-                alpha1, k_r, law, net, has_obs, obs_keeps_r,
-                theta, offs, rows, nk, nL, nout, nkind, Phi, D, nh, B, Bn,
-                G, st, lv, lKt, lWt, lS, lL, lGy, lGv, lev, w1, w2, w3, hv, z, fp,
-                obs_flags, r_f, r_hat, integral, r_tilde0, k_f, r_tilde, f_hat, alpha2,
-                e_s, r_s, gu_s, xdd_s, H_s, E_s, g_s, Z, window, si, sf,
-                xs, us, f_true, f_est, d_theta, d_gamma, d_lmin, d_beta, d_frozen, d_windows,
+def closed_loop(k0, k1, dt, times, X, noise, lost, bound, plant_fg, plant_w, adv_tape, adv_w, adv_h, adv_calls,
+                log_ref_tape, log_ref_w, xs, us, f_true, f_est, d_theta, d_gamma, d_lmin, d_beta, d_frozen, d_windows,
                 y, nan_lost, spike, spike_any, stuck_on, stuck_idx, stuck_val, ys,
-                limit, rate, u_prev, report, u_cmd, saturated, rate_limited):
+                limit, rate, u_prev, report, u_cmd, saturated, rate_limited, Z, ctl):
     """Periods ``k0 … k1 − 1`` (module docstring).  Returns ``(code, k)``: ``k`` the period the code
-    concerns (for DONE, ``k1``).  ``y`` receives each measurement; the sensor's faults (``spike`` rows
+    concerns (for DONE, ``k1``).  ``ctl`` is the controller's part (``PDController._kernel_args``), ``Z``
+    its excitation window's buffer; ``y`` receives each measurement; the sensor's faults (``spike`` rows
     added where ``spike_any``, the ``stuck_idx`` entries held while ``stuck_on``), the actuator's
     (``limit``, ``rate``; empty when off) and their logs (``ys``, ``u_cmd``, the flags; 0 rows when off)
     as :mod:`lbdnn.faults` applies them."""
+    (si, sf, fp, model_fg, model_w, ref_tape, ref_w, law, net, has_obs, obs_keeps_r,
+     theta, offs, rows, nk, nL, nout, nkind, Phi, D, nh, B, Bn,
+     G, st, lv, lKt, lWt, lS, lL, lGy, lGv, lev, w1, w2, w3, hv, z,
+     obs_flags, r_f, r_hat, integral, r_tilde0, r_tilde, f_hat,
+     e_s, r_s, gu_s, xdd_s, H_s, E_s, g_s, window, u, xr, vr, ar, phi, fk, g, Xd) = ctl
     n = xs.shape[1] // 2
     m = us.shape[1]
+    has_net = net != NO_NET
     sensor = spike.shape[0] > 0 or stuck_idx.shape[0] > 0
     step_max = np.empty(m)
     for j in range(rate.shape[0]):
         step_max[j] = rate[j] * dt
-    xr, vr, ar = np.empty(n), np.empty(n), np.empty(n)
-    u = np.empty(m)
-    phi, fk = np.zeros(n), np.empty(n)
-    g, gt = np.empty((n, m)), np.empty((n, m))
-    Xd = np.empty(2 * n)
     Xn = np.empty(2 * n)
+    gt = np.empty((n, m))
     hh = np.empty(1)
     hh[0] = adv_h
-    has_net = net != NO_NET
     for k in range(k0, k1):
         si[K_AT] = k
         t = times[k]
-        code = DONE
         ctrl_lost = lost[k]
         if sensor or not lost[k]:                       # the measurement chain (faults see lost samples too)
             for i in range(2 * n):
@@ -193,43 +96,9 @@ def closed_loop(k0, k1, dt, times, X, noise, lost, bound,
                             return MEASUREMENT, k
                     ctrl_lost = True                     # all-NaN entries stand for lost feedback
                     break
-        if si[PENDING] == 1 and si[HAS_PREV] == 1:      # the stored sample's period (or, lost, _catch_up)
-            code = _advance(t - sf[T_PREV], si, sf, law, has_obs, obs_keeps_r, obs_flags, r_f, theta, G, st, lv,
-                            lKt, lWt, lS, lL, lGy, lGv, lev, w1, w2, w3, hv, z, fp, e_s, r_s, gu_s, xdd_s, H_s, E_s,
-                            alpha1, alpha2, k_f, r_tilde, f_hat, r_hat, integral, Z, window)
-            if code == DEFINITENESS:
-                return DEFINITENESS, k
-        if not ctrl_lost:
-            _ref(ref_tape, ref_w, t, xr, vr, ar)
-            _fg(model_fg, model_w, y, n, fk, g)
-            if has_net:
-                _net_fj(net, y, theta, offs, rows, nk, nL, nout, nkind, Phi, D, nh, B, Bn, phi, H_s)
-            status = closed_sample(y[:n], y[n:], xr, vr, ar, g, phi, has_net, has_obs, alpha1, k_r,
-                                   obs_flags, r_f, r_hat, integral, r_tilde0, k_f, r_tilde, f_hat,
-                                   e_s, r_s, gu_s, xdd_s, E_s, u)
-            g_s[:, :] = g
-            if status != 0:
-                si[STATUS] = status
-                if status != 3 or _ill_conditioned(g):
-                    return PINV, k
-            si[PENDING] = 1
-        else:
-            si[PENDING] = 0
-            _ref(ref_tape, ref_w, t, xr, vr, ar)           # the open-loop law at the desired state
-            for i in range(n):
-                Xd[i] = xr[i]
-                Xd[n + i] = vr[i]
-            _fg(model_fg, model_w, Xd, n, fk, gt)
-            if has_net:
-                _net_f(net, Xd, theta, offs, rows, nk, nL, nout, nkind, Phi, D, nh, phi)
-            status = open_loop_input(ar, phi, gt, u)
-            if status != 0:
-                g_s[:, :] = gt
-                si[STATUS] = status
-                if status != 3 or _ill_conditioned(gt):
-                    return PINV, k
-        sf[T_PREV] = t
-        si[HAS_PREV] = 1
+        code = controller_sample(t, y, ctrl_lost, Z, *ctl)
+        if code == DEFINITENESS or code == PINV:
+            return code, k
         if u_cmd.shape[0] > 0:                           # the actuator chain: saturation, rate limit
             for j in range(m):
                 u_cmd[k, j] = u[j]
@@ -264,7 +133,7 @@ def closed_loop(k0, k1, dt, times, X, noise, lost, bound,
                 if si[PENDING] == 1:
                     matvec(g_s, u, gu_s)
         # the log, as the Python loop keeps it
-        _fg(plant_fg, plant_w, X, n, fk, gt)
+        tape_fg(plant_fg, plant_w, X, n, fk, gt)
         for i in range(2 * n):
             xs[k, i] = X[i]
         for j in range(m):
@@ -273,13 +142,13 @@ def closed_loop(k0, k1, dt, times, X, noise, lost, bound,
             f_true[k, i] = fk[i]
         if has_net:
             if lost[k]:
-                _ref(log_ref_tape, log_ref_w, t, xr, vr, ar)
+                tape_reference(log_ref_tape, log_ref_w, t, xr, vr, ar)
                 for i in range(n):
                     Xd[i] = xr[i]
                     Xd[n + i] = vr[i]
-                _net_f(net, Xd, theta, offs, rows, nk, nL, nout, nkind, Phi, D, nh, fk)
+                network_f(net, Xd, theta, offs, rows, nk, nL, nout, nkind, Phi, D, nh, fk)
             else:
-                _net_f(net, X, theta, offs, rows, nk, nL, nout, nkind, Phi, D, nh, fk)
+                network_f(net, X, theta, offs, rows, nk, nL, nout, nkind, Phi, D, nh, fk)
             for i in range(n):
                 f_est[k, i] = fk[i]
             d_theta[k] = math.sqrt(theta.dot(theta))
@@ -312,15 +181,6 @@ def closed_loop(k0, k1, dt, times, X, noise, lost, bound,
     return DONE, k1
 
 
-@kernel
-def _ill_conditioned(g):
-    """The cheap test of ``g_pinv_solve`` flagged ``g``: its condition number, as ``check_pinv_status``
-    computes it, against the same limit."""
-    if g.shape[0] == g.shape[1]:
-        return np.linalg.cond(g) > 1e12
-    return np.linalg.cond(g @ g.T) > 1e12
-
-
 # ----------------------------------------------------------------------------- the driver
 
 #: False: every simulation takes the Python loop (the tests compare the two loops with it)
@@ -337,115 +197,49 @@ def unsupported(plant, controller, reference, opt, inj, integrator_engine) -> st
         return "the plant drifts (faults.drift)"
     if integrator_engine is not None or opt.integrator != "rk4":
         return f"integrator {opt.integrator!r}"
-    kind = type(controller)
-    if kind not in (PDController, ObserverBasedController, LbDNNController):
-        return f"controller {kind.__name__}"
-    if isinstance(controller, LbDNNController):
-        if type(controller.network) not in (MLP, ResNet):
-            return f"network {type(controller.network).__name__}"
-        if type(controller.adaptation) not in (CompositeAdaptation, EulerCompositeAdaptation, TrackingAdaptation):
-            return f"adaptation {type(controller.adaptation).__name__}"
-        if not controller.adaptation.__dict__.get("fast", True):
-            return "the adaptation runs eagerly"
-    parts = (controller, getattr(controller, "adaptation", None), getattr(getattr(controller, "adaptation", None),
-             "gain", None), getattr(controller, "observer", None), getattr(controller, "network", None),
-             getattr(controller, "excitation", None))
-    for obj in parts:
-        for name, value in (vars(obj).items() if obj is not None else ()):
-            if callable(value) and callable(getattr(type(obj), name, None)):   # a method replaced on the instance
-                return f"{type(obj).__name__}.{name} is replaced on the instance"
-    for what, obj in (("plant", plant), ("the controller's plant", controller.plant), ("reference", reference),
-                      ("the controller's reference", controller.reference)):
-        if getattr(obj, "compiled", None) is None:
-            return f"{what} is not traced ({getattr(obj, 'compile_note', '') or 'not compiled'})"
-    sizes = (controller.plant.n, controller.plant.m, controller.reference.n, reference.n)
-    if sizes != (plant.n, plant.m, plant.n, plant.n):
+    if not isinstance(controller, PDController):
+        return f"controller {type(controller).__name__}"
+    if not controller.compiled_step:
+        return "the controller's compiled_step is False"
+    why = controller.kernel_reason()
+    if why:
+        return why
+    if getattr(plant, "compiled", None) is None:
+        return f"plant is not traced ({getattr(plant, 'compile_note', '') or 'not compiled'})"
+    if getattr(reference, "compiled", None) is None:
+        return f"reference is not traced ({getattr(reference, 'compile_note', '') or 'not compiled'})"
+    if (controller.plant.n, controller.plant.m, reference.n) != (plant.n, plant.m, plant.n):
         return "the controller's model, the reference and the plant differ in size"
     try:
-        tp = _tapes(plant, controller, reference, opt.substeps)
+        tp = _tapes(plant, reference, opt.substeps)
     except Untranslatable as exc:
         return str(exc)
     n, m = plant.n, plant.m
-    expected = {"plant_fg": ((n, n), (n, n * m)), "model_fg": ((n, n), (n, n * m)), "ref": ((1,), (n, n, n)),
-                "log_ref": ((1,), (n, n, n)), "advance": ((2 * n, m, 1), (2 * n,))}
+    expected = {"plant_fg": ((n, n), (n, n * m)), "log_ref": ((1,), (n, n, n)), "advance": ((2 * n, m, 1), (2 * n,))}
     for key, (ins, outs) in expected.items():   # the kernel reads and writes by these sizes, unchecked
         if (tp[key].sizes_in, tp[key].sizes_out) != (ins, outs):
             return f"the traced {key} has inputs {tp[key].sizes_in} and outputs {tp[key].sizes_out}"
     return ""
 
 
-def _tapes(plant, controller, reference, substeps):
-    """The tapes a run needs, made once per traced object and kept with its trace."""
+def _tapes(plant, reference, substeps):
+    """The tapes of the true plant and the logged reference, made once per traced object and kept with its
+    trace (the controller's model and reference: :func:`lbdnn.controllers.sample.model_tapes`)."""
     cp = plant.compiled
     unrolled = substeps if substeps <= cp.UNROLL else 1
     cache = cp.__dict__.setdefault("_tapes", {})
     if ("advance", unrolled) not in cache:
         cache[("advance", unrolled)] = make_tape(cp._build_advance(unrolled))
     out = {"advance": cache[("advance", unrolled)], "advance_calls": substeps // unrolled}
-    for key, obj in (("plant_fg", plant), ("model_fg", controller.plant)):
-        c = obj.compiled.__dict__.setdefault("_tapes", {})
-        if "fg" not in c:
-            c["fg"] = make_tape(obj.compiled._fg_fn)
-        out[key] = c["fg"]
-    for key, obj in (("ref", controller.reference), ("log_ref", reference)):
-        c = obj.compiled.__dict__.setdefault("_tapes", {})
-        if "at" not in c:
-            c["at"] = make_tape(obj.compiled._fn)
-        out[key] = c["at"]
+    c = cp.__dict__.setdefault("_tapes", {})
+    if "fg" not in c:
+        c["fg"] = make_tape(cp._fg_fn)
+    out["plant_fg"] = c["fg"]
+    c = reference.compiled.__dict__.setdefault("_tapes", {})
+    if "at" not in c:
+        c["at"] = make_tape(reference.compiled._fn)
+    out["log_ref"] = c["at"]
     return out
-
-
-def _network_part(ctrl):
-    """``(code, θ̂, p, the network's arguments of closed_loop)`` (placeholders without a network)."""
-    if not isinstance(ctrl, LbDNNController):
-        i1, d1, d2 = np.zeros(1, dtype=np.int64), np.zeros(1), np.zeros((1, 1))
-        return NO_NET, np.zeros(1), 1, (i1, i1, 0, 0, 0, 0, d2, d2, d1, d2, d2)
-    nw = ctrl.network
-    if isinstance(nw, MLP):
-        offs, rows, k, L, nout, kind, Phi, D = nw.kernel_args()
-        code, h = NET_MLP, np.zeros(1)
-    else:
-        offs, k, L, nout, kind, Phi, D, h = nw.kernel_args()
-        code, rows = NET_RESNET, np.zeros(1, dtype=np.int64)
-    return code, ctrl.adaptation.theta, nw.num_params, (offs, rows, k, L, nout, kind, Phi, D, h, nw._B, nw._Bn)
-
-
-def _law_part(ctrl, n):
-    """``(code, fp, the law's arrays of closed_loop)``: ``fp`` = [α3, k_θ, θ̄, the projection's boundary
-    layer, its clip radius, β0, κ0, λ_min, λ_max, γ0]."""
-    from .adaptation.least_squares import EulerGain
-
-    d1, d2 = np.zeros(1), np.zeros((1, 1))
-    fp = np.zeros(10)
-    G, st = d2, np.zeros(1, dtype=GAIN_STATE)
-    v, Kt, Wt, S, L, Gy, Gv, ev, w1, w2, w3 = d1, d2, d2, d2, d2, d1, d1, d1, d1, d1, d1
-    code = NO_LAW
-    if isinstance(ctrl, LbDNNController):
-        ad = ctrl.adaptation
-        pr = ad.projection
-        fp[1:5] = ad.k_theta, pr.theta_bar, pr._den, pr.radius
-        if isinstance(ad, TrackingAdaptation):
-            code, fp[9] = TRACKING, ad.gamma0
-            w1, w2 = ad._work
-        else:
-            gn = ad.gain
-            fp[0], fp[5], fp[6], fp[7], fp[8] = ad.alpha3, gn.beta0, gn.kappa0, gn.lambda_min, gn.lambda_max
-            G, st = gn._G, gn.state
-            Kt, Wt, S, L = gn._buffers(n)
-            v, Gy, Gv = gn._v, gn._Gy, gn._Gv
-            w1, w2, w3 = ad._work
-            code = COMPOSITE_EULER if isinstance(gn, EulerGain) else COMPOSITE
-            if code == COMPOSITE_EULER:
-                ev = gn._ev
-    return code, fp, (G, st, v, Kt, Wt, S, L, Gy, Gv, ev, w1, w2, w3, np.empty(n), np.empty(n))
-
-
-def _observer_part(ctrl):
-    """``(has one, keeps r (previous-sample timing), the observer's arrays and α2 of closed_loop)``."""
-    obs = ctrl.observer
-    if obs is None:
-        return 0, 0, (*ctrl._no_obs, 0.0)
-    return 1, int(obs._keeps_r), (*obs.kernel_args(), obs.alpha2)
 
 
 def _fault_part(sensor, actuator, nan_is_lost, t, n, m):
@@ -478,10 +272,6 @@ def _fault_part(sensor, actuator, nan_is_lost, t, n, m):
             np.zeros(stuck_idx.shape[0]), ys, limit, rate, u_prev, report, u_cmd, saturated, rate_limited)
 
 
-def _work(tape):
-    return np.zeros(max(1, tape.work))
-
-
 def run(plant, controller, reference, opt, X, noise, lost, t, log, progress, check_divergence, sensor,
         actuator) -> np.ndarray:
     """Run the whole simulation's periods through :func:`closed_loop`, keeping ``controller``, ``log`` and
@@ -494,38 +284,25 @@ def run(plant, controller, reference, opt, X, noise, lost, t, log, progress, che
 
     n, m = plant.n, plant.m
     steps, dt = t.size, opt.dt
-    tp = _tapes(plant, controller, reference, opt.substeps)
+    tp = _tapes(plant, reference, opt.substeps)
     ctrl = controller
-    lbdnn = isinstance(ctrl, LbDNNController)
-    net, theta, p, net_args = _network_part(ctrl)
-    law, fp, law_args = _law_part(ctrl, n)
-    has_obs, obs_keeps_r, obs_args = _observer_part(ctrl)
-    s = ctrl._prev                                  # the stored sample: the controller's arrays, in place
-    sample_args = (s.e, s.r, s.gu, s.xdd_ref, s.H, s.E, s.g)
-    # the excitation monitor
+    ctl = ctrl._kernel_args()                       # the controller's own arrays, read and written in place
+    si, sf = ctl[0], ctl[1]
+    s = ctrl._prev
     mon = getattr(ctrl, "excitation", None)
-    window = mon.window if mon is not None else 1.0
-    # the scalar state
-    si = np.zeros(STUCK_HELD + 1, dtype=np.int64)
-    sf = np.zeros(LAM + 1)
-    si[PENDING] = int(bool(ctrl._pending))
-    si[HAS_PREV] = int(ctrl._t_prev is not None)
-    sf[T_PREV] = ctrl._t_prev if ctrl._t_prev is not None else 0.0
-    if lbdnn:
-        si[PROJ_ACTIVE] = ctrl.adaptation.projection.active_steps
+    ctrl._sync_in()
+    si[STUCK_HELD] = 0
     # the log's columns this controller has (in the order its diagnostics() gives them)
     keys = list(ctrl.diagnostics())
     d_theta, d_gamma, d_lmin, d_beta, d_frozen, d_windows = (np.full(steps, np.nan) for _ in range(6))
     f_est = log.f_est if log.f_est is not None else np.zeros((1, n))
-    noise_arr = noise if noise is not None else np.zeros((1, 2 * n))
-    noise_view = noise_arr if noise is not None else np.broadcast_to(noise_arr, (steps, 2 * n))
-    noise_view = np.ascontiguousarray(noise_view)
+    noise_view = np.ascontiguousarray(noise, dtype=float) if noise is not None else np.zeros((steps, 2 * n))
     Xc = np.array(X, dtype=float)
     faults = _fault_part(sensor, actuator, ctrl.nan_is_lost, t, n, m)
-    ws = {k: _work(tp[k]) for k in ("plant_fg", "advance", "model_fg", "ref", "log_ref")}
+    ws = {k: work(tp[k]) for k in ("plant_fg", "advance", "log_ref")}
     test_every = log.every if log.f_test is not None else 0
 
-    def z_buffer():
+    def z_buffer():                                  # room for a whole window: a chunk ends where one closes
         if mon is None:
             return np.zeros((0, 1))
         need = n * (int(1.25 * mon.window / dt) + 2)
@@ -537,17 +314,10 @@ def run(plant, controller, reference, opt, X, noise, lost, t, log, progress, che
         return mon._Z
 
     Z = z_buffer()
-    if mon is not None:
-        si[Z_ROWS], sf[Z_ELAPSED], si[WINDOWS] = mon._rows, mon._elapsed, mon.windows
 
     def write_back(k_end):
-        ctrl._pending = bool(si[PENDING])
-        ctrl._t_prev = float(sf[T_PREV]) if si[HAS_PREV] else None
         ctrl._k = k_end
-        if lbdnn:
-            ctrl.adaptation.projection.active_steps = int(si[PROJ_ACTIVE])
-        if mon is not None:
-            mon._rows, mon._elapsed = int(si[Z_ROWS]), float(sf[Z_ELAPSED])
+        ctrl._sync_out()
 
     k = 0
     next_progress = 200
@@ -562,12 +332,9 @@ def run(plant, controller, reference, opt, X, noise, lost, t, log, progress, che
             code, kk = closed_loop(k, k1, dt, t, Xc, noise_view, lost, float(opt.divergence_bound),
                                    tp["plant_fg"].arrays(), ws["plant_fg"], tp["advance"].arrays(), ws["advance"],
                                    float(dt / opt.substeps), int(tp["advance_calls"]),
-                                   tp["model_fg"].arrays(), ws["model_fg"], tp["ref"].arrays(), ws["ref"],
                                    tp["log_ref"].arrays(), ws["log_ref"],
-                                   float(ctrl.alpha1), float(ctrl.k_r), law, net, has_obs, obs_keeps_r,
-                                   theta, *net_args, *law_args, fp, *obs_args, *sample_args, Z, window, si, sf,
                                    log.xs, log.us, log.f_true, f_est, d_theta, d_gamma, d_lmin, d_beta, d_frozen,
-                                   d_windows, *faults)
+                                   d_windows, *faults, Z, ctl)
         except LbdnnError:
             raise
         except (ArithmeticError, ValueError, TypeError, IndexError, MemoryError, np.linalg.LinAlgError) as exc:
@@ -582,10 +349,9 @@ def run(plant, controller, reference, opt, X, noise, lost, t, log, progress, che
             k = kk
         elif code == WINDOW:
             k = kk + 1
-            mon.windows = int(si[WINDOWS]) - 1        # _close counts it
-            mon._rows, mon._elapsed = int(si[Z_ROWS]), float(sf[Z_ELAPSED])
-            mon._close()
-            si[Z_ROWS], sf[Z_ELAPSED] = 0, 0.0
+            ctrl._sync_out()
+            ctrl._window_closed()
+            ctrl._sync_in()
             Z = z_buffer()
         else:
             write_back(kk)

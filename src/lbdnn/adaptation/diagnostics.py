@@ -226,19 +226,22 @@ class ExcitationMonitor:
         ``W = Σ dt HᵀH = ZᵀZ`` with ``Z`` the stacked rows ``√dt · H``: the step only stores those
         ``n`` rows (O(n p)); the products are formed once per window, as one BLAS-3 call.
         """
-        n = H.shape[0]
+        self._rows, self._elapsed, full = window_add(self.room(H.shape[0], dt), self._rows, self._elapsed,
+                                                     np.ascontiguousarray(H, dtype=float), float(dt), self.window)
+        if full:
+            self._close()
+            return True
+        return False
+
+    def room(self, n: int, dt: float) -> np.ndarray:
+        """The row buffer of the open window, with room for one more sample of ``n`` rows at ``dt``."""
         if self._Z is None or self._rows + n > self._Z.shape[0]:
             cap = n * max(16, int(1.25 * self.window / dt) + 2) if self._Z is None else 2 * self._Z.shape[0]
             Z = np.empty((cap, self.p))
             if self._Z is not None:
                 Z[: self._rows] = self._Z[: self._rows]
             self._Z = Z
-        self._rows, self._elapsed, full = window_add(self._Z, self._rows, self._elapsed,
-                                                     np.ascontiguousarray(H, dtype=float), float(dt), self.window)
-        if full:
-            self._close()
-            return True
-        return False
+        return self._Z
 
     def window_matrix(self) -> np.ndarray:
         """The open window's ``∫ Φ'ᵀΦ' dt = ZᵀZ`` as a full ``(p, p)`` matrix (a new array)."""

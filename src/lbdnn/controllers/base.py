@@ -151,12 +151,14 @@ class Controller(ABC):
             raise MeasurementError(f"step {self._k}: time t = {t!r} is not finite as a float") from None
 
     def _validate(self, t: float, measurement):
-        """Check time and measurement; returns ``(x, ẋ)`` or ``None`` if feedback is lost."""
-        if not np.isfinite(t):
+        """Check time and measurement; returns ``[x, ẋ]`` (a contiguous float array) or ``None`` if feedback
+        is lost."""
+        if not math.isfinite(t):
             raise MeasurementError(f"step {self._k}: time t = {t!r} is not finite")
-        if self._t_prev is not None and t <= self._t_prev:
+        t_prev = self._t_prev
+        if t_prev is not None and t <= t_prev:
             raise MeasurementError(
-                f"step {self._k}: time must increase between calls, got t = {t!r} after t = {self._t_prev!r}")
+                f"step {self._k}: time must increase between calls, got t = {t!r} after t = {t_prev!r}")
         if measurement is None:
             return None
         try:
@@ -175,7 +177,7 @@ class Controller(ABC):
                 return None
             raise MeasurementError(
                 f"step {self._k} (t = {t:g}): measurement entries {bad} are not finite: {y[bad].tolist()}")
-        return y[: self.n], y[self.n:]
+        return y
 
     #: treat a measurement containing NaN as a lost-feedback sample instead of an error.
     nan_is_lost: bool = False
@@ -185,17 +187,13 @@ class Controller(ABC):
         or ``None`` when feedback is lost at this sample."""
         t = self._time(t)
         meas = self._validate(t, measurement)
-        dt = None if self._t_prev is None else t - self._t_prev
-        if dt is not None and not (np.isfinite(dt) and dt > 0):
+        t_prev = self._t_prev
+        dt = None if t_prev is None else t - t_prev
+        if dt is not None and not (math.isfinite(dt) and dt > 0):
             raise MeasurementError(f"step {self._k}: the time step t − t_prev = {t!r} − {self._t_prev!r} is not a "
                                    "positive finite number")
         try:
-            if meas is None:
-                self._catch_up(dt)
-                u = self._open_loop(t)
-                self._on_lost(t)
-            else:
-                u = self._closed_loop(t, dt, meas[0], meas[1])
+            u = self._sample(t, dt, meas)
         except LbdnnError:
             raise
         except (ArithmeticError, ValueError, TypeError, IndexError, MemoryError, np.linalg.LinAlgError) as exc:
@@ -206,6 +204,16 @@ class Controller(ABC):
         self._t_prev = t
         self._k += 1
         return u
+
+    def _sample(self, t: float, dt: float | None, y: np.ndarray | None) -> np.ndarray:
+        """The input at ``t`` for the validated measurement ``y`` (``None``: feedback lost), ``dt`` the time
+        since the previous sample (``None`` on the first)."""
+        if y is None:
+            self._catch_up(dt)
+            u = self._open_loop(t)
+            self._on_lost(t)
+            return u
+        return self._closed_loop(t, dt, y[: self.n], y[self.n:])
 
     def report_applied(self, u_applied) -> None:
         """Tell the controller the input ``u_applied`` the actuator actually applied since the last :meth:`step`.

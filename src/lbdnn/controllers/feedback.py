@@ -7,6 +7,7 @@ disturbance rejection and ``w = 0`` for nonlinear PD.
 """
 from __future__ import annotations
 
+import operator
 from dataclasses import dataclass
 
 import numpy as np
@@ -20,9 +21,12 @@ from ..errors import ControllerError, DivergenceError
 from ..network import Network
 from ..plants.base import Plant
 from ..references import Reference
-from ..jit import kernel
-from ..adaptation.observer import observer_estimate
-from .base import Controller, check_pinv_status, g_pinv_solve
+from ..network import MLP
+from ..network_resnet import ResNet
+from ..tape import Untranslatable
+from .base import Controller, check_pinv_status
+from . import sample as ks
+from .sample import closed_sample, control_input, open_loop_input, tracking_errors  # noqa: F401 — their home
 
 #: The discretizations of the composite law (``gains.adaptation_step``): the Γ gain and θ̂ law of each.
 ADAPTATION_STEPS = {"exact": (LeastSquaresGain, CompositeAdaptation), "euler": (EulerGain, EulerCompositeAdaptation)}
@@ -39,64 +43,10 @@ def _shaped(t, what: str, value, shape: tuple) -> np.ndarray:
     return a
 
 
-@kernel
-def tracking_errors(x, xdot, x_d, xdot_d, alpha1, e, r):
-    """``e = x − x_d`` and ``r = ė + α1 e`` into ``e``, ``r``."""
-    for i in range(x.shape[0]):
-        ei = x[i] - x_d[i]
-        e[i] = ei
-        r[i] = (xdot[i] - xdot_d[i]) + alpha1 * ei
-
-
-@kernel
-def control_input(xddot_d, e, r, w, alpha1, k_r, g, u, gu):
-    """The control law (module docstring): ``v = ẍ_d − (α1 + k_r) r + (α1² − 1) e − w``, ``u = g⁺ v`` and
-    ``g u`` into ``u``, ``gu``; returns :func:`~lbdnn.controllers.base.g_pinv_solve`'s status."""
-    n = g.shape[0]
-    v = np.empty(n)
-    c_r = alpha1 + k_r
-    c_e = alpha1 * alpha1 - 1.0
-    for i in range(n):
-        v[i] = xddot_d[i] - c_r * r[i] + c_e * e[i] - w[i]
-    status = g_pinv_solve(g, v, u)
-    matvec(g, u, gu)   # g u: the same kernel as report_applied's, so reporting the command back is bit for bit
-    return status
-
-
-@kernel
-def closed_sample(x, xdot, xr, vr, ar, g, phi, has_net, has_obs, alpha1, k_r,
-                  flags, r_f, r_hat, integral, r_tilde0, k_f, r_tilde, f_hat, e, r, gu, xdd_ref, E, u):
-    """A sample with feedback, once the states have advanced to it: ``e``, ``r``, the observer's f̂, the
-    compensation ``w`` (Φ for a network, else f̂ for an observer, else 0), ``E = f̂ − Φ`` when there are
-    both, and the control law into ``u``; ``e``, ``r``, ``g u``, ``ẍ_d`` and ``E`` are the stored sample
-    (:class:`Sample`).  ``phi`` is Φ(X, θ̂) (ignored without a network), ``flags`` … ``f_hat`` the observer's
-    arrays (ignored without one).  Returns :func:`control_input`'s status."""
-    n = e.shape[0]
-    tracking_errors(x, xdot, xr, vr, alpha1, e, r)
-    if has_obs:
-        observer_estimate(r, flags, r_f, r_hat, integral, r_tilde0, k_f, r_tilde, f_hat)
-    w = np.empty(n)
-    for i in range(n):
-        if has_net:
-            w[i] = phi[i]
-            if has_obs:
-                E[i] = f_hat[i] - phi[i]
-        elif has_obs:
-            w[i] = f_hat[i]
-        else:
-            w[i] = 0.0
-        xdd_ref[i] = ar[i]
-    return control_input(ar, e, r, w, alpha1, k_r, g, u, gu)
-
-
-@kernel
-def open_loop_input(ar, phi, g, u):
-    """The open-loop law without feedback, ``u = g⁺(x_d, ẋ_d) (ẍ_d − Φ(X_d, θ̂(t_loss)))`` (paper eq. (open
-    loop control); ``phi`` = 0 without a network); returns :func:`~lbdnn.controllers.base.g_pinv_solve`'s status."""
-    v = np.empty(ar.shape[0])
-    for i in range(ar.shape[0]):
-        v[i] = ar[i] - phi[i]
-    return g_pinv_solve(g, v, u)
+#: where the input lands in the tuple of ``PDController._kernel_args`` (its last eight: the work arrays)
+_U = -8
+_NO_ROWS = np.zeros((0, 1))
+_NO_ADAPTATION = (0.0,) * 10     # fp's adaptation gains, for the laws without adaptation
 
 
 @dataclass
@@ -136,6 +86,11 @@ class PDController(Controller):
     method = "pd"
     #: the observer of f̂ (the observer-based and composite laws), None for PD and the tracking-error law
     observer: StateDerivativeObserver | None = None
+    #: True (default): where the law, the network and the traced model allow it, :meth:`step` runs the
+    #: sample as one compiled kernel (:func:`lbdnn.controllers.sample.controller_sample`: the kernels the
+    #: Python methods call, in their order, the same numbers); False: the Python methods, so that an
+    #: override or a wrapper put on the instance runs.  Either way the state is the same arrays.
+    compiled_step: bool = True
 
     def __init__(self, plant: Plant, reference: Reference, alpha1: float, k_r: float):
         super().__init__(plant, reference)
@@ -146,6 +101,10 @@ class PDController(Controller):
         self._no_obs = (np.zeros(2, dtype=np.int64), z, z, z, z, 0.0, z, z)   # closed_sample's, without observer
         self._prev = Sample.zeros(self.n, plant.m, self._num_params())
         self._zero_phi = np.zeros(self.n)
+        self._fp = np.zeros(ks.K_F + 1)
+        self._fp_of = ()            # the gains _fp holds
+        self._no_y = np.zeros(2 * self.n)   # the compiled sample's measurement while feedback is lost
+        self._ctl = None        # the compiled sample's arguments (_kernel_args), made at its first use
 
     def _num_params(self) -> int:
         return 0
@@ -153,6 +112,137 @@ class PDController(Controller):
     def reset(self) -> None:
         super().reset()
         self._pending = False
+        self._ctl = None
+
+    # The flags and times of the sample live in two small arrays, which the compiled sample and the loop
+    # read and write: _pending and _t_prev are views of them.
+    @property
+    def _pending(self) -> bool:
+        return bool(self._si[ks.PENDING])
+
+    @_pending.setter
+    def _pending(self, value) -> None:
+        self._si[ks.PENDING] = 1 if value else 0
+
+    @property
+    def _t_prev(self) -> float | None:
+        return float(self._sf[ks.T_PREV]) if self._si[ks.HAS_PREV] else None
+
+    @_t_prev.setter
+    def _t_prev(self, value) -> None:
+        if "_si" not in self.__dict__:          # Controller.__init__ sets it first
+            self._si = np.zeros(ks.STUCK_HELD + 1, dtype=np.int64)
+            self._sf = np.zeros(ks.LAM + 1)
+        if value is None:
+            self._si[ks.HAS_PREV] = 0
+        else:
+            self._si[ks.HAS_PREV] = 1
+            self._sf[ks.T_PREV] = value
+
+    # ---- the compiled sample
+    def _kernel_parts(self) -> list:
+        """The objects whose methods the compiled sample stands for (a method replaced on one of them
+        must run, so the sample is not compiled then)."""
+        return [self, self.observer]
+
+    def kernel_reason(self) -> str:
+        """Why :meth:`step` cannot run this controller's sample compiled ("" when it can)."""
+        if type(self) not in (PDController, ObserverBasedController, LbDNNController):
+            return f"controller {type(self).__name__}"
+        for obj in self._kernel_parts():
+            for name, value in (vars(obj).items() if obj is not None else ()):
+                if callable(value) and callable(getattr(type(obj), name, None)):
+                    return f"{type(obj).__name__}.{name} is replaced on the instance"
+        if (self.plant.n, self.plant.m, self.reference.n) != (self.n, self._prev.g.shape[1], self.n):
+            return "the model and the reference differ in size"
+        try:
+            ks.model_tapes(self.plant, self.reference)
+        except Untranslatable as exc:
+            return str(exc)
+        return ""
+
+    def _kernel_key(self) -> tuple:
+        """What the cached arguments were made from: the model's traces and the arrays a reset may replace."""
+        obs = self.observer
+        return (self.plant.__dict__.get("_compiled"), self.reference.__dict__.get("_compiled"),
+                None if obs is None else obs.r_hat)
+
+    def _network_args(self) -> tuple:
+        """``(law code, network code, θ̂, the network's and the law's arrays)`` of controller_sample."""
+        i1, d1, d2 = np.zeros(1, dtype=np.int64), np.zeros(1), np.zeros((1, 1))
+        from ..adaptation.least_squares import GAIN_STATE
+        net = (np.zeros(1), i1, i1, 0, 0, 0, 0, d2, d2, d1, d2, d2)
+        law = (d2, np.zeros(1, dtype=GAIN_STATE), d1, d2, d2, d2, d2, d1, d1, d1, d1, d1, d1, d1, d1)
+        return ks.NO_LAW, ks.NO_NET, net, law
+
+    def _gains(self) -> tuple:
+        """The gains of fp (:data:`lbdnn.controllers.sample.ALPHA3` …), read at every sample (a gain changed
+        between samples takes effect at the next)."""
+        obs = self.observer
+        if obs is None:
+            return _NO_ADAPTATION + (self.alpha1, self.k_r, 0.0, 0.0, 0.0)
+        return _NO_ADAPTATION + (self.alpha1, self.k_r, obs.alpha1, obs.alpha2, obs.k_f)
+
+    def _kernel_args(self) -> tuple:
+        """The compiled sample's arguments after ``(t, y, lost, Z)``, or ``None`` (:meth:`kernel_reason`);
+        made once, again after a reset or a new trace; the gains are read at every call."""
+        c = self._ctl
+        if c is None or not all(map(operator.is_, c[0], self._kernel_key())):
+            args = None
+            if not self.kernel_reason():
+                fg, ref = ks.model_tapes(self.plant, self.reference)
+                law, net, net_args, law_args = self._network_args()
+                obs = self.observer
+                obs_args = obs.kernel_args() if obs is not None else self._no_obs
+                flags, r_f, r_hat, integral, r_tilde0, _, r_tilde, f_hat = obs_args
+                s, n, m = self._prev, self.n, self.plant.m
+                args = (self._si, self._sf, self._fp, fg.arrays(), ks.work(fg), ref.arrays(), ks.work(ref),
+                        law, net, int(obs is not None), int(obs is not None and obs._keeps_r), *net_args,
+                        *law_args, flags, r_f, r_hat, integral, r_tilde0, r_tilde, f_hat,
+                        s.e, s.r, s.gu, s.xdd_ref, s.H, s.E, s.g, self._window(),
+                        np.empty(m), np.empty(n), np.empty(n), np.empty(n), np.zeros(n), np.empty(n),
+                        np.empty((n, m)), np.empty(2 * n))
+            self._ctl = c = (self._kernel_key(), args)      # the key after the arguments: they make buffers
+        if c[1] is not None:
+            gains = self._gains()
+            if gains != self._fp_of:                    # a tuple compare costs less than numpy's conversion
+                self._fp[:] = self._fp_of = gains
+        return c[1]
+
+    def _window(self) -> float:
+        return 1.0
+
+    def _sync_in(self) -> None:
+        """Counters the Python objects keep, into the sample's arrays (before a compiled sample)."""
+
+    def _sync_out(self) -> None:
+        """… and back (after it)."""
+
+    def _z_buffer(self, dt) -> np.ndarray:
+        return _NO_ROWS
+
+    def _window_closed(self) -> None:
+        """The compiled sample filled an excitation window."""
+
+    def _sample(self, t, dt, y):
+        ctl = self._kernel_args() if self.compiled_step else None
+        if ctl is None:
+            return super()._sample(t, dt, y)
+        lost = y is None
+        self._sync_in()
+        try:
+            code = ks.controller_sample(t, self._no_y if lost else y, lost, self._z_buffer(dt), *ctl)
+        finally:
+            self._sync_out()
+        if code == ks.WINDOW:
+            self._window_closed()
+        elif code == ks.PINV:
+            check_pinv_status(int(self._si[ks.STATUS]), self._prev.g, t)
+        elif code == ks.DEFINITENESS:
+            t_prev = self._t_prev
+            raise DivergenceError(t_prev + (t - t_prev), self.adaptation.QUANTITY, float(self._sf[ks.LAM]), 0.0,
+                                  rule="is not above the bound")
+        return ctl[_U].copy()
 
     def errors(self, t, x, xdot):
         """``e, r`` and the reference ``(x_d, ẋ_d, ẍ_d)`` at ``t`` for the state ``x`` and its derivative ``xdot``."""
@@ -279,6 +369,83 @@ class LbDNNController(PDController):
 
     def _num_params(self) -> int:
         return self.network.num_params
+
+    # ---- the compiled sample: the network's and the law's part
+    def _kernel_parts(self):
+        ad = self.adaptation
+        return super()._kernel_parts() + [self.network, ad, getattr(ad, "gain", None), self.excitation]
+
+    def kernel_reason(self):
+        if type(self.network) not in (MLP, ResNet):
+            return f"network {type(self.network).__name__}"
+        ad = self.adaptation
+        if type(ad) not in (CompositeAdaptation, EulerCompositeAdaptation, TrackingAdaptation):
+            return f"adaptation {type(ad).__name__}"
+        if not ad.__dict__.get("fast", True):
+            return "the adaptation runs eagerly"
+        if type(ad) is not TrackingAdaptation and type(ad.gain) not in (LeastSquaresGain, EulerGain):
+            return f"gain {type(ad.gain).__name__}"
+        return super().kernel_reason()
+
+    def _kernel_key(self):
+        gn = getattr(self.adaptation, "gain", None)
+        g = gn.__dict__ if gn is not None else {}
+        return super()._kernel_key() + (self.adaptation.theta, g.get("_G"), g.get("_Kt"), g.get("_v"))
+
+    def _network_args(self):
+        nw, ad, n = self.network, self.adaptation, self.n
+        if isinstance(nw, MLP):
+            offs, rows, k, L, nout, kind, Phi, D = nw.kernel_args()
+            code, h = ks.NET_MLP, np.zeros(1)
+        else:
+            offs, k, L, nout, kind, Phi, D, h = nw.kernel_args()
+            code, rows = ks.NET_RESNET, np.zeros(1, dtype=np.int64)
+        net = (ad.theta, offs, rows, k, L, nout, kind, Phi, D, h, nw._B, nw._Bn)
+        law = super()._network_args()[3]                    # placeholders, as for PD
+        if isinstance(ad, TrackingAdaptation):
+            return ks.TRACKING, code, net, law[:10] + tuple(ad._work) + law[12:]
+        gn = ad.gain
+        Kt, Wt, S, L = gn._buffers(n)
+        euler = isinstance(gn, EulerGain)
+        law = (gn._G, gn.state, gn._v, Kt, Wt, S, L, gn._Gy, gn._Gv, gn._ev if euler else law[9], *ad._work,
+               np.empty(n), np.empty(n))
+        return (ks.COMPOSITE_EULER if euler else ks.COMPOSITE), code, net, law
+
+    def _gains(self):
+        ad, obs = self.adaptation, self.observer
+        pr = ad.projection
+        o = (obs.alpha1, obs.alpha2, obs.k_f) if obs is not None else (0.0, 0.0, 0.0)
+        if type(ad) is TrackingAdaptation:
+            return (0.0, ad.k_theta, pr.theta_bar, pr._den, pr.radius, 0.0, 0.0, 0.0, 0.0, ad.gamma0, self.alpha1,
+                    self.k_r) + o
+        gn = ad.gain
+        return (ad.alpha3, ad.k_theta, pr.theta_bar, pr._den, pr.radius, gn.beta0, gn.kappa0, gn.lambda_min,
+                gn.lambda_max, 0.0, self.alpha1, self.k_r) + o
+
+    def _window(self):
+        return self.excitation.window if self.excitation is not None else 1.0
+
+    def _sync_in(self):
+        si, mon = self._si, self.excitation
+        si[ks.PROJ_ACTIVE] = self.adaptation.projection.active_steps
+        if mon is not None:
+            si[ks.Z_ROWS], si[ks.WINDOWS] = mon._rows, mon.windows
+            self._sf[ks.Z_ELAPSED] = mon._elapsed
+
+    def _sync_out(self):
+        si, mon = self._si, self.excitation
+        self.adaptation.projection.active_steps = int(si[ks.PROJ_ACTIVE])
+        if mon is not None:
+            mon._rows, mon._elapsed = int(si[ks.Z_ROWS]), float(self._sf[ks.Z_ELAPSED])
+
+    def _z_buffer(self, dt):
+        mon = self.excitation
+        return _NO_ROWS if mon is None or dt is None else mon.room(self.n, dt)
+
+    def _window_closed(self):
+        mon = self.excitation
+        mon.windows = int(self._si[ks.WINDOWS]) - 1   # _close counts it
+        mon._close()
 
     @property
     def theta(self) -> np.ndarray:
