@@ -142,6 +142,8 @@ class Controller(ABC):
 
     def _time(self, t) -> float:
         """``t`` as a float; anything else (None, a string, an array, a complex) is a :class:`MeasurementError`."""
+        if type(t) is float or type(t) is np.float64:
+            return float(t)
         if isinstance(t, (bool, np.bool_)) or not isinstance(t, (int, float, np.integer, np.floating)) \
                 and not (isinstance(t, np.ndarray) and t.shape == () and t.dtype.kind in "iuf"):
             raise MeasurementError(f"step {self._k}: time t must be a real number (s), got {type(t).__name__} {t!r}")

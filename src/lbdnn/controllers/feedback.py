@@ -46,7 +46,10 @@ def _shaped(t, what: str, value, shape: tuple) -> np.ndarray:
 #: where the input lands in the tuple of ``PDController._kernel_args`` (its last eight: the work arrays)
 _U = -8
 _NO_ROWS = np.zeros((0, 1))
+_controller_sample, _DONE = ks.controller_sample, ks.DONE
+_PROJ_ACTIVE, _Z_ROWS, _WINDOWS, _Z_ELAPSED = ks.PROJ_ACTIVE, ks.Z_ROWS, ks.WINDOWS, ks.Z_ELAPSED
 _NO_ADAPTATION = (0.0,) * 10     # fp's adaptation gains, for the laws without adaptation
+_NO_GAIN: dict = {}
 
 
 @dataclass
@@ -231,9 +234,11 @@ class PDController(Controller):
         lost = y is None
         self._sync_in()
         try:
-            code = ks.controller_sample(t, self._no_y if lost else y, lost, self._z_buffer(dt), *ctl)
+            code = _controller_sample(t, self._no_y if lost else y, lost, self._z_buffer(dt), *ctl)
         finally:
             self._sync_out()
+        if code == _DONE:
+            return ctl[_U].copy()
         if code == ks.WINDOW:
             self._window_closed()
         elif code == ks.PINV:
@@ -388,9 +393,10 @@ class LbDNNController(PDController):
         return super().kernel_reason()
 
     def _kernel_key(self):
-        gn = getattr(self.adaptation, "gain", None)
-        g = gn.__dict__ if gn is not None else {}
-        return super()._kernel_key() + (self.adaptation.theta, g.get("_G"), g.get("_Kt"), g.get("_v"))
+        ad, obs = self.adaptation, self.observer
+        g = ad.gain.__dict__ if type(ad) is not TrackingAdaptation else _NO_GAIN
+        return (self.plant.__dict__.get("_compiled"), self.reference.__dict__.get("_compiled"),
+                None if obs is None else obs.r_hat, ad.theta, g.get("_G"), g.get("_Kt"), g.get("_v"))
 
     def _network_args(self):
         nw, ad, n = self.network, self.adaptation, self.n
@@ -427,16 +433,18 @@ class LbDNNController(PDController):
 
     def _sync_in(self):
         si, mon = self._si, self.excitation
-        si[ks.PROJ_ACTIVE] = self.adaptation.projection.active_steps
+        si[_PROJ_ACTIVE] = self.adaptation.projection.active_steps
         if mon is not None:
-            si[ks.Z_ROWS], si[ks.WINDOWS] = mon._rows, mon.windows
-            self._sf[ks.Z_ELAPSED] = mon._elapsed
+            si[_Z_ROWS] = mon._rows
+            si[_WINDOWS] = mon.windows
+            self._sf[_Z_ELAPSED] = mon._elapsed
 
     def _sync_out(self):
         si, mon = self._si, self.excitation
-        self.adaptation.projection.active_steps = int(si[ks.PROJ_ACTIVE])
+        self.adaptation.projection.active_steps = si.item(_PROJ_ACTIVE)
         if mon is not None:
-            mon._rows, mon._elapsed = int(si[ks.Z_ROWS]), float(self._sf[ks.Z_ELAPSED])
+            mon._rows = si.item(_Z_ROWS)
+            mon._elapsed = self._sf.item(_Z_ELAPSED)
 
     def _z_buffer(self, dt):
         mon = self.excitation
