@@ -3,13 +3,12 @@
 :func:`closed_loop` is one numba kernel that runs the periods ``k0 … k1 − 1`` of a simulation: the
 measurement chain (noise, the sensor's faults, feedback loss and dropouts), the controller's sample, the
 actuator chain (saturation, rate limit, the applied input reported back), the log and the plant's RK4
-period.  The controller's sample is the code its ``step()`` runs — :func:`~lbdnn.controllers.feedback.closed_sample`
-or :func:`~lbdnn.controllers.feedback.open_loop_input` after the stored sample's advance (the observer, the
-law, the excitation window) — with the network's Φ and Φ′ (:mod:`lbdnn.network`, :mod:`lbdnn.network_resnet`),
-and the traced graphs of the plant and the reference run through the tape interpreter (:mod:`lbdnn.tape`),
-so nothing is compiled per plant and the kernel is cached like every other.  Its state is the controller
-objects' own arrays (θ̂, Γ and its certificates, the observer, the stored sample), so a run can leave the
-loop at any period and go on in Python.
+period.  The controller's sample is :func:`lbdnn.controllers.sample.controller_sample`, the kernel its
+``step()`` calls (the stored sample's advance, then the closed-loop or the open-loop law); the plant's
+period and the logged reference run as tapes of their traced graphs (:mod:`lbdnn.tape`), so nothing is
+compiled per plant and the kernel is cached like every other.  Its state is the controller objects' own
+arrays (θ̂, Γ and its certificates, the observer, the stored sample, the sample's flags and times), so a
+run can leave the loop at any period and go on in Python.
 
 The loop returns to Python at a chunk's end (progress, the test-set error every ``test_every``), when
 an excitation window closes (its decompositions go to the diagnostics thread), and at anything that

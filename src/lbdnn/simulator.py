@@ -19,10 +19,10 @@ chain (:class:`_Actuator`: saturation, rate limit, anti-windup report) and the i
 (default) runs the plant's and the reference's traced functions (:meth:`lbdnn.plants.Plant.compile`),
 ``"reference"`` the same Python equations.
 
-With the compiled engine, a simulation the compiled loop supports — no faults, the RK4 integrator, a
-traced plant and reference, one of the built-in laws on an MLP or ResNet, no method replaced on an
-instance — runs every period in one numba kernel (:mod:`lbdnn.loop`) that calls the same kernels in the
-same order; the result is the same bit for bit (tested).  :func:`lbdnn.loop.unsupported` says why a
+With the compiled engine, a simulation the compiled loop supports — every fault but drift, the RK4
+integrator, a traced plant and reference, one of the built-in laws on an MLP or ResNet, no method
+replaced on an instance — runs every period in one numba kernel (:mod:`lbdnn.loop`) that calls the
+controller's compiled sample and applies these same chains; the result is the same bit for bit (tested).  :func:`lbdnn.loop.unsupported` says why a
 simulation takes this Python loop instead.
 """
 from __future__ import annotations

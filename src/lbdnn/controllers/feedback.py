@@ -16,17 +16,16 @@ from ..adaptation import (BallProjection, CompositeAdaptation, LeastSquaresGain,
                           TrackingAdaptation)
 from ..adaptation.composite import EulerCompositeAdaptation
 from ..adaptation.diagnostics import ExcitationMonitor
-from ..adaptation.least_squares import EulerGain, matvec
+from ..adaptation.least_squares import GAIN_STATE, EulerGain, matvec
 from ..errors import ControllerError, DivergenceError
-from ..network import Network
+from ..network import MLP, Network
 from ..plants.base import Plant
 from ..references import Reference
-from ..network import MLP
 from ..network_resnet import ResNet
 from ..tape import Untranslatable
 from .base import Controller, check_pinv_status
 from . import sample as ks
-from .sample import closed_sample, control_input, open_loop_input, tracking_errors  # noqa: F401 — their home
+from .sample import closed_sample, control_input, open_loop_input, tracking_errors  # noqa: F401 — re-exported (their old home)
 
 #: The discretizations of the composite law (``gains.adaptation_step``): the Γ gain and θ̂ law of each.
 ADAPTATION_STEPS = {"exact": (LeastSquaresGain, CompositeAdaptation), "euler": (EulerGain, EulerCompositeAdaptation)}
@@ -173,7 +172,6 @@ class PDController(Controller):
     def _network_args(self) -> tuple:
         """``(law code, network code, θ̂, the network's and the law's arrays)`` of controller_sample."""
         i1, d1, d2 = np.zeros(1, dtype=np.int64), np.zeros(1), np.zeros((1, 1))
-        from ..adaptation.least_squares import GAIN_STATE
         net = (np.zeros(1), i1, i1, 0, 0, 0, 0, d2, d2, d1, d2, d2)
         law = (d2, np.zeros(1, dtype=GAIN_STATE), d1, d2, d2, d2, d2, d1, d1, d1, d1, d1, d1, d1, d1)
         return ks.NO_LAW, ks.NO_NET, net, law
