@@ -191,3 +191,38 @@ def test_a_tape_is_casadis_evaluation_bit_for_bit(experiment):
             got = np.empty(want.size)
             assert run_tape(*tape.arrays(), w, np.concatenate(a), got) == -1
             np.testing.assert_array_equal(got, want)
+
+
+@pytest.mark.parametrize("method", ["composite", "tracking", "observer"])
+def test_the_compiled_step_follows_what_changes_between_samples(method):
+    """step() as one compiled call against the Python methods, step by step, while a gain changes, θ̂ is
+    rebound, the network is swapped for a copy, feedback is lost and the controller is reset: the same
+    inputs, bit for bit (the compiled call's cached arguments must follow every one of these)."""
+    import copy
+
+    cfg = _setup(method=method, duration=0.5)
+    res, _, _ = _simulate(cfg, method, False)
+    Y = np.hstack([res.x, res.xd])
+    ref, plant = registry.build_reference(cfg), registry.build_plant(cfg)
+    kw = {}
+    if method != "observer":
+        net = common.build_network(cfg)
+        kw = dict(network=net, theta0=common.initial_weights(cfg, net))
+    ctrls = [common.build_controller(cfg, method, plant, ref, **kw) for _ in range(2)]
+    ctrls[1].compiled_step = False
+    for k in range(Y.shape[0]):
+        for c in ctrls:
+            if k == 10:
+                c.k_r = 7.0
+            if k == 15 and method != "observer":
+                c.adaptation.theta = c.adaptation.theta * 0.5          # rebound, not written in place
+            if k == 18 and method != "observer":
+                c.network = copy.deepcopy(c.network)
+            if k == 30:
+                c.reset()
+        meas = [None if 22 <= k < 26 else Y[k]] * 2
+        us = [c.step(res.t[k], m) for c, m in zip(ctrls, meas)]
+        np.testing.assert_array_equal(us[0], us[1], err_msg=f"step {k}")
+    assert ctrls[0]._ctl[1] is not None, ctrls[0].kernel_reason()
+    if method != "observer":
+        np.testing.assert_array_equal(ctrls[0].theta, ctrls[1].theta)

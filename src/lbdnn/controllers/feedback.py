@@ -394,7 +394,8 @@ class LbDNNController(PDController):
         ad, obs = self.adaptation, self.observer
         g = ad.gain.__dict__ if type(ad) is not TrackingAdaptation else _NO_GAIN
         return (self.plant.__dict__.get("_compiled"), self.reference.__dict__.get("_compiled"),
-                None if obs is None else obs.r_hat, ad.theta, g.get("_G"), g.get("_Kt"), g.get("_v"))
+                None if obs is None else obs.r_hat, ad.theta, g.get("_G"), g.get("_Kt"), g.get("_v"), self.network,
+                self.excitation)
 
     def _network_args(self):
         nw, ad, n = self.network, self.adaptation, self.n
