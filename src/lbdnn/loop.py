@@ -30,7 +30,7 @@ from .adaptation.least_squares import matvec
 from .controllers.feedback import PDController
 from .controllers.sample import (APPLIED, COMPOSITE, COMPOSITE_EULER, DEFINITENESS, DIVERGED, DONE, HAS_PREV, K_AT,
                                  LAM, MEASUREMENT, NO_NET, PENDING, PINV, STATUS, STUCK_HELD, T_PREV, WINDOW, WINDOWS,
-                                 controller_sample, network_f, tape_fg, tape_reference, work)
+                                 controller_sample, model_tapes, network_f, tape_fg, tape_reference, work)
 from .jit import kernel
 from .tape import Untranslatable, make_tape, run_tape
 
@@ -203,10 +203,6 @@ def unsupported(plant, controller, reference, opt, inj, integrator_engine) -> st
     why = controller.kernel_reason()
     if why:
         return why
-    if getattr(plant, "compiled", None) is None:
-        return f"plant is not traced ({getattr(plant, 'compile_note', '') or 'not compiled'})"
-    if getattr(reference, "compiled", None) is None:
-        return f"reference is not traced ({getattr(reference, 'compile_note', '') or 'not compiled'})"
     if (controller.plant.n, controller.plant.m, reference.n) != (plant.n, plant.m, plant.n):
         return "the controller's model, the reference and the plant differ in size"
     try:
@@ -214,31 +210,23 @@ def unsupported(plant, controller, reference, opt, inj, integrator_engine) -> st
     except Untranslatable as exc:
         return str(exc)
     n, m = plant.n, plant.m
-    expected = {"plant_fg": ((n, n), (n, n * m)), "log_ref": ((1,), (n, n, n)), "advance": ((2 * n, m, 1), (2 * n,))}
-    for key, (ins, outs) in expected.items():   # the kernel reads and writes by these sizes, unchecked
-        if (tp[key].sizes_in, tp[key].sizes_out) != (ins, outs):
-            return f"the traced {key} has inputs {tp[key].sizes_in} and outputs {tp[key].sizes_out}"
+    if (tp["advance"].sizes_in, tp["advance"].sizes_out) != ((2 * n, m, 1), (2 * n,)):   # read unchecked
+        return f"the traced advance has inputs {tp['advance'].sizes_in} and outputs {tp['advance'].sizes_out}"
     return ""
 
 
 def _tapes(plant, reference, substeps):
-    """The tapes of the true plant and the logged reference, made once per traced object and kept with its
-    trace (the controller's model and reference: :func:`lbdnn.controllers.sample.model_tapes`)."""
+    """The tapes of the true plant (its period's advance, its f and g) and the logged reference, made once
+    per traced object and kept with its trace (:func:`lbdnn.controllers.sample.model_tapes`, which also
+    raises where one is not traced or not of the sizes the kernel reads)."""
+    fg, ref = model_tapes(plant, reference)
     cp = plant.compiled
     unrolled = substeps if substeps <= cp.UNROLL else 1
     cache = cp.__dict__.setdefault("_tapes", {})
     if ("advance", unrolled) not in cache:
         cache[("advance", unrolled)] = make_tape(cp._build_advance(unrolled))
-    out = {"advance": cache[("advance", unrolled)], "advance_calls": substeps // unrolled}
-    c = cp.__dict__.setdefault("_tapes", {})
-    if "fg" not in c:
-        c["fg"] = make_tape(cp._fg_fn)
-    out["plant_fg"] = c["fg"]
-    c = reference.compiled.__dict__.setdefault("_tapes", {})
-    if "at" not in c:
-        c["at"] = make_tape(reference.compiled._fn)
-    out["log_ref"] = c["at"]
-    return out
+    return {"advance": cache[("advance", unrolled)], "advance_calls": substeps // unrolled, "plant_fg": fg,
+            "log_ref": ref}
 
 
 def _fault_part(sensor, actuator, nan_is_lost, t, n, m):
