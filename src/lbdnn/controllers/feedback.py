@@ -391,11 +391,10 @@ class LbDNNController(PDController):
         return super().kernel_reason()
 
     def _kernel_key(self):
-        ad, obs = self.adaptation, self.observer
+        ad = self.adaptation
         g = ad.gain.__dict__ if type(ad) is not TrackingAdaptation else _NO_GAIN
-        return (self.plant.__dict__.get("_compiled"), self.reference.__dict__.get("_compiled"),
-                None if obs is None else obs.r_hat, ad.theta, g.get("_G"), g.get("_Kt"), g.get("_v"), self.network,
-                self.excitation)
+        return super()._kernel_key() + (ad.theta, g.get("_G"), g.get("_Kt"), g.get("_v"), self.network,
+                                        self.excitation)
 
     def _network_args(self):
         nw, ad, n = self.network, self.adaptation, self.n
