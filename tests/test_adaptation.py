@@ -164,3 +164,30 @@ def test_gamma_pass_kernel_against_numpy(n, p, deferred):
         Gm = G.copy()
         materialize(Gm, Wt.copy(), st)
         np.testing.assert_array_equal(Gm, Gk)
+
+
+@given(seed=st.integers(0, 2**31 - 1), p=st.integers(1, 60), steps=st.integers(1, 50),
+       spread=st.sampled_from([1.0, 1e2, 1e5]), deferred=st.booleans())
+def test_lanczos_extremes_lie_in_the_spectrum_and_are_exact_with_p_steps(seed, p, steps, spread, deferred):
+    """:func:`gamma_extremes` (the diagnostics' λ(Γ)): Ritz values are inside [λ_min, λ_max] of the Γ the
+    storage stands for (a deferred update included), exact to rounding once ``steps ≥ p``, and its vector
+    comes back unit-norm for the next start."""
+    from lbdnn.adaptation.least_squares import GAIN_STATE, gamma_extremes
+
+    rng = np.random.default_rng(seed)
+    Q, _ = np.linalg.qr(rng.standard_normal((p, p)))
+    lam = np.exp(rng.uniform(0.0, np.log(spread), p)) * 1e-3
+    G = (Q * lam) @ Q.T
+    G = 0.5 * (G + G.T)
+    Wt = rng.standard_normal((2, p)) * 1e-2 * np.sqrt(lam.min())
+    st_ = np.zeros(1, dtype=GAIN_STATE)
+    st_[0]["deferred"], st_[0]["inv_a"] = int(deferred), 1.0 / 0.99
+    Gamma = (G - Wt.T @ Wt) / 0.99 if deferred else G
+    ev = np.linalg.eigvalsh(0.5 * (Gamma + Gamma.T))
+    x = rng.standard_normal(p)
+    lo, hi = gamma_extremes(G.copy(), Wt.copy(), st_.copy(), x, steps)
+    tol = 1e-10 * ev[-1]
+    assert ev[0] - tol <= lo <= hi <= ev[-1] + tol
+    if steps >= p:
+        assert abs(lo - ev[0]) <= 1e-8 * ev[-1] and abs(hi - ev[-1]) <= 1e-8 * ev[-1]
+    assert np.linalg.norm(x) == pytest.approx(1.0, rel=1e-8)

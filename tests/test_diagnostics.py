@@ -56,7 +56,7 @@ def test_windowed_values_match_brute_force_and_change_nothing():
     theta0 = common.initial_weights(cfg, net)
     ctrl = common.build_controller(cfg, "composite", plant, ref, network=net, theta0=theta0)
     ctrl.excitation = ExcitationMonitor(net.num_params, window=0.5, rel_threshold=1e-6,
-                                        gain=ctrl.adaptation.gain)
+                                        gain=ctrl.adaptation.gain, gamma_exact=True)
     seen, at_close = [], []
     update = ctrl.adaptation.update
 
@@ -104,6 +104,37 @@ def test_windowed_values_match_brute_force_and_change_nothing():
     res2 = simulate(plant, ctrl2, ref, cfg.x0, cfg.xd0, common.sim_options(cfg, ref), noise=common.noise_for(cfg, ref))
     assert np.array_equal(res.u, res2.u) and np.array_equal(res.theta, res2.theta)
     assert "excitation_rank" not in res2.diagnostics
+
+
+def test_lanczos_estimates_of_gamma_bracket_the_exact_extremes():
+    """The default λ(Γ) of each window are Ritz values: inside Γ's spectrum, and close to its ends once the
+    warm start has followed Γ for a few windows (a cold start resolves λ_min(Γ) ≈ 0 slowly)."""
+    cfg = _two_link(12.0)
+    ref = registry.build_reference(cfg)
+    plant, net = registry.build_plant(cfg), common.build_network(cfg)
+    ctrl = common.build_controller(cfg, "composite", plant, ref, network=net, theta0=common.initial_weights(cfg, net))
+    assert ctrl.excitation.gamma_exact is False
+    at_close = []
+    close = ctrl.excitation._close
+
+    def spy_close():
+        at_close.append(np.linalg.eigvalsh(ctrl.adaptation.gain.Gamma))
+        close()
+
+    ctrl.excitation._close = spy_close
+    res = simulate(plant, ctrl, ref, cfg.x0, cfg.xd0, common.sim_options(cfg, ref), noise=common.noise_for(cfg, ref))
+    d = res.diagnostics
+    ends = np.flatnonzero(np.diff(np.concatenate(([0.0], d["excitation_windows"]))) > 0)
+    assert len(ends) == 11
+    rel_min = []
+    for w, k in enumerate(ends):
+        lo, hi = at_close[w][0], at_close[w][-1]
+        est_lo, est_hi = d["lambda_min_gamma"][k], d["lambda_max_gamma"][k]
+        assert lo * (1 - 1e-9) <= est_lo and est_hi <= hi * (1 + 1e-9)     # Ritz values lie in the spectrum
+        assert d["lambda_min_gamma_lb"][k] <= lo                           # the certificate, from below
+        assert est_hi >= hi * (1 - 1e-3)
+        rel_min.append(est_lo / lo - 1)
+    assert max(rel_min) < 2e-2, rel_min
 
 
 def test_monitor_gram_route_and_growth():
@@ -158,8 +189,8 @@ def test_composite_without_exact_gamma_spectrum_keeps_the_window_and_the_certifi
         ctrl = composite_controller(plant, ref, net, theta0, excitation_gamma=exact, **kw)
         calls = []
         gain = ctrl.adaptation.gain
-        job = gain.spectrum_job
-        gain.spectrum_job = lambda: calls.append(1) or job()
+        job = gain.extremes_job
+        gain.extremes_job = lambda x: calls.append(1) or job(x)
         res = simulate(plant, ctrl, ref, cfg.x0, cfg.xd0, common.sim_options(cfg, ref), noise=common.noise_for(cfg, ref))
         runs.append((res, len(calls)))
     (with_g, n_with), (without, n_without) = runs

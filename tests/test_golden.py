@@ -22,8 +22,24 @@ def test_matches_golden_log(name, method):
     new = {RENAMED.get(k, k): v for k, v in run_case(name, method).items()}
     assert sorted(new) == sorted(golden), f"logged quantities changed: {sorted(set(new) ^ set(golden))}"
     for key, old in golden.items():
+        if key in ESTIMATED:
+            _check_estimate(key, new[key], old, f"{name}/{method}: {key}")
+            continue
         scale = max(1.0, float(np.nanmax(np.abs(old)))) if old.size and np.isfinite(old).any() else 1.0
         np.testing.assert_allclose(new[key], old, rtol=1e-10, atol=1e-10 * scale, err_msg=f"{name}/{method}: {key}")
+
+#: the diagnostics' λ(Γ) per window were exact eigenvalues when the golden files were written; they are
+#: Lanczos estimates now (docs/diagnostics.md), checked against those exact values: Ritz values lie inside
+#: the spectrum (λ_min from above, λ_max from below) and close to its ends.
+ESTIMATED = {"diag_gamma_min": (+1, 2e-2), "diag_gamma_max": (-1, 1e-3)}
+
+
+def _check_estimate(key, new, exact, msg):
+    side, rel = ESTIMATED[key]
+    ok = np.isfinite(exact)
+    assert np.array_equal(ok, np.isfinite(new)), msg
+    dev = side * (new[ok] - exact[ok]) / exact[ok]          # ≥ 0: on the spectrum's inside
+    assert dev.min() >= -1e-9 and dev.max() <= rel, f"{msg}: relative deviation in [{dev.min():.2e}, {dev.max():.2e}]"
 
 
 def _golden(name, method):

@@ -15,7 +15,8 @@ def diagnostics_figure(results: dict, out, title: str = "", intervals=(), stem: 
                        rank_required: float | None = None, opts=None) -> list[Path]:
     """``<stem>.png``/``.pdf``: the identification diagnostics of the Lb-DNN methods against time.
 
-    Panels: exact λ_min(Γ), λ_max(Γ) (once per window, held) with the per-step ‖Γ‖ estimate; the
+    Panels: λ_min(Γ), λ_max(Γ) (once per window, held: Lanczos estimates, or exact where the monitor
+    computed them exactly) with the per-step ‖Γ‖ estimate; the
     forgetting factor β(t); ‖θ̂‖; the windowed excitation ``∫_window Φ'ᵀΦ' dt`` — its λ_max and
     λ_min/λ_max (log, left) and the number of excited directions (right, with the rank the PE verdict
     requires).  Drawn from the logged ``result.diagnostics``, so ``lbdnn plot DIR`` redraws it.
@@ -50,8 +51,8 @@ def diagnostics_figure(results: dict, out, title: str = "", intervals=(), stem: 
         # (logs written before the measured λ(Γ) had names of their own call them gamma_min/gamma_max)
         lo_g, hi_g = d.get("lambda_min_gamma", d.get("gamma_min")), d.get("lambda_max_gamma", d.get("gamma_max"))
         if lo_g is not None and hi_g is not None:
-            a_g.step(t, hi_g, where="post", color=c, lw=1.2, label=f"{m}: λ_max(Γ), exact per window")
-            a_g.step(t, lo_g, where="post", color=c, lw=1.2, ls="--", label=f"{m}: λ_min(Γ), exact per window")
+            a_g.step(t, hi_g, where="post", color=c, lw=1.2, label=f"{m}: λ_max(Γ), per window")
+            a_g.step(t, lo_g, where="post", color=c, lw=1.2, ls="--", label=f"{m}: λ_min(Γ), per window")
         if "gamma_norm" in d:
             a_g.plot(t, d["gamma_norm"], color="k", lw=0.6, alpha=0.6, ls=":", label=f"{m}: ‖Γ‖ estimate, per step")
         if "beta" in d:

@@ -11,7 +11,9 @@ online, cheaply:
 - once per window (tumbling windows of ``window`` seconds of closed-loop data, default 1 s) it
   computes the exact spectrum of ``W = ZᵀZ`` (``eigvalsh`` of ``ZᵀZ``, or of the smaller Gram matrix
   ``ZZᵀ`` when the window holds fewer than ``p`` rows) and, when it watches a least-squares
-  gain, the exact extreme eigenvalues of Γ (:meth:`LeastSquaresGain.exact_eigenvalues`); it then
+  gain, Γ's extreme eigenvalues, estimated by 40 Lanczos steps warm-started from the previous
+  window's vector (:meth:`LeastSquaresGain.extremes_job`; O(p²) per step of it, no O(p³)
+  decomposition — ``gamma_exact=True`` computes them exactly with ``eigvalsh``); it then
   starts a new window (on a diagnostics thread, off the control step: ``background``).
   Between windows the last values are held, so every logged sample has a value
   (NaN before the first window closes).
@@ -20,8 +22,10 @@ Logged per sample (keys of :meth:`ExcitationMonitor.values`): ``excitation_min``
 ``excitation_max`` (λ_min and λ_max of the last completed window's ``W``), ``excitation_rank`` (the
 number of eigenvalues of ``W`` above ``rel_threshold · λ_max(W)``: how many directions of θ the
 window excited appreciably), ``excitation_windows`` (windows completed so far: where it steps, a
-window closed) and, with a gain, ``lambda_min_gamma`` / ``lambda_max_gamma`` (exact λ_min(Γ), λ_max(Γ) at
-the last window end; measured, unlike the bounds ``gains.gamma_min``/``gamma_max`` imposed on them).  Samples without feedback never reach the monitor (adaptation is frozen then), so a
+window closed) and, with a gain, ``lambda_min_gamma`` / ``lambda_max_gamma`` (λ_min(Γ), λ_max(Γ) at the
+last window end: Ritz values, so ``lambda_min_gamma`` ≥ λ_min(Γ) and ``lambda_max_gamma`` ≤ λ_max(Γ), while
+the per-step certificates ``lambda_min_gamma_lb`` and the gain's ū bound them from the other side;
+measured, unlike the bounds ``gains.gamma_min``/``gamma_max`` imposed on them).  Samples without feedback never reach the monitor (adaptation is frozen then), so a
 window is ``window`` seconds of *closed-loop* data.
 
 :func:`excitation_summary` turns the log into the run verdict ``persistently_exciting`` and the
@@ -141,7 +145,7 @@ class _Done:
 
 
 class ExcitationMonitor:
-    """Windowed excitation ``∫_window Φ'ᵀΦ' dt`` and exact Γ extremes, computed once per window.
+    """Windowed excitation ``∫_window Φ'ᵀΦ' dt`` and Γ's extremes, computed once per window.
 
     Parameters
     ----------
@@ -154,7 +158,10 @@ class ExcitationMonitor:
         ``rel_threshold · λ_max`` (default 1e-6: its sensitivity ``√λ`` — how much a unit parameter
         error along it moves ``Φ`` over the window — is at least 0.1 % of the best-excited direction's).
     gain : LeastSquaresGain, optional
-        Also report the exact λ_min(Γ), λ_max(Γ) of this gain at each window end.
+        Also report λ_min(Γ), λ_max(Γ) of this gain at each window end.
+    gamma_exact : bool
+        Compute them exactly (``eigvalsh``, O(p³): ≈ 150 ms at p = 1062) instead of the default Lanczos
+        estimates (:func:`~lbdnn.adaptation.least_squares.gamma_extremes`, 40 products with Γ, ≈ 10 ms there).
     background : bool
         Compute each closed window's decompositions on a diagnostics thread, not in the control step
         that closes the window.  The step then only hands over the window's rows and a copy of Γ;
@@ -171,7 +178,7 @@ class ExcitationMonitor:
     """
 
     def __init__(self, p: int, window: float = 1.0, rel_threshold: float = 1e-6, gain=None,
-                 background: bool = True):
+                 background: bool = True, gamma_exact: bool = False):
         if not (isinstance(window, (int, float)) and math.isfinite(window) and window > 0):
             raise ValueError(f"excitation window must be a positive number of seconds, got {window!r}")
         if not (0 < rel_threshold < 1):
@@ -181,6 +188,7 @@ class ExcitationMonitor:
         self.rel_threshold = float(rel_threshold)
         self.gain = gain
         self.background = bool(background)
+        self.gamma_exact = bool(gamma_exact)
         self._Z: np.ndarray | None = None     # rows √Δt·Φ' of the open window (allocated on first use)
         self._spare: np.ndarray | None = None  # the other buffer: the window being decomposed
         self._history: list = []              # one future (or _Done) per closed window
@@ -202,16 +210,21 @@ class ExcitationMonitor:
         nan = float("nan")
         self._values = {"excitation_min": nan, "excitation_max": nan, "excitation_rank": nan,
                         "excitation_windows": 0.0}
+        # the Lanczos start of the first window: fixed, so that a run repeats bit for bit
+        self._ritz = np.random.default_rng(0).standard_normal(self.p)
         if self.gain is not None:
             lo, hi = self._gamma_job()()
             self._values.update(lambda_min_gamma=float(lo), lambda_max_gamma=float(hi))
         self._initial = dict(self._values)
 
     def _gamma_job(self):
-        """A function giving Γ's exact extremes as Γ is now (a snapshot: Γ may move on before it runs)."""
+        """A function giving Γ's extremes as Γ is now (a snapshot: Γ may move on before it runs); the
+        Lanczos estimate leaves its vector in ``_ritz`` for the next window's (one window in flight)."""
         scalar = getattr(self.gain, "_scalar0", None)
-        if self.gain.updates == 0 and scalar is not None:      # Γ(0) = γ0 I: known spectrum, no O(p³)
+        if self.gain.updates == 0 and scalar is not None:      # Γ(0) = γ0 I: known spectrum
             return lambda: (float(scalar), float(scalar))
+        if not self.gamma_exact:
+            return self.gain.extremes_job(self._ritz)
         spectrum = self.gain.spectrum_job()
         return lambda: (lambda ev: (ev[0], ev[-1]))(spectrum())
 

@@ -386,6 +386,72 @@ def gamma_spectrum(G, Wt, st):
     return np.linalg.eigvalsh(G)
 
 
+#: Lanczos steps of :func:`gamma_extremes` (at most p): with the previous window's vector as the start, the
+#: estimates were within 0.2 % (p = 157) and 1.2 % (p = 1062) of the exact λ_min(Γ) and 3e-4 of λ_max(Γ)
+#: over 30 s two-link composite runs, for 40 O(p²) products per window instead of an O(p³) eigvalsh.
+LANCZOS_STEPS = 40
+
+
+@kernel
+def gamma_extremes(G, Wt, st, x, steps):
+    """Ritz estimates ``(θ_min, θ_max)`` of Γ's extreme eigenvalues from its storage (overwritten) by
+    ``steps`` Lanczos steps with full reorthogonalization, started from ``x``.
+
+    A Ritz value lies inside the spectrum: ``θ_min ≥ λ_min(Γ)`` and ``θ_max ≤ λ_max(Γ)`` (``θ_max`` is the
+    larger of the top Ritz value and the step's power estimate ``norm_est``, both lower bounds; with
+    ``steps ≥ p``, or an invariant subspace reached, they are the exact extremes up to rounding).  ``x``
+    receives the Ritz vector of ``θ_min``: passed to the next call (Γ moves little between windows), it
+    makes that call start near Γ's lowest eigenvector, which a cold start resolves slowly (λ_min(Γ) sits
+    close to 0 against a spread of κ0)."""
+    materialize(G, Wt, st)
+    p = G.shape[0]
+    for j in range(p):
+        for q in range(j):
+            G[j, q] = G[q, j]
+    k = min(steps, p)
+    Q = np.zeros((k, p))
+    alpha = np.zeros(k)
+    beta = np.zeros(k)
+    w = np.empty(p)
+    nrm = math.sqrt(np.dot(x, x))
+    if not (nrm > 0.0 and math.isfinite(nrm)):
+        x[:] = 1.0
+        nrm = math.sqrt(float(p))
+    for q in range(p):
+        Q[0, q] = x[q] / nrm
+    m = k
+    for j in range(k):
+        matvec(G, Q[j], w)
+        alpha[j] = np.dot(Q[j], w)
+        for _ in range(2):                      # twice: orthogonality to working precision
+            for i in range(j + 1):
+                c = np.dot(Q[i], w)
+                for q in range(p):
+                    w[q] -= c * Q[i, q]
+        b = math.sqrt(np.dot(w, w))
+        if j + 1 == k:
+            break
+        if not b > 1e-12 * abs(alpha[j]):      # an invariant subspace: T's eigenvalues are Γ's own
+            m = j + 1
+            break
+        beta[j] = b
+        for q in range(p):
+            Q[j + 1, q] = w[q] / b
+    T = np.zeros((m, m))
+    for j in range(m):
+        T[j, j] = alpha[j]
+        if j + 1 < m:
+            T[j, j + 1] = beta[j]
+            T[j + 1, j] = beta[j]
+    ev, V = np.linalg.eigh(T)
+    for q in range(p):
+        acc = 0.0
+        for j in range(m):
+            acc += Q[j, q] * V[j, 0]
+        x[q] = acc
+    return ev[0], max(ev[m - 1], st[0]["norm_est"])   # the step's power estimate: another lower bound of λ_max
+
+
 class LeastSquaresGain:
     """Γ(t) for the composite law.
 
@@ -524,6 +590,13 @@ class LeastSquaresGain:
         G, Wt, st = self._G.copy(), self._Wt.copy(), self.state.copy()
         return lambda: gamma_spectrum(G, Wt, st)
 
+    def extremes_job(self, x: np.ndarray, steps: int = LANCZOS_STEPS):
+        """A function returning estimates ``(θ_min, θ_max)`` of Γ's extreme eigenvalues as Γ is now
+        (:func:`gamma_extremes`: ``steps`` Lanczos steps from ``x``, which receives the next start): Γ's
+        storage is copied here (O(p²)), the O(steps · p²) work runs when the function does."""
+        G, Wt, st = self._G.copy(), self._Wt.copy(), self.state.copy()
+        return lambda: gamma_extremes(G, Wt, st, x, steps)
+
     def diagnostics(self) -> dict:
         st = self.state.item(0)   # one read of the record (logged every step)
         return {"gamma_norm": st[_FIELD["norm_est"]], "lambda_min_gamma_lb": 1.0 / st[_FIELD["ub_inv"]],
@@ -601,3 +674,8 @@ class EulerGain(LeastSquaresGain):
         """A function returning :meth:`exact_eigenvalues` as they are now."""
         ev = self._ev.copy()
         return lambda: ev
+
+    def extremes_job(self, x: np.ndarray, steps: int = LANCZOS_STEPS):
+        """Γ's exact extremes, which this gain's step computed (``x`` and ``steps`` are not needed)."""
+        ev = self._ev.copy()
+        return lambda: (ev[0], ev[-1])

@@ -511,7 +511,8 @@ def composite_controller(plant, reference, network, theta0, *, alpha1, alpha2, a
                          excitation_window: float | None = 1.0,
                          excitation_threshold: float = 1e-6,
                          excitation_gamma: bool = True, adaptation_step: str = "exact",
-                         observer_timing: str = "same-sample", excitation_background: bool = True) -> LbDNNController:
+                         observer_timing: str = "same-sample", excitation_background: bool = True,
+                         excitation_gamma_exact: bool = False) -> LbDNNController:
     """The paper's composite Lb-DNN controller.
 
     ``plant`` and ``reference``: the system and its desired trajectory; ``network`` is Φ and ``theta0`` θ̂(0).
@@ -522,10 +523,11 @@ def composite_controller(plant, reference, network, theta0, *, alpha1, alpha2, a
     ``proj_eps`` (the projection ball ‖θ̂‖ ≤ θ̄ and its boundary layer).
 
     ``excitation_window`` (s; ``None`` turns the diagnostics off) and ``excitation_threshold`` set up
-    its :class:`~lbdnn.adaptation.diagnostics.ExcitationMonitor` (windowed ``∫ Φ'ᵀΦ'`` and exact
-    λ_min/λ_max(Γ), once per window; docs/diagnostics.md).  ``excitation_gamma=False`` leaves out
-    the exact λ(Γ) — an O(p³) ``eigvalsh`` per window, ≈ 80 ms at p = 1062, too long for a hard
-    real-time step — keeping the per-step certified bounds ``gamma_norm`` and ``lambda_min_gamma_lb``.
+    its :class:`~lbdnn.adaptation.diagnostics.ExcitationMonitor` (windowed ``∫ Φ'ᵀΦ'`` and
+    λ_min/λ_max(Γ), once per window; docs/diagnostics.md).  λ(Γ) are Lanczos estimates (40 products
+    with Γ per window, warm-started; ``excitation_gamma_exact=True`` computes them exactly, an O(p³)
+    ``eigvalsh`` per window, ≈ 150 ms at p = 1062); ``excitation_gamma=False`` leaves them out, keeping
+    the per-step certified bounds ``gamma_norm`` and ``lambda_min_gamma_lb``.
     ``excitation_background`` (default True) runs each window's decompositions on the diagnostics
     thread instead of in the step that closes the window (the logged values are the same).
 
@@ -542,7 +544,7 @@ def composite_controller(plant, reference, network, theta0, *, alpha1, alpha2, a
     obs = StateDerivativeObserver(plant.n, alpha1, alpha2, k_f, observer_timing)
     mon = None if excitation_window is None else ExcitationMonitor(
         network.num_params, excitation_window, excitation_threshold, gain=gain if excitation_gamma else None,
-        background=excitation_background)
+        background=excitation_background, gamma_exact=excitation_gamma_exact)
     return LbDNNController(plant, reference, network, adapt, alpha1, k_r, observer=obs, method="composite",
                            excitation=mon)
 
