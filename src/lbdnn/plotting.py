@@ -11,6 +11,20 @@ from pathlib import Path
 from .methods import color as method_color
 
 
+def held(t, y):
+    """``(t, y)`` at the samples where ``y`` changes, and the last one: what ``step(where="post")`` draws of a
+    value held between windows, with a vertex per window instead of one per sample (NaN runs count as equal)."""
+    import numpy as np
+
+    t, y = np.asarray(t, dtype=float), np.asarray(y, dtype=float)
+    if y.size < 3:
+        return t, y
+    same = (y[1:] == y[:-1]) | (np.isnan(y[1:]) & np.isnan(y[:-1]))
+    keep = np.concatenate(([True], ~same))
+    keep[-1] = True
+    return t[keep], y[keep]
+
+
 def diagnostics_figure(results: dict, out, title: str = "", intervals=(), stem: str = "diagnostics",
                        rank_required: float | None = None, opts=None) -> list[Path]:
     """``<stem>.png``/``.pdf``: the identification diagnostics of the Lb-DNN methods against time.
@@ -51,8 +65,8 @@ def diagnostics_figure(results: dict, out, title: str = "", intervals=(), stem: 
         # (logs written before the measured λ(Γ) had names of their own call them gamma_min/gamma_max)
         lo_g, hi_g = d.get("lambda_min_gamma", d.get("gamma_min")), d.get("lambda_max_gamma", d.get("gamma_max"))
         if lo_g is not None and hi_g is not None:
-            a_g.step(t, hi_g, where="post", color=c, lw=1.2, label=f"{m}: λ_max(Γ), per window")
-            a_g.step(t, lo_g, where="post", color=c, lw=1.2, ls="--", label=f"{m}: λ_min(Γ), per window")
+            a_g.step(*held(t, hi_g), where="post", color=c, lw=1.2, label=f"{m}: λ_max(Γ), per window")
+            a_g.step(*held(t, lo_g), where="post", color=c, lw=1.2, ls="--", label=f"{m}: λ_min(Γ), per window")
         if "gamma_norm" in d:
             a_g.plot(t, d["gamma_norm"], color="k", lw=0.6, alpha=0.6, ls=":", label=f"{m}: ‖Γ‖ estimate, per step")
         if "beta" in d:
@@ -63,9 +77,9 @@ def diagnostics_figure(results: dict, out, title: str = "", intervals=(), stem: 
             lo = np.asarray(d["excitation_min"], dtype=float)
             with np.errstate(invalid="ignore", divide="ignore"):
                 rel = np.clip(np.where(hi > 0, lo / hi, np.nan), tiny, None)
-            a_e.step(t, hi, where="post", color=c, lw=1.0, label=m)
-            a_l.step(t, rel, where="post", color=c, lw=1.0, label=m)
-            a_r.step(t, d["excitation_rank"], where="post", color=c, lw=1.2, label=m)
+            a_e.step(*held(t, hi), where="post", color=c, lw=1.0, label=m)
+            a_l.step(*held(t, rel), where="post", color=c, lw=1.0, label=m)
+            a_r.step(*held(t, d["excitation_rank"]), where="post", color=c, lw=1.2, label=m)
     if rank_required is not None:
         a_r.axhline(rank_required, color="k", lw=0.8, ls="-.", label=f"verdict needs > {rank_required:g} in every window")
     panels = ((a_g, "eigenvalues of Γ", "Least-squares gain Γ", True),
@@ -101,7 +115,8 @@ def diagnostics_figure(results: dict, out, title: str = "", intervals=(), stem: 
     for ax in axes[1]:
         ax.set_xlabel("t (s)")
     fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
+    # fixed margins (those tight_layout chose for the two-link): tight_layout costs a whole extra draw
+    fig.subplots_adjust(left=0.05, right=0.99, top=0.92, bottom=0.07, wspace=0.25, hspace=0.19)
     paths = save_figure(fig, out, stem, formats=opts.formats, dpi=opts.dpi)
     plt.close(fig)
     return paths

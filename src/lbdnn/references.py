@@ -69,6 +69,7 @@ class TracedReference:
         self.n = n
         self._fn = ca.Function("reference", [t], outs)
         self._call = Buffered(self._fn)
+        self._maps: dict[int, object] = {}   # sample's mapped functions by size (an MPC asks for one size each step)
 
     def __call__(self, t):
         return tuple(r.copy() for r in self._call(t))
@@ -77,8 +78,15 @@ class TracedReference:
         """The three signals at every time of ``times`` at once, each ``(len(times), n)``."""
         if times.size == 0:
             return tuple(np.zeros((0, self.n)) for _ in range(3))
-        res = self._fn.map(times.size)(times.reshape(1, -1))
-        return tuple(np.array(r, dtype=float).T.reshape(times.size, self.n) for r in res)
+        from .traced import Buffered
+
+        fn = self._maps.get(times.size)
+        if fn is None:
+            if len(self._maps) >= 8:
+                self._maps.clear()
+            fn = self._maps[times.size] = Buffered(self._fn.map(times.size))
+        # each result is n × size, column-major: time i's n values are contiguous
+        return tuple(r.reshape(times.size, self.n).copy() for r in fn(times))
 
     def check(self, reference: Reference):
         """``(self, "")`` when the trace equals ``__call__`` at the check times, else ``(None, why)``."""

@@ -59,6 +59,12 @@ log = logging.getLogger("lbdnn.nmpc")
 _JIT_LOCK = threading.Lock()
 
 
+def _vector(v) -> np.ndarray:
+    """A solver's column-vector output as a flat float array (a CasADi DM's ``elements()``: a tenth of
+    ``np.asarray``'s time at this size)."""
+    return np.array(v.elements(), dtype=float) if hasattr(v, "elements") else np.asarray(v, dtype=float).ravel()
+
+
 class NMPC(Controller):
     """Receding-horizon NMPC on the plant's exact model (see the module docstring).
 
@@ -242,13 +248,23 @@ class NMPC(Controller):
 
     def _params(self, t: float, x: np.ndarray, xdot: np.ndarray) -> np.ndarray:
         dt, N = self.settings.dt_model, self.N
-        XR = np.empty((self.n, N))
-        VR = np.empty((self.n, N))
-        for i in range(N):
-            xr, vr, _ = self.reference(t + (i + 1) * dt)
-            XR[:, i] = xr
-            VR[:, i] = vr
-        return np.concatenate([x, xdot, XR.ravel(order="F"), VR.ravel(order="F"), [1.0]])
+        XR, VR, _ = self.reference.sample(t + dt * np.arange(1, N + 1))   # (N, n) each: one traced call
+        return np.concatenate([x, xdot, XR.ravel(), VR.ravel(), [1.0]])
+
+    def _cost(self, w: np.ndarray, p: np.ndarray) -> float:
+        """The unscaled objective through numpy buffers (a tenth of a DM call's conversions), made on
+        first use: a buffer does not pickle, the CasADi function does."""
+        buf = self.__dict__.get("_cost_buffer")
+        if buf is None:
+            from ..traced import Buffered
+
+            buf = self._cost_buffer = Buffered(self._cost_fn)
+        return float(buf(w, p)[0][0])
+
+    def __getstate__(self):
+        state = self.__dict__.copy()
+        state.pop("_cost_buffer", None)
+        return state
 
     def _shift(self, w: np.ndarray) -> np.ndarray:
         m = self.m
@@ -260,7 +276,7 @@ class NMPC(Controller):
         status = "unknown"
         ok = False
         try:
-            J0 = float(self._cost_fn(self._w0, p))
+            J0 = float(self._cost(self._w0, p))
             p[-1] = max(1.0, J0) if math.isfinite(J0) else 1.0
             args = {"x0": self._w0, "p": p, "lbx": self._lbx, "ubx": self._ubx}
             if self.settings.warm_start_dual:
@@ -268,8 +284,7 @@ class NMPC(Controller):
             sol = self._solver(**args)
             stats = self._solver.stats()
             status = str(stats.get("return_status", "unknown"))
-            w = np.asarray(sol["x"], dtype=float).ravel()
-            lam = np.asarray(sol["lam_x"], dtype=float).ravel()
+            w, lam = _vector(sol["x"]), _vector(sol["lam_x"])
             ok = bool(stats.get("success", False)) and np.all(np.isfinite(w)) and np.all(np.isfinite(lam))
             if bool(stats.get("success", False)) and not ok:
                 status = f"{status} (non-finite solution)"
@@ -304,7 +319,7 @@ class NMPC(Controller):
 
     def _open_loop(self, t):
         """Feedback lost: predict from ``x_d(t), ẋ_d(t)`` as if it were the current state."""
-        xr, vr, _ = self.reference(t)
+        xr, vr, _ = self.reference.at(t)
         return self._solve(t, np.asarray(xr, dtype=float), np.asarray(vr, dtype=float))
 
     # ------------------------------------------------------------------ stats
