@@ -215,3 +215,27 @@ def test_failed_run_is_reported_not_written_and_retried(tmp_path, monkeypatch):
     monkeypatch.setattr(sw, "execute_run", real)
     s = run_sweep(runs, tmp_path, workers=0, progress=False, echo=lambda *a: None)
     assert s["computed"] == [runs[1].key] and s["reused"] == [runs[0].key] and not s["failed"]
+
+
+def test_runs_start_longest_first_and_the_results_do_not_depend_on_it(tmp_path, monkeypatch):
+    """Pending runs go to the workers in decreasing estimated work (:func:`lbdnn.limits.estimate_work`), so a
+    long run never starts last while the other workers idle; the records are those of the sweep's order."""
+    import lbdnn.experiments.sweeps as sw
+    from lbdnn.limits import estimate_work
+
+    runs = expand({"base": {"sim": {"duration": 0.2}}, "runs": [{"network": {"hidden_layers": 2, "neurons": k}}
+                                                                  for k in (3, 6)],
+                   "grid": {"methods": [["pd"], ["tracking"], ["composite"]], "seed": [0]}})
+    order, real = [], sw.execute_run
+
+    def spy(settings, sources=None):
+        order.append((settings["network"]["neurons"], settings["methods"][0]))
+        return real(settings, sources)
+
+    monkeypatch.setattr(sw, "execute_run", spy)
+    s = run_sweep(runs, tmp_path, workers=0, progress=False, echo=lambda *a: None)
+    assert order[:2] == [(6, "composite"), (3, "composite")] and order[-1][1] == "pd"
+    work = [estimate_work(r.settings) for r in runs]
+    assert sorted(work, reverse=True) == [work[[(r.settings["network"]["neurons"], r.method) for r in runs].index(o)]
+                                          for o in order]
+    assert set(s["computed"]) == {r.key for r in runs} and not s["failed"]

@@ -204,6 +204,24 @@ def estimate_memory(settings: dict) -> list[tuple[str, int, str]]:
     return parts
 
 
+#: a nonlinear-MPC step against one of the work units of :func:`estimate_work` (a solve ≈ 0.5 ms, a composite
+#: step at p = 157 ≈ 55 µs on the machine of docs/performance.md)
+_MPC_STEP_WORK = 250_000
+
+
+def estimate_work(settings: dict) -> float:
+    """A relative estimate of one run's computing time (arbitrary units), for ordering a sweep's runs
+    longest first: per control period, the composite law's O(p²) Γ step, a network's forward pass and
+    Jacobian for the other Lb-DNN laws, a solve for the MPC."""
+    n = len(settings["x0"])
+    sim, net = settings["sim"], settings["network"]
+    steps = float(sim["duration"]) / float(sim["dt"])
+    p = param_count(net, n)
+    per_step = {"composite": p * p + 4 * n * p, "tracking": 4 * n * p, "observer": 10.0 * n, "pd": 5.0 * n,
+                "mpc": float(_MPC_STEP_WORK)}
+    return steps * sum(per_step.get(m, 4 * n * p) for m in settings["methods"])
+
+
 def check_memory(settings: dict, concurrent: int = 1) -> None:
     """Refuse ``settings`` (× ``concurrent`` runs at once) if its estimate exceeds :func:`available_memory`."""
     parts = estimate_memory(settings)

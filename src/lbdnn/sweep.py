@@ -247,7 +247,7 @@ def _clean_tmp(runs_dir: Path) -> None:
 
 def run_sweep(runs, out, workers: int | None = None, dask: str | None = None, progress: bool = True,
               echo=print, report=None, wait: bool = False, *, execute, check=None,
-              annotate=None, info=None) -> dict:
+              annotate=None, info=None, cost=None) -> dict:
     """Compute every run of ``runs`` not already in ``out/runs/``; write the aggregate; return the summary.
 
     ``execute(settings, sources) -> {"metrics": ..., "wall_s": ..., "worker": ..., "trace": ...}`` computes
@@ -259,7 +259,9 @@ def run_sweep(runs, out, workers: int | None = None, dask: str | None = None, pr
     ``workers``: processes (default: the CPU count; ``0`` runs in this process). ``dask``: ``None``,
     ``"local"`` or a scheduler address. ``progress``: show a progress bar; ``echo``: where the one-line
     reports go (default ``print``). ``report(records, out)`` replaces the default aggregate writer
-    (:func:`write_aggregate`, with ``annotate`` and ``info``).
+    (:func:`write_aggregate`, with ``annotate`` and ``info``).  ``cost(settings) -> float``, when given,
+    estimates a run's computing time: the pending runs start longest first, so that no long run is left
+    for one worker at the end while the others idle (the results do not depend on the order).
     The summary holds ``computed`` (keys computed now), ``reused``, ``recomputed_corrupt`` and ``failed``.
     ``out`` is checked and locked first (one writer per folder; ``wait=True`` waits for another writer
     instead of refusing), and its ``metrics.json``/``table.md`` removed until this sweep's are written,
@@ -295,6 +297,8 @@ def run_sweep(runs, out, workers: int | None = None, dask: str | None = None, pr
                 if p.exists():
                     corrupt.append(r.key)
                 pending.append(r)
+        if cost is not None:
+            pending.sort(key=lambda r: -cost(r.settings))   # stable: equal estimates keep the sweep's order
         if check is not None:
             local = dask in (None, "local")
             check([r.settings for r in pending], concurrent=(max(1, workers) if local else 1))

@@ -37,7 +37,7 @@ from .. import sweep as engine
 from ..config import read_toml
 from ..errors import LbdnnError, SettingsError
 from ..io import atomic_write_text
-from ..limits import check_count, check_run_resources, check_sweep_resources
+from ..limits import check_count, check_run_resources, check_sweep_resources, estimate_work
 from ..provenance import overrides
 from ..seed_figures import compact_trace
 from ..sweep import Run, jsonable, run_key, sha256_hex
@@ -253,11 +253,12 @@ def write_aggregate(records, out, expected: int | None = None, failed: dict | No
 def run_sweep(runs, out, workers: int | None = None, dask: str | None = None, progress: bool = True,
               echo=print, report=None, wait: bool = False) -> dict:
     """:func:`lbdnn.sweep.run_sweep` of ``runs`` with :func:`execute_run` (each run simulated from its settings),
-    the memory of the pending runs checked first (:func:`lbdnn.limits.check_sweep_resources`).
+    the memory of the pending runs checked first (:func:`lbdnn.limits.check_sweep_resources`), the longest
+    first by :func:`lbdnn.limits.estimate_work`.
 
     ``workers``, ``dask``, ``progress``, ``echo``, ``wait``: as there; ``report(records, out)`` writes the
     results (default :func:`write_aggregate`).
     """
     return engine.run_sweep(runs, out, workers=workers, dask=dask, progress=progress, echo=echo, report=report,
                             wait=wait, execute=execute_run, check=check_sweep_resources, annotate=annotate,
-                            info=experiment_info)
+                            info=experiment_info, cost=estimate_work)
