@@ -49,6 +49,18 @@ def test_exciting_reference_and_set_point_are_told_apart():
     assert "persistently_exciting" not in two_link.metrics(res_pd, short, ctrl_pd)
 
 
+def _exact_gamma_spectra_at_close(ctrl) -> list:
+    """Γ's exact spectrum at each window close of ``ctrl``'s monitor, appended to the returned list."""
+    at_close, close = [], ctrl.excitation._close
+
+    def spy_close():
+        at_close.append(np.linalg.eigvalsh(ctrl.adaptation.gain.Gamma))
+        close()
+
+    ctrl.excitation._close = spy_close
+    return at_close
+
+
 def test_windowed_values_match_brute_force_and_change_nothing():
     cfg = _two_link(3.0)
     ref = registry.build_reference(cfg)
@@ -57,7 +69,7 @@ def test_windowed_values_match_brute_force_and_change_nothing():
     ctrl = common.build_controller(cfg, "composite", plant, ref, network=net, theta0=theta0)
     ctrl.excitation = ExcitationMonitor(net.num_params, window=0.5, rel_threshold=1e-6,
                                         gain=ctrl.adaptation.gain, gamma_exact=True)
-    seen, at_close = [], []
+    seen = []
     update = ctrl.adaptation.update
 
     def spy(dt, H, r, E):
@@ -65,13 +77,7 @@ def test_windowed_values_match_brute_force_and_change_nothing():
         return update(dt, H, r, E)
 
     ctrl.adaptation.update = spy
-    close = ctrl.excitation._close
-
-    def spy_close():
-        at_close.append(np.linalg.eigvalsh(ctrl.adaptation.gain.Gamma))
-        close()
-
-    ctrl.excitation._close = spy_close
+    at_close = _exact_gamma_spectra_at_close(ctrl)
     res = simulate(plant, ctrl, ref, cfg.x0, cfg.xd0, common.sim_options(cfg, ref), noise=common.noise_for(cfg, ref))
     d = res.diagnostics
     for k in EXCITATION_KEYS + ("lambda_min_gamma", "lambda_max_gamma", "beta", "theta_norm"):
@@ -114,14 +120,7 @@ def test_lanczos_estimates_of_gamma_bracket_the_exact_extremes():
     plant, net = registry.build_plant(cfg), common.build_network(cfg)
     ctrl = common.build_controller(cfg, "composite", plant, ref, network=net, theta0=common.initial_weights(cfg, net))
     assert ctrl.excitation.gamma_exact is False
-    at_close = []
-    close = ctrl.excitation._close
-
-    def spy_close():
-        at_close.append(np.linalg.eigvalsh(ctrl.adaptation.gain.Gamma))
-        close()
-
-    ctrl.excitation._close = spy_close
+    at_close = _exact_gamma_spectra_at_close(ctrl)
     res = simulate(plant, ctrl, ref, cfg.x0, cfg.xd0, common.sim_options(cfg, ref), noise=common.noise_for(cfg, ref))
     d = res.diagnostics
     ends = np.flatnonzero(np.diff(np.concatenate(([0.0], d["excitation_windows"]))) > 0)
