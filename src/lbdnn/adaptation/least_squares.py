@@ -433,8 +433,9 @@ def gamma_spectrum(G, Wt, st):
 
 
 #: Lanczos steps of :func:`gamma_extremes` (at most p): with the previous window's vector as the start, the
-#: estimates were within 0.2 % (p = 157) and 1.2 % (p = 1062) of the exact λ_min(Γ) and 3e-4 of λ_max(Γ)
-#: over 30 s two-link composite runs, for 40 O(p²) products per window instead of an O(p³) eigvalsh.
+#: estimates were within 0.4 % (p = 157), 5e-9 (UUV, p = 221) and 2.8 % (p = 1062) of the exact λ_min(Γ)
+#: and 1e-3 of λ_max(Γ) in every window of 100 s composite runs (docs/diagnostics.md), for 40 O(p²)
+#: products per window instead of an O(p³) eigvalsh.
 LANCZOS_STEPS = 40
 
 
