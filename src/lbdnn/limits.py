@@ -212,14 +212,19 @@ _MPC_STEP_WORK = 250_000
 def estimate_work(settings: dict) -> float:
     """A relative estimate of one run's computing time (arbitrary units), for ordering a sweep's runs
     longest first: per control period, the composite law's O(p²) Γ step, a network's forward pass and
-    Jacobian for the other Lb-DNN laws, a solve for the MPC."""
-    n = len(settings["x0"])
-    sim, net = settings["sim"], settings["network"]
-    steps = float(sim["duration"]) / float(sim["dt"])
-    p = param_count(net, n)
-    per_step = {"composite": p * p + 4 * n * p, "tracking": 4 * n * p, "observer": 10.0 * n, "pd": 5.0 * n,
-                "mpc": float(_MPC_STEP_WORK)}
-    return steps * sum(per_step.get(m, 4 * n * p) for m in settings["methods"])
+    Jacobian for the other Lb-DNN laws, a solve for the MPC.  Settings it cannot read give 0 (only the
+    order depends on it; the sweep's own checks report what is wrong with them)."""
+    try:
+        n = len(settings["x0"])
+        sim, net = settings["sim"], settings["network"]
+        steps = float(sim["duration"]) / float(sim["dt"])
+        p = param_count(net, n)
+        per_step = {"composite": p * p + 4 * n * p, "tracking": 4 * n * p, "observer": 10.0 * n, "pd": 5.0 * n,
+                    "mpc": float(_MPC_STEP_WORK)}
+        work = steps * sum(per_step.get(m, 4 * n * p) for m in settings["methods"])
+    except (KeyError, TypeError, ValueError, ZeroDivisionError, OverflowError):
+        return 0.0
+    return work if math.isfinite(work) else 0.0
 
 
 def check_memory(settings: dict, concurrent: int = 1) -> None:
