@@ -489,3 +489,36 @@ def test_faults_cli_small(tmp_path, capsys):
     assert res.metadata["fault_case"] == "drift" and res.settings["faults"]["drift"]["factor"] == 2.0
     assert main(["run", "faults", "--integrator", "euler", "--out", str(out), "--no-progress"]) == 2
     assert "--integrator" in capsys.readouterr().err
+
+
+def test_drifted_copies_share_one_parametric_trace():
+    """Each drifted copy of a traced plant evaluates the run's one graph (parameters as inputs) at its own
+    values — its f, g those of its own equations — and the UUV, whose parameters need numbers, drifts
+    untraced with the reason kept."""
+    from lbdnn.faults import FaultInjector
+    from lbdnn.plants.compiled_model import BoundTrace
+    from lbdnn.plants.ops import NUMPY
+
+    plant = TwoLink().compile()
+    inj = FaultInjector(FaultConfig(drift=Drift(parameters=("f1", "p3"), factor=2.0, t_start=0.0, t_end=1.0)),
+                        plant, 100, 0.01)
+    rng = np.random.default_rng(1)
+    seen = set()
+    for k in (10, 11, 50, 99):
+        P = inj.plant_at(k, 0.01 * k)
+        assert isinstance(P.compiled, BoundTrace) and P.compiled.trace is inj.drift_trace()
+        assert P.params.f1 == pytest.approx(5.3 * (1 + 0.01 * k)) and P.params.p3 == pytest.approx(0.242 * (1 + 0.01 * k))
+        seen.add(id(P))
+        x, xd = rng.normal(0, 0.5, 2), rng.normal(0, 0.5, 2)
+        f0, g0 = P.dynamics(x, xd, NUMPY)
+        f1, g1 = P.fg(x, xd)
+        np.testing.assert_allclose(f1, f0, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(g1, g0, rtol=1e-12, atol=1e-12)
+        X1 = P.compiled.advance(np.r_[x, xd], np.ones(2), 0.0025, 4)
+        assert X1.shape == (4,) and np.all(np.isfinite(X1))
+    assert len(seen) == 4                          # a new copy per factor, one graph for all
+    uuv = UUV().compile()
+    inj_u = FaultInjector(FaultConfig(drift=Drift(parameters=("d1",), factor=1.5, t_start=0.0, t_end=1.0)), uuv,
+                          10, 0.01)
+    assert inj_u.drift_trace() is None and "could not be traced as inputs" in inj_u.drift_trace_note
+    assert inj_u.plant_at(5, 0.05).compiled is None

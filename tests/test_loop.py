@@ -90,6 +90,12 @@ CASES = [
                                                     actuator=Actuator(rate=200.0, report_applied=True))}),
     ("two-link", "pd", {"faults": FaultConfig(stuck=StuckSensor(start=0.5, duration=1.0),
                                               actuator=Actuator(limit=5.0, report_applied=True))}),
+    # plant drift: the drifting plant's graph with its parameters as inputs, in both loops (a vector of
+    # changes during the ramp, then held); with feedback loss and the test-set error on the drifted plant
+    ("two-link", "composite", {"sim": {"feedback_loss": ((1.1, 1.4),)}, "faults": FaultConfig(
+        drift=Drift(parameters=("f1", "p2"), factor=1.6, t_start=0.5, t_end=1.7))}),
+    ("two-link", "pd", {"faults": FaultConfig(drift=Drift(parameters=("p1", "p3"), factor=0.7, t_start=0.0,
+                                                          t_end=2.0), actuator=Actuator(limit=30.0))}),
     ("uuv", "composite", {"sim": {"feedback_loss": ((2.0, 2.3),)}, "faults": FaultConfig(spikes=Spikes(probability=0.01, magnitude=2.0),
                                                 stuck=StuckSensor(start=1.0, duration=0.5, entries=(2,)),
                                                 actuator=Actuator(limit=50.0, rate=1000.0, report_applied=True))}),
@@ -165,8 +171,12 @@ def test_what_the_loop_leaves_to_python_is_named():
     assert "reference engine" in loop.unsupported(plant, ctrl, ref, dataclasses.replace(opt, engine="reference"),
                                                   None, None)
     drift = FaultConfig(drift=Drift(parameters=("p1",), factor=2.0, t_start=0.05, t_end=0.1))
-    inj = FaultInjector(drift, plant, 80, opt.dt)
-    assert "drift" in loop.unsupported(plant, ctrl, ref, opt, inj, None)
+    assert loop.unsupported(plant, ctrl, ref, opt, FaultInjector(drift, plant, 80, opt.dt), None) == ""
+    opaque = registry.build_plant(cfg).compile()     # a plant whose parameters take numbers only
+    opaque.with_params = lambda **changes: (_ for _ in ()).throw(TypeError("numbers only"))
+    inj = FaultInjector(drift, opaque, 80, opt.dt)
+    why = loop.unsupported(opaque, ctrl, ref, opt, inj, None)
+    assert "drifts" in why and "could not be traced as inputs: TypeError: numbers only" in why, why
     assert "integrator" in loop.unsupported(plant, ctrl, ref, dataclasses.replace(opt, integrator="euler"), None,
                                             None)
     ctrl.adaptation.update = lambda *a: None        # a user's own code on the instance must run

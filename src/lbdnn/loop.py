@@ -15,10 +15,10 @@ an excitation window closes (its decompositions go to the diagnostics thread), a
 raises: a non-finite measurement, a singular ``g``, a lost definiteness, a refused applied input or a
 divergence — Python then raises the error the Python loop would have, with the same message (:func:`run`).
 
-:func:`unsupported` says when the loop cannot run a simulation (plant drift, an engine in the integrator
-slot, a plant or reference that does not trace or whose graph the tape cannot run, a controller other
-than the four built-in laws on an MLP or ResNet, …); :func:`lbdnn.simulator.simulate` then runs its
-Python loop, with the same numbers.
+:func:`unsupported` says when the loop cannot run a simulation (a drifting plant whose parameters do not
+trace as inputs, an engine in the integrator slot, a plant or reference that does not trace or whose
+graph the tape cannot run, a controller other than the four built-in laws on an MLP or ResNet, …);
+:func:`lbdnn.simulator.simulate` then runs its Python loop, with the same numbers.
 """
 from __future__ import annotations
 
@@ -37,7 +37,7 @@ from .tape import Untranslatable, make_tape, run_tape
 
 @kernel
 def closed_loop(k0, k1, dt, times, X, noise, lost, bound, plant_fg, plant_w, adv_tape, adv_w, adv_h, adv_calls,
-                log_ref_tape, log_ref_w, xs, us, f_true, f_est, d_theta, d_gamma, d_lmin, d_beta, d_frozen, d_windows,
+                dfg_tape, dfg_w, dadv_tape, dadv_w, p_nom, p_fac, log_ref_tape, log_ref_w, xs, us, f_true, f_est, d_theta, d_gamma, d_lmin, d_beta, d_frozen, d_windows,
                 y, nan_lost, spike, spike_any, stuck_on, stuck_idx, stuck_val, ys,
                 limit, rate, u_prev, report, u_cmd, saturated, rate_limited, Z, ctl):
     """Periods ``k0 … k1 − 1`` (module docstring).  Returns ``(code, k)``: ``k`` the period the code
@@ -45,7 +45,10 @@ def closed_loop(k0, k1, dt, times, X, noise, lost, bound, plant_fg, plant_w, adv
     its excitation window's buffer; ``y`` receives each measurement; the sensor's faults (``spike`` rows
     added where ``spike_any``, the ``stuck_idx`` entries held while ``stuck_on``), the actuator's
     (``limit``, ``rate``; empty when off) and their logs (``ys``, ``u_cmd``, the flags; 0 rows when off)
-    as :mod:`lbdnn.faults` applies them."""
+    as :mod:`lbdnn.faults` applies them.  Plant drift: in a period whose factor ``p_fac[k]`` is not 1 the
+    true plant is the drifting one's graph (``dfg_tape``, ``dadv_tape``: its parameters as the last
+    input) at ``p_nom · p_fac[k]``, as :meth:`lbdnn.faults.FaultInjector.plant_at` scales them (``p_fac``
+    empty: no drift)."""
     (si, sf, fp, model_fg, model_w, ref_tape, ref_w, law, net, has_obs, obs_keeps_r,
      theta, offs, rows, nk, nL, nout, nkind, Phi, D, nh, B, Bn,
      G, st, lv, lKt, lWt, lS, lL, lGy, lGv, lev, w1, w2, w3, hv, z,
@@ -62,9 +65,15 @@ def closed_loop(k0, k1, dt, times, X, noise, lost, bound, plant_fg, plant_w, adv
     gt = np.empty((n, m))
     hh = np.empty(1)
     hh[0] = adv_h
+    pk = np.empty(p_nom.shape[0])
+    fgo = np.empty(n + n * m)
     for k in range(k0, k1):
         si[K_AT] = k
         t = times[k]
+        drifted = p_fac.shape[0] > 0 and p_fac[k] != 1.0
+        if drifted:
+            for i in range(pk.shape[0]):
+                pk[i] = p_nom[i] * p_fac[k]
         ctrl_lost = lost[k]
         if sensor or not lost[k]:                       # the measurement chain (faults see lost samples too)
             for i in range(2 * n):
@@ -132,7 +141,13 @@ def closed_loop(k0, k1, dt, times, X, noise, lost, bound, plant_fg, plant_w, adv
                 if si[PENDING] == 1:
                     matvec(g_s, u, gu_s)
         # the log, as the Python loop keeps it
-        tape_fg(plant_fg, plant_w, X, n, fk, gt)
+        if drifted:
+            run_tape(dfg_tape[0], dfg_tape[1], dfg_tape[2], dfg_tape[3], dfg_tape[4], dfg_w,
+                     np.concatenate((X, pk)), fgo)
+            for i in range(n):
+                fk[i] = fgo[i]
+        else:
+            tape_fg(plant_fg, plant_w, X, n, fk, gt)
         for i in range(2 * n):
             xs[k, i] = X[i]
         for j in range(m):
@@ -165,8 +180,12 @@ def closed_loop(k0, k1, dt, times, X, noise, lost, bound, plant_fg, plant_w, adv
         for i in range(2 * n):
             Xn[i] = X[i]
         for _ in range(adv_calls):
-            xin = np.concatenate((Xn, u, hh))
-            run_tape(adv_tape[0], adv_tape[1], adv_tape[2], adv_tape[3], adv_tape[4], adv_w, xin, Xn)
+            if drifted:
+                xin = np.concatenate((Xn, u, hh, pk))
+                run_tape(dadv_tape[0], dadv_tape[1], dadv_tape[2], dadv_tape[3], dadv_tape[4], dadv_w, xin, Xn)
+            else:
+                xin = np.concatenate((Xn, u, hh))
+                run_tape(adv_tape[0], adv_tape[1], adv_tape[2], adv_tape[3], adv_tape[4], adv_w, xin, Xn)
         for i in range(2 * n):
             X[i] = Xn[i]
         nx = math.sqrt(X.dot(X))
@@ -192,8 +211,8 @@ def unsupported(plant, controller, reference, opt, inj, integrator_engine) -> st
         return "lbdnn.loop.ENABLED is False"
     if opt.engine != "compiled":
         return "the reference engine was asked for"
-    if inj is not None and inj.cfg.drift.active:
-        return "the plant drifts (faults.drift)"
+    if inj is not None and inj.cfg.drift.active and inj.drift_trace() is None:
+        return f"the plant drifts (faults.drift) and {inj.__dict__.get('drift_trace_note') or 'is not traced'}"
     if integrator_engine is not None or opt.integrator != "rk4":
         return f"integrator {opt.integrator!r}"
     if not isinstance(controller, PDController):
@@ -206,7 +225,7 @@ def unsupported(plant, controller, reference, opt, inj, integrator_engine) -> st
     if (controller.plant.n, controller.plant.m, reference.n) != (plant.n, plant.m, plant.n):
         return "the controller's model, the reference and the plant differ in size"
     try:
-        tp = _tapes(plant, reference, opt.substeps)
+        tp = _tapes(plant, reference, opt.substeps, inj)
     except Untranslatable as exc:
         return str(exc)
     n, m = plant.n, plant.m
@@ -215,18 +234,33 @@ def unsupported(plant, controller, reference, opt, inj, integrator_engine) -> st
     return ""
 
 
-def _tapes(plant, reference, substeps):
-    """The tapes of the true plant (its period's advance, its f and g) and the logged reference, made once
-    per traced object and kept with its trace (:func:`lbdnn.controllers.sample.model_tapes`, which also
-    raises where one is not traced or not of the sizes the kernel reads)."""
+def _tapes(plant, reference, substeps, inj=None):
+    """The tapes of the true plant (its period's advance, its f and g), of the drifting plant where ``inj``
+    drifts it (the same with its parameters as an input) and of the logged reference, made once per traced
+    object and kept with its trace (:func:`lbdnn.controllers.sample.model_tapes`, which also raises where
+    one is not traced or not of the sizes the kernel reads)."""
     fg, ref = model_tapes(plant, reference)
     cp = plant.compiled
     unrolled = substeps if substeps <= cp.UNROLL else 1
     cache = cp.__dict__.setdefault("_tapes", {})
     if ("advance", unrolled) not in cache:
         cache[("advance", unrolled)] = make_tape(cp._build_advance(unrolled))
-    return {"advance": cache[("advance", unrolled)], "advance_calls": substeps // unrolled, "plant_fg": fg,
-            "log_ref": ref}
+    out = {"advance": cache[("advance", unrolled)], "advance_calls": substeps // unrolled, "plant_fg": fg,
+           "log_ref": ref, "drift_fg": fg, "drift_advance": cache[("advance", unrolled)]}
+    trace = inj.drift_trace() if inj is not None else None
+    if trace is not None:
+        tc = trace._tapes
+        if "fg" not in tc:
+            tc["fg"] = make_tape(trace._fg_fn)
+        if ("advance", unrolled) not in tc:
+            tc[("advance", unrolled)] = make_tape(trace.build_advance(unrolled))
+        out["drift_fg"], out["drift_advance"] = tc["fg"], tc[("advance", unrolled)]
+        n, m, q = plant.n, plant.m, trace.size
+        for key, ins, outs in (("drift_fg", (n, n, q), (n, n * m)), ("drift_advance", (2 * n, m, 1, q), (2 * n,))):
+            if (out[key].sizes_in, out[key].sizes_out) != (ins, outs):
+                raise Untranslatable(f"the drifting plant's traced {key[6:]} has inputs {out[key].sizes_in} and "
+                                     f"outputs {out[key].sizes_out}")
+    return out
 
 
 def _fault_part(sensor, actuator, nan_is_lost, t, n, m):
@@ -271,7 +305,11 @@ def run(plant, controller, reference, opt, X, noise, lost, t, log, progress, che
 
     n, m = plant.n, plant.m
     steps, dt = t.size, opt.dt
-    tp = _tapes(plant, reference, opt.substeps)
+    inj = sensor.inj
+    tp = _tapes(plant, reference, opt.substeps, inj)
+    trace = inj.drift_trace() if inj is not None else None
+    p_nom = trace.values(inj.nominal.params) if trace is not None else np.zeros(0)
+    p_fac = inj.drift_factors(t) if trace is not None else np.zeros(0)
     ctrl = controller
     ctl = ctrl._kernel_args()                       # the controller's own arrays, read and written in place
     si, sf = ctl[0], ctl[1]
@@ -286,7 +324,7 @@ def run(plant, controller, reference, opt, X, noise, lost, t, log, progress, che
     noise_view = np.ascontiguousarray(noise, dtype=float) if noise is not None else np.zeros((steps, 2 * n))
     Xc = np.array(X, dtype=float)
     faults = _fault_part(sensor, actuator, ctrl.nan_is_lost, t, n, m)
-    ws = {k: work(tp[k]) for k in ("plant_fg", "advance", "log_ref")}
+    ws = {k: work(tp[k]) for k in ("plant_fg", "advance", "log_ref", "drift_fg", "drift_advance")}
     test_every = log.every if log.f_test is not None else 0
 
     def z_buffer():                                  # room for a whole window: a chunk ends where one closes
@@ -319,7 +357,8 @@ def run(plant, controller, reference, opt, X, noise, lost, t, log, progress, che
             code, kk = closed_loop(k, k1, dt, t, Xc, noise_view, lost, float(opt.divergence_bound),
                                    tp["plant_fg"].arrays(), ws["plant_fg"], tp["advance"].arrays(), ws["advance"],
                                    float(dt / opt.substeps), int(tp["advance_calls"]),
-                                   tp["log_ref"].arrays(), ws["log_ref"],
+                                   tp["drift_fg"].arrays(), ws["drift_fg"], tp["drift_advance"].arrays(),
+                                   ws["drift_advance"], p_nom, p_fac, tp["log_ref"].arrays(), ws["log_ref"],
                                    log.xs, log.us, log.f_true, f_est, d_theta, d_gamma, d_lmin, d_beta, d_frozen,
                                    d_windows, *faults, Z, ctl)
         except LbdnnError:
@@ -362,12 +401,14 @@ def run(plant, controller, reference, opt, X, noise, lost, t, log, progress, che
                 raise DivergenceError(tk + dt, "‖[x, ẋ]‖", float(np.sqrt(Xc @ Xc)), opt.divergence_bound)
         if test_every and (k - 1) % test_every == 0:
             write_back(k)
-            log.test_error(float(t[k - 1]), plant)
+            log.test_error(float(t[k - 1]), inj.plant_at(k - 1, t[k - 1]) if trace is not None else plant)
         if progress is not None and k >= next_progress:
             progress(200)
             next_progress += 200
     write_back(steps)
-    inj = sensor.inj
+    if trace is not None:               # the injector as the Python loop leaves it: the last period's plant
+        inj.plant_at(steps - 1, t[-1])
+        inj.flags["drift_factor"][:] = p_fac
     if inj is not None:                 # the flags that do not depend on the run, as the chain sets them
         for key, value in (("dropout", inj.drop), ("spike", faults[3]), ("stuck", faults[4])):
             if key in inj.flags:

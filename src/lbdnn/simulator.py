@@ -19,7 +19,8 @@ chain (:class:`_Actuator`: saturation, rate limit, anti-windup report) and the i
 (default) runs the plant's and the reference's traced functions (:meth:`lbdnn.plants.Plant.compile`),
 ``"reference"`` the same Python equations.
 
-With the compiled engine, a simulation the compiled loop supports — every fault but drift, the RK4
+With the compiled engine, a simulation the compiled loop supports — every fault (drift through the plant's
+parametric trace, :meth:`lbdnn.faults.FaultInjector.drift_trace`), the RK4
 integrator, a traced plant and reference, one of the built-in laws on an MLP or ResNet, no method
 replaced on an instance — runs every period in one numba kernel (:mod:`lbdnn.loop`) that calls the
 controller's compiled sample and applies these same chains; the result is the same bit for bit (tested).  :func:`lbdnn.loop.unsupported` says why a
@@ -181,6 +182,7 @@ def simulate(plant: Plant, controller: Controller, reference: Reference, x0, xd0
                     X = loop.run(plant, controller, reference, opt, X, noise, lost, t, log, progress,
                                  _check_divergence, sensor, actuator)
                     sensor.lost[:] = lost
+                    P = inj.plant if inj is not None else plant   # a drifted plant: the last period's
                 for k in range(steps if why_not else 0):
                     tk = t[k]
                     if inj is not None:
