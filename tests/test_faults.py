@@ -496,17 +496,19 @@ def test_drifted_copies_share_one_parametric_trace():
     values — its f, g those of its own equations — and the UUV, whose parameters need numbers, drifts
     untraced with the reason kept."""
     from lbdnn.faults import FaultInjector
-    from lbdnn.plants.compiled_model import BoundTrace
+    from lbdnn.plants.compiled_model import BoundTrace, drift_trace
     from lbdnn.plants.ops import NUMPY
 
     plant = TwoLink().compile()
     inj = FaultInjector(FaultConfig(drift=Drift(parameters=("f1", "p3"), factor=2.0, t_start=0.0, t_end=1.0)),
                         plant, 100, 0.01)
+    inj.drift_trace, inj.drift_trace_note = drift_trace(plant, ("f1", "p3"))
+    assert drift_trace(plant, ("f1", "p3"))[0] is inj.drift_trace      # one graph per plant and parameter set
     rng = np.random.default_rng(1)
     seen = set()
     for k in (10, 11, 50, 99):
         P = inj.plant_at(k, 0.01 * k)
-        assert isinstance(P.compiled, BoundTrace) and P.compiled.trace is inj.drift_trace()
+        assert isinstance(P.compiled, BoundTrace) and P.compiled.trace is inj.drift_trace
         assert P.params.f1 == pytest.approx(5.3 * (1 + 0.01 * k)) and P.params.p3 == pytest.approx(0.242 * (1 + 0.01 * k))
         seen.add(id(P))
         x, xd = rng.normal(0, 0.5, 2), rng.normal(0, 0.5, 2)
@@ -520,5 +522,6 @@ def test_drifted_copies_share_one_parametric_trace():
     uuv = UUV().compile()
     inj_u = FaultInjector(FaultConfig(drift=Drift(parameters=("d1",), factor=1.5, t_start=0.0, t_end=1.0)), uuv,
                           10, 0.01)
-    assert inj_u.drift_trace() is None and "could not be traced as inputs" in inj_u.drift_trace_note
+    inj_u.drift_trace, inj_u.drift_trace_note = drift_trace(uuv, ("d1",))
+    assert inj_u.drift_trace is None and "could not be traced as inputs" in inj_u.drift_trace_note
     assert inj_u.plant_at(5, 0.05).compiled is None

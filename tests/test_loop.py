@@ -10,6 +10,7 @@ import lbdnn.loop as loop
 from lbdnn.errors import DivergenceError, MeasurementError
 from lbdnn.experiments import common, preset, registry
 from lbdnn.faults import Actuator, Drift, Dropout, FaultConfig, FaultInjector, Spikes, StuckSensor
+from lbdnn.plants.compiled_model import drift_trace
 from lbdnn.simulator import simulate
 from lbdnn.tape import make_tape, run_tape
 from lbdnn.traced import Buffered
@@ -40,6 +41,8 @@ def _simulate(cfg, method, compiled: bool, noise=None, test_points=True, nan_is_
         steps = int(round(opt.duration / opt.dt))
         inj = FaultInjector(opt.faults, plant, steps, opt.dt, seed=opt.fault_seed, scale=opt.fault_scale) \
             if opt.faults.active else None
+        if inj is not None and opt.faults.drift.active:       # as simulate() gives its injector
+            inj.drift_trace, inj.drift_trace_note = drift_trace(plant.compile(), opt.faults.drift.parameters)
         why = loop.unsupported(plant, ctrl, ref, opt, inj, None)
         res = simulate(plant, ctrl, ref, cfg.x0, cfg.xd0, opt,
                        noise=common.noise_for(cfg, ref) if noise is None else noise,
@@ -171,10 +174,14 @@ def test_what_the_loop_leaves_to_python_is_named():
     assert "reference engine" in loop.unsupported(plant, ctrl, ref, dataclasses.replace(opt, engine="reference"),
                                                   None, None)
     drift = FaultConfig(drift=Drift(parameters=("p1",), factor=2.0, t_start=0.05, t_end=0.1))
-    assert loop.unsupported(plant, ctrl, ref, opt, FaultInjector(drift, plant, 80, opt.dt), None) == ""
+    inj = FaultInjector(drift, plant, 80, opt.dt)
+    assert "drift" in loop.unsupported(plant, ctrl, ref, opt, inj, None)     # no trace given: the Python loop
+    inj.drift_trace, inj.drift_trace_note = drift_trace(plant, ("p1",))
+    assert loop.unsupported(plant, ctrl, ref, opt, inj, None) == ""
     opaque = registry.build_plant(cfg).compile()     # a plant whose parameters take numbers only
     opaque.with_params = lambda **changes: (_ for _ in ()).throw(TypeError("numbers only"))
     inj = FaultInjector(drift, opaque, 80, opt.dt)
+    inj.drift_trace, inj.drift_trace_note = drift_trace(opaque, ("p1",))
     why = loop.unsupported(opaque, ctrl, ref, opt, inj, None)
     assert "drifts" in why and "could not be traced as inputs: TypeError: numbers only" in why, why
     assert "integrator" in loop.unsupported(plant, ctrl, ref, dataclasses.replace(opt, integrator="euler"), None,

@@ -355,6 +355,12 @@ class FaultInjector:
         self._u_prev = np.zeros(m)
         self._drift_factor = 1.0
         self.plant = plant
+        #: the nominal plant traced with the drifting parameters as inputs, which every drifted copy is bound
+        #: to (:class:`~lbdnn.plants.compiled_model.ParametricTrace`; set by the simulator where the plant
+        #: traces, :func:`~lbdnn.plants.compiled_model.drift_trace`); ``None``: the copies run untraced
+        self.drift_trace = None
+        #: why there is no drift trace ("" when there is one or no drift)
+        self.drift_trace_note = ""
         self.flags = {}
         if faults.dropout.active:
             self.flags["dropout"] = np.zeros(steps, dtype=bool)
@@ -430,28 +436,9 @@ class FaultInjector:
         if c != self._drift_factor:
             self._drift_factor = c
             self.plant = self.nominal.with_params(**scaled_params(self.nominal.params, dr.parameters, c))
-            trace = self.drift_trace()
-            if trace is not None:                  # traced once for the run, not once per drifted copy
-                trace.bind(self.plant)
+            if self.drift_trace is not None:       # traced once for the run, not once per drifted copy
+                self.drift_trace.bind(self.plant)
         return self.plant
-
-    def drift_trace(self):
-        """The nominal plant traced with the drifting parameters as inputs
-        (:class:`~lbdnn.plants.compiled_model.ParametricTrace`), made on first use: every drifted copy of the
-        run evaluates that one graph at its own values.  ``None`` without drift, when the nominal plant runs
-        untraced (the reference engine, a plant that does not trace), or when its parameters cannot be
-        traced as inputs (:attr:`drift_trace_note` says why); the drifted copies then run untraced."""
-        if not self.cfg.drift.active or self.nominal.compiled is None:
-            return None
-        if "_drift_trace" not in self.__dict__:
-            from .plants.compiled_model import ParametricTrace
-
-            try:
-                self._drift_trace, self.drift_trace_note = ParametricTrace(self.nominal, self.cfg.drift.parameters), ""
-            except Exception as exc:  # noqa: BLE001 — a plant whose parameters do not trace drifts untraced
-                self._drift_trace = None
-                self.drift_trace_note = f"its parameters could not be traced as inputs: {type(exc).__name__}: {exc}"
-        return self._drift_trace
 
     def drift_factors(self, t) -> np.ndarray:
         """The drift's factor at each time of ``t`` (what :meth:`plant_at` logs as ``drift_factor``)."""

@@ -211,8 +211,8 @@ def unsupported(plant, controller, reference, opt, inj, integrator_engine) -> st
         return "lbdnn.loop.ENABLED is False"
     if opt.engine != "compiled":
         return "the reference engine was asked for"
-    if inj is not None and inj.cfg.drift.active and inj.drift_trace() is None:
-        return f"the plant drifts (faults.drift) and {inj.__dict__.get('drift_trace_note') or 'is not traced'}"
+    if inj is not None and inj.cfg.drift.active and inj.drift_trace is None:
+        return f"the plant drifts (faults.drift) and {inj.drift_trace_note or 'its drift is not traced'}"
     if integrator_engine is not None or opt.integrator != "rk4":
         return f"integrator {opt.integrator!r}"
     if not isinstance(controller, PDController):
@@ -247,7 +247,7 @@ def _tapes(plant, reference, substeps, inj=None):
         cache[("advance", unrolled)] = make_tape(cp._build_advance(unrolled))
     out = {"advance": cache[("advance", unrolled)], "advance_calls": substeps // unrolled, "plant_fg": fg,
            "log_ref": ref, "drift_fg": fg, "drift_advance": cache[("advance", unrolled)]}
-    trace = inj.drift_trace() if inj is not None else None
+    trace = inj.drift_trace if inj is not None else None
     if trace is not None:
         tc = trace._tapes
         if "fg" not in tc:
@@ -307,7 +307,7 @@ def run(plant, controller, reference, opt, X, noise, lost, t, log, progress, che
     steps, dt = t.size, opt.dt
     inj = sensor.inj
     tp = _tapes(plant, reference, opt.substeps, inj)
-    trace = inj.drift_trace() if inj is not None else None
+    trace = inj.drift_trace if inj is not None else None
     p_nom = trace.values(inj.nominal.params) if trace is not None else np.zeros(0)
     p_fac = inj.drift_factors(t) if trace is not None else np.zeros(0)
     ctrl = controller

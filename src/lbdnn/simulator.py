@@ -20,7 +20,7 @@ chain (:class:`_Actuator`: saturation, rate limit, anti-windup report) and the i
 ``"reference"`` the same Python equations.
 
 With the compiled engine, a simulation the compiled loop supports — every fault (drift through the plant's
-parametric trace, :meth:`lbdnn.faults.FaultInjector.drift_trace`), the RK4
+parametric trace, :func:`lbdnn.plants.compiled_model.drift_trace`), the RK4
 integrator, a traced plant and reference, one of the built-in laws on an MLP or ResNet, no method
 replaced on an instance — runs every period in one numba kernel (:mod:`lbdnn.loop`) that calls the
 controller's compiled sample and applies these same chains; the result is the same bit for bit (tested).  :func:`lbdnn.loop.unsupported` says why a
@@ -43,6 +43,7 @@ from .errors import DivergenceError, LbdnnError, SettingsError
 from .faults import FaultConfig, FaultInjector
 from .integrate import rk4
 from .plants.base import Plant
+from .plants.compiled_model import drift_trace
 from .references import Reference
 from .results import SimulationResult
 from .traced import untraced
@@ -175,6 +176,8 @@ def simulate(plant: Plant, controller: Controller, reference: Reference, x0, xd0
             # Overflow/NaN inside a step is not warned about: the divergence check after the step stops the run
             # and names the quantity that left its bound.
             with np.errstate(over="ignore", invalid="ignore", divide="ignore"), traces:
+                if inj is not None and inj.cfg.drift.active:   # the drifted copies' one graph, where it traces
+                    inj.drift_trace, inj.drift_trace_note = drift_trace(plant, inj.cfg.drift.parameters)
                 why_not = loop.unsupported(plant, controller, reference, opt, inj,
                                            None if isinstance(opt.integrator, str) else opt.integrator)
                 if not why_not:   # every period compiled: the same kernels, no Python per period

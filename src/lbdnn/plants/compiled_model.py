@@ -80,7 +80,7 @@ class CompiledPlant:
 class ParametricTrace:
     """``fg`` and the period's RK4 advance of a plant traced once with some of its parameters as inputs.
 
-    For plant drift (:mod:`lbdnn.faults`): a drifting plant is a new plant every period of the ramp, and
+    For plant drift (:mod:`lbdnn.faults`, :func:`drift_trace`): a drifting plant is a new plant every period of the ramp, and
     tracing each costs milliseconds.  Traced with the drifting fields of ``plant.params`` as CasADi
     symbols (``plant.with_params`` given symbols), the graph serves every drifted copy: :meth:`bind`
     gives one of them its trace at its own values.  ``values(params)`` flattens those fields in the
@@ -174,6 +174,23 @@ class BoundTrace:
         for _ in range(steps // unrolled):
             X = call(X, u, h, self.values)[0]
         return X.copy()
+
+
+def drift_trace(plant, names) -> tuple[ParametricTrace | None, str]:
+    """``(trace, "")``: ``plant`` traced with its parameters ``names`` as inputs (kept with its own trace, so
+    the runs of one plant share it), or ``(None, why not)`` — the plant is not traced (the reference
+    engine, equations that do not trace) or its parameters cannot be traced as inputs."""
+    cp = plant.compiled
+    if cp is None:
+        return None, "its nominal model is not traced"
+    cache = cp.__dict__.setdefault("_drift_traces", {})
+    key = tuple(names)
+    if key not in cache:
+        try:
+            cache[key] = (ParametricTrace(plant, key), "")
+        except Exception as exc:  # noqa: BLE001 — a plant whose parameters do not trace drifts untraced
+            cache[key] = (None, f"its parameters could not be traced as inputs: {type(exc).__name__}: {exc}")
+    return cache[key]
 
 
 def compile_plant(plant) -> tuple[CompiledPlant | None, str]:
