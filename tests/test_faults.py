@@ -505,12 +505,12 @@ def test_drifted_copies_share_one_parametric_trace():
     inj.drift_trace, inj.drift_trace_note = drift_trace(plant, ("f1", "p3"))
     assert drift_trace(plant, ("f1", "p3"))[0] is inj.drift_trace      # one graph per plant and parameter set
     rng = np.random.default_rng(1)
-    seen = set()
+    seen = []                                    # the copies themselves: an id() of a freed one can recur
     for k in (10, 11, 50, 99):
         P = inj.plant_at(k, 0.01 * k)
         assert isinstance(P.compiled, BoundTrace) and P.compiled.trace is inj.drift_trace
         assert P.params.f1 == pytest.approx(5.3 * (1 + 0.01 * k)) and P.params.p3 == pytest.approx(0.242 * (1 + 0.01 * k))
-        seen.add(id(P))
+        seen.append(P)
         x, xd = rng.normal(0, 0.5, 2), rng.normal(0, 0.5, 2)
         f0, g0 = P.dynamics(x, xd, NUMPY)
         f1, g1 = P.fg(x, xd)
@@ -518,7 +518,7 @@ def test_drifted_copies_share_one_parametric_trace():
         np.testing.assert_allclose(g1, g0, rtol=1e-12, atol=1e-12)
         X1 = P.compiled.advance(np.r_[x, xd], np.ones(2), 0.0025, 4)
         assert X1.shape == (4,) and np.all(np.isfinite(X1))
-    assert len(seen) == 4                          # a new copy per factor, one graph for all
+    assert len({id(P) for P in seen}) == 4        # a new copy per factor, one graph for all
     uuv = UUV().compile()
     inj_u = FaultInjector(FaultConfig(drift=Drift(parameters=("d1",), factor=1.5, t_start=0.0, t_end=1.0)), uuv,
                           10, 0.01)

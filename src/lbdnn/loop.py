@@ -37,9 +37,9 @@ from .tape import Untranslatable, make_tape, run_tape
 
 @kernel
 def closed_loop(k0, k1, dt, times, X, noise, lost, bound, plant_fg, plant_w, adv_tape, adv_w, adv_h, adv_calls,
-                dfg_tape, dfg_w, dadv_tape, dadv_w, p_nom, p_fac, log_ref_tape, log_ref_w, xs, us, f_true, f_est, d_theta, d_gamma, d_lmin, d_beta, d_frozen, d_windows,
-                y, nan_lost, spike, spike_any, stuck_on, stuck_idx, stuck_val, ys,
-                limit, rate, u_prev, report, u_cmd, saturated, rate_limited, Z, ctl):
+                dfg_tape, dfg_w, dadv_tape, dadv_w, p_nom, p_fac, log_ref_tape, log_ref_w, xs, us, f_true, f_est,
+                d_theta, d_gamma, d_lmin, d_beta, d_frozen, d_windows, y, nan_lost, spike, spike_any, stuck_on,
+                stuck_idx, stuck_val, ys, limit, rate, u_prev, report, u_cmd, saturated, rate_limited, Z, ctl):
     """Periods ``k0 … k1 − 1`` (module docstring).  Returns ``(code, k)``: ``k`` the period the code
     concerns (for DONE, ``k1``).  ``ctl`` is the controller's part (``PDController._kernel_args``), ``Z``
     its excitation window's buffer; ``y`` receives each measurement; the sensor's faults (``spike`` rows

@@ -80,8 +80,8 @@ class CompiledPlant:
 class ParametricTrace:
     """``fg`` and the period's RK4 advance of a plant traced once with some of its parameters as inputs.
 
-    For plant drift (:mod:`lbdnn.faults`, :func:`drift_trace`): a drifting plant is a new plant every period of the ramp, and
-    tracing each costs milliseconds.  Traced with the drifting fields of ``plant.params`` as CasADi
+    For plant drift (:mod:`lbdnn.faults`, :func:`drift_trace`): a drifting plant is a new plant every
+    period of the ramp, and tracing each costs milliseconds.  Traced with the drifting fields of ``plant.params`` as CasADi
     symbols (``plant.with_params`` given symbols), the graph serves every drifted copy: :meth:`bind`
     gives one of them its trace at its own values.  ``values(params)`` flattens those fields in the
     graph's order (a vector parameter entry by entry).  Raises where the plant cannot take symbols for
