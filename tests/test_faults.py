@@ -496,7 +496,7 @@ def test_drifted_copies_share_one_parametric_trace():
     values — its f, g those of its own equations — and the UUV, whose parameters need numbers, drifts
     untraced with the reason kept."""
     from lbdnn.faults import FaultInjector
-    from lbdnn.plants.compiled_model import BoundTrace, drift_trace
+    from lbdnn.plants.compiled_model import ParametricTrace, drift_trace
     from lbdnn.plants.ops import NUMPY
 
     plant = TwoLink().compile()
@@ -508,7 +508,7 @@ def test_drifted_copies_share_one_parametric_trace():
     seen = []                                    # the copies themselves: an id() of a freed one can recur
     for k in (10, 11, 50, 99):
         P = inj.plant_at(k, 0.01 * k)
-        assert isinstance(P.compiled, BoundTrace) and P.compiled.trace is inj.drift_trace
+        assert isinstance(P.compiled, ParametricTrace) and P.compiled.trace is inj.drift_trace
         assert P.params.f1 == pytest.approx(5.3 * (1 + 0.01 * k)) and P.params.p3 == pytest.approx(0.242 * (1 + 0.01 * k))
         seen.append(P)
         x, xd = rng.normal(0, 0.5, 2), rng.normal(0, 0.5, 2)

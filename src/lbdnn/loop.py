@@ -242,25 +242,29 @@ def _tapes(plant, reference, substeps, inj=None):
     fg, ref = model_tapes(plant, reference)
     cp = plant.compiled
     unrolled = substeps if substeps <= cp.UNROLL else 1
-    cache = cp.__dict__.setdefault("_tapes", {})
-    if ("advance", unrolled) not in cache:
-        cache[("advance", unrolled)] = make_tape(cp._build_advance(unrolled))
-    out = {"advance": cache[("advance", unrolled)], "advance_calls": substeps // unrolled, "plant_fg": fg,
-           "log_ref": ref, "drift_fg": fg, "drift_advance": cache[("advance", unrolled)]}
+    adv = _advance_tape(cp, unrolled)
+    out = {"advance": adv, "advance_calls": substeps // unrolled, "plant_fg": fg, "log_ref": ref,
+           "drift_fg": fg, "drift_advance": adv}
     trace = inj.drift_trace if inj is not None else None
     if trace is not None:
-        tc = trace._tapes
+        tc = trace.__dict__.setdefault("_tapes", {})
         if "fg" not in tc:
             tc["fg"] = make_tape(trace._fg_fn)
-        if ("advance", unrolled) not in tc:
-            tc[("advance", unrolled)] = make_tape(trace.build_advance(unrolled))
-        out["drift_fg"], out["drift_advance"] = tc["fg"], tc[("advance", unrolled)]
+        out["drift_fg"], out["drift_advance"] = tc["fg"], _advance_tape(trace, unrolled)
         n, m, q = plant.n, plant.m, trace.size
         for key, ins, outs in (("drift_fg", (n, n, q), (n, n * m)), ("drift_advance", (2 * n, m, 1, q), (2 * n,))):
             if (out[key].sizes_in, out[key].sizes_out) != (ins, outs):
                 raise Untranslatable(f"the drifting plant's traced {key[6:]} has inputs {out[key].sizes_in} and "
                                      f"outputs {out[key].sizes_out}")
     return out
+
+
+def _advance_tape(cp, unrolled: int):
+    """The tape of ``unrolled`` RK4 steps of the traced plant ``cp``, made once and kept with it."""
+    cache = cp.__dict__.setdefault("_tapes", {})
+    if ("advance", unrolled) not in cache:
+        cache[("advance", unrolled)] = make_tape(cp._build_advance(unrolled))
+    return cache[("advance", unrolled)]
 
 
 def _fault_part(sensor, actuator, nan_is_lost, t, n, m):

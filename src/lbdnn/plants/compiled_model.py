@@ -17,6 +17,8 @@ own plant objects).
 """
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 
 from ..integrate import rk4
@@ -29,27 +31,41 @@ CHECK_POINTS = 3
 
 
 class CompiledPlant:
-    """``fg`` and ``advance`` of one plant instance through CasADi functions traced from its ``dynamics``."""
+    """``fg`` and ``advance`` of one plant instance through CasADi functions traced from its ``dynamics``.
 
-    def __init__(self, plant):
+    ``names``: fields of ``plant.params`` traced as symbols, an extra last input ``P`` of every function
+    (for drift: :class:`ParametricTrace`); none by default, the parameters then folded in as constants.
+    """
+
+    def __init__(self, plant, names=()):
         import casadi as ca
 
         from .ops import casadi_ops
 
         self.n, self.m = n, m = plant.n, plant.m
+        self.names = tuple(names)
+        syms, cols = {}, []
+        for name in self.names:
+            v = getattr(plant.params, name)
+            s = ca.SX.sym(name, len(v)) if isinstance(v, (tuple, list)) else ca.SX.sym(name)
+            syms[name] = tuple(s[i] for i in range(len(v))) if isinstance(v, (tuple, list)) else s
+            cols.append(s)
+        self._P = [ca.vertcat(*cols)] if cols else []     # the parameter input, when there is one
+        self.size = int(self._P[0].numel()) if cols else 0
         x, xd = ca.SX.sym("x", n), ca.SX.sym("xdot", n)
-        f, g = plant.dynamics(x, xd, casadi_ops())
+        f, g = (plant.with_params(**syms) if syms else plant).dynamics(x, xd, casadi_ops())
         f, g = ca.densify(ca.SX(f)), ca.densify(ca.SX(g))   # the buffers hold every entry, structural zeros too
         if f.numel() != n or g.shape != (n, m):
             raise ValueError(f"traced f has {f.numel()} entries and g shape {g.shape}; the plant says n = {n}, m = {m}")
         self._ca = ca
-        self._fg_fn = ca.Function("fg", [x, xd], [ca.reshape(f, n, 1), g])
+        self._fg_fn = ca.Function("fg_p" if cols else "fg", [x, xd, *self._P], [ca.reshape(f, n, 1), g])
         self._fg = Buffered(self._fg_fn)          # g comes out column-major, CasADi's layout
         self._advance: dict[int, Buffered] = {}
+        self._extra: tuple = ()                   # the value of P in fg and advance (see ParametricTrace.at)
 
     def fg(self, x, xdot) -> tuple[np.ndarray, np.ndarray]:
         """``(f, g)`` at ``x`` and ``xdot`` (fresh arrays, shapes ``(n,)`` and ``(n, m)``)."""
-        f, g = self._fg(x, xdot)
+        f, g = self._fg(x, xdot, *self._extra)
         return f.copy(), g.reshape(self.m, self.n).T.copy()
 
     #: up to this many RK4 steps are traced as one function; more (``sim.substeps`` allows 1000) repeat
@@ -63,62 +79,37 @@ class CompiledPlant:
         if call is None:
             call = self._advance[unrolled] = Buffered(self._build_advance(unrolled))
         for _ in range(steps // unrolled):
-            X = call(X, u, h)[0]
+            X = call(X, u, h, *self._extra)[0]
         return X.copy()
 
     def _build_advance(self, steps: int):
-        ca, n, fg = self._ca, self.n, self._fg_fn
+        ca, n, fg, P = self._ca, self.n, self._fg_fn, self._P
         X, u, h = ca.SX.sym("X", 2 * n), ca.SX.sym("u", self.m), ca.SX.sym("h")
 
         def deriv(Z):
-            f, g = fg(Z[:n], Z[n:])
+            f, g = fg(Z[:n], Z[n:], *P)
             return ca.vertcat(Z[n:], f + ca.mtimes(g, u))
 
-        return ca.Function(f"advance{steps}", [X, u, h], [ca.densify(rk4(deriv, X, h, steps))])
+        return ca.Function(f"advance{steps}" + ("_p" if P else ""), [X, u, h, *P],
+                           [ca.densify(rk4(deriv, X, h, steps))])
 
 
-class ParametricTrace:
-    """``fg`` and the period's RK4 advance of a plant traced once with some of its parameters as inputs.
+class ParametricTrace(CompiledPlant):
+    """A plant traced once with some of its parameters as inputs (:class:`CompiledPlant` with ``names``).
 
     For plant drift (:mod:`lbdnn.faults`, :func:`drift_trace`): a drifting plant is a new plant every
-    period of the ramp, and tracing each costs milliseconds.  Traced with the drifting fields of ``plant.params`` as CasADi
-    symbols (``plant.with_params`` given symbols), the graph serves every drifted copy: :meth:`bind`
-    gives one of them its trace at its own values.  ``values(params)`` flattens those fields in the
-    graph's order (a vector parameter entry by entry).  Raises where the plant cannot take symbols for
-    them (e.g. a ``with_params`` that inverts a matrix numerically) or the traced graph disagrees with
-    the plant's numpy evaluation.
+    period of the ramp, and tracing each costs milliseconds.  Traced with the drifting fields of
+    ``plant.params`` as CasADi symbols (``plant.with_params`` given symbols), the graph serves every
+    drifted copy: :meth:`bind` gives one of them the trace at its own values (:meth:`at`).
+    ``values(params)`` flattens those fields in the graph's order (a vector parameter entry by entry).
+    Raises where the plant cannot take symbols for them (e.g. a ``with_params`` that inverts a matrix
+    numerically) or the traced graph disagrees with the plant's numpy evaluation.
     """
 
     def __init__(self, plant, names):
-        import casadi as ca
-
-        from .ops import casadi_ops
-
-        self.names = tuple(names)
-        self.n, self.m = n, m = plant.n, plant.m
-        syms, cols = {}, []
-        for name in self.names:
-            v = getattr(plant.params, name)
-            if isinstance(v, (tuple, list)):
-                s = ca.SX.sym(name, len(v))
-                syms[name] = tuple(s[i] for i in range(len(v)))
-            else:
-                s = ca.SX.sym(name)
-                syms[name] = s
-            cols.append(s)
-        P = ca.vertcat(*cols)
-        x, xd = ca.SX.sym("x", n), ca.SX.sym("xdot", n)
-        f, g = plant.with_params(**syms).dynamics(x, xd, casadi_ops())
-        f, g = ca.densify(ca.SX(f)), ca.densify(ca.SX(g))
-        if f.numel() != n or g.shape != (n, m):
-            raise ValueError(f"traced f has {f.numel()} entries and g shape {g.shape}; the plant says n = {n}, m = {m}")
-        self.size = int(P.numel())
-        self._ca = ca
-        self._fg_fn = ca.Function("fg_p", [x, xd, P], [ca.reshape(f, n, 1), g])
-        self._fg = Buffered(self._fg_fn)
-        self._advance: dict[int, Buffered] = {}
-        self._tapes: dict = {}
-        reason = _check(plant, BoundTrace(self, self.values(plant.params)))
+        super().__init__(plant, names)
+        self.trace = self
+        reason = _check(plant, self.at(self.values(plant.params)))
         if reason:
             raise ValueError(reason)
 
@@ -130,50 +121,21 @@ class ParametricTrace:
             out.extend(float(a) for a in v) if isinstance(v, (tuple, list)) else out.append(float(v))
         return np.array(out)
 
+    def at(self, values: np.ndarray) -> "ParametricTrace":
+        """This trace at the parameter values ``values`` (it shares the graph, its buffers and its RK4
+        functions; ``trace`` is this one)."""
+        view = copy.copy(self)
+        view._extra = (values,)
+        return view
+
     def bind(self, plant):
         """``plant`` (a copy of the traced one with other values of the drifting fields) with this graph as its
         trace at its values; returns ``plant``."""
         from ..traced import fingerprint
 
-        plant.__dict__.update(_compiled=BoundTrace(self, self.values(plant.params)), _compile_note="",
+        plant.__dict__.update(_compiled=self.at(self.values(plant.params)), _compile_note="",
                               _compile_fp=fingerprint(plant))
         return plant
-
-    def build_advance(self, steps: int):
-        """``[x, ẋ]`` after ``steps`` RK4 steps of size ``h`` with ``u`` held, at the parameters ``P``."""
-        ca, n, fg = self._ca, self.n, self._fg_fn
-        X, u, h, P = ca.SX.sym("X", 2 * n), ca.SX.sym("u", self.m), ca.SX.sym("h"), ca.SX.sym("P", self.size)
-
-        def deriv(Z):
-            f, g = fg(Z[:n], Z[n:], P)
-            return ca.vertcat(Z[n:], f + ca.mtimes(g, u))
-
-        return ca.Function(f"advance{steps}_p", [X, u, h, P], [ca.densify(rk4(deriv, X, h, steps))])
-
-
-class BoundTrace:
-    """A :class:`ParametricTrace` at one plant's parameter values: what :class:`CompiledPlant` offers
-    (``fg``, ``advance``), for a drifted plant."""
-
-    UNROLL = CompiledPlant.UNROLL
-
-    def __init__(self, trace: ParametricTrace, values: np.ndarray):
-        self.trace, self.values = trace, values
-        self.n, self.m = trace.n, trace.m
-
-    def fg(self, x, xdot) -> tuple[np.ndarray, np.ndarray]:
-        f, g = self.trace._fg(x, xdot, self.values)
-        return f.copy(), g.reshape(self.m, self.n).T.copy()
-
-    def advance(self, X, u, h: float, steps: int) -> np.ndarray:
-        tr = self.trace
-        unrolled = steps if steps <= self.UNROLL else 1
-        call = tr._advance.get(unrolled)
-        if call is None:
-            call = tr._advance[unrolled] = Buffered(tr.build_advance(unrolled))
-        for _ in range(steps // unrolled):
-            X = call(X, u, h, self.values)[0]
-        return X.copy()
 
 
 def drift_trace(plant, names) -> tuple[ParametricTrace | None, str]:
