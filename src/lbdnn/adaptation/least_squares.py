@@ -421,14 +421,21 @@ def gain_step(G, H, y, dt, beta0, kappa0, lam_min, lam_max, st, v, Kt, Wt, S, L,
 
 
 @kernel
-def gamma_spectrum(G, Wt, st):
-    """All eigenvalues of Γ, ascending, from its storage (overwritten): the deferred update written, the
-    upper triangle mirrored (as :attr:`LeastSquaresGain.Gamma` reads it), then LAPACK's ``eigvalsh``."""
+def materialize_symmetric(G, Wt, st):
+    """Γ itself in G, exactly symmetric: the deferred update written, the upper triangle mirrored (as
+    :attr:`LeastSquaresGain.Gamma` reads it)."""
     materialize(G, Wt, st)
     p = G.shape[0]
     for j in range(p):
         for q in range(j):
             G[j, q] = G[q, j]
+
+
+@kernel
+def gamma_spectrum(G, Wt, st):
+    """All eigenvalues of Γ, ascending, from its storage (overwritten, :func:`materialize_symmetric`), by
+    LAPACK's ``eigvalsh``."""
+    materialize_symmetric(G, Wt, st)
     return np.linalg.eigvalsh(G)
 
 
@@ -450,11 +457,8 @@ def gamma_extremes(G, Wt, st, x, steps):
     receives the Ritz vector of ``θ_min``: passed to the next call (Γ moves little between windows), it
     makes that call start near Γ's lowest eigenvector, which a cold start resolves slowly (λ_min(Γ) sits
     close to 0 against a spread of κ0)."""
-    materialize(G, Wt, st)
+    materialize_symmetric(G, Wt, st)
     p = G.shape[0]
-    for j in range(p):
-        for q in range(j):
-            G[j, q] = G[q, j]
     k = min(steps, p)
     Q = np.zeros((k, p))
     alpha = np.zeros(k)
