@@ -98,6 +98,15 @@ def corpus_results(tmp_path_factory):
         res["outputs"] = {name: (out / name).is_file() for name in case.get("outputs", [])}
         return case["id"], res
 
+    # The cases' time limit is for lbdnn's own work: the kernels are compiled here first, without a limit (on
+    # an empty cache a case would otherwise spend most of its limit compiling, beside the other worker).
+    import contextlib
+    import io
+
+    from lbdnn.cli import main
+    with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
+        assert main(["run", "two-link", "--methods", "composite,tracking,observer,pd", "--duration", "0.2",
+                     "--out", str(root / "warm-up"), "--no-progress"]) in (0, None)
     with cf.ThreadPoolExecutor(max_workers=2) as ex:
         return dict(ex.map(one, CASES))
 
