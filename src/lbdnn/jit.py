@@ -57,6 +57,9 @@ if not getattr(_numba_config, "CACHE_DIR", ""):   # numba was imported before us
 _FLAGS = dict(cache=True, nogil=True, error_model="numpy", fastmath={"contract", "reassoc"})
 
 
+from numba.extending import intrinsic  # noqa: E402,F401 — for the few kernels that speak LLVM (lbdnn.tape)
+
+
 def kernel(fn):
     """Compile ``fn`` with numba (nopython, cached); ``fn.py_func`` stays the eager reference."""
     return numba.njit(**_FLAGS)(fn)
@@ -67,4 +70,4 @@ def eager(fn):
     return getattr(fn, "py_func", fn)
 
 
-__all__ = ["cache_dir", "kernel", "eager", "numba"]
+__all__ = ["cache_dir", "kernel", "eager", "intrinsic", "numba"]

@@ -32,7 +32,8 @@ from .controllers.sample import (APPLIED, COMPOSITE, COMPOSITE_EULER, DEFINITENE
                                  LAM, MEASUREMENT, NO_NET, PENDING, PINV, STATUS, STUCK_HELD, T_PREV, WINDOW, WINDOWS,
                                  controller_sample, model_tapes, network_f, tape_fg, tape_reference, work)
 from .jit import kernel
-from .tape import Untranslatable, make_tape, run_tape
+from . import tape_native
+from .tape import Untranslatable, evaluate, make_tape
 
 
 @kernel
@@ -142,8 +143,7 @@ def closed_loop(k0, k1, dt, times, X, noise, lost, bound, plant_fg, plant_w, adv
                     matvec(g_s, u, gu_s)
         # the log, as the Python loop keeps it
         if drifted:
-            run_tape(dfg_tape[0], dfg_tape[1], dfg_tape[2], dfg_tape[3], dfg_tape[4], dfg_w,
-                     np.concatenate((X, pk)), fgo)
+            evaluate(dfg_tape, dfg_w, np.concatenate((X, pk)), fgo)
             for i in range(n):
                 fk[i] = fgo[i]
         else:
@@ -181,11 +181,9 @@ def closed_loop(k0, k1, dt, times, X, noise, lost, bound, plant_fg, plant_w, adv
             Xn[i] = X[i]
         for _ in range(adv_calls):
             if drifted:
-                xin = np.concatenate((Xn, u, hh, pk))
-                run_tape(dadv_tape[0], dadv_tape[1], dadv_tape[2], dadv_tape[3], dadv_tape[4], dadv_w, xin, Xn)
+                evaluate(dadv_tape, dadv_w, np.concatenate((Xn, u, hh, pk)), Xn)
             else:
-                xin = np.concatenate((Xn, u, hh))
-                run_tape(adv_tape[0], adv_tape[1], adv_tape[2], adv_tape[3], adv_tape[4], adv_w, xin, Xn)
+                evaluate(adv_tape, adv_w, np.concatenate((Xn, u, hh)), Xn)
         for i in range(2 * n):
             X[i] = Xn[i]
         nx = math.sqrt(X.dot(X))
@@ -329,6 +327,7 @@ def run(plant, controller, reference, opt, X, noise, lost, t, log, progress, che
     Xc = np.array(X, dtype=float)
     faults = _fault_part(sensor, actuator, ctrl.nan_is_lost, t, n, m)
     ws = {k: work(tp[k]) for k in ("plant_fg", "advance", "log_ref", "drift_fg", "drift_advance")}
+    pg = {k: tape_native.program(tp[k]) for k in ws}   # machine code where it compiles (same numbers)
     test_every = log.every if log.f_test is not None else 0
 
     def z_buffer():                                  # room for a whole window: a chunk ends where one closes
@@ -359,10 +358,10 @@ def run(plant, controller, reference, opt, X, noise, lost, t, log, progress, che
             k1 = min(k1, next_progress)
         try:
             code, kk = closed_loop(k, k1, dt, t, Xc, noise_view, lost, float(opt.divergence_bound),
-                                   tp["plant_fg"].arrays(), ws["plant_fg"], tp["advance"].arrays(), ws["advance"],
+                                   pg["plant_fg"], ws["plant_fg"], pg["advance"], ws["advance"],
                                    float(dt / opt.substeps), int(tp["advance_calls"]),
-                                   tp["drift_fg"].arrays(), ws["drift_fg"], tp["drift_advance"].arrays(),
-                                   ws["drift_advance"], p_nom, p_fac, tp["log_ref"].arrays(), ws["log_ref"],
+                                   pg["drift_fg"], ws["drift_fg"], pg["drift_advance"],
+                                   ws["drift_advance"], p_nom, p_fac, pg["log_ref"], ws["log_ref"],
                                    log.xs, log.us, log.f_true, f_est, d_theta, d_gamma, d_lmin, d_beta, d_frozen,
                                    d_windows, *faults, Z, ctl)
         except LbdnnError:

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .jit import kernel
+from .jit import intrinsic, kernel
 
 # The instruction codes of CasADi 3.6–3.7 (``casadi.OP_*``), checked against the installed CasADi when a
 # tape is made; as literals here so that the interpreter's branches are compile-time constants.
@@ -58,6 +58,11 @@ class Tape:
     def arrays(self) -> tuple:
         """``(op, a, b, o, c)`` — what :func:`run_tape` takes before its work, input and output vectors."""
         return self.op, self.a, self.b, self.o, self.c
+
+    def program(self, native: int = 0) -> tuple:
+        """``(op, a, b, o, c, native)`` — what :func:`evaluate` takes: the arrays and the address of the
+        tape's machine code in this process (:func:`lbdnn.tape_native.program` fills it; 0: none)."""
+        return self.op, self.a, self.b, self.o, self.c, int(native)
 
 
 def make_tape(fn) -> Tape:
@@ -210,3 +215,35 @@ def run_tape(op, a, b, o, c, w, x, y):
         else:
             return k
     return -1
+
+
+@intrinsic
+def _call_native(typingctx, fn, x, y):
+    """Call the machine code at address ``fn`` as ``void f(double *x, double *y)`` on the arrays' data."""
+    from llvmlite import ir
+    from numba.core import types
+
+    vec = types.Array(types.float64, 1, "C")
+    if not (isinstance(fn, types.Integer) and x == vec and y == vec):   # the code reads x and y densely
+        return None
+
+    def codegen(context, builder, sig, args):
+        ptr = ir.DoubleType().as_pointer()
+        f = builder.inttoptr(args[0], ir.FunctionType(ir.VoidType(), [ptr, ptr]).as_pointer())
+        xs = context.make_array(sig.args[1])(context, builder, args[1])
+        ys = context.make_array(sig.args[2])(context, builder, args[2])
+        builder.call(f, [xs.data, ys.data])
+        return context.get_dummy_value()
+
+    return types.void(fn, x, y), codegen
+
+
+@kernel
+def evaluate(program, w, x, y):
+    """Run a tape given as :meth:`Tape.program`: its machine code where it has one, else :func:`run_tape`
+    (the same numbers: the machine code performs the same operations in the same order)."""
+    op, a, b, o, c, native = program
+    if native != 0:
+        _call_native(native, x, y)
+    else:
+        run_tape(op, a, b, o, c, w, x, y)

@@ -22,6 +22,7 @@ from ..network import MLP, Network
 from ..plants.base import Plant
 from ..references import Reference
 from ..network_resnet import ResNet
+from .. import tape_native
 from ..tape import Untranslatable
 from .base import Controller, check_pinv_status
 from . import sample as ks
@@ -111,6 +112,12 @@ class PDController(Controller):
     def _num_params(self) -> int:
         return 0
 
+    def __getstate__(self):
+        # the compiled sample's arguments hold machine-code addresses of this process: made again after a copy
+        state = self.__dict__.copy()
+        state["_ctl"] = None
+        return state
+
     def reset(self) -> None:
         super().reset()
         self._pending = False
@@ -197,7 +204,8 @@ class PDController(Controller):
                 obs_args = obs.kernel_args() if obs is not None else self._no_obs
                 flags, r_f, r_hat, integral, r_tilde0, _, r_tilde, f_hat = obs_args
                 s, n, m = self._prev, self.n, self.plant.m
-                args = (self._si, self._sf, self._fp, fg.arrays(), ks.work(fg), ref.arrays(), ks.work(ref),
+                args = (self._si, self._sf, self._fp, tape_native.program(fg), ks.work(fg), tape_native.program(ref),
+                        ks.work(ref),
                         law, net, int(obs is not None), int(obs is not None and obs._keeps_r), *net_args,
                         *law_args, flags, r_f, r_hat, integral, r_tilde0, r_tilde, f_hat,
                         s.e, s.r, s.gu, s.xdd_ref, s.H, s.E, s.g, self._window(),

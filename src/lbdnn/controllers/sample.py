@@ -24,7 +24,7 @@ from ..adaptation.tracking import tracking_step
 from ..jit import kernel
 from ..network import mlp_forward, mlp_forward_jacobian
 from ..network_resnet import resnet_forward, resnet_forward_jacobian
-from ..tape import Untranslatable, make_tape, run_tape
+from ..tape import Untranslatable, evaluate, make_tape
 from .base import g_pinv_solve
 
 @kernel
@@ -122,9 +122,8 @@ def network_f(code, x, theta, offs, rows, k, L, nout, kind, Phi, D, h, y):
 @kernel
 def tape_fg(tape, w, X, n, f, g):
     """``f``, ``g`` at ``X = [x, ẋ]`` through a plant's fg tape (``g`` comes out column-major)."""
-    op, a, b, o, c = tape
     out = np.empty(n + g.size)
-    run_tape(op, a, b, o, c, w, X, out)
+    evaluate(tape, w, X, out)
     m = g.shape[1]
     for i in range(n):
         f[i] = out[i]
@@ -135,12 +134,11 @@ def tape_fg(tape, w, X, n, f, g):
 @kernel
 def tape_reference(tape, w, t, xr, vr, ar):
     """``(x_d, ẋ_d, ẍ_d)`` at ``t`` through a reference's tape."""
-    op, a, b, o, c = tape
     n = xr.shape[0]
     tt = np.empty(1)
     tt[0] = t
     out = np.empty(3 * n)
-    run_tape(op, a, b, o, c, w, tt, out)
+    evaluate(tape, w, tt, out)
     for i in range(n):
         xr[i] = out[i]
         vr[i] = out[n + i]
