@@ -53,3 +53,29 @@ def test_reference_engine_is_the_same_kernel_run_eagerly():
     np.testing.assert_allclose(y2, y, rtol=1e-13, atol=1e-13)
     np.testing.assert_allclose(J2, J, rtol=1e-13, atol=1e-13)
     assert eager(mlp_forward_jacobian) is not mlp_forward_jacobian
+
+
+def test_borrowed_arrays_are_the_owners_data_without_a_reference_count():
+    """lbdnn.jit.borrowed: in Python the object itself; in a kernel views of the same memory (writes reach
+    the owner, shapes and strides kept, nested tuples and scalars passed through) that numba's reference
+    counting skips (a view with no meminfo: ``numba.carray``'s kind)."""
+    import sys as _sys
+
+    from lbdnn.jit import borrowed, numba
+
+    @numba.njit
+    def write_through(tup):
+        a, (b, s), c = borrowed(tup)
+        a[0] += s
+        b[1, 0] = b.shape[0] * 10 + b.shape[1]
+        c[:] = 7.0                     # a strided view: its strides are kept
+        return a.sum()
+
+    a, b, base = np.zeros(3), np.zeros((2, 3)), np.zeros(6)
+    c = base[::2]
+    tup = (a, (b, 2.5), c)
+    assert borrowed(tup) is tup
+    counts = [_sys.getrefcount(x) for x in (a, b, base)]
+    assert write_through(tup) == 2.5
+    assert a[0] == 2.5 and b[1, 0] == 23.0 and base.tolist() == [7.0, 0.0, 7.0, 0.0, 7.0, 0.0]
+    assert [_sys.getrefcount(x) for x in (a, b, base)] == counts

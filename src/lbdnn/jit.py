@@ -57,7 +57,8 @@ if not getattr(_numba_config, "CACHE_DIR", ""):   # numba was imported before us
 _FLAGS = dict(cache=True, nogil=True, error_model="numpy", fastmath={"contract", "reassoc"})
 
 
-from numba.extending import intrinsic  # noqa: E402,F401 — for the few kernels that speak LLVM (lbdnn.tape)
+from numba.core import cgutils as _cgutils, types as _types  # noqa: E402
+from numba.extending import intrinsic, overload  # noqa: E402 — for the few kernels that speak LLVM (lbdnn.tape)
 
 
 def kernel(fn):
@@ -65,9 +66,46 @@ def kernel(fn):
     return numba.njit(**_FLAGS)(fn)
 
 
+def borrowed(x):
+    """``x`` itself; in a kernel, ``x``'s arrays (``x`` an array or a tuple, nested) as views that carry no
+    reference count.
+
+    numba counts references to an array atomically each time one is passed to a call; the closed loop
+    passes some sixty per period (≈ 40 % of a PD period went to ``NRT_incref``/``NRT_decref``).  A view
+    without a count is what ``numba.carray`` makes: the same data, shape and strides.  Use it only on
+    arrays the kernel's caller owns for the whole call (its arguments), never on one the kernel allocates.
+    """
+    return x
+
+
+def _borrow(context, builder, ty, val):
+    if isinstance(ty, _types.Array):
+        src = context.make_array(ty)(context, builder, val)
+        view = context.make_array(ty)(context, builder)
+        for field in ("nitems", "itemsize", "data", "shape", "strides"):
+            setattr(view, field, getattr(src, field))
+        view.meminfo = _cgutils.get_null_value(view.meminfo.type)
+        view.parent = _cgutils.get_null_value(view.parent.type)
+        return view._getvalue()
+    if isinstance(ty, _types.BaseTuple):
+        return context.make_tuple(builder, ty, [_borrow(context, builder, t, builder.extract_value(val, i))
+                                                for i, t in enumerate(ty.types)])
+    return val
+
+
+@intrinsic
+def _borrowed(typingctx, x):
+    return x(x), lambda context, builder, sig, args: _borrow(context, builder, sig.args[0], args[0])
+
+
+@overload(borrowed)
+def _borrowed_overload(x):
+    return lambda x: _borrowed(x)
+
+
 def eager(fn):
     """The eagerly run Python source of a kernel (itself for a plain function)."""
     return getattr(fn, "py_func", fn)
 
 
-__all__ = ["cache_dir", "kernel", "eager", "intrinsic", "numba"]
+__all__ = ["borrowed", "cache_dir", "kernel", "eager", "intrinsic", "numba"]

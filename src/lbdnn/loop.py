@@ -5,8 +5,9 @@ measurement chain (noise, the sensor's faults, feedback loss and dropouts), the 
 actuator chain (saturation, rate limit, the applied input reported back), the log and the plant's RK4
 period.  The controller's sample is :func:`lbdnn.controllers.sample.controller_sample`, the kernel its
 ``step()`` calls (the stored sample's advance, then the closed-loop or the open-loop law); the plant's
-period and the logged reference run as tapes of their traced graphs (:mod:`lbdnn.tape`), so nothing is
-compiled per plant and the kernel is cached like every other.  Its state is the controller objects' own
+period and the logged reference run as tapes of their traced graphs (:mod:`lbdnn.tape`: their machine code,
+:mod:`lbdnn.tape_native`, or the interpreter), so the kernel itself is the same for every plant and cached
+like every other.  Its state is the controller objects' own
 arrays (θ̂, Γ and its certificates, the observer, the stored sample, the sample's flags and times), so a
 run can leave the loop at any period and go on in Python.
 
@@ -31,7 +32,7 @@ from .controllers.feedback import PDController
 from .controllers.sample import (APPLIED, COMPOSITE, COMPOSITE_EULER, DEFINITENESS, DIVERGED, DONE, HAS_PREV, K_AT,
                                  LAM, MEASUREMENT, NO_NET, PENDING, PINV, STATUS, STUCK_HELD, T_PREV, WINDOW, WINDOWS,
                                  controller_sample, model_tapes, network_f, tape_fg, tape_reference, work)
-from .jit import kernel
+from .jit import borrowed, kernel
 from . import tape_native
 from .tape import Untranslatable, evaluate, make_tape
 
@@ -50,6 +51,11 @@ def closed_loop(k0, k1, dt, times, X, noise, lost, bound, plant_fg, plant_w, adv
     true plant is the drifting one's graph (``dfg_tape``, ``dadv_tape``: its parameters as the last
     input) at ``p_nom · p_fac[k]``, as :meth:`lbdnn.faults.FaultInjector.plant_at` scales them (``p_fac``
     empty: no drift)."""
+    # the caller owns every array for the whole call: the calls below pass them without counting references
+    ctl = borrowed(ctl)
+    (y, Z, X, plant_fg, plant_w, adv_tape, adv_w, dfg_tape, dfg_w, dadv_tape, dadv_w, log_ref_tape, log_ref_w) = \
+        borrowed((y, Z, X, plant_fg, plant_w, adv_tape, adv_w, dfg_tape, dfg_w, dadv_tape, dadv_w, log_ref_tape,
+                  log_ref_w))
     (si, sf, fp, model_fg, model_w, ref_tape, ref_w, law, net, has_obs, obs_keeps_r,
      theta, offs, rows, nk, nL, nout, nkind, Phi, D, nh, B, Bn,
      G, st, lv, lKt, lWt, lS, lL, lGy, lGv, lev, w1, w2, w3, hv, z,

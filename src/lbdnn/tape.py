@@ -3,10 +3,14 @@
 CasADi evaluates a traced SX function by walking its instructions (``w[o] = w[a] * w[b]`` …).  The same
 list, stored as integer and float arrays, is run here by :func:`run_tape`, a numba kernel: the plant's
 and the reference's graphs can then be evaluated inside compiled code (the simulator's compiled loop)
-with nothing compiled per plant — the interpreter is compiled once, the graph is its data.  Each
+with no kernel compiled per plant — the interpreter is compiled once, the graph is its data.  Each
 instruction is the same IEEE operation CasADi performs, in the same order, so the results are CasADi's
 bit for bit (tested).  A graph with an instruction not listed in :data:`OPS` has no tape
 (:class:`Untranslatable`); its owner keeps CasADi's own evaluation.
+
+Kernels run a tape through :func:`evaluate`, which takes :meth:`Tape.program`: where the tape has machine
+code (:mod:`lbdnn.tape_native`: the same instructions, translated one for one, 3–9× faster) it calls that,
+else the interpreter.
 """
 from __future__ import annotations
 

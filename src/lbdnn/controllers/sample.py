@@ -21,7 +21,7 @@ from ..adaptation.diagnostics import window_add
 from ..adaptation.least_squares import matvec
 from ..adaptation.observer import observer_advance, observer_estimate
 from ..adaptation.tracking import tracking_step
-from ..jit import kernel
+from ..jit import borrowed, kernel
 from ..network import mlp_forward, mlp_forward_jacobian
 from ..network_resnet import resnet_forward, resnet_forward_jacobian
 from ..tape import Untranslatable, evaluate, make_tape
@@ -199,6 +199,13 @@ def controller_sample(t, y, lost, Z, si, sf, fp, model_fg, model_w, ref_tape, re
     ignored when ``lost``; ``Z`` the excitation window's row buffer (0 rows: none, or no room needed); the
     input into ``u``.  Returns DONE, WINDOW (an excitation window closed: the
     caller decomposes it), DEFINITENESS (``sf[LAM]``) or PINV (``si[STATUS]``, ``g_s`` the ``g``)."""
+    # the caller owns every array for the whole call: the calls below pass them without counting references
+    (y, Z, si, sf, fp, model_fg, model_w, ref_tape, ref_w, theta, offs, rows, Phi, D, nh, B, Bn, G, st, lv, lKt, lWt,
+     lS, lL, lGy, lGv, lev, w1, w2, w3, hv, z, obs_flags, r_f, r_hat, integral, r_tilde0, r_tilde, f_hat, e_s, r_s,
+     gu_s, xdd_s, H_s, E_s, g_s, u, xr, vr, ar, phi, fk, g, Xd) = borrowed(
+        (y, Z, si, sf, fp, model_fg, model_w, ref_tape, ref_w, theta, offs, rows, Phi, D, nh, B, Bn, G, st, lv, lKt,
+         lWt, lS, lL, lGy, lGv, lev, w1, w2, w3, hv, z, obs_flags, r_f, r_hat, integral, r_tilde0, r_tilde, f_hat, e_s,
+         r_s, gu_s, xdd_s, H_s, E_s, g_s, u, xr, vr, ar, phi, fk, g, Xd))
     n = xr.shape[0]
     has_net = net != NO_NET
     code = DONE
