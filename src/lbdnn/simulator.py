@@ -59,6 +59,14 @@ class FeedbackSchedule:
         """True when feedback is lost at time ``t`` (inside one of the intervals ``[start, end)``)."""
         return any(a <= t < b for a, b in self.intervals)
 
+    def mask(self, t: np.ndarray) -> np.ndarray:
+        """:meth:`lost` at every time of ``t`` (a bool array; the same comparisons, vectorized)."""
+        t = np.asarray(t, dtype=float)
+        out = np.zeros(t.shape, dtype=bool)
+        for a, b in self.intervals:
+            out |= (a <= t) & (t < b)
+        return out
+
 
 @runtime_checkable
 class Integrator(Protocol):
@@ -230,7 +238,7 @@ class _Measurements:
 
     def __init__(self, opt: SimulationOptions, inj, noise, t: np.ndarray, n: int):
         self.inj, self.noise = inj, noise
-        self.scheduled = np.array([opt.feedback.lost(tk) for tk in t], dtype=bool)
+        self.scheduled = opt.feedback.mask(t)
         self.lost = np.zeros(t.size, dtype=bool)
         faults = opt.faults
         self.sensor_faults = inj is not None and faults.measurement_active

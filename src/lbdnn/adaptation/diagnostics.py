@@ -320,8 +320,7 @@ class ExcitationMonitor:
         for key in self._initial:
             if key == "excitation_windows":
                 continue
-            col = [self._initial[key] if c == 0 else results[c - 1][key] for c in count]
-            diag[key] = col
+            diag[key] = np.array([self._initial[key]] + [r[key] for r in results], dtype=float)[count]
 
 
 # ----------------------------------------------------------------------------- run summary
