@@ -138,3 +138,21 @@ def test_a_copied_controller_makes_its_compiled_arguments_again():
     ctrl.step(0.0, np.zeros(2 * plant.n))
     assert ctrl._ctl is not None
     assert pickle.loads(pickle.dumps(ctrl))._ctl is None
+
+
+def test_the_number_of_compiled_and_of_stored_tapes_is_bounded(tmp_path, monkeypatch):
+    """A sweep over plant parameters makes a new tape per run: the process's code and the cache stay bounded."""
+    monkeypatch.setattr(tape_native, "cache_dir", lambda: tmp_path)
+    monkeypatch.setattr(tape_native, "_addresses", {})
+    monkeypatch.setattr(tape_native, "MAX_LOADED", 3)
+    monkeypatch.setattr(tape_native, "MAX_STORED", 2)
+    x = ca.SX.sym("x", 1)
+    tapes = [make_tape(ca.Function("f", [x], [x * (1.0 + k)])) for k in range(5)]
+    addresses = [tape_native.address(t) for t in tapes]
+    assert all(a != 0 for a in addresses[:3]) and addresses[3:] == [0, 0]
+    assert "MAX_LOADED" in tape_native.note
+    assert len(list((tmp_path / "tapes").glob("*.o"))) == 2
+    y = np.empty(1)
+    for k, t in enumerate(tapes):       # compiled or interpreted, the same numbers
+        evaluate(tape_native.program(t), np.zeros(t.work), np.array([2.0]), y)
+        assert y[0] == 2.0 * (1.0 + k)

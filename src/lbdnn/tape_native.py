@@ -29,8 +29,13 @@ from .jit import cache_dir
 
 #: False (or LBDNN_NATIVE_TAPES=0): every tape runs in the interpreter
 ENABLED = os.environ.get("LBDNN_NATIVE_TAPES", "1") != "0"
-#: LLVM's optimization level for a tape (straight-line code: 2 gains nothing measurable over it)
+#: LLVM's optimization level for a tape (straight-line code: 1, 2 and 3 gave the same object code)
 OPT = 2
+#: tapes compiled in one process at most (a sweep over plant parameters makes a new tape per run; the
+#: code of one stays in memory as long as the process), and object files kept in the cache at most;
+#: beyond them a tape runs in the interpreter, or is compiled without being stored
+MAX_LOADED = 256
+MAX_STORED = 2048
 
 _lock = threading.Lock()
 _engine = None
@@ -171,7 +176,8 @@ def _compile(tape: T.Tape, name: str) -> None:
         obj = tm.emit_object(mod)
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
-            atomic_write_bytes(path, hashlib.sha1(obj).digest() + obj)
+            if sum(1 for _ in os.scandir(path.parent)) < MAX_STORED:
+                atomic_write_bytes(path, hashlib.sha1(obj).digest() + obj)
         except OSError:                 # an unwritable cache costs a compile per process, nothing else
             pass
     engine.add_object_file(llvm.ObjectFileRef.from_data(obj))
@@ -192,6 +198,9 @@ def address(tape: T.Tape) -> int:
     key = _digest(tape)
     with _lock:
         if key not in _addresses:
+            if sum(1 for a in _addresses.values() if a) >= MAX_LOADED:
+                note = f"{MAX_LOADED} tapes are compiled in this process already (MAX_LOADED); the interpreter runs the rest"
+                return 0
             name = f"lbdnn_tape_{key}"
             try:
                 _compile(tape, name)
