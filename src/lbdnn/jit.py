@@ -47,6 +47,8 @@ def cache_dir() -> Path:
 os.environ.setdefault("NUMBA_CACHE_DIR", str(cache_dir()))
 
 import numba  # noqa: E402 — after NUMBA_CACHE_DIR
+from numba.core import cgutils as _cgutils, types as _types  # noqa: E402
+from numba.extending import intrinsic, overload  # noqa: E402 — for the few kernels that speak LLVM
 from numba import config as _numba_config  # noqa: E402
 
 if not getattr(_numba_config, "CACHE_DIR", ""):   # numba was imported before us: point it at the cache anyway
@@ -55,10 +57,6 @@ if not getattr(_numba_config, "CACHE_DIR", ""):   # numba was imported before us
 #: reassociation and contraction only: LLVM may vectorize reductions; NaN/inf semantics are kept (faults and
 #: divergence checks rely on them).
 _FLAGS = dict(cache=True, nogil=True, error_model="numpy", fastmath={"contract", "reassoc"})
-
-
-from numba.core import cgutils as _cgutils, types as _types  # noqa: E402
-from numba.extending import intrinsic, overload  # noqa: E402 — for the few kernels that speak LLVM (lbdnn.tape)
 
 
 def kernel(fn):

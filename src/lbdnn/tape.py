@@ -9,7 +9,7 @@ bit for bit (tested).  A graph with an instruction not listed in :data:`OPS` has
 (:class:`Untranslatable`); its owner keeps CasADi's own evaluation.
 
 Kernels run a tape through :func:`evaluate`, which takes :meth:`Tape.program`: where the tape has machine
-code (:mod:`lbdnn.tape_native`: the same instructions, translated one for one, 3–9× faster) it calls that,
+code (:mod:`lbdnn.tape_native`: the same instructions, translated one for one, 2–9× faster) it calls that,
 else the interpreter.
 """
 from __future__ import annotations
