@@ -444,3 +444,21 @@ class FaultInjector:
         """The drift's factor at each time of ``t`` (what :meth:`plant_at` logs as ``drift_factor``)."""
         dr = self.cfg.drift
         return np.array([dr.multiplier(float(tk)) for tk in t])
+
+    def drift_table(self, t) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(factors, rows, table)`` for the periods starting at the times ``t``: the drift's factor of each,
+        the row of ``table`` holding its drifted parameters (−1 where the factor is 1: the nominal plant) and
+        one row per distinct factor, the values of :meth:`plant_at`'s copy (:func:`scaled_params`) in the
+        order of ``drift_trace`` — what the compiled loop binds the drifting plant's graph to."""
+        fac = self.drift_factors(t)
+        rows = np.full(fac.size, -1, dtype=np.int64)
+        names, nominal, seen, table = self.cfg.drift.parameters, self.nominal, {}, []
+        for k, c in enumerate(fac.tolist()):
+            if c != 1.0:
+                if c not in seen:
+                    seen[c] = len(table)
+                    copy = nominal.with_params(**scaled_params(nominal.params, names, c))
+                    table.append(self.drift_trace.values(copy.params))
+                rows[k] = seen[c]
+        width = table[0].size if table else 0
+        return fac, rows, np.ascontiguousarray(np.reshape(table, (len(table), width)), dtype=float)

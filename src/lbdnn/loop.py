@@ -39,7 +39,7 @@ from .tape import Untranslatable, evaluate, make_tape
 
 @kernel
 def closed_loop(k0, k1, dt, times, X, noise, lost, bound, plant_fg, plant_w, adv_tape, adv_w, adv_h, adv_calls,
-                dfg_tape, dfg_w, dadv_tape, dadv_w, p_nom, p_fac, log_ref_tape, log_ref_w, xs, us, f_true, f_est,
+                dfg_tape, dfg_w, dadv_tape, dadv_w, p_row, p_tab, log_ref_tape, log_ref_w, xs, us, f_true, f_est,
                 d_theta, d_gamma, d_lmin, d_beta, d_frozen, d_windows, y, nan_lost, spike, spike_any, stuck_on,
                 stuck_idx, stuck_val, ys, limit, rate, u_prev, report, u_cmd, saturated, rate_limited, Z, ctl):
     """Periods ``k0 … k1 − 1`` (module docstring).  Returns ``(code, k)``: ``k`` the period the code
@@ -47,15 +47,15 @@ def closed_loop(k0, k1, dt, times, X, noise, lost, bound, plant_fg, plant_w, adv
     its excitation window's buffer; ``y`` receives each measurement; the sensor's faults (``spike`` rows
     added where ``spike_any``, the ``stuck_idx`` entries held while ``stuck_on``), the actuator's
     (``limit``, ``rate``; empty when off) and their logs (``ys``, ``u_cmd``, the flags; 0 rows when off)
-    as :mod:`lbdnn.faults` applies them.  Plant drift: in a period whose factor ``p_fac[k]`` is not 1 the
+    as :mod:`lbdnn.faults` applies them.  Plant drift: in a period whose row ``p_row[k]`` is not −1 the
     true plant is the drifting one's graph (``dfg_tape``, ``dadv_tape``: its parameters as the last
-    input) at ``p_nom · p_fac[k]``, as :meth:`lbdnn.faults.FaultInjector.plant_at` scales them (``p_fac``
-    empty: no drift)."""
+    input) at the parameters ``p_tab[p_row[k]]``, those of :meth:`lbdnn.faults.FaultInjector.plant_at`'s
+    copy (:meth:`~lbdnn.faults.FaultInjector.drift_table`; ``p_row`` empty: no drift)."""
     # the caller owns every array for the whole call: the calls below pass them without counting references
     ctl = borrowed(ctl)
-    (y, Z, X, plant_fg, plant_w, adv_tape, adv_w, dfg_tape, dfg_w, dadv_tape, dadv_w, log_ref_tape, log_ref_w) = \
-        borrowed((y, Z, X, plant_fg, plant_w, adv_tape, adv_w, dfg_tape, dfg_w, dadv_tape, dadv_w, log_ref_tape,
-                  log_ref_w))
+    (y, Z, X, plant_fg, plant_w, adv_tape, adv_w, dfg_tape, dfg_w, dadv_tape, dadv_w, p_tab, log_ref_tape,
+     log_ref_w) = borrowed((y, Z, X, plant_fg, plant_w, adv_tape, adv_w, dfg_tape, dfg_w, dadv_tape, dadv_w, p_tab,
+                            log_ref_tape, log_ref_w))
     (si, sf, fp, model_fg, model_w, ref_tape, ref_w, law, net, has_obs, obs_keeps_r,
      theta, offs, rows, nk, nL, nout, nkind, Phi, D, nh, B, Bn,
      G, st, lv, lKt, lWt, lS, lL, lGy, lGv, lev, w1, w2, w3, hv, z,
@@ -72,15 +72,14 @@ def closed_loop(k0, k1, dt, times, X, noise, lost, bound, plant_fg, plant_w, adv
     gt = np.empty((n, m))
     hh = np.empty(1)
     hh[0] = adv_h
-    pk = np.empty(p_nom.shape[0])
     fgo = np.empty(n + n * m)
+    pk = p_tab[0] if p_tab.shape[0] > 0 else np.empty(0)    # the drifted parameters of the period
     for k in range(k0, k1):
         si[K_AT] = k
         t = times[k]
-        drifted = p_fac.shape[0] > 0 and p_fac[k] != 1.0
+        drifted = p_row.shape[0] > 0 and p_row[k] >= 0
         if drifted:
-            for i in range(pk.shape[0]):
-                pk[i] = p_nom[i] * p_fac[k]
+            pk = p_tab[p_row[k]]
         ctrl_lost = lost[k]
         if sensor or not lost[k]:                       # the measurement chain (faults see lost samples too)
             for i in range(2 * n):
@@ -316,8 +315,8 @@ def run(plant, controller, reference, opt, X, noise, lost, t, log, progress, che
     inj = sensor.inj
     tp = _tapes(plant, reference, opt.substeps, inj)
     trace = inj.drift_trace if inj is not None else None
-    p_nom = trace.values(inj.nominal.params) if trace is not None else np.zeros(0)
-    p_fac = inj.drift_factors(t) if trace is not None else np.zeros(0)
+    p_fac, p_row, p_tab = inj.drift_table(t) if trace is not None else (None, np.zeros(0, dtype=np.int64),
+                                                                         np.zeros((0, 0)))
     ctrl = controller
     ctl = ctrl._kernel_args()                       # the controller's own arrays, read and written in place
     si, sf = ctl[0], ctl[1]
@@ -367,7 +366,7 @@ def run(plant, controller, reference, opt, X, noise, lost, t, log, progress, che
                                    pg["plant_fg"], ws["plant_fg"], pg["advance"], ws["advance"],
                                    float(dt / opt.substeps), int(tp["advance_calls"]),
                                    pg["drift_fg"], ws["drift_fg"], pg["drift_advance"],
-                                   ws["drift_advance"], p_nom, p_fac, pg["log_ref"], ws["log_ref"],
+                                   ws["drift_advance"], p_row, p_tab, pg["log_ref"], ws["log_ref"],
                                    log.xs, log.us, log.f_true, f_est, d_theta, d_gamma, d_lmin, d_beta, d_frozen,
                                    d_windows, *faults, Z, ctl)
         except LbdnnError:
