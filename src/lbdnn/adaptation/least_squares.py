@@ -229,7 +229,10 @@ def gamma_pass(G, Wt, inv_a, deferred, H, y, pv, Kt, Gy, Gv):
         for i in range(n):
             for q in range(p):
                 Wt[i, q] = 0.0
-    if n == 4 or n == 6:
+    if n == 6:                                  # the UUV's: no padding needed
+        gamma_pass6(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv)
+        return
+    if n == 4:
         Wp = np.zeros((6, p))
         Hp = np.zeros((6, p))
         Kp = np.empty((6, p))
