@@ -49,6 +49,7 @@ os.environ.setdefault("NUMBA_CACHE_DIR", str(cache_dir()))
 import numba  # noqa: E402 — after NUMBA_CACHE_DIR
 from numba.core import cgutils as _cgutils, types as _types  # noqa: E402
 from numba.extending import intrinsic, overload  # noqa: E402 — for the few kernels that speak LLVM
+from numba.experimental import structref  # noqa: E402 — a record of arrays, one argument to unbox
 from numba import config as _numba_config  # noqa: E402
 
 if not getattr(_numba_config, "CACHE_DIR", ""):   # numba was imported before us: point it at the cache anyway
@@ -106,4 +107,4 @@ def eager(fn):
     return getattr(fn, "py_func", fn)
 
 
-__all__ = ["borrowed", "cache_dir", "kernel", "eager", "intrinsic", "numba"]
+__all__ = ["borrowed", "cache_dir", "kernel", "eager", "intrinsic", "numba", "structref"]

@@ -46,7 +46,7 @@ def _shaped(t, what: str, value, shape: tuple) -> np.ndarray:
 #: where the input lands in the tuple of ``PDController._kernel_args`` (its last eight: the work arrays)
 _U = -8
 _NO_ROWS = np.zeros((0, 1))
-_controller_sample, _DONE = ks.controller_sample, ks.DONE
+_sample_step, _DONE = ks.sample_step, ks.DONE
 _PROJ_ACTIVE, _Z_ROWS, _WINDOWS, _Z_ELAPSED = ks.PROJ_ACTIVE, ks.Z_ROWS, ks.WINDOWS, ks.Z_ELAPSED
 _NO_ADAPTATION = (0.0,) * 10     # fp's adaptation gains, for the laws without adaptation
 _NO_GAIN: dict = {}
@@ -211,7 +211,8 @@ class PDController(Controller):
                         s.e, s.r, s.gu, s.xdd_ref, s.H, s.E, s.g, self._window(),
                         np.empty(m), np.empty(n), np.empty(n), np.empty(n), np.zeros(n), np.empty(n),
                         np.empty((n, m)), np.empty(2 * n))
-            self._ctl = c = (self._kernel_key(), args)      # the key after the arguments: they make buffers
+            # the key after the arguments: they make buffers; the record: step()'s one argument for all of them
+            self._ctl = c = (self._kernel_key(), args, ks.sample_args(args) if args is not None else None)
         if c[1] is not None:
             gains = self._gains()
             if gains != self._fp_of:                    # a tuple compare costs less than numpy's conversion
@@ -240,7 +241,7 @@ class PDController(Controller):
         lost = y is None
         self._sync_in()
         try:
-            code = _controller_sample(t, self._no_y if lost else y, lost, self._z_buffer(dt), *ctl)
+            code = _sample_step(t, self._no_y if lost else y, lost, self._z_buffer(dt), self._ctl[2])
         finally:
             self._sync_out()
         if code == _DONE:

@@ -21,7 +21,7 @@ from ..adaptation.diagnostics import window_add
 from ..adaptation.least_squares import matvec
 from ..adaptation.observer import observer_advance, observer_estimate
 from ..adaptation.tracking import tracking_step
-from ..jit import borrowed, kernel
+from ..jit import borrowed, kernel, numba, structref
 from ..network import mlp_forward, mlp_forward_jacobian
 from ..network_resnet import resnet_forward, resnet_forward_jacobian
 from ..tape import Untranslatable, evaluate, make_tape
@@ -247,6 +247,58 @@ def controller_sample(t, y, lost, Z, si, sf, fp, model_fg, model_w, ref_tape, re
     sf[T_PREV] = t
     si[HAS_PREV] = 1
     return code
+
+
+# ----------------------------------------------------------------------------- one argument for step()
+
+#: the arguments of :func:`controller_sample` after ``(t, y, lost, Z)``, in order: the fields of
+#: :class:`SampleArgs` (each named ``a_<name>``: a field may not share a name with the record's constructor's
+#: own variables)
+SAMPLE_ARGS = ('si', 'sf', 'fp', 'model_fg', 'model_w', 'ref_tape', 'ref_w', 'law', 'net', 'has_obs',
+               'obs_keeps_r', 'theta', 'offs', 'rows', 'nk', 'nL', 'nout', 'nkind', 'Phi', 'D', 'nh', 'B', 'Bn',
+               'G', 'st', 'lv', 'lKt', 'lWt', 'lS', 'lL', 'lGy', 'lGv', 'lev', 'w1', 'w2', 'w3', 'hv', 'z',
+               'obs_flags', 'r_f', 'r_hat', 'integral', 'r_tilde0', 'r_tilde', 'f_hat', 'e_s', 'r_s', 'gu_s',
+               'xdd_s', 'H_s', 'E_s', 'g_s', 'window', 'u', 'xr', 'vr', 'ar', 'phi', 'fk', 'g', 'Xd')
+
+
+@structref.register
+class SampleArgsType(numba.core.types.StructRef):
+    def preprocess_fields(self, fields):
+        return tuple((name, numba.core.types.unliteral(typ)) for name, typ in fields)
+
+
+class SampleArgs(structref.StructRefProxy):
+    """The controller's arrays and settings of :func:`controller_sample` as one object.
+
+    numba unboxes every array argument of a call from Python (≈ 0.1 µs each: some sixty per sample);
+    one record is one argument.  It holds the same arrays (no copies), so the controller's Python
+    methods and the compiled loop see its writes.  Made by :func:`sample_args`; valid in this process only."""
+
+
+structref.define_proxy(SampleArgs, SampleArgsType, [f"a_{name}" for name in SAMPLE_ARGS])
+
+
+@kernel
+def sample_args(args):
+    """The :class:`SampleArgs` of the argument tuple ``args`` (``PDController._kernel_args``)."""
+    return SampleArgs(*args)
+
+
+@kernel
+def sample_fields(a):
+    """The arguments a :class:`SampleArgs` holds, as the tuple it was made from."""
+    return (a.a_si, a.a_sf, a.a_fp, a.a_model_fg, a.a_model_w, a.a_ref_tape, a.a_ref_w, a.a_law, a.a_net,
+            a.a_has_obs, a.a_obs_keeps_r, a.a_theta, a.a_offs, a.a_rows, a.a_nk, a.a_nL, a.a_nout, a.a_nkind,
+            a.a_Phi, a.a_D, a.a_nh, a.a_B, a.a_Bn, a.a_G, a.a_st, a.a_lv, a.a_lKt, a.a_lWt, a.a_lS, a.a_lL,
+            a.a_lGy, a.a_lGv, a.a_lev, a.a_w1, a.a_w2, a.a_w3, a.a_hv, a.a_z, a.a_obs_flags, a.a_r_f, a.a_r_hat,
+            a.a_integral, a.a_r_tilde0, a.a_r_tilde, a.a_f_hat, a.a_e_s, a.a_r_s, a.a_gu_s, a.a_xdd_s, a.a_H_s,
+            a.a_E_s, a.a_g_s, a.a_window, a.a_u, a.a_xr, a.a_vr, a.a_ar, a.a_phi, a.a_fk, a.a_g, a.a_Xd)
+
+
+@kernel
+def sample_step(t, y, lost, Z, a):
+    """:func:`controller_sample` on the arguments the record ``a`` holds — what ``step()`` calls."""
+    return controller_sample(t, y, lost, Z, *sample_fields(a))
 
 
 # ----------------------------------------------------------------------------- the tapes of a model
