@@ -11,6 +11,8 @@ kernel cannot (a network or law of one's own, an untraced plant or reference).
 
 Its arguments are the controller objects' own arrays (``PDController._kernel_args``), and its scalar
 state two small arrays: ``si`` (flags and counters) and ``sf`` (times), indexed by the names below.
+``step()`` passes them as one record (:class:`SampleArgs`, through :func:`sample_step`): numba unboxes
+each array argument of a call from Python, and one record is one argument.
 """
 from __future__ import annotations
 
