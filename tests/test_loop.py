@@ -243,3 +243,27 @@ def test_the_compiled_step_follows_what_changes_between_samples(method):
     assert ctrls[0]._ctl[1] is not None, ctrls[0].kernel_reason()
     if method != "observer":
         np.testing.assert_array_equal(ctrls[0].theta, ctrls[1].theta)
+
+
+def test_the_step_record_holds_the_compiled_samples_arguments_in_order():
+    """step() passes SampleArgs; its fields must be controller_sample's arguments, in order, the same memory."""
+    from lbdnn.controllers import sample as ks
+
+    cfg = _setup(duration=0.1, sim={"feedback_loss": ()})
+    _, ctrl, _ = _simulate(cfg, "composite", True, test_points=False)
+    args = ctrl._kernel_args()
+    back = ks.sample_fields(ks.sample_args(args))
+    assert len(back) == len(args) == len(ks.SAMPLE_ARGS)
+
+    def same(a, b, name):
+        if isinstance(a, np.ndarray):
+            assert np.shares_memory(a, b) and (a.shape, a.dtype) == (b.shape, b.dtype), name
+        elif isinstance(a, tuple):
+            assert len(a) == len(b), name
+            for x, z in zip(a, b):
+                same(x, z, name)
+        else:
+            assert a == b, name
+
+    for name, a, b in zip(ks.SAMPLE_ARGS, args, back):
+        same(a, b, name)

@@ -31,10 +31,11 @@ from .adaptation.least_squares import matvec
 from .controllers.feedback import PDController
 from .controllers.sample import (APPLIED, COMPOSITE, COMPOSITE_EULER, DEFINITENESS, DIVERGED, DONE, HAS_PREV, K_AT,
                                  LAM, MEASUREMENT, NO_NET, PENDING, PINV, STATUS, STUCK_HELD, T_PREV, WINDOW, WINDOWS,
-                                 controller_sample, model_tapes, network_f, tape_fg, tape_reference, work)
+                                 controller_sample, model_tapes, network_f, tape_fg, tape_reference, traced_tape,
+                                 work)
 from .jit import borrowed, kernel
 from . import tape_native
-from .tape import Untranslatable, evaluate, make_tape
+from .tape import Untranslatable, evaluate
 
 
 @kernel
@@ -72,7 +73,6 @@ def closed_loop(k0, k1, dt, times, X, noise, lost, bound, plant_fg, plant_w, adv
     gt = np.empty((n, m))
     hh = np.empty(1)
     hh[0] = adv_h
-    fgo = np.empty(n + n * m)
     pk = p_tab[0] if p_tab.shape[0] > 0 else np.empty(0)    # the drifted parameters of the period
     for k in range(k0, k1):
         si[K_AT] = k
@@ -148,9 +148,7 @@ def closed_loop(k0, k1, dt, times, X, noise, lost, bound, plant_fg, plant_w, adv
                     matvec(g_s, u, gu_s)
         # the log, as the Python loop keeps it
         if drifted:
-            evaluate(dfg_tape, dfg_w, np.concatenate((X, pk)), fgo)
-            for i in range(n):
-                fk[i] = fgo[i]
+            tape_fg(dfg_tape, dfg_w, np.concatenate((X, pk)), n, fk, gt)
         else:
             tape_fg(plant_fg, plant_w, X, n, fk, gt)
         for i in range(2 * n):
@@ -250,10 +248,8 @@ def _tapes(plant, reference, substeps, inj=None):
            "drift_fg": fg, "drift_advance": adv}
     trace = inj.drift_trace if inj is not None else None
     if trace is not None:
-        tc = trace.__dict__.setdefault("_tapes", {})
-        if "fg" not in tc:
-            tc["fg"] = make_tape(trace._fg_fn)
-        out["drift_fg"], out["drift_advance"] = tc["fg"], _advance_tape(trace, unrolled)
+        out["drift_fg"] = traced_tape(trace, "fg", lambda: trace._fg_fn)
+        out["drift_advance"] = _advance_tape(trace, unrolled)
         n, m, q = plant.n, plant.m, trace.size
         for key, ins, outs in (("drift_fg", (n, n, q), (n, n * m)), ("drift_advance", (2 * n, m, 1, q), (2 * n,))):
             if (out[key].sizes_in, out[key].sizes_out) != (ins, outs):
@@ -264,10 +260,7 @@ def _tapes(plant, reference, substeps, inj=None):
 
 def _advance_tape(cp, unrolled: int):
     """The tape of ``unrolled`` RK4 steps of the traced plant ``cp``, made once and kept with it."""
-    cache = cp.__dict__.setdefault("_tapes", {})
-    if ("advance", unrolled) not in cache:
-        cache[("advance", unrolled)] = make_tape(cp._build_advance(unrolled))
-    return cache[("advance", unrolled)]
+    return traced_tape(cp, ("advance", unrolled), lambda: cp._build_advance(unrolled))
 
 
 def _fault_part(sensor, actuator, nan_is_lost, t, n, m):

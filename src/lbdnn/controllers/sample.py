@@ -16,6 +16,8 @@ each array argument of a call from Python, and one record is one argument.
 """
 from __future__ import annotations
 
+import inspect
+
 import numpy as np
 
 from ..adaptation.composite import composite_euler_step, composite_step
@@ -256,11 +258,7 @@ def controller_sample(t, y, lost, Z, si, sf, fp, model_fg, model_w, ref_tape, re
 #: the arguments of :func:`controller_sample` after ``(t, y, lost, Z)``, in order: the fields of
 #: :class:`SampleArgs` (each named ``a_<name>``: a field may not share a name with the record's constructor's
 #: own variables)
-SAMPLE_ARGS = ('si', 'sf', 'fp', 'model_fg', 'model_w', 'ref_tape', 'ref_w', 'law', 'net', 'has_obs',
-               'obs_keeps_r', 'theta', 'offs', 'rows', 'nk', 'nL', 'nout', 'nkind', 'Phi', 'D', 'nh', 'B', 'Bn',
-               'G', 'st', 'lv', 'lKt', 'lWt', 'lS', 'lL', 'lGy', 'lGv', 'lev', 'w1', 'w2', 'w3', 'hv', 'z',
-               'obs_flags', 'r_f', 'r_hat', 'integral', 'r_tilde0', 'r_tilde', 'f_hat', 'e_s', 'r_s', 'gu_s',
-               'xdd_s', 'H_s', 'E_s', 'g_s', 'window', 'u', 'xr', 'vr', 'ar', 'phi', 'fk', 'g', 'Xd')
+SAMPLE_ARGS = tuple(inspect.signature(controller_sample.py_func).parameters)[4:]
 
 
 @structref.register
@@ -305,6 +303,15 @@ def sample_step(t, y, lost, Z, a):
 
 # ----------------------------------------------------------------------------- the tapes of a model
 
+def traced_tape(traced, key, function):
+    """The tape of the CasADi function ``function()`` of the trace ``traced``, made once and kept with the
+    trace under ``key``."""
+    cache = traced.__dict__.setdefault("_tapes", {})
+    if key not in cache:
+        cache[key] = make_tape(function())
+    return cache[key]
+
+
 def model_tapes(plant, reference) -> tuple:
     """``(fg tape, reference tape)`` of the traced ``plant`` and ``reference``, made once per trace and kept
     with it; raises :class:`~lbdnn.tape.Untranslatable` (with the reason) where there is none."""
@@ -313,12 +320,7 @@ def model_tapes(plant, reference) -> tuple:
         what = "plant" if cp is None else "reference"
         obj = plant if cp is None else reference
         raise Untranslatable(f"the {what} is not traced ({getattr(obj, 'compile_note', '') or 'not compiled'})")
-    out = []
-    for traced, key, fn in ((cp, "fg", "_fg_fn"), (cr, "at", "_fn")):
-        cache = traced.__dict__.setdefault("_tapes", {})
-        if key not in cache:
-            cache[key] = make_tape(getattr(traced, fn))
-        out.append(cache[key])
+    out = [traced_tape(cp, "fg", lambda: cp._fg_fn), traced_tape(cr, "at", lambda: cr._fn)]
     n, m = plant.n, plant.m
     for tape, what, ins, outs in ((out[0], "g", (n, n), (n, n * m)), (out[1], "reference", (1,), (n, n, n))):
         if (tape.sizes_in, tape.sizes_out) != (ins, outs):   # the kernels read and write by these sizes
