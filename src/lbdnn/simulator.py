@@ -57,10 +57,10 @@ class FeedbackSchedule:
 
     def lost(self, t: float) -> bool:
         """True when feedback is lost at time ``t`` (inside one of the intervals ``[start, end)``)."""
-        return any(a <= t < b for a, b in self.intervals)
+        return bool(self.mask(np.array([t]))[0])
 
     def mask(self, t: np.ndarray) -> np.ndarray:
-        """:meth:`lost` at every time of ``t`` (a bool array; the same comparisons, vectorized)."""
+        """:meth:`lost` at every time of ``t`` (a bool array)."""
         t = np.asarray(t, dtype=float)
         out = np.zeros(t.shape, dtype=bool)
         for a, b in self.intervals:
