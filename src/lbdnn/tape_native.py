@@ -16,6 +16,7 @@ so another process (a sweep worker) loads it in milliseconds.  Where llvmlite ca
 """
 from __future__ import annotations
 
+import functools
 import hashlib
 import os
 import threading
@@ -132,26 +133,30 @@ def _ir(tape: T.Tape, name: str) -> str:
     return str(mod)
 
 
+@functools.cache
+def _host() -> tuple[str, str, tuple]:
+    """``(cpu, features, LLVM version)``: what the machine code is compiled for (asked of LLVM once)."""
+    import llvmlite.binding as llvm
+
+    return llvm.get_host_cpu_name(), llvm.get_host_cpu_features().flatten(), tuple(llvm.llvm_version_info)
+
+
 def _machine():
     import llvmlite.binding as llvm
 
     global _engine
     if _engine is None:
-        target = llvm.Target.from_default_triple()
-        tm = target.create_target_machine(cpu=llvm.get_host_cpu_name(), features=llvm.get_host_cpu_features().flatten(),
-                                          opt=OPT)
+        cpu, features, _ = _host()
+        tm = llvm.Target.from_default_triple().create_target_machine(cpu=cpu, features=features, opt=OPT)
         _engine = (llvm.create_mcjit_compiler(llvm.parse_assembly(""), tm), tm)
     return _engine
 
 
 def _digest(tape: T.Tape) -> str:
-    import llvmlite.binding as llvm
-
     h = hashlib.sha1()
     for arr in tape.arrays():
         h.update(np.ascontiguousarray(arr).tobytes())
-    h.update(repr((tape.sizes_in, tape.sizes_out, OPT, llvm.llvm_version_info, llvm.get_host_cpu_name(),
-                   llvm.get_host_cpu_features().flatten())).encode())
+    h.update(repr((tape.sizes_in, tape.sizes_out, OPT, _host())).encode())
     h.update(_SOURCE)
     return h.hexdigest()[:24]
 
