@@ -79,3 +79,39 @@ def test_borrowed_arrays_are_the_owners_data_without_a_reference_count():
     assert write_through(tup) == 2.5
     assert a[0] == 2.5 and b[1, 0] == 23.0 and base.tolist() == [7.0, 0.0, 7.0, 0.0, 7.0, 0.0]
     assert [_sys.getrefcount(x) for x in (a, b, base)] == counts
+
+
+def test_record_fields_and_borrowed_fields_give_the_records_arrays():
+    """lbdnn.jit.record_fields / borrowed_fields: a structref record's fields in their order, the record's
+    own arrays (writes reach them); borrowed ones count no reference (the arrays' Python reference counts
+    are what they were, after a kernel read and wrote through them a thousand times)."""
+    import sys as _sys
+
+    from lbdnn.jit import borrowed_fields, numba, record_fields, structref
+
+    @structref.register
+    class QuadType(numba.core.types.StructRef):
+        pass
+
+    class Quad(structref.StructRefProxy):
+        pass
+
+    structref.define_proxy(Quad, QuadType, ["a", "b", "k", "x"])
+
+    @numba.njit
+    def bump(rec, times):
+        for _ in range(times):
+            a, b, k, x = borrowed_fields(rec)
+            a[1] += x
+            b[0, 1] = k
+        return a[1]
+
+    args = (np.zeros(3), np.zeros((2, 2)), 4, 1.5)
+    rec = Quad(*args)
+    counts = [_sys.getrefcount(x) for x in args[:2]]
+    assert bump(rec, 1000) == 1500.0
+    assert args[0][1] == 1500.0 and args[1][0, 1] == 4.0
+    assert [_sys.getrefcount(x) for x in args[:2]] == counts
+    back = record_fields(rec)
+    assert len(back) == 4 and back[2:] == (4, 1.5)
+    assert all(np.shares_memory(x, y) and x.shape == y.shape for x, y in zip(back[:2], args[:2]))

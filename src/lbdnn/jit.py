@@ -102,9 +102,68 @@ def _borrowed_overload(x):
     return lambda x: _borrowed(x)
 
 
+def record_fields(record):
+    """The fields of a ``structref`` record as a tuple, in their order (in a kernel: one read of each)."""
+    return _fields_kernel(record)       # from Python: a record's fields are only readable compiled
+
+
+def borrowed_fields(record):
+    """:func:`record_fields`; in a kernel, the arrays borrowed (:func:`borrowed`) straight from the record's
+    storage.
+
+    Reading a record's field in a kernel counts a reference to it (and the end of its use another): two
+    atomic operations per array, 1.6 µs for the sixty of ``step()``'s record.  Here none is counted; the
+    caller must hold the record for the whole call (its argument), and nothing borrowed may leave the
+    kernel (return :func:`record_fields` instead)."""
+    return record_fields(record)
+
+
+def _fields_intrinsic(borrow):
+    def typer(typingctx, record):
+        fields = tuple(record.field_dict.items())
+
+        def codegen(context, builder, sig, args):
+            data = structref._Utils(context, builder, sig.args[0]).get_data_struct(args[0])
+            values = []
+            for name, ty in fields:
+                val = getattr(data, name)
+                if borrow:
+                    val = _borrow(context, builder, ty, val)
+                else:                                   # the tuple returned owns a reference
+                    context.nrt.incref(builder, ty, val)
+                values.append(val)
+            return context.make_tuple(builder, sig.return_type, values)
+
+        return _types.Tuple([ty for _, ty in fields])(record), codegen
+
+    return intrinsic(typer)
+
+
+_record_fields, _borrowed_fields_of = _fields_intrinsic(False), _fields_intrinsic(True)
+
+
+@overload(record_fields)
+def _record_fields_overload(record):
+    if isinstance(record, _types.StructRef):
+        return lambda record: _record_fields(record)
+
+
+@overload(borrowed_fields)
+def _borrowed_fields_overload(record):
+    if isinstance(record, _types.StructRef):
+        return lambda record: _borrowed_fields_of(record)
+
+
+def _fields(record):
+    return record_fields(record)
+
+
+_fields_kernel = kernel(_fields)
+
+
 def eager(fn):
     """The eagerly run Python source of a kernel (itself for a plain function)."""
     return getattr(fn, "py_func", fn)
 
 
-__all__ = ["borrowed", "cache_dir", "kernel", "eager", "intrinsic", "numba", "structref"]
+__all__ = ["borrowed", "borrowed_fields", "cache_dir", "kernel", "eager", "intrinsic", "numba", "record_fields", "structref"]

@@ -25,7 +25,7 @@ from ..adaptation.diagnostics import window_add
 from ..adaptation.least_squares import matvec
 from ..adaptation.observer import observer_advance, observer_estimate
 from ..adaptation.tracking import tracking_step
-from ..jit import borrowed, kernel, numba, structref
+from ..jit import borrowed, borrowed_fields, kernel, numba, record_fields, structref
 from ..network import mlp_forward, mlp_forward_jacobian
 from ..network_resnet import resnet_forward, resnet_forward_jacobian
 from ..tape import Untranslatable, evaluate, make_tape
@@ -287,18 +287,14 @@ def sample_args(args):
 @kernel
 def sample_fields(a):
     """The arguments a :class:`SampleArgs` holds, as the tuple it was made from."""
-    return (a.a_si, a.a_sf, a.a_fp, a.a_model_fg, a.a_model_w, a.a_ref_tape, a.a_ref_w, a.a_law, a.a_net,
-            a.a_has_obs, a.a_obs_keeps_r, a.a_theta, a.a_offs, a.a_rows, a.a_nk, a.a_nL, a.a_nout, a.a_nkind,
-            a.a_Phi, a.a_D, a.a_nh, a.a_B, a.a_Bn, a.a_G, a.a_st, a.a_lv, a.a_lKt, a.a_lWt, a.a_lS, a.a_lL,
-            a.a_lGy, a.a_lGv, a.a_lev, a.a_w1, a.a_w2, a.a_w3, a.a_hv, a.a_z, a.a_obs_flags, a.a_r_f, a.a_r_hat,
-            a.a_integral, a.a_r_tilde0, a.a_r_tilde, a.a_f_hat, a.a_e_s, a.a_r_s, a.a_gu_s, a.a_xdd_s, a.a_H_s,
-            a.a_E_s, a.a_g_s, a.a_window, a.a_u, a.a_xr, a.a_vr, a.a_ar, a.a_phi, a.a_fk, a.a_g, a.a_Xd)
+    return record_fields(a)
 
 
 @kernel
 def sample_step(t, y, lost, Z, a):
-    """:func:`controller_sample` on the arguments the record ``a`` holds — what ``step()`` calls."""
-    return controller_sample(t, y, lost, Z, *sample_fields(a))
+    """:func:`controller_sample` on the arguments the record ``a`` holds — what ``step()`` calls (the
+    arrays borrowed from the record: no reference counted per field)."""
+    return controller_sample(t, y, lost, Z, *borrowed_fields(a))
 
 
 # ----------------------------------------------------------------------------- the tapes of a model
