@@ -166,6 +166,31 @@ def test_gamma_pass_kernel_against_numpy(n, p, deferred):
         np.testing.assert_array_equal(Gm, Gk)
 
 
+@given(seed=st.integers(0, 2**31 - 1), m=st.integers(1, 45), spread=st.sampled_from([1.0, 1e3, 1e8]),
+       zeros=st.floats(0.0, 0.5))
+def test_tridiagonal_extremes_and_eigenvector_match_lapack(seed, m, spread, zeros):
+    """The Lanczos matrix's extremes by bisection of Sturm counts (:func:`tridiagonal_extreme`) are LAPACK's
+    eigenvalues to rounding, and inverse iteration (:func:`tridiagonal_eigenvector`) gives a unit vector
+    whose residual ``‖Ts − θs‖`` is at rounding level — also with some off-diagonal entries exactly 0
+    (a split matrix: repeated and clustered eigenvalues)."""
+    from lbdnn.adaptation.least_squares import tridiagonal_eigenvector, tridiagonal_extreme
+
+    rng = np.random.default_rng(seed)
+    alpha = rng.uniform(0.0, 1.0, m) * np.exp(rng.uniform(0.0, np.log(spread), m))
+    beta = rng.standard_normal(m) * np.sqrt(alpha.max())
+    beta[rng.random(m) < zeros] = 0.0
+    beta[m - 1] = 0.0                               # not part of the matrix
+    T = np.diag(alpha) + np.diag(beta[: m - 1], 1) + np.diag(beta[: m - 1], -1)
+    ev = np.linalg.eigvalsh(T)
+    norm = np.abs(ev).max()
+    lo, hi = tridiagonal_extreme(alpha, beta, m, False), tridiagonal_extreme(alpha, beta, m, True)
+    assert abs(lo - ev[0]) <= 1e-13 * norm and abs(hi - ev[-1]) <= 1e-13 * norm
+    s = np.empty(m)
+    tridiagonal_eigenvector(alpha, beta, m, lo, s)
+    assert np.linalg.norm(s) == pytest.approx(1.0, rel=1e-12)
+    assert np.linalg.norm(T @ s - lo * s) <= 1e-10 * norm
+
+
 @given(seed=st.integers(0, 2**31 - 1), p=st.integers(1, 60), steps=st.integers(1, 50),
        spread=st.sampled_from([1.0, 1e2, 1e5]), deferred=st.booleans())
 def test_lanczos_extremes_lie_in_the_spectrum_and_are_exact_with_p_steps(seed, p, steps, spread, deferred):
