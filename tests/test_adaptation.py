@@ -168,12 +168,12 @@ def test_gamma_pass_kernel_against_numpy(n, p, deferred):
 
 @given(seed=st.integers(0, 2**31 - 1), m=st.integers(1, 45), spread=st.sampled_from([1.0, 1e3, 1e8]),
        zeros=st.floats(0.0, 0.5))
-def test_tridiagonal_extremes_and_eigenvector_match_lapack(seed, m, spread, zeros):
-    """The Lanczos matrix's extremes by bisection of Sturm counts (:func:`tridiagonal_extreme`) are LAPACK's
-    eigenvalues to rounding, and inverse iteration (:func:`tridiagonal_eigenvector`) gives a unit vector
-    whose residual ``‖Ts − θs‖`` is at rounding level — also with some off-diagonal entries exactly 0
-    (a split matrix: repeated and clustered eigenvalues)."""
-    from lbdnn.adaptation.least_squares import tridiagonal_eigenvector, tridiagonal_extreme
+def test_tridiagonal_extremes_count_and_eigenvector_match_lapack(seed, m, spread, zeros):
+    """A tridiagonal matrix's extremes by multisection of Sturm counts (:func:`tridiagonal_extremes`) and the
+    count above a threshold (:func:`count_above`) are LAPACK's to rounding, and inverse iteration
+    (:func:`tridiagonal_eigenvector`) gives a unit vector whose residual ``‖Ts − θs‖`` is at rounding level —
+    also with some off-diagonal entries exactly 0 (a split matrix: repeated and clustered eigenvalues)."""
+    from lbdnn.adaptation.tridiagonal import count_above, tridiagonal_eigenvector, tridiagonal_extremes
 
     rng = np.random.default_rng(seed)
     alpha = rng.uniform(0.0, 1.0, m) * np.exp(rng.uniform(0.0, np.log(spread), m))
@@ -183,12 +183,41 @@ def test_tridiagonal_extremes_and_eigenvector_match_lapack(seed, m, spread, zero
     T = np.diag(alpha) + np.diag(beta[: m - 1], 1) + np.diag(beta[: m - 1], -1)
     ev = np.linalg.eigvalsh(T)
     norm = np.abs(ev).max()
-    lo, hi = tridiagonal_extreme(alpha, beta, m, False), tridiagonal_extreme(alpha, beta, m, True)
+    lo, hi = tridiagonal_extremes(alpha, beta, m)
     assert abs(lo - ev[0]) <= 1e-13 * norm and abs(hi - ev[-1]) <= 1e-13 * norm
+    for x in (ev[0] - 1.0, ev[m // 2] * (1 + 1e-6) + 1e-9 * norm, ev[-1] + 1.0):
+        assert count_above(alpha, beta, m, x) == np.count_nonzero(ev > x)
     s = np.empty(m)
     tridiagonal_eigenvector(alpha, beta, m, lo, s)
     assert np.linalg.norm(s) == pytest.approx(1.0, rel=1e-12)
     assert np.linalg.norm(T @ s - lo * s) <= 1e-10 * norm
+
+
+@given(seed=st.integers(0, 2**31 - 1), n=st.integers(1, 70), rank=st.integers(0, 80),
+       kind=st.sampled_from(["gram", "indefinite", "diagonal"]))
+def test_householder_tridiagonalization_keeps_the_spectrum(seed, n, rank, kind):
+    """:func:`tridiagonalize` (the excitation window's reduction): the tridiagonal matrix has the
+    eigenvalues of the symmetric input to rounding — Gram matrices of any rank (0 included), indefinite
+    ones, and diagonal ones (every step without a reflection)."""
+    import scipy.linalg
+
+    from lbdnn.adaptation.tridiagonal import tridiagonalize
+
+    rng = np.random.default_rng(seed)
+    if kind == "gram":
+        Z = rng.standard_normal((rank, n)) * np.exp(rng.uniform(-8.0, 0.0, n))
+        A = Z.T @ Z
+    elif kind == "indefinite":
+        A = rng.standard_normal((n, n))
+        A = A + A.T
+    else:
+        A = np.diag(rng.standard_normal(n))
+    ev = np.linalg.eigvalsh(A)
+    d, e = np.empty(n), np.zeros(n)
+    tridiagonalize(A.copy(), d, e, np.zeros(n), np.zeros(n), np.empty(n))
+    evt = scipy.linalg.eigvalsh_tridiagonal(d, e[: n - 1]) if n > 1 else d
+    scale = max(np.abs(ev).max(), 1e-300)
+    assert np.abs(evt - ev).max() <= 1e-13 * scale * max(1.0, np.sqrt(n))
 
 
 @given(seed=st.integers(0, 2**31 - 1), p=st.integers(1, 60), steps=st.integers(1, 50),

@@ -236,10 +236,10 @@ def test_a_failing_decomposition_is_nan_not_a_traceback(monkeypatch):
     on the thread and in the step alike; the loop goes on."""
     import lbdnn.adaptation.diagnostics as diag
 
-    def broken(Z, rows, ev):
+    def broken(Z, rows, d, e):
         raise np.linalg.LinAlgError("did not converge")
 
-    monkeypatch.setattr(diag, "window_eigenvalues", broken)
+    monkeypatch.setattr(diag, "window_tridiagonal", broken)
     for background in (True, False):
         mon = ExcitationMonitor(6, window=0.05, background=background)
         rng = np.random.default_rng(0)

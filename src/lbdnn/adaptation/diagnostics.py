@@ -9,8 +9,11 @@ online, cheaply:
   ``W = ∫_window Φ'ᵀΦ' dt`` (the same ``Φ'ᵀΦ'`` that drives ``d/dt Γ⁻¹``) by storing its factor, the
   ``n`` rows ``√Δt Φ'`` — O(n p) per step, well inside the step's O(n p²) budget;
 - once per window (tumbling windows of ``window`` seconds of closed-loop data, default 1 s) it
-  computes the exact spectrum of ``W = ZᵀZ`` (``eigvalsh`` of ``ZᵀZ``, or of the smaller Gram matrix
-  ``ZZᵀ`` when the window holds fewer than ``p`` rows) and, when it watches a least-squares
+  computes ``W = ZᵀZ`` (or the smaller Gram matrix ``ZZᵀ`` when the window holds fewer than ``p``
+  rows, which has the same nonzero eigenvalues), reduces it to tridiagonal form (Householder, the one
+  O(min(rows, p)³) step of the window) and reads off its extreme eigenvalues and how many exceed the
+  threshold by Sturm counts (:mod:`lbdnn.adaptation.tridiagonal`: exact to rounding, like ``eigvalsh``,
+  without computing the eigenvalues in between) and, when it watches a least-squares
   gain, Γ's extreme eigenvalues, estimated by 40 Lanczos steps warm-started from the previous
   window's vector (:meth:`LeastSquaresGain.extremes_job`; O(p²) per step of it, no O(p³)
   decomposition — ``gamma_exact=True`` computes them exactly with ``eigvalsh``); it then
@@ -40,27 +43,37 @@ import os
 import numpy as np
 
 from ..jit import kernel
+from .tridiagonal import count_above, tridiagonal_extremes, tridiagonalize
 
 #: keys every LbDNN controller with a monitor logs each sample (with a gain: also lambda_min_gamma, lambda_max_gamma).
 EXCITATION_KEYS = ("excitation_min", "excitation_max", "excitation_rank", "excitation_windows")
 
 
 def _window_values(Z: np.ndarray | None, rows: int, p: int, rel_threshold: float, gamma_job) -> dict:
-    """The values of one closed window: the exact spectrum of ``ZᵀZ`` (``Z``'s first ``rows`` rows) and,
-    with ``gamma_job``, Γ's exact extremes.  Runs on the diagnostics thread (the decompositions compiled,
-    without the interpreter lock).  Never raises: non-finite data, or a decomposition LAPACK cannot
-    complete, give NaN (a diagnostic must not stop the loop it watches)."""
-    ev = np.zeros(p)
+    """The values of one closed window: the extreme eigenvalues of ``ZᵀZ`` (``Z``'s first ``rows`` rows) and
+    the number above ``rel_threshold · λ_max``, from its tridiagonal form (kept: :attr:`ExcitationMonitor.
+    last_spectrum` computes the whole spectrum from it when asked) and, with ``gamma_job``, Γ's extremes.
+    Runs on the diagnostics thread (the kernels compiled, without the interpreter lock).  Never raises:
+    non-finite data, or a decomposition that cannot complete, give NaN (a diagnostic must not stop the
+    loop it watches)."""
+    d, e = np.zeros(max(p, 1)), np.zeros(max(p, 1))
+    q = 0
     if Z is not None and rows > 0:
         try:
-            window_eigenvalues(Z, rows, ev)
+            q = window_tridiagonal(Z, rows, d, e)
         except (np.linalg.LinAlgError, ValueError, ArithmeticError):
-            ev[:] = np.nan
-    top = float(ev[-1])
-    out = {"excitation_min": float(ev[0]), "excitation_max": top,
-           "excitation_rank": (float(np.count_nonzero(ev > rel_threshold * top)) if top > 0
-                               else (0.0 if top == top else math.nan)),
-           "spectrum": ev}
+            q = -1
+    if q < 0:
+        lo = top = rank = math.nan
+    elif q == 0:
+        lo = top = rank = 0.0
+    else:
+        lo, top = tridiagonal_extremes(d, e, q)
+        if q < p:                               # the Gram route: p − q eigenvalues of ZᵀZ are exactly 0
+            lo, top = 0.0, max(top, 0.0)
+        rank = float(count_above(d, e, q, rel_threshold * top)) if top > 0 else (0.0 if top == top else math.nan)
+    out = {"excitation_min": float(lo), "excitation_max": float(top), "excitation_rank": rank,
+           "spectrum": (d[: max(q, 0)], e[: max(q - 1, 0)], p, q < 0)}
     if gamma_job is not None:
         try:
             lo, hi = gamma_job()
@@ -68,6 +81,21 @@ def _window_values(Z: np.ndarray | None, rows: int, p: int, rel_threshold: float
             lo = hi = math.nan
         out["lambda_min_gamma"], out["lambda_max_gamma"] = float(lo), float(hi)
     return out
+
+
+def _full_spectrum(tridiagonal) -> np.ndarray:
+    """All ``p`` eigenvalues (ascending) of a window's ``ZᵀZ`` from its tridiagonal form (``_window_values``'s
+    ``"spectrum"``): those of the tridiagonal matrix, with the Gram route's ``p − q`` exact zeros."""
+    import scipy.linalg
+
+    d, e, p, bad = tridiagonal
+    if bad:
+        return np.full(p, np.nan)
+    q = d.size
+    ev = scipy.linalg.eigvalsh_tridiagonal(d, e) if q > 1 else d.copy()
+    if q < p:
+        ev = np.concatenate((np.zeros(p - q), np.maximum(ev, 0.0)))
+    return ev
 
 
 @kernel
@@ -86,25 +114,20 @@ def window_add(Z, rows, elapsed, H, dt, window):
 
 
 @kernel
-def window_eigenvalues(Z, rows, ev):
-    """All ``p`` eigenvalues (ascending) of ``ZᵀZ`` for ``Z``'s first ``rows`` rows, into ``ev`` (NaN for
-    non-finite data): through the smaller Gram matrix ``ZZᵀ`` when ``rows < p`` (its nonzero eigenvalues
-    are those of ``ZᵀZ``, the other ``p − rows`` are 0)."""
-    p = ev.shape[0]
+def window_tridiagonal(Z, rows, d, e):
+    """The tridiagonal form ``(d, e)`` (:func:`~lbdnn.adaptation.tridiagonal.tridiagonalize`) of ``ZᵀZ`` for
+    ``Z``'s first ``rows`` rows — or of the smaller Gram matrix ``ZZᵀ`` when ``rows < p``, whose eigenvalues
+    are the nonzero ones of ``ZᵀZ``.  Returns its size (``min(rows, p)``), or −1 for non-finite data."""
+    p = Z.shape[1]
     Zr = Z[:rows]
     for i in range(rows):
         for q in range(p):
             if not np.isfinite(Zr[i, q]):
-                ev[:] = np.nan
-                return
-    if rows < p:
-        e = np.linalg.eigvalsh(Zr @ Zr.T)
-        for i in range(p - rows):
-            ev[i] = 0.0
-        for i in range(rows):
-            ev[p - rows + i] = max(e[i], 0.0)
-    else:
-        ev[:] = np.linalg.eigvalsh(Zr.T @ Zr)
+                return -1
+    A = Zr @ Zr.T if rows < p else Zr.T @ Zr
+    m = A.shape[0]
+    tridiagonalize(A, d, e, np.zeros(m), np.zeros(m), np.empty(m))
+    return m
 
 
 _WORKER = None
@@ -231,7 +254,7 @@ class ExcitationMonitor:
     @property
     def last_spectrum(self) -> np.ndarray | None:
         """The last closed window's full spectrum of W (ascending), or None (waits for it if in flight)."""
-        return self._history[-1].result()["spectrum"] if self._history else None
+        return _full_spectrum(self._history[-1].result()["spectrum"]) if self._history else None
 
     def add(self, H: np.ndarray, dt: float) -> bool:
         """Add ``dt · HᵀH`` (``H = Φ'``, n×p) to the window; close it when it is full. True if it closed.
@@ -270,10 +293,9 @@ class ExcitationMonitor:
         the ``m × m`` Gram matrix ``ZZᵀ`` and the other ``p − m`` are exactly 0: the O(min(m, p)³)
         route is taken.
         """
-        ev = np.zeros(self.p)
-        if self._rows:
-            window_eigenvalues(self._Z, self._rows, ev)
-        return ev
+        d, e = np.zeros(self.p), np.zeros(self.p)
+        q = window_tridiagonal(self._Z, self._rows, d, e) if self._rows else 0
+        return _full_spectrum((d[: max(q, 0)], e[: max(q - 1, 0)], self.p, q < 0))
 
     def _close(self) -> None:
         if self._history:

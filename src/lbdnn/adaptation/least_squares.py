@@ -51,6 +51,7 @@ import math
 import numpy as np
 
 from ..jit import eager, kernel
+from .tridiagonal import tridiagonal_eigenvector, tridiagonal_extremes
 
 #: The gain's scalar state, one typed record (read and written by :func:`gain_step`).
 GAIN_STATE = np.dtype([
@@ -450,111 +451,6 @@ LANCZOS_STEPS = 40
 
 
 @kernel
-def sturm_count(alpha, beta, m, x):
-    """The number of eigenvalues below ``x`` of the symmetric tridiagonal matrix with diagonal ``alpha[:m]``
-    and off-diagonal ``beta[:m-1]`` (Sturm: the negative pivots of ``T − xI = LDLᵀ``; a zero pivot is moved
-    to ``−pivmin``, as LAPACK's bisection does)."""
-    pivmin = 1e-300
-    q = alpha[0] - x
-    if abs(q) < pivmin:
-        q = -pivmin
-    c = 1 if q < 0.0 else 0
-    for i in range(1, m):
-        q = alpha[i] - x - beta[i - 1] * beta[i - 1] / q
-        if abs(q) < pivmin:
-            q = -pivmin
-        if q < 0.0:
-            c += 1
-    return c
-
-
-@kernel
-def tridiagonal_extreme(alpha, beta, m, highest):
-    """The lowest (``highest=False``) or the highest eigenvalue of the tridiagonal ``(alpha, beta)`` of
-    :func:`sturm_count`, by bisection from Gershgorin's interval to a width of ``4ε·max|x|`` — what
-    LAPACK's eigensolvers reach (the extremes of a 40-step Lanczos matrix in ≈ 10 µs, where ``eigh`` takes
-    200)."""
-    lo = math.inf
-    hi = -math.inf
-    for i in range(m):
-        r = (abs(beta[i - 1]) if i > 0 else 0.0) + (abs(beta[i]) if i + 1 < m else 0.0)
-        lo = min(lo, alpha[i] - r)
-        hi = max(hi, alpha[i] + r)
-    pad = 4.0 * 2.220446049250313e-16 * max(abs(lo), abs(hi)) + 1e-300
-    a, b = lo - pad, hi + pad                     # sturm_count(a) = 0, sturm_count(b) = m
-    target = m if highest else 1                  # the eigenvalue is the smallest x with count(x) ≥ target
-    while b - a > 4.0 * 2.220446049250313e-16 * max(abs(a), abs(b)) + 1e-300:
-        mid = 0.5 * (a + b)
-        if mid <= a or mid >= b:
-            break
-        if sturm_count(alpha, beta, m, mid) >= target:
-            b = mid
-        else:
-            a = mid
-    return 0.5 * (a + b)
-
-
-@kernel
-def tridiagonal_eigenvector(alpha, beta, m, theta, s):
-    """An eigenvector (unit norm, into ``s[:m]``) of the tridiagonal ``(alpha, beta)`` for its eigenvalue
-    ``theta``: two steps of inverse iteration, ``(T − θI) s⁺ = s``, each by Gaussian elimination with
-    partial pivoting (a pivot that vanishes — θ is an eigenvalue — becomes ``ε‖T‖``, as in LAPACK's
-    ``dstein``)."""
-    d = np.empty(m)          # the pivots (U's diagonal)
-    u1 = np.empty(m)         # U's first and second superdiagonals
-    u2 = np.zeros(m)
-    lm = np.zeros(m)         # the multipliers, and whether rows i and i+1 were exchanged
-    sw = np.zeros(m, dtype=np.bool_)
-    tn = 0.0
-    for i in range(m):
-        tn = max(tn, abs(alpha[i]) + (abs(beta[i]) if i + 1 < m else 0.0) + (abs(beta[i - 1]) if i else 0.0))
-    tiny = 2.220446049250313e-16 * max(tn, 1e-300)
-    for i in range(m):
-        d[i] = alpha[i] - theta
-        u1[i] = beta[i] if i + 1 < m else 0.0
-    for i in range(m - 1):                       # eliminate the subdiagonal beta[i] below pivot d[i]
-        sub = beta[i]
-        if abs(d[i]) >= abs(sub):
-            if d[i] == 0.0:
-                d[i] = tiny
-            lm[i] = sub / d[i]
-            d[i + 1] -= lm[i] * u1[i]
-        else:                                    # exchange rows i and i + 1
-            sw[i] = True
-            lm[i] = d[i] / sub
-            d[i] = sub
-            nxt = d[i + 1]
-            d[i + 1] = u1[i] - lm[i] * nxt
-            u1[i] = nxt
-            if i + 2 < m:
-                u2[i] = u1[i + 1]
-                u1[i + 1] = -lm[i] * u1[i + 1]
-    if d[m - 1] == 0.0:
-        d[m - 1] = tiny
-    for i in range(m):
-        s[i] = 1.0
-    for _ in range(2):
-        for i in range(m - 1):                   # forward: the row operations on the right-hand side
-            if sw[i]:
-                s[i], s[i + 1] = s[i + 1], s[i] - lm[i] * s[i + 1]
-            else:
-                s[i + 1] -= lm[i] * s[i]
-        for i in range(m - 1, -1, -1):           # back substitution through U
-            acc = s[i]
-            if i + 1 < m:
-                acc -= u1[i] * s[i + 1]
-            if i + 2 < m:
-                acc -= u2[i] * s[i + 2]
-            s[i] = acc / d[i]
-        nrm = 0.0
-        for i in range(m):
-            nrm += s[i] * s[i]
-        nrm = math.sqrt(nrm)
-        for i in range(m):
-            s[i] /= nrm
-
-
-@kernel
 def gamma_extremes(G, Wt, st, x, steps):
     """Ritz estimates ``(θ_min, θ_max)`` of Γ's extreme eigenvalues from its storage (overwritten) by
     ``steps`` Lanczos steps with full reorthogonalization (classical Gram–Schmidt, twice), started from ``x``.
@@ -605,8 +501,7 @@ def gamma_extremes(G, Wt, st, x, steps):
         beta[j] = b
         for q in range(p):
             Q[j + 1, q] = w[q] / b
-    lo = tridiagonal_extreme(alpha, beta, m, False)
-    hi = tridiagonal_extreme(alpha, beta, m, True)
+    lo, hi = tridiagonal_extremes(alpha, beta, m)
     s = np.empty(m)
     tridiagonal_eigenvector(alpha, beta, m, lo, s)
     for q in range(p):
