@@ -133,7 +133,7 @@ def test_invalid_gamma0_rejected():
         LeastSquaresGain(3, 3.0, beta0=1.0, kappa0=2.0, lambda_min=1e-3, lambda_max=4.0)
 
 
-@pytest.mark.parametrize("n,p", [(2, 157), (2, 10), (2, 3), (2, 12), (1, 9), (3, 14), (4, 11), (5, 8), (6, 21), (6, 221),
+@pytest.mark.parametrize("n,p", [(2, 157), (2, 10), (2, 3), (2, 12), (1, 9), (3, 14), (4, 11), (4, 2), (5, 8), (6, 21), (6, 221), (6, 20), (6, 1),
                                  (7, 30)])
 @pytest.mark.parametrize("deferred", [True, False])
 def test_gamma_pass_kernel_against_numpy(n, p, deferred):
