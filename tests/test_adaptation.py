@@ -133,7 +133,7 @@ def test_invalid_gamma0_rejected():
         LeastSquaresGain(3, 3.0, beta0=1.0, kappa0=2.0, lambda_min=1e-3, lambda_max=4.0)
 
 
-@pytest.mark.parametrize("n,p", [(2, 157), (2, 10), (2, 3), (2, 12), (1, 9), (3, 14), (4, 11), (4, 2), (5, 8), (6, 21), (6, 221), (6, 20), (6, 1),
+@pytest.mark.parametrize("n,p", [(2, 157), (2, 10), (2, 3), (2, 12), (2, 1), (2, 2), (2, 5), (2, 7), (1, 9), (3, 14), (4, 11), (4, 2), (5, 8), (6, 21), (6, 221), (6, 20), (6, 1),
                                  (7, 30)])
 @pytest.mark.parametrize("deferred", [True, False])
 def test_gamma_pass_kernel_against_numpy(n, p, deferred):
@@ -164,6 +164,30 @@ def test_gamma_pass_kernel_against_numpy(n, p, deferred):
         Gm = G.copy()
         materialize(Gm, Wt.copy(), st)
         np.testing.assert_array_equal(Gm, Gk)
+
+
+@pytest.mark.parametrize("p", [1, 2, 3, 4, 5, 6, 7, 9, 157, 158, 513, 515])
+def test_both_n2_sweeps_write_the_same_gamma(p):
+    """The n = 2 pass's two variants (four rows of Γ per sweep for a large Γ with AVX-512's registers, else two; the
+    machine and p pick one, this test runs both) write the same Γ bit for bit and the same products to
+    rounding, for every p mod 4 (the last rows repeated)."""
+    from lbdnn.adaptation.least_squares import gamma_pass2_four_rows, gamma_pass2_two_rows
+
+    rng = np.random.default_rng(p)
+    A = rng.standard_normal((p, p))
+    G = A @ A.T / p + np.eye(p)
+    G = 0.5 * (G + G.T)
+    Wt, H = rng.standard_normal((2, p)) * 0.1, rng.standard_normal((2, p))
+    y, v = rng.standard_normal(p), rng.standard_normal(p)
+    G_ref = (G - Wt.T @ Wt) / 0.97
+    outs = []
+    for sweep in (gamma_pass2_two_rows, gamma_pass2_four_rows):
+        Gk, Kt, Gy, Gv = G.copy(), np.empty((2, p)), np.empty(p), np.empty(p)
+        sweep(Gk, Wt, 1.0 / 0.97, H, y, v, Kt, Gy, Gv)
+        for got, want in ((Kt, (G_ref @ H.T).T), (Gy, G_ref @ y), (Gv, G_ref @ v)):
+            np.testing.assert_allclose(got, want, rtol=0, atol=1e-13 * max(1.0, float(np.abs(want).max())))
+        outs.append(Gk)
+    assert np.array_equal(outs[0], outs[1]) and np.array_equal(outs[0], outs[0].T)
 
 
 @given(seed=st.integers(0, 2**31 - 1), m=st.integers(1, 45), spread=st.sampled_from([1.0, 1e3, 1e8]),

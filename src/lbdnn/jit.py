@@ -60,6 +60,18 @@ if not getattr(_numba_config, "CACHE_DIR", ""):   # numba was imported before us
 _FLAGS = dict(cache=True, nogil=True, error_model="numpy", fastmath={"contract", "reassoc"})
 
 
+def compile_features() -> str:
+    """The CPU features numba compiles the kernels for (LLVM's ``+avx2,+fma,…`` string): the host's,
+    unless ``NUMBA_CPU_FEATURES`` names others.  A kernel may pick a variant by them at compile time; the
+    cache is per CPU and features, so a variant never runs on a machine it was not chosen for."""
+    explicit = os.environ.get("NUMBA_CPU_FEATURES")
+    if explicit:
+        return explicit
+    import llvmlite.binding as llvm
+
+    return llvm.get_host_cpu_features().flatten()
+
+
 def kernel(fn):
     """Compile ``fn`` with numba (nopython, cached); ``fn.py_func`` stays the eager reference."""
     return numba.njit(**_FLAGS)(fn)

@@ -50,7 +50,7 @@ import math
 
 import numpy as np
 
-from ..jit import eager, kernel
+from ..jit import compile_features, eager, kernel
 from .tridiagonal import tridiagonal_eigenvector, tridiagonal_extremes
 
 #: The gain's scalar state, one typed record (read and written by :func:`gain_step`).
@@ -228,6 +228,92 @@ def gamma_pass6(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv):
         Gy[k], Gv[k] = t6, t7
 
 
+#: whether the kernels are compiled for AVX-512's 32 vector registers: the n = 2 pass then sweeps four rows
+#: of Γ at a time once Γ outgrows a core's L2 (p ≥ :data:`FOUR_ROWS_FROM`): its 16 reductions fit, and each
+#: element of W, H, y, v loaded from memory serves four rows — 15 % faster at p = 1062 on Emerald Rapids
+#: (interleaved A/B), while at p ≤ 300 the two sweeps were within the machine's noise of each other.  With
+#: AVX2's 16 registers four rows spilled (30–60 % slower on Zen 3): two rows there.
+WIDE_REGISTERS = "+avx512vl" in compile_features().split(",")
+FOUR_ROWS_FROM = 512
+
+
+@kernel
+def gamma_pass2_two_rows(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv):
+    """:func:`gamma_pass` for n = 2, two rows of Γ per sweep (8 reductions), an odd last row paired with
+    itself (read twice before it is written: the same numbers)."""
+    p = G.shape[0]
+    W0, W1, H0, H1 = Wt[0], Wt[1], H[0], H[1]
+    for j in range(0, p, 2):
+        k = min(j + 1, p - 1)
+        a0, a1, b0, b1 = W0[j], W1[j], W0[k], W1[k]
+        ra, rb = G[j], G[k]
+        sa0 = sa1 = sa2 = sa3 = 0.0
+        sb0 = sb1 = sb2 = sb3 = 0.0
+        for q in range(p):
+            x0, x1 = W0[q], W1[q]
+            ga = (ra[q] - (a0 * x0 + a1 * x1)) * inv_a      # symmetric in (j, q): see update_row
+            gb = (rb[q] - (b0 * x0 + b1 * x1)) * inv_a
+            ra[q] = ga
+            rb[q] = gb
+            h0, h1, yy, vv = H0[q], H1[q], y[q], pv[q]
+            sa0 += ga * h0
+            sa1 += ga * h1
+            sa2 += ga * yy
+            sa3 += ga * vv
+            sb0 += gb * h0
+            sb1 += gb * h1
+            sb2 += gb * yy
+            sb3 += gb * vv
+        Kt[0, j], Kt[1, j], Gy[j], Gv[j] = sa0, sa1, sa2, sa3
+        Kt[0, k], Kt[1, k], Gy[k], Gv[k] = sb0, sb1, sb2, sb3
+
+
+@kernel
+def gamma_pass2_four_rows(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv):
+    """:func:`gamma_pass` for n = 2, four rows of Γ per sweep (16 reductions: for 32 vector registers); the
+    last rows of a p not divisible by 4 repeat the last one (read before written: the same numbers)."""
+    p = G.shape[0]
+    W0, W1, H0, H1 = Wt[0], Wt[1], H[0], H[1]
+    for j in range(0, p, 4):
+        j1, j2, j3 = min(j + 1, p - 1), min(j + 2, p - 1), min(j + 3, p - 1)
+        a0, a1, b0, b1 = W0[j], W1[j], W0[j1], W1[j1]
+        c0, c1, d0, d1 = W0[j2], W1[j2], W0[j3], W1[j3]
+        ra, rb, rc, rd = G[j], G[j1], G[j2], G[j3]
+        sa0 = sa1 = sa2 = sa3 = sb0 = sb1 = sb2 = sb3 = 0.0
+        sc0 = sc1 = sc2 = sc3 = sd0 = sd1 = sd2 = sd3 = 0.0
+        for q in range(p):
+            x0, x1 = W0[q], W1[q]
+            ga = (ra[q] - (a0 * x0 + a1 * x1)) * inv_a
+            gb = (rb[q] - (b0 * x0 + b1 * x1)) * inv_a
+            gc = (rc[q] - (c0 * x0 + c1 * x1)) * inv_a
+            gd = (rd[q] - (d0 * x0 + d1 * x1)) * inv_a
+            ra[q] = ga
+            rb[q] = gb
+            rc[q] = gc
+            rd[q] = gd
+            h0, h1, yy, vv = H0[q], H1[q], y[q], pv[q]
+            sa0 += ga * h0
+            sa1 += ga * h1
+            sa2 += ga * yy
+            sa3 += ga * vv
+            sb0 += gb * h0
+            sb1 += gb * h1
+            sb2 += gb * yy
+            sb3 += gb * vv
+            sc0 += gc * h0
+            sc1 += gc * h1
+            sc2 += gc * yy
+            sc3 += gc * vv
+            sd0 += gd * h0
+            sd1 += gd * h1
+            sd2 += gd * yy
+            sd3 += gd * vv
+        Kt[0, j], Kt[1, j], Gy[j], Gv[j] = sa0, sa1, sa2, sa3
+        Kt[0, j1], Kt[1, j1], Gy[j1], Gv[j1] = sb0, sb1, sb2, sb3
+        Kt[0, j2], Kt[1, j2], Gy[j2], Gv[j2] = sc0, sc1, sc2, sc3
+        Kt[0, j3], Kt[1, j3], Gy[j3], Gv[j3] = sd0, sd1, sd2, sd3
+
+
 @kernel
 def gamma_pass(G, Wt, inv_a, deferred, H, y, pv, Kt, Gy, Gv):
     """The step's one pass over Γ.
@@ -235,11 +321,11 @@ def gamma_pass(G, Wt, inv_a, deferred, H, y, pv, Kt, Gy, Gv):
     Each row first receives the deferred update of the previous step, ``Γ ← (Γ − WWᵀ)/a`` (``W`` in
     ``Wt``), and is written back; ``K = ΓHᵀ`` (into ``Kt``), ``Γy`` and ``Γv`` are then accumulated from
     the row while it is in cache.  Without a deferred update ``W = 0, 1/a = 1`` (one code path).  For
-    n = 2 two rows go together, so that each loaded element of ``Wt``, ``H``, ``y``, ``v`` serves two
-    rows: 8 independent reductions fit AVX2's 16 registers (four rows, 16 reductions, spilled: 30 %
-    slower at p = 157, 60 % at p = 1062, measured on Zen 3).  For n = 4 or 6 one row at a time with
-    W and H padded to six rows (:func:`gamma_pass6`: at n = 6, p = 221, 98 µs against 154 for the
-    general path, which updates the row in n/2 + 1 sweeps and then forms its products three at a time).
+    n = 2 several rows go together, so that each loaded element of ``Wt``, ``H``, ``y``, ``v`` serves all
+    of them: four for a large Γ with AVX-512's registers, else two (:data:`WIDE_REGISTERS`).  For n = 4 or 6 two rows
+    at a time with W and H padded to six rows (:func:`gamma_pass6`: at n = 6, p = 221, 98 µs against
+    154 for the general path, which updates the row in n/2 + 1 sweeps and then forms its products three
+    at a time; measured one row at a time).
     """
     n, p = H.shape
     if not deferred:
@@ -294,44 +380,10 @@ def gamma_pass(G, Wt, inv_a, deferred, H, y, pv, Kt, Gy, Gv):
                 Kt[i, j] = sa
                 i += 1
         return
-    W0, W1, H0, H1 = Wt[0], Wt[1], H[0], H[1]
-    j = 0
-    while j + 1 < p:
-        a0, a1 = W0[j], W1[j]
-        b0, b1 = W0[j + 1], W1[j + 1]
-        ra, rb = G[j], G[j + 1]
-        sa0 = sa1 = sa2 = sa3 = 0.0
-        sb0 = sb1 = sb2 = sb3 = 0.0
-        for q in range(p):
-            x0, x1 = W0[q], W1[q]
-            ga = (ra[q] - (a0 * x0 + a1 * x1)) * inv_a      # symmetric in (j, q): see update_row
-            gb = (rb[q] - (b0 * x0 + b1 * x1)) * inv_a
-            ra[q] = ga
-            rb[q] = gb
-            h0, h1, yy, vv = H0[q], H1[q], y[q], pv[q]
-            sa0 += ga * h0
-            sa1 += ga * h1
-            sa2 += ga * yy
-            sa3 += ga * vv
-            sb0 += gb * h0
-            sb1 += gb * h1
-            sb2 += gb * yy
-            sb3 += gb * vv
-        Kt[0, j], Kt[1, j], Gy[j], Gv[j] = sa0, sa1, sa2, sa3
-        Kt[0, j + 1], Kt[1, j + 1], Gy[j + 1], Gv[j + 1] = sb0, sb1, sb2, sb3
-        j += 2
-    if j < p:
-        a0, a1 = W0[j], W1[j]
-        ra = G[j]
-        sa0 = sa1 = sa2 = sa3 = 0.0
-        for q in range(p):
-            ga = (ra[q] - (a0 * W0[q] + a1 * W1[q])) * inv_a
-            ra[q] = ga
-            sa0 += ga * H0[q]
-            sa1 += ga * H1[q]
-            sa2 += ga * y[q]
-            sa3 += ga * pv[q]
-        Kt[0, j], Kt[1, j], Gy[j], Gv[j] = sa0, sa1, sa2, sa3
+    if WIDE_REGISTERS and p >= FOUR_ROWS_FROM:
+        gamma_pass2_four_rows(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv)
+    else:
+        gamma_pass2_two_rows(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv)
 
 
 @kernel
