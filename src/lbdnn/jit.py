@@ -77,6 +77,19 @@ def kernel(fn):
     return numba.njit(**_FLAGS)(fn)
 
 
+def entry_point(dispatcher, *args):
+    """The compiled code of the kernel ``dispatcher`` for the numba types of ``args`` (compiled, or loaded from
+    the cache, if need be; nothing is run), as a function to call directly.
+
+    A call through numba's dispatcher works out the type of every argument first and looks the compiled
+    code up by them: 1.2 µs of ``step()``'s five arguments (a record's type is asked of Python).  A caller
+    that always passes arguments of the same types — same dtype, dimensions and layout for arrays, the
+    same record type — may call the entry point instead; any other argument would be read as if it had
+    those types."""
+    sig = tuple(numba.typeof(a, numba.core.typing.typeof.Purpose.argument) for a in args)
+    return dispatcher.compile(sig)
+
+
 def borrowed(x):
     """``x`` itself; in a kernel, ``x``'s arrays (``x`` an array or a tuple, nested) as views that carry no
     reference count.
@@ -178,4 +191,4 @@ def eager(fn):
     return getattr(fn, "py_func", fn)
 
 
-__all__ = ["borrowed", "borrowed_fields", "cache_dir", "kernel", "eager", "intrinsic", "numba", "record_fields", "structref"]
+__all__ = ["borrowed", "borrowed_fields", "cache_dir", "entry_point", "kernel", "eager", "intrinsic", "numba", "record_fields", "structref"]

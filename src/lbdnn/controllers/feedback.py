@@ -18,6 +18,7 @@ from ..adaptation.composite import EulerCompositeAdaptation
 from ..adaptation.diagnostics import ExcitationMonitor
 from ..adaptation.least_squares import GAIN_STATE, EulerGain, matvec
 from ..errors import ControllerError, DivergenceError
+from ..jit import entry_point
 from ..network import MLP, Network
 from ..plants.base import Plant
 from ..references import Reference
@@ -211,8 +212,12 @@ class PDController(Controller):
                         s.e, s.r, s.gu, s.xdd_ref, s.H, s.E, s.g, self._window(),
                         np.empty(m), np.empty(n), np.empty(n), np.empty(n), np.zeros(n), np.empty(n),
                         np.empty((n, m)), np.empty(2 * n))
-            # the key after the arguments: they make buffers; the record: step()'s one argument for all of them
-            self._ctl = c = (self._kernel_key(), args, ks.sample_args(args) if args is not None else None)
+            # the key after the arguments: they make buffers; the record: step()'s one argument for all of them;
+            # its kernel called without the dispatcher (step() passes the same types every time: a float t,
+            # a float64 vector y, a bool, the monitor's float64 row buffer or _NO_ROWS, this record)
+            record = ks.sample_args(args) if args is not None else None
+            call = entry_point(_sample_step, 0.0, self._no_y, False, _NO_ROWS, record) if args is not None else None
+            self._ctl = c = (self._kernel_key(), args, record, call)
         if c[1] is not None:
             gains = self._gains()
             if gains != self._fp_of:                    # a tuple compare costs less than numpy's conversion
@@ -241,7 +246,7 @@ class PDController(Controller):
         lost = y is None
         self._sync_in()
         try:
-            code = _sample_step(t, self._no_y if lost else y, lost, self._z_buffer(dt), self._ctl[2])
+            code = self._ctl[3](t, self._no_y if lost else y, lost, self._z_buffer(dt), self._ctl[2])
         finally:
             self._sync_out()
         if code == _DONE:
