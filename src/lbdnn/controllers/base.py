@@ -15,9 +15,29 @@ from abc import ABC, abstractmethod
 import numpy as np
 
 from ..errors import ControllerError, LbdnnError, MeasurementError, SingularInputMatrixError  # noqa: F401
-from ..jit import kernel
+from ..jit import entry_point, kernel
 from ..plants.base import Plant
 from ..references import Reference
+
+
+@kernel
+def all_finite(y):
+    """Whether every entry of the vector ``y`` is finite."""
+    for v in y:
+        if not math.isfinite(v):
+            return False
+    return True
+
+
+_finite = None
+
+
+def _is_finite(y: np.ndarray) -> bool:
+    """:func:`all_finite` of a float64 vector, called through its entry point (0.3 µs; ``y.dot(y)`` took 1)."""
+    global _finite
+    if _finite is None:
+        _finite = entry_point(all_finite, np.zeros(1))
+    return _finite(y)
 
 
 @kernel
@@ -173,7 +193,7 @@ class Controller(ABC):
                 f"step {self._k} (t = {t:g}): measurement must have shape ({2 * self.n},) = [x, ẋ], got {y.shape}")
         if not y.flags.c_contiguous:     # the kernels are compiled for contiguous arrays
             y = y.copy()
-        if not math.isfinite(y.dot(y)) and not np.all(np.isfinite(y)):   # the dot: one cheap test first
+        if not _is_finite(y):
             bad = [i for i in range(y.size) if not np.isfinite(y[i])]
             if self.nan_is_lost and np.all(np.isnan(y[bad])):
                 return None
