@@ -50,22 +50,26 @@ def gamma_tilde_from(H, Kt, L, Gv, hv, z, out):
     n, p = H.shape
     matvec(H, Gv, hv)
     cholesky_solve(L, hv, z)
-    for q in range(p):
-        acc = Gv[q]
-        for i in range(n):
-            acc -= Kt[i, q] * z[i]
-        out[q] = acc
+    for q in range(p):                  # the sweeps run along p (vectorized), the terms in the same order
+        out[q] = Gv[q]
+    for i in range(n):
+        zi, ki = z[i], Kt[i]
+        for q in range(p):
+            out[q] -= ki[q] * zi
 
 
 @kernel
 def adaptation_target(theta, H, r, E, alpha3, k_theta, y):
     """``y = Φ'ᵀ(r + α3 E) − k_θ θ̂``: the vector eq. (12) multiplies by Γ (both discretizations)."""
     n, p = H.shape
+    for q in range(p):                  # the sweeps run along p (vectorized), the terms in the same order
+        y[q] = 0.0
+    for i in range(n):
+        c, hi = r[i] + alpha3 * E[i], H[i]
+        for q in range(p):
+            y[q] += hi[q] * c
     for q in range(p):
-        acc = 0.0
-        for i in range(n):
-            acc += H[i, q] * (r[i] + alpha3 * E[i])
-        y[q] = acc - k_theta * theta[q]
+        y[q] = y[q] - k_theta * theta[q]
 
 
 @kernel

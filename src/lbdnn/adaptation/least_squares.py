@@ -474,12 +474,14 @@ def gain_step(G, H, y, dt, beta0, kappa0, lam_min, lam_max, st, v, Kt, Wt, S, L,
             for q in range(p):
                 acc += H[i, q] * Wt[m, q]
             S[i, m] = acc                                # S now holds HW
-    for i in range(n):
+    for i in range(n):                                   # along p (vectorized), the terms in the same order
+        ki = Kt[i]
+        for m in range(n):
+            c, wm = S[i, m], Wt[m]
+            for q in range(p):
+                ki[q] -= wm[q] * c
         for q in range(p):
-            acc = Kt[i, q]
-            for m in range(n):
-                acc -= Wt[m, q] * S[i, m]
-            Kt[i, q] = acc * inv_a
+            ki[q] *= inv_a
     s0["has_gain_ht"] = 1
     nw = 0.0                                             # one warm-started power step for ‖Γ‖, capped by ū
     for q in range(p):

@@ -18,11 +18,14 @@ from .projection import BallProjection, euler_step_clipped, project_out, project
 def tracking_step(theta, H, r, dt, gamma0, k_theta, theta_bar, proj_den, radius, direction, Gg):
     """One Euler step of the law above with projection and the radial clip; True when projection was active."""
     n, p = H.shape
+    for q in range(p):                  # the sweeps run along p (vectorized), the terms in the same order
+        direction[q] = 0.0
+    for i in range(n):
+        ri, hi = r[i], H[i]
+        for q in range(p):
+            direction[q] += hi[q] * ri
     for q in range(p):
-        acc = 0.0
-        for i in range(n):
-            acc += H[i, q] * r[i]
-        direction[q] = (acc - k_theta * theta[q]) * gamma0
+        direction[q] = (direction[q] - k_theta * theta[q]) * gamma0
     weight = projection_weight(theta, direction, theta_bar, proj_den)
     if weight > 0.0:
         for q in range(p):
