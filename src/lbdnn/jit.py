@@ -82,7 +82,8 @@ def entry_point(dispatcher, *args):
     the cache, if need be; nothing is run), as a function to call directly.
 
     A call through numba's dispatcher works out the type of every argument first and looks the compiled
-    code up by them: 1.2 µs of ``step()``'s five arguments (a record's type is asked of Python).  A caller
+    code up by them: for ``step()``'s five arguments, one a record of 61 fields, 2.9 of a lost sample's
+    6.0 µs.  A caller
     that always passes arguments of the same types — same dtype, dimensions and layout for arrays, the
     same record type — may call the entry point instead; any other argument would be read as if it had
     those types."""
