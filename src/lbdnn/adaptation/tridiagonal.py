@@ -14,8 +14,9 @@ Lanczos matrix of Γ).  LAPACK's ``eigvalsh`` computes every eigenvalue; its tri
   LAPACK's bisection reaches (``4ε·max|λ|``); :func:`count_above` is one count;
 - :func:`tridiagonal_eigenvector` gives an eigenvector for a known eigenvalue by inverse iteration.
 
-A window of 157 parameters: 0.74 ms against ``eigvalsh``'s 1.2 ms; the 40 × 40 Lanczos matrix's extremes
-and vector: ≈ 10 µs against ``eigh``'s 200.  Tested against LAPACK (``tests/test_adaptation.py``).
+A window of 200 rows × 157 parameters (a two-link run's): the reduction 0.65 ms and the counts 0.08 ms,
+against ``eigvalsh``'s 1.1–1.25 ms; the 40 × 40 Lanczos matrix's extremes 12 µs and its vector 3 µs,
+against ``eigh``'s 180–200 (one thread, best of 50).  Tested against LAPACK (``tests/test_adaptation.py``).
 """
 from __future__ import annotations
 
