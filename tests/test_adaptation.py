@@ -217,6 +217,24 @@ def test_tridiagonal_extremes_count_and_eigenvector_match_lapack(seed, m, spread
     assert np.linalg.norm(T @ s - lo * s) <= 1e-10 * norm
 
 
+def test_non_finite_matrices_give_nan_extremes_not_a_hang():
+    """NaN or ±inf in a tridiagonal matrix, or in Γ, give NaN extremes at once (a bracket of NaN never narrows:
+    without the check the bisection would loop forever on the diagnostics thread)."""
+    from lbdnn.adaptation.least_squares import GAIN_STATE, gamma_extremes
+    from lbdnn.adaptation.tridiagonal import tridiagonal_extremes
+
+    for bad in (np.nan, np.inf, -np.inf):
+        d, e = np.array([1.0, bad, 2.0]), np.array([0.5, 0.1, 0.0])
+        assert all(np.isnan(tridiagonal_extremes(d, e, 3)))
+        d, e = np.array([1.0, 3.0, 2.0]), np.array([bad, 0.1, 0.0])
+        assert all(np.isnan(tridiagonal_extremes(d, e, 3)))
+    G = np.eye(5)
+    G[2, 3] = G[3, 2] = np.nan
+    st_ = np.zeros(1, dtype=GAIN_STATE)
+    lo, hi = gamma_extremes(G, np.zeros((2, 5)), st_, np.ones(5), 40)
+    assert np.isnan(lo)
+
+
 @given(seed=st.integers(0, 2**31 - 1), n=st.integers(1, 70), rank=st.integers(0, 80),
        kind=st.sampled_from(["gram", "indefinite", "diagonal"]))
 def test_householder_tridiagonalization_keeps_the_spectrum(seed, n, rank, kind):

@@ -31,6 +31,9 @@ _EPS = 2.220446049250313e-16
 PIVMIN = 1e-300
 #: points per interval and sweep of :func:`tridiagonal_extremes` (each sweep narrows both brackets 9-fold)
 SECTIONS = 8
+#: a bound on its sweeps: from Gershgorin's interval to 4ε takes at most ≈ 2100/log2(9) ≈ 670 for the
+#: whole double range, some 20 in practice; the bound only guards against a loop that cannot end
+MAX_SWEEPS = 700
 
 
 @kernel
@@ -85,6 +88,9 @@ def tridiagonal_extremes(d, e, n):
         r = (abs(e[i - 1]) if i > 0 else 0.0) + (abs(e[i]) if i + 1 < n else 0.0)
         lo = min(lo, d[i] - r)
         hi = max(hi, d[i] + r)
+    for i in range(n):                    # NaN or ±inf in the matrix (min/max skip NaN): nothing to bracket
+        if not (math.isfinite(d[i]) and (i + 1 == n or math.isfinite(e[i]))):
+            return math.nan, math.nan
     e2 = np.empty(max(n - 1, 1))
     for i in range(n - 1):
         e2[i] = e[i] * e[i]
@@ -95,7 +101,7 @@ def tridiagonal_extremes(d, e, n):
     x = np.empty(2 * k)
     q = np.empty(2 * k)
     c = np.empty(2 * k, dtype=np.int64)
-    while True:
+    for _ in range(MAX_SWEEPS):
         w0, w1 = b0 - a0, b1 - a1
         if (w0 <= 4.0 * _EPS * max(abs(a0), abs(b0)) + PIVMIN
                 and w1 <= 4.0 * _EPS * max(abs(a1), abs(b1)) + PIVMIN):
