@@ -115,3 +115,21 @@ def test_record_fields_and_borrowed_fields_give_the_records_arrays():
     back = record_fields(rec)
     assert len(back) == 4 and back[2:] == (4, 1.5)
     assert all(np.shares_memory(x, y) and x.shape == y.shape for x, y in zip(back[:2], args[:2]))
+
+
+def test_a_host_llvm_cannot_describe_gets_the_portable_variants(monkeypatch):
+    """Where LLVM cannot report the host's CPU features (it raises on some hosts), lbdnn assumes none: the
+    kernels' variants chosen by features fall back to the portable ones, and the tapes' machine code is
+    compiled for the CPU name alone — no import or first call fails."""
+    import llvmlite.binding as llvm
+
+    from lbdnn import jit, tape_native
+
+    def cannot():
+        raise RuntimeError("failed to get host cpu features")
+
+    monkeypatch.setattr(llvm, "get_host_cpu_features", cannot)
+    monkeypatch.delenv("NUMBA_CPU_FEATURES", raising=False)
+    assert jit.compile_features() == ""
+    host = getattr(tape_native._host, "__wrapped__", tape_native._host)
+    assert host()[1] == ""

@@ -69,7 +69,10 @@ def compile_features() -> str:
         return explicit
     import llvmlite.binding as llvm
 
-    return llvm.get_host_cpu_features().flatten()
+    try:
+        return llvm.get_host_cpu_features().flatten()
+    except RuntimeError:     # LLVM cannot tell on some hosts: no feature is assumed (the portable variants)
+        return ""
 
 
 def kernel(fn):

@@ -138,7 +138,11 @@ def _host() -> tuple[str, str, tuple]:
     """``(cpu, features, LLVM version)``: what the machine code is compiled for (asked of LLVM once)."""
     import llvmlite.binding as llvm
 
-    return llvm.get_host_cpu_name(), llvm.get_host_cpu_features().flatten(), tuple(llvm.llvm_version_info)
+    try:
+        features = llvm.get_host_cpu_features().flatten()
+    except RuntimeError:     # LLVM cannot tell on some hosts: compile for the CPU name's baseline
+        features = ""
+    return llvm.get_host_cpu_name(), features, tuple(llvm.llvm_version_info)
 
 
 def _machine():
