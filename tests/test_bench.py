@@ -47,6 +47,10 @@ def test_bench_quick_writes_json(tmp_path, capsys):
             assert np.isfinite(case[key]) and case[key] > 0, key
         assert case["step_us_p95"] >= case["step_us_median"]
         assert set(case["parts_us_median"]) == {"network", "gamma", "theta", "observer", "diagnostics", "control"}
+        # every case runs the composite law with its monitor: the thread's work per window is timed too
+        assert case["diagnostics_window_ms"] > 0 and case["diagnostics_window_samples"] >= 1
+        assert case["diagnostics_per_step_us"] == pytest.approx(
+            1e3 * case["diagnostics_window_ms"] / case["diagnostics_window_samples"])
     m = data["machine"]
     assert m["matmul_GFLOPs"] > 0 and all(v > 0 for v in m["copy_bandwidth_GBps"].values())
     printed = capsys.readouterr().out
@@ -54,7 +58,8 @@ def test_bench_quick_writes_json(tmp_path, capsys):
     for case in data["cases"]:
         # CasADi is a dependency: the autodiff variant always runs
         assert case["autodiff_step_us_median"]["casadi"] > 0
-    assert "CPU/floor" in printed and data["run_two_link_s"] is None   # --quick leaves out the whole run
+    assert "CPU/floor" in printed and "diagnostics per step, on their thread" in printed
+    assert data["run_two_link_s"] is None   # --quick leaves out the whole run
 
 
 def test_floor_is_a_lower_bound_and_a_ratio_below_it_is_called_a_fault():

@@ -18,6 +18,9 @@ only) and the 7-DOF Franka Panda 5×5 (p = 237, Pinocchio plant, ``lbdnn run pan
   larger of the two (a roofline).  Both rates are the best of several tries in thread CPU time, so
   the floor is a lower bound even on a shared machine: a ratio below 1 is printed as a measurement
   fault, not a result.  ``floor_packed_us`` is the same floor with Γ stored as its upper triangle;
+* the excitation diagnostics' work per window — the window's decomposition and Γ's Lanczos estimate, which
+  run on the diagnostics thread and so escape the step's timing — in thread CPU time, and per step
+  (``diagnostics_window_ms``, ``diagnostics_per_step_us``);
 * a full 100 s closed-loop simulation on the default engine (controller + the compiled plant's RK4
   integration + logging, no measurement noise, no test-set logging).  For p = 1062 a 10 s run
   is timed and scaled by 10 (reported as ``sim_scaled_from_s``);
@@ -238,6 +241,26 @@ def _time_sim(cfg, seconds):
     return time.perf_counter() - t0
 
 
+def _time_window(ctrl, dt, reps):
+    """``(ms, samples)``: thread CPU time of one excitation window's work — the window's decomposition and
+    Γ's Lanczos estimate, which the diagnostics thread does once per window and the step's timing does not
+    see — for a window of this run's size (``samples`` periods of ``n`` rows), best of ``reps``; ``None``
+    without a monitor.  The rows are random: the work does not depend on their values."""
+    from .adaptation.diagnostics import _window_values
+
+    mon = getattr(ctrl, "excitation", None)
+    if mon is None:
+        return None
+    samples = max(1, int(round(mon.window / dt)))
+    rows = ctrl.n * samples
+    Z = np.random.default_rng(0).standard_normal((rows, mon.p))
+
+    def window():
+        _window_values(Z, rows, mon.p, mon.rel_threshold, mon._gamma_job() if mon.gain is not None else None)
+
+    return _best_cpu_time(window, reps) * 1e3, samples
+
+
 # ----------------------------------------------------------------------------- the machine
 
 def _best_cpu_time(fn, reps, inner=1):
@@ -302,6 +325,7 @@ def bench_case(case: Case, machine: dict, quick: bool) -> dict:
         total, _, cpu_total = _time_steps(ctrl, T, Y, steps)
         python_total, split, _ = _time_steps(ctrl, T, Y, steps, parts=True)
         autodiff = _time_autodiff(cfg, T, Y, steps)
+        win = _time_window(ctrl, cfg.sim.dt, 2 if quick else 5)
         fl, fl_mem, fl_flop = floor_us(p, n, machine)
         fl_packed = floor_us(p, n, machine, packed=True)[0]
     with threadpool_limits(limits=1, user_api="blas"):
@@ -321,6 +345,10 @@ def bench_case(case: Case, machine: dict, quick: bool) -> dict:
         "autodiff_step_us_median": autodiff,
         "floor_us": fl, "floor_memory_us": fl_mem, "floor_flops_us": fl_flop, "floor_packed_us": fl_packed,
         "sim_100s_s": sim_s, "sim_scaled_from_s": sim_seconds,
+        # the diagnostics thread's work per window, and per step: what the step's own timing leaves out
+        "diagnostics_window_ms": None if win is None else win[0],
+        "diagnostics_window_samples": None if win is None else win[1],
+        "diagnostics_per_step_us": None if win is None else 1e3 * win[0] / win[1],
     }
 
 
@@ -354,7 +382,7 @@ def format_table(cases: list[dict]) -> str:
     backends = sorted({b for c in cases for b in c.get("autodiff_step_us_median", {})})
     head2 = ("| case | floor (µs) | step, wall | step, thread CPU | CPU/floor | "
              + "".join(f"autodiff ({b}) step | " for b in backends)
-             + "100 s sim (s) |\n" + "|---" * (6 + len(backends)) + "|\n")
+             + "diagnostics per step, on their thread | 100 s sim (s) |\n" + "|---" * (7 + len(backends)) + "|\n")
     rows2 = []
     for c in cases:
         scaled = "" if c["sim_scaled_from_s"] == 100.0 else f" (×{100 / c['sim_scaled_from_s']:g})"
@@ -363,7 +391,7 @@ def format_table(cases: list[dict]) -> str:
             f"| {c['name']} | {c['floor_us']:.1f} | {c['step_us_median']:.1f} | {c['step_cpu_us_median']:.1f} "
             f"| {_ratio(c['step_cpu_us_median'] / c['floor_us'])} | "
             + "".join(f"{_fmt(ad.get(b))} | " for b in backends)
-            + f"{c['sim_100s_s']:.2f}{scaled} |")
+            + f"{_fmt(c.get('diagnostics_per_step_us'))} | {c['sim_100s_s']:.2f}{scaled} |")
     return (head + "\n".join(rows) + "\n\nThe step against the floor, µs (medians):\n\n"
             + head2 + "\n".join(rows2) + "\n")
 
