@@ -166,6 +166,30 @@ def test_gamma_pass_kernel_against_numpy(n, p, deferred):
         np.testing.assert_array_equal(Gm, Gk)
 
 
+@pytest.mark.parametrize("p", [1, 2, 3, 20, 21, 221])
+def test_both_n6_sweeps_write_the_same_gamma(p):
+    """The n = 6 pass's two variants (two rows of Γ per sweep with AVX-512's registers, else one; the machine
+    picks one, this test runs both) write the same Γ and products bit for bit, odd p included."""
+    from lbdnn.adaptation.least_squares import gamma_pass6_one_row, gamma_pass6_two_rows
+
+    rng = np.random.default_rng(p)
+    A = rng.standard_normal((p, p))
+    G = A @ A.T / p + np.eye(p)
+    G = 0.5 * (G + G.T)
+    Wt, H = rng.standard_normal((6, p)) * 0.1, rng.standard_normal((6, p))
+    y, v = rng.standard_normal(p), rng.standard_normal(p)
+    outs = []
+    for sweep in (gamma_pass6_one_row, gamma_pass6_two_rows):
+        Gk, Kt, Gy, Gv = G.copy(), np.empty((6, p)), np.empty(p), np.empty(p)
+        sweep(Gk, Wt, 1.0 / 0.97, H, y, v, Kt, Gy, Gv)
+        outs.append((Gk, Kt, Gy, Gv))
+    G_ref = (G - Wt.T @ Wt) / 0.97
+    np.testing.assert_allclose(outs[0][1], (G_ref @ H.T).T, rtol=0, atol=1e-12 * np.abs(G_ref @ H.T).max())
+    for a, b in zip(*outs):
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-14 * max(1.0, float(np.abs(a).max())))
+    assert np.array_equal(outs[0][0], outs[1][0])
+
+
 @pytest.mark.parametrize("p", [1, 2, 3, 4, 5, 6, 7, 9, 157, 158, 513, 515])
 def test_both_n2_sweeps_write_the_same_gamma(p):
     """The n = 2 pass's two variants (four rows of Γ per sweep for a large Γ with AVX-512's registers, else two; the

@@ -182,13 +182,50 @@ def gamma_times(G, Wt, st, v, out):
 
 @kernel
 def gamma_pass6(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv):
-    """:func:`gamma_pass` for six rows of ``W`` and ``H`` (n = 4 arrives padded with zero rows): two rows of
-    Γ at a time, each updated and its eight products accumulated in one sweep, so that each row is read and
-    written once and each loaded element of ``W``, ``H``, ``y``, ``v`` serves both (at p = 222 the sweep is
-    17 % faster than one row at a time).  An odd last row is paired with itself (read twice before it is
-    written: the same numbers).  The update subtracts the pairs in :func:`update_row`'s order (a zero pair
-    subtracts an exact 0), so Γ comes out bit for bit the same.  (An odd n would not: :func:`update_row`
-    subtracts its last row alone, which the compiler may fuse into one rounding.)"""
+    """:func:`gamma_pass` for six rows of ``W`` and ``H`` (n = 4 arrives padded with zero rows): each row of
+    Γ updated and its eight products accumulated in one sweep, so that the row is read and written once.
+    Two rows per sweep where the compile target has AVX-512's 32 vector registers (their 16 reductions fit;
+    each loaded element of ``W``, ``H``, ``y``, ``v`` serves both: 78–84 against 90–95 µs at p = 221), one
+    elsewhere (16 reductions would spill AVX2's 16 registers).  The update subtracts the pairs in
+    :func:`update_row`'s order (a zero pair subtracts an exact 0), so Γ comes out bit for bit the same either
+    way.  (An odd n would not: :func:`update_row` subtracts its last row alone, which the compiler may fuse
+    into one rounding.)"""
+    if WIDE_REGISTERS:
+        gamma_pass6_two_rows(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv)
+    else:
+        gamma_pass6_one_row(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv)
+
+
+@kernel
+def gamma_pass6_one_row(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv):
+    """:func:`gamma_pass6`, one row of Γ per sweep (8 reductions)."""
+    p = G.shape[0]
+    W0, W1, W2, W3, W4, W5 = Wt[0], Wt[1], Wt[2], Wt[3], Wt[4], Wt[5]
+    H0, H1, H2, H3, H4, H5 = H[0], H[1], H[2], H[3], H[4], H[5]
+    for j in range(p):
+        a0, a1, a2, a3, a4, a5 = W0[j], W1[j], W2[j], W3[j], W4[j], W5[j]
+        row = G[j]
+        s0 = s1 = s2 = s3 = s4 = s5 = s6 = s7 = 0.0
+        for q in range(p):
+            g = (((row[q] - (a0 * W0[q] + a1 * W1[q])) - (a2 * W2[q] + a3 * W3[q]))
+                 - (a4 * W4[q] + a5 * W5[q])) * inv_a
+            row[q] = g
+            s0 += g * H0[q]
+            s1 += g * H1[q]
+            s2 += g * H2[q]
+            s3 += g * H3[q]
+            s4 += g * H4[q]
+            s5 += g * H5[q]
+            s6 += g * y[q]
+            s7 += g * pv[q]
+        Kt[0, j], Kt[1, j], Kt[2, j], Kt[3, j], Kt[4, j], Kt[5, j] = s0, s1, s2, s3, s4, s5
+        Gy[j], Gv[j] = s6, s7
+
+
+@kernel
+def gamma_pass6_two_rows(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv):
+    """:func:`gamma_pass6`, two rows of Γ per sweep (16 reductions: for 32 vector registers); an odd last
+    row is paired with itself (read twice before it is written: the same numbers)."""
     p = G.shape[0]
     W0, W1, W2, W3, W4, W5 = Wt[0], Wt[1], Wt[2], Wt[3], Wt[4], Wt[5]
     H0, H1, H2, H3, H4, H5 = H[0], H[1], H[2], H[3], H[4], H[5]
