@@ -56,13 +56,12 @@ def _window_values(Z: np.ndarray | None, rows: int, p: int, rel_threshold: float
     Runs on the diagnostics thread (the kernels compiled, without the interpreter lock).  Never raises:
     non-finite data, or a decomposition that cannot complete, give NaN (a diagnostic must not stop the
     loop it watches)."""
-    d, e = np.zeros(max(p, 1)), np.zeros(max(p, 1))
-    q = 0
-    if Z is not None and rows > 0:
-        try:
-            q = window_tridiagonal(Z, rows, d, e)
-        except (np.linalg.LinAlgError, ValueError, ArithmeticError):
-            q = -1
+    try:
+        tri = _window_tridiagonal(Z, rows, p)
+    except (np.linalg.LinAlgError, ValueError, ArithmeticError):
+        tri = (np.zeros(0), np.zeros(0), p, True)
+    d, e, _, bad = tri
+    q = -1 if bad else d.size
     if q < 0:
         lo = top = rank = math.nan
     elif q == 0:
@@ -72,8 +71,7 @@ def _window_values(Z: np.ndarray | None, rows: int, p: int, rel_threshold: float
         if q < p:                               # the Gram route: p − q eigenvalues of ZᵀZ are exactly 0
             lo, top = 0.0, max(top, 0.0)
         rank = float(count_above(d, e, q, rel_threshold * top)) if top > 0 else (0.0 if top == top else math.nan)
-    out = {"excitation_min": float(lo), "excitation_max": float(top), "excitation_rank": rank,
-           "spectrum": (d[: max(q, 0)], e[: max(q - 1, 0)], p, q < 0)}
+    out = {"excitation_min": float(lo), "excitation_max": float(top), "excitation_rank": rank, "spectrum": tri}
     if gamma_job is not None:
         try:
             lo, hi = gamma_job()
@@ -81,6 +79,14 @@ def _window_values(Z: np.ndarray | None, rows: int, p: int, rel_threshold: float
             lo = hi = math.nan
         out["lambda_min_gamma"], out["lambda_max_gamma"] = float(lo), float(hi)
     return out
+
+
+def _window_tridiagonal(Z: np.ndarray | None, rows: int, p: int) -> tuple:
+    """``(d, e, p, bad)``: the tridiagonal form of the window's ``ZᵀZ`` (:func:`window_tridiagonal`; ``d`` of
+    the size taken, 0 for an empty window), ``bad`` for non-finite data."""
+    d, e = np.zeros(max(p, 1)), np.zeros(max(p, 1))
+    q = window_tridiagonal(Z, rows, d, e) if Z is not None and rows > 0 else 0
+    return d[: max(q, 0)], e[: max(q - 1, 0)], p, q < 0
 
 
 def _full_spectrum(tridiagonal) -> np.ndarray:
@@ -293,9 +299,7 @@ class ExcitationMonitor:
         the ``m × m`` Gram matrix ``ZZᵀ`` and the other ``p − m`` are exactly 0: the O(min(m, p)³)
         route is taken.
         """
-        d, e = np.zeros(self.p), np.zeros(self.p)
-        q = window_tridiagonal(self._Z, self._rows, d, e) if self._rows else 0
-        return _full_spectrum((d[: max(q, 0)], e[: max(q - 1, 0)], self.p, q < 0))
+        return _full_spectrum(_window_tridiagonal(self._Z, self._rows, self.p))
 
     def _close(self) -> None:
         if self._history:

@@ -8,8 +8,8 @@ Lanczos matrix of Γ).  LAPACK's ``eigvalsh`` computes every eigenvalue; its tri
 - :func:`tridiagonalize` reduces ``A`` to a tridiagonal ``T = QᵀAQ`` by Householder reflections, as
   LAPACK's ``dsytd2`` does, with each step's rank-2 update of the trailing matrix deferred into the next
   step's one sweep, which forms that step's product while the row is in cache (the trick of the Γ pass);
-- :func:`sturm_count` counts the eigenvalues of ``T`` below ``x`` (the negative pivots of ``T − xI``,
-  Sylvester's law of inertia) in O(n);
+- :func:`sturm_counts` counts the eigenvalues of ``T`` below given points (the negative pivots of
+  ``T − xI``, Sylvester's law of inertia), O(n) per point;
 - :func:`tridiagonal_extremes` brackets both extremes by multisection of such counts, to the width
   LAPACK's bisection reaches (``4ε·max|λ|``); :func:`count_above` is one count;
 - :func:`tridiagonal_eigenvector` gives an eigenvector for a known eigenvalue by inverse iteration.
@@ -37,32 +37,19 @@ MAX_SWEEPS = 700
 
 
 @kernel
-def sturm_count(d, e2, n, x):
-    """The number of eigenvalues below ``x`` of the symmetric tridiagonal matrix with diagonal ``d[:n]`` and
-    squared off-diagonal ``e2[:n-1]``."""
-    q = d[0] - x
-    q = q if abs(q) >= PIVMIN else -PIVMIN
-    c = 1 if q < 0.0 else 0
-    for i in range(1, n):
-        q = (d[i] - x) - e2[i - 1] / q
-        q = q if abs(q) >= PIVMIN else -PIVMIN
-        c += 1 if q < 0.0 else 0
-    return c
-
-
-@kernel
-def count_above(d, e, n, x):
-    """The number of eigenvalues above ``x`` of the tridiagonal ``(d[:n], e[:n-1])``."""
+def _squares(e, n):
+    """``e[:n-1]²``, the squared off-diagonal the Sturm recurrence takes."""
     e2 = np.empty(max(n - 1, 1))
     for i in range(n - 1):
         e2[i] = e[i] * e[i]
-    return n - sturm_count(d, e2, n, x)
+    return e2
 
 
 @kernel
-def _counts(d, e2, n, x, q, c):
-    """:func:`sturm_count` at every point of ``x`` at once, into ``c``: the points' recurrences interleaved,
-    so that their divisions overlap (one chain alone waits on each division's latency)."""
+def sturm_counts(d, e2, n, x, q, c):
+    """The number of eigenvalues below each point of ``x`` (into ``c``) of the symmetric tridiagonal matrix
+    with diagonal ``d[:n]`` and squared off-diagonal ``e2[:n-1]``; ``q`` is work.  The points' recurrences
+    run interleaved, so that their divisions overlap (one chain alone waits on each division's latency)."""
     k = x.shape[0]
     for j in range(k):
         qq = d[0] - x[j]
@@ -79,21 +66,27 @@ def _counts(d, e2, n, x, q, c):
 
 
 @kernel
+def count_above(d, e, n, x):
+    """The number of eigenvalues above ``x`` of the tridiagonal ``(d[:n], e[:n-1])``."""
+    c = np.empty(1, dtype=np.int64)
+    sturm_counts(d, _squares(e, n), n, np.full(1, x), np.empty(1), c)
+    return n - c[0]
+
+
+@kernel
 def tridiagonal_extremes(d, e, n):
     """``(λ_min, λ_max)`` of the tridiagonal ``(d[:n], e[:n-1])``: Gershgorin's interval, then multisection
     by Sturm counts (both extremes in each sweep, :data:`SECTIONS` points each) to a width of ``4ε·max|x|``."""
+    for i in range(n):                    # NaN or ±inf in the matrix (min/max skip NaN): nothing to bracket
+        if not (math.isfinite(d[i]) and (i + 1 == n or math.isfinite(e[i]))):
+            return math.nan, math.nan
     lo = math.inf
     hi = -math.inf
     for i in range(n):
         r = (abs(e[i - 1]) if i > 0 else 0.0) + (abs(e[i]) if i + 1 < n else 0.0)
         lo = min(lo, d[i] - r)
         hi = max(hi, d[i] + r)
-    for i in range(n):                    # NaN or ±inf in the matrix (min/max skip NaN): nothing to bracket
-        if not (math.isfinite(d[i]) and (i + 1 == n or math.isfinite(e[i]))):
-            return math.nan, math.nan
-    e2 = np.empty(max(n - 1, 1))
-    for i in range(n - 1):
-        e2[i] = e[i] * e[i]
+    e2 = _squares(e, n)
     pad = 4.0 * _EPS * max(abs(lo), abs(hi)) + PIVMIN
     # brackets [a, b] with count(a) < target ≤ count(b): target 1 for λ_min, n for λ_max
     a0, b0, a1, b1 = lo - pad, hi + pad, lo - pad, hi + pad
@@ -109,7 +102,7 @@ def tridiagonal_extremes(d, e, n):
         for j in range(k):
             x[j] = a0 + w0 * (j + 1) / (k + 1)
             x[k + j] = a1 + w1 * (j + 1) / (k + 1)
-        _counts(d, e2, n, x, q, c)
+        sturm_counts(d, e2, n, x, q, c)
         na0, nb0, na1, nb1 = a0, b0, a1, b1
         for j in range(k):                         # the first point at or above λ_min
             if c[j] >= 1:
