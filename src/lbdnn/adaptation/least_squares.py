@@ -180,6 +180,16 @@ def gamma_times(G, Wt, st, v, out):
             out[q] *= inv_a
 
 
+#: whether the kernels are compiled for AVX-512's 32 vector registers, which hold 16 reductions: the n = 6
+#: pass then sweeps two rows of Γ at a time, and the n = 2 pass four once Γ outgrows a core's L2
+#: (p ≥ :data:`FOUR_ROWS_FROM`), each loaded element of W, H, y, v serving all of them — 15 % faster at
+#: p = 1062 on Emerald Rapids (interleaved A/B), while at p ≤ 300 the two n = 2 sweeps were within the
+#: machine's noise of each other.  With AVX2's 16 registers such sweeps spill (four rows of the n = 2 pass:
+#: 30–60 % slower on Zen 3): fewer rows there.
+WIDE_REGISTERS = "+avx512vl" in compile_features().split(",")
+FOUR_ROWS_FROM = 512
+
+
 @kernel
 def gamma_pass6(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv):
     """:func:`gamma_pass` for six rows of ``W`` and ``H`` (n = 4 arrives padded with zero rows): each row of
@@ -264,14 +274,6 @@ def gamma_pass6_two_rows(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv):
         Kt[0, k], Kt[1, k], Kt[2, k], Kt[3, k], Kt[4, k], Kt[5, k] = t0, t1, t2, t3, t4, t5
         Gy[k], Gv[k] = t6, t7
 
-
-#: whether the kernels are compiled for AVX-512's 32 vector registers: the n = 2 pass then sweeps four rows
-#: of Γ at a time once Γ outgrows a core's L2 (p ≥ :data:`FOUR_ROWS_FROM`): its 16 reductions fit, and each
-#: element of W, H, y, v loaded from memory serves four rows — 15 % faster at p = 1062 on Emerald Rapids
-#: (interleaved A/B), while at p ≤ 300 the two sweeps were within the machine's noise of each other.  With
-#: AVX2's 16 registers four rows spilled (30–60 % slower on Zen 3): two rows there.
-WIDE_REGISTERS = "+avx512vl" in compile_features().split(",")
-FOUR_ROWS_FROM = 512
 
 
 @kernel
@@ -359,10 +361,10 @@ def gamma_pass(G, Wt, inv_a, deferred, H, y, pv, Kt, Gy, Gv):
     ``Wt``), and is written back; ``K = ΓHᵀ`` (into ``Kt``), ``Γy`` and ``Γv`` are then accumulated from
     the row while it is in cache.  Without a deferred update ``W = 0, 1/a = 1`` (one code path).  For
     n = 2 several rows go together, so that each loaded element of ``Wt``, ``H``, ``y``, ``v`` serves all
-    of them: four for a large Γ with AVX-512's registers, else two (:data:`WIDE_REGISTERS`).  For n = 4 or 6 two rows
-    at a time with W and H padded to six rows (:func:`gamma_pass6`: at n = 6, p = 221, 98 µs against
-    154 for the general path, which updates the row in n/2 + 1 sweeps and then forms its products three
-    at a time; measured one row at a time).
+    of them: four for a large Γ with AVX-512's registers, else two (:data:`WIDE_REGISTERS`).  For n = 4
+    or 6 :func:`gamma_pass6`, W and H padded to six rows (one row at a time it took 98 µs at n = 6,
+    p = 221, against 154 for the general path, which updates the row in n/2 + 1 sweeps and then forms its
+    products three at a time).
     """
     n, p = H.shape
     if not deferred:
@@ -586,21 +588,14 @@ def gamma_extremes(G, Wt, st, x, steps):
     m = k
     for j in range(k):
         matvec(G, Q[j], w)
-        qj = Q[j]
-        acc = 0.0
-        for q in range(p):
-            acc += qj[q] * w[q]
-        alpha[j] = acc
+        alpha[j] = np.dot(Q[j], w)
         for _ in range(2):                      # twice: orthogonal to working precision
             matvec(Q[: j + 1], w, c)            # c = Q w, then w −= Qᵀc: two vectorized sweeps
             for i in range(j + 1):
                 qi, ci = Q[i], c[i]
                 for q in range(p):
                     w[q] -= ci * qi[q]
-        acc = 0.0
-        for q in range(p):
-            acc += w[q] * w[q]
-        b = math.sqrt(acc)
+        b = math.sqrt(np.dot(w, w))
         if j + 1 == k:
             break
         if not b > 1e-12 * abs(alpha[j]):      # an invariant subspace: T's eigenvalues are Γ's own
