@@ -86,10 +86,9 @@ def entry_point(dispatcher, *args):
 
     A call through numba's dispatcher works out the type of every argument first and looks the compiled
     code up by them: for ``step()``'s five arguments, one a record of 61 fields, 2.9 of a lost sample's
-    6.0 µs.  A caller
-    that always passes arguments of the same types — same dtype, dimensions and layout for arrays, the
-    same record type — may call the entry point instead; any other argument would be read as if it had
-    those types."""
+    6.0 µs.  A caller that always passes arguments of the same types — same dtype, dimensions and layout
+    for arrays, the same record type — may call the entry point instead; any other argument would be read
+    as if it had those types."""
     sig = tuple(numba.typeof(a, numba.core.typing.typeof.Purpose.argument) for a in args)
     return dispatcher.compile(sig)
 
@@ -195,4 +194,5 @@ def eager(fn):
     return getattr(fn, "py_func", fn)
 
 
-__all__ = ["borrowed", "borrowed_fields", "cache_dir", "entry_point", "kernel", "eager", "intrinsic", "numba", "record_fields", "structref"]
+__all__ = ["borrowed", "borrowed_fields", "cache_dir", "compile_features", "entry_point", "kernel", "eager", "intrinsic",
+           "numba", "record_fields", "structref"]

@@ -26,7 +26,7 @@ import numpy as np
 
 from . import tape as T
 from .io import atomic_write_bytes
-from .jit import cache_dir
+from .jit import cache_dir, compile_features
 
 #: False (or LBDNN_NATIVE_TAPES=0): every tape runs in the interpreter
 ENABLED = os.environ.get("LBDNN_NATIVE_TAPES", "1") != "0"
@@ -135,14 +135,11 @@ def _ir(tape: T.Tape, name: str) -> str:
 
 @functools.cache
 def _host() -> tuple[str, str, tuple]:
-    """``(cpu, features, LLVM version)``: what the machine code is compiled for (asked of LLVM once)."""
+    """``(cpu, features, LLVM version)``: what the machine code is compiled for (asked of LLVM once): the
+    features numba compiles the kernels for (:func:`lbdnn.jit.compile_features`)."""
     import llvmlite.binding as llvm
 
-    try:
-        features = llvm.get_host_cpu_features().flatten()
-    except RuntimeError:     # LLVM cannot tell on some hosts: compile for the CPU name's baseline
-        features = ""
-    return llvm.get_host_cpu_name(), features, tuple(llvm.llvm_version_info)
+    return llvm.get_host_cpu_name(), compile_features(), tuple(llvm.llvm_version_info)
 
 
 def _machine():
