@@ -248,11 +248,12 @@ def test_the_compiled_step_follows_what_changes_between_samples(method):
 def test_the_step_record_holds_the_compiled_samples_arguments_in_order():
     """step() passes SampleArgs; its fields must be controller_sample's arguments, in order, the same memory."""
     from lbdnn.controllers import sample as ks
+    from lbdnn.jit import record_fields
 
     cfg = _setup(duration=0.1, sim={"feedback_loss": ()})
     _, ctrl, _ = _simulate(cfg, "composite", True, test_points=False)
     args = ctrl._kernel_args()
-    back = ks.sample_fields(ks.sample_args(args))
+    back = record_fields(ks.sample_args(args))
     assert len(back) == len(args) == len(ks.SAMPLE_ARGS)
 
     def same(a, b, name):

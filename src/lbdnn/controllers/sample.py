@@ -25,7 +25,7 @@ from ..adaptation.diagnostics import window_add
 from ..adaptation.least_squares import matvec
 from ..adaptation.observer import observer_advance, observer_estimate
 from ..adaptation.tracking import tracking_step
-from ..jit import borrowed, borrowed_fields, kernel, numba, record_fields, structref
+from ..jit import borrowed, borrowed_fields, kernel, numba, structref
 from ..network import mlp_forward, mlp_forward_jacobian
 from ..network_resnet import resnet_forward, resnet_forward_jacobian
 from ..tape import Untranslatable, evaluate, make_tape
@@ -282,12 +282,6 @@ structref.define_proxy(SampleArgs, SampleArgsType, [f"a_{name}" for name in SAMP
 def sample_args(args):
     """The :class:`SampleArgs` of the argument tuple ``args`` (``PDController._kernel_args``)."""
     return SampleArgs(*args)
-
-
-@kernel
-def sample_fields(a):
-    """The arguments a :class:`SampleArgs` holds, as the tuple it was made from."""
-    return record_fields(a)
 
 
 @kernel
