@@ -133,6 +133,17 @@ def test_invalid_gamma0_rejected():
         LeastSquaresGain(3, 3.0, beta0=1.0, kappa0=2.0, lambda_min=1e-3, lambda_max=4.0)
 
 
+def _pass_inputs(n, p, seed):
+    """``(G, Wt, H, y, v)`` of one Γ pass: Γ exactly symmetric positive definite (as Γ is kept), an n-row W
+    and H, the two vectors."""
+    rng = np.random.default_rng(seed)
+    A = rng.standard_normal((p, p))
+    G = A @ A.T / p + np.eye(p)
+    G = 0.5 * (G + G.T)
+    Wt, H = rng.standard_normal((n, p)) * 0.1, rng.standard_normal((n, p))
+    return G, Wt, H, rng.standard_normal(p), rng.standard_normal(p)
+
+
 @pytest.mark.parametrize("n,p", [(2, 157), (2, 10), (2, 3), (2, 12), (2, 1), (2, 2), (2, 5), (2, 7), (1, 9), (3, 14), (4, 11), (4, 2), (5, 8), (6, 21), (6, 221), (6, 20), (6, 1),
                                  (7, 30)])
 @pytest.mark.parametrize("deferred", [True, False])
@@ -140,12 +151,7 @@ def test_gamma_pass_kernel_against_numpy(n, p, deferred):
     """The single pass over Γ: deferred update written, then ΓHᵀ, Γy, Γv of the updated Γ (any n, any p mod 4)."""
     from lbdnn.adaptation.least_squares import gamma_pass
 
-    rng = np.random.default_rng(p + 10 * n)
-    A = rng.standard_normal((p, p))
-    G = A @ A.T / p + np.eye(p)
-    G = 0.5 * (G + G.T)                      # exactly symmetric, as Γ is kept
-    Wt, H = rng.standard_normal((n, p)) * 0.1, rng.standard_normal((n, p))
-    y, v = rng.standard_normal(p), rng.standard_normal(p)
+    G, Wt, H, y, v = _pass_inputs(n, p, p + 10 * n)
     inv_a = 1.0 / 0.97
     G_ref = (G - Wt.T @ Wt) * inv_a if deferred else G.copy()
     Kt, Gy, Gv = np.empty((n, p)), np.empty(p), np.empty(p)
@@ -169,15 +175,11 @@ def test_gamma_pass_kernel_against_numpy(n, p, deferred):
 @pytest.mark.parametrize("p", [1, 2, 3, 20, 21, 221])
 def test_both_n6_sweeps_write_the_same_gamma(p):
     """The n = 6 pass's two variants (two rows of Γ per sweep with AVX-512's registers, else one; the machine
-    picks one, this test runs both) write the same Γ and products bit for bit, odd p included."""
+    picks one, this test runs both) write the same Γ bit for bit and the same products to rounding, odd p
+    included."""
     from lbdnn.adaptation.least_squares import gamma_pass6_one_row, gamma_pass6_two_rows
 
-    rng = np.random.default_rng(p)
-    A = rng.standard_normal((p, p))
-    G = A @ A.T / p + np.eye(p)
-    G = 0.5 * (G + G.T)
-    Wt, H = rng.standard_normal((6, p)) * 0.1, rng.standard_normal((6, p))
-    y, v = rng.standard_normal(p), rng.standard_normal(p)
+    G, Wt, H, y, v = _pass_inputs(6, p, p)
     outs = []
     for sweep in (gamma_pass6_one_row, gamma_pass6_two_rows):
         Gk, Kt, Gy, Gv = G.copy(), np.empty((6, p)), np.empty(p), np.empty(p)
@@ -197,12 +199,7 @@ def test_both_n2_sweeps_write_the_same_gamma(p):
     rounding, for every p mod 4 (the last rows repeated)."""
     from lbdnn.adaptation.least_squares import gamma_pass2_four_rows, gamma_pass2_two_rows
 
-    rng = np.random.default_rng(p)
-    A = rng.standard_normal((p, p))
-    G = A @ A.T / p + np.eye(p)
-    G = 0.5 * (G + G.T)
-    Wt, H = rng.standard_normal((2, p)) * 0.1, rng.standard_normal((2, p))
-    y, v = rng.standard_normal(p), rng.standard_normal(p)
+    G, Wt, H, y, v = _pass_inputs(2, p, p)
     G_ref = (G - Wt.T @ Wt) / 0.97
     outs = []
     for sweep in (gamma_pass2_two_rows, gamma_pass2_four_rows):
