@@ -163,3 +163,53 @@ def test_a_reference_changed_after_tracing_is_traced_again():
     ref.amplitude = 0.5
     ref.compile()
     np.testing.assert_allclose(ref.at(1.0)[0], TwoLinkReference(0.5)(1.0)[0], rtol=1e-13)
+
+
+def test_plants_of_one_graph_share_their_period_tape_and_others_do_not():
+    """The RK4 period's tape is made once per plant graph (every run builds its plant anew): two plants with
+    the same parameters get the same tape, a changed parameter a new one, and the shared tape is the one a
+    fresh build gives."""
+    from lbdnn import loop
+    from lbdnn.tape import make_tape
+
+    from lbdnn.plants.two_link import TwoLinkParams
+
+    a, b, c = TwoLink().compile(), TwoLink().compile(), TwoLink(TwoLinkParams(f1=2.5)).compile()
+    ta, tb, tc = (loop._advance_tape(p.compiled, 4) for p in (a, b, c))
+    assert ta is tb and tc is not ta
+    fresh = make_tape(b.compiled._build_advance(4))
+    for x, y in zip(ta.arrays(), fresh.arrays()):
+        np.testing.assert_array_equal(x, y)
+    assert not np.array_equal(tc.c, ta.c)          # f1 enters as a constant
+    assert loop._advance_tape(a.compiled, 1) is not ta
+
+
+def test_reference_sampling_runs_the_tape_or_else_casadi_bit_for_bit():
+    import casadi as ca
+
+    from lbdnn.references import Reference, TwoLinkReference
+    from lbdnn.tape import Untranslatable, make_tape
+    from lbdnn.traced import Buffered
+
+    times = np.linspace(0.0, 30.0, 1001)
+    ref = TwoLinkReference().compile()
+    want = Buffered(ref.compiled._fn.map(times.size))(times)      # CasADi's own evaluation
+    for got, w in zip(ref.sample(times), want):
+        np.testing.assert_array_equal(got, w.reshape(times.size, ref.n))
+
+    class ErfReference(Reference):            # erf is an instruction the tape does not run: CasADi evaluates
+        n = 1
+
+        def __call__(self, t):
+            sym = isinstance(t, ca.SX)
+            e = ca.erf(t) if sym else np.array([__import__("math").erf(t)])
+            d = 2.0 / np.sqrt(np.pi) * (ca.exp(-t * t) if sym else np.exp(-t * t))
+            return e, d, -2.0 * t * d
+
+    erf = ErfReference().compile()
+    assert erf.compiled is not None, erf.compile_note
+    with pytest.raises(Untranslatable, match="instruction"):
+        make_tape(erf.compiled._fn)
+    x, v, a = erf.sample(times)
+    np.testing.assert_allclose(x[:, 0], [__import__("math").erf(t) for t in times], rtol=1e-14, atol=1e-16)
+    np.testing.assert_allclose(a[:, 0], -2.0 * times * v[:, 0], rtol=1e-14, atol=1e-300)

@@ -31,11 +31,10 @@ from .adaptation.least_squares import matvec
 from .controllers.feedback import PDController
 from .controllers.sample import (APPLIED, COMPOSITE, COMPOSITE_EULER, DEFINITENESS, DIVERGED, DONE, HAS_PREV, K_AT,
                                  LAM, MEASUREMENT, NO_NET, PENDING, PINV, STATUS, STUCK_HELD, T_PREV, WINDOW, WINDOWS,
-                                 controller_sample, model_tapes, network_f, tape_fg, tape_reference, traced_tape,
-                                 work)
+                                 controller_sample, model_tapes, network_f, tape_fg, tape_reference, work)
 from .jit import borrowed, kernel
 from . import tape_native
-from .tape import Untranslatable, evaluate
+from .tape import Untranslatable, derived_tape, evaluate, traced_tape
 
 
 @kernel
@@ -259,8 +258,10 @@ def _tapes(plant, reference, substeps, inj=None):
 
 
 def _advance_tape(cp, unrolled: int):
-    """The tape of ``unrolled`` RK4 steps of the traced plant ``cp``, made once and kept with it."""
-    return traced_tape(cp, ("advance", unrolled), lambda: cp._build_advance(unrolled))
+    """The tape of ``unrolled`` RK4 steps of the traced plant ``cp``, kept with it — and made once per process
+    for each plant graph: the period is built from ``f`` and ``g`` alone."""
+    fg = traced_tape(cp, "fg", lambda: cp._fg_fn)
+    return derived_tape(cp, ("advance", unrolled), fg, lambda: cp._build_advance(unrolled))
 
 
 def _fault_part(sensor, actuator, nan_is_lost, t, n, m):

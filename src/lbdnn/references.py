@@ -75,9 +75,24 @@ class TracedReference:
         return tuple(r.copy() for r in self._call(t))
 
     def sample(self, times: np.ndarray):
-        """The three signals at every time of ``times`` at once, each ``(len(times), n)``."""
+        """The three signals at every time of ``times`` at once, each ``(len(times), n)``: the trace's tape run
+        once per time in compiled code (the numbers of CasADi's own evaluation, bit for bit), or, for a
+        graph the tape cannot run, CasADi's evaluation mapped over the times."""
         if times.size == 0:
             return tuple(np.zeros((0, self.n)) for _ in range(3))
+        from . import tape_native
+        from .tape import Untranslatable, evaluate_rows, traced_tape
+
+        try:
+            tape = traced_tape(self, "at", lambda: self._fn)
+        except Untranslatable:
+            tape = None
+        if tape is not None:
+            n = self.n
+            out = np.empty((times.size, 3 * n))
+            evaluate_rows(tape_native.program(tape), np.zeros(max(1, tape.work)),
+                          np.ascontiguousarray(times, dtype=float).reshape(times.size, 1), out)
+            return out[:, :n].copy(), out[:, n:2 * n].copy(), out[:, 2 * n:].copy()
         from .traced import Buffered
 
         fn = self._maps.get(times.size)

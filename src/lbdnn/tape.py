@@ -14,6 +14,7 @@ else the interpreter.
 """
 from __future__ import annotations
 
+import hashlib
 import math
 from dataclasses import dataclass
 
@@ -101,6 +102,46 @@ def make_tape(fn) -> Tape:
             a[k], o[k] = i[0], out[0]
             b[k] = i[1] if len(i) > 1 else 0
     return Tape(op, a, b, o, c, int(fn.sz_w()), sizes_in, sizes_out)
+
+
+def traced_tape(traced, key, function) -> Tape:
+    """The tape of the CasADi function ``function()`` of the trace ``traced``, made once and kept with the
+    trace under ``key``."""
+    cache = traced.__dict__.setdefault("_tapes", {})
+    if key not in cache:
+        cache[key] = make_tape(function())
+    return cache[key]
+
+
+def content_key(tape: Tape) -> bytes:
+    """A digest of what ``tape`` computes: its instructions, constants and sizes."""
+    h = hashlib.sha1()
+    for arr in tape.arrays():
+        h.update(np.ascontiguousarray(arr).tobytes())
+    h.update(repr((tape.work, tape.sizes_in, tape.sizes_out)).encode())
+    return h.digest()
+
+
+#: tapes of graphs built from another traced graph alone (a plant's RK4 period from its ``f`` and ``g``), by
+#: the content of that graph: every run builds its plant anew, and its period's graph is the last run's
+_DERIVED: dict = {}
+#: at most this many kept (then the cache starts again)
+MAX_DERIVED = 64
+
+
+def derived_tape(traced, key, base: Tape, function) -> Tape:
+    """:func:`traced_tape` for a function built from ``base``'s graph alone (and ``key``): made once per
+    process for each content of ``base`` — building the graph and its tape costs milliseconds per run."""
+    cache = traced.__dict__.setdefault("_tapes", {})
+    if key not in cache:
+        shared = (content_key(base), key)
+        tape = _DERIVED.get(shared)
+        if tape is None:
+            if len(_DERIVED) >= MAX_DERIVED:
+                _DERIVED.clear()
+            tape = _DERIVED[shared] = make_tape(function())
+        cache[key] = tape
+    return cache[key]
 
 
 @kernel
@@ -251,3 +292,11 @@ def evaluate(program, w, x, y):
         _call_native(native, x, y)
     else:
         run_tape(op, a, b, o, c, w, x, y)
+
+
+@kernel
+def evaluate_rows(program, w, X, Y):
+    """:func:`evaluate` once per row: row ``i`` of ``Y`` (the flat outputs) at row ``i`` of ``X`` (the flat
+    inputs)."""
+    for i in range(X.shape[0]):
+        evaluate(program, w, X[i], Y[i])

@@ -28,7 +28,7 @@ from ..adaptation.tracking import tracking_step
 from ..jit import borrowed, borrowed_fields, kernel, numba, structref
 from ..network import mlp_forward, mlp_forward_jacobian
 from ..network_resnet import resnet_forward, resnet_forward_jacobian
-from ..tape import Untranslatable, evaluate, make_tape
+from ..tape import Untranslatable, evaluate, traced_tape
 from .base import g_pinv_solve
 
 @kernel
@@ -292,15 +292,6 @@ def sample_step(t, y, lost, Z, a):
 
 
 # ----------------------------------------------------------------------------- the tapes of a model
-
-def traced_tape(traced, key, function):
-    """The tape of the CasADi function ``function()`` of the trace ``traced``, made once and kept with the
-    trace under ``key``."""
-    cache = traced.__dict__.setdefault("_tapes", {})
-    if key not in cache:
-        cache[key] = make_tape(function())
-    return cache[key]
-
 
 def model_tapes(plant, reference) -> tuple:
     """``(fg tape, reference tape)`` of the traced ``plant`` and ``reference``, made once per trace and kept
