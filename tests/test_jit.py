@@ -133,3 +133,62 @@ def test_a_host_llvm_cannot_describe_gets_the_portable_variants(monkeypatch):
     assert jit.compile_features() == ""
     host = getattr(tape_native._host, "__wrapped__", tape_native._host)
     assert host()[1] == ""
+
+
+def _spin(n):
+    x = 1.0
+    for _ in range(n):
+        x = x * 1.0000001 + 1e-9
+    return x
+
+
+def _spin_held(n):      # its own function: numba's cache keys compiled code by function, not by its options
+    x = 1.0
+    for _ in range(n):
+        x = x * 1.0000001 + 1e-9
+    return x
+
+
+def test_a_kernel_that_holds_the_lock_lets_no_python_run_meanwhile():
+    """``@kernel`` releases the interpreter lock for its call (another thread's Python goes on), ``@kernel(
+    hold_lock=True)`` keeps it: another thread's Python is paused for the whole call."""
+    import sys
+    import threading
+    import time
+
+    from lbdnn.jit import kernel
+
+    released, held = kernel(_spin), kernel(hold_lock=True)(_spin_held)
+    n = 40_000_000                      # 50–150 ms
+    released(10), held(10)              # compiled before the clock runs
+    pauses, stop = [], threading.Event()
+
+    def watcher():                      # its pauses of over 1 ms: (from, to)
+        prev = time.perf_counter()
+        while not stop.is_set():
+            now = time.perf_counter()
+            if now - prev > 1e-3:
+                pauses.append((prev, now))
+            prev = now
+
+    def paused(t0, t1):                 # the largest part of [t0, t1] one pause covers
+        return max([min(b, t1) - max(a, t0) for a, b in pauses] + [0.0]) / (t1 - t0)
+
+    interval = sys.getswitchinterval()
+    sys.setswitchinterval(1e-4)         # the interpreter's own hand-overs: short against the call
+    thread = threading.Thread(target=watcher)
+    thread.start()
+    try:
+        calls = {}
+        for name, fn in (("released", released), ("held", held), ("released again", released)):
+            time.sleep(0.01)
+            t0 = time.perf_counter()
+            fn(n)
+            calls[name] = (t0, time.perf_counter())
+    finally:
+        stop.set()
+        thread.join()
+        sys.setswitchinterval(interval)
+    share = {name: paused(*c) for name, c in calls.items()}
+    assert share["held"] > 0.9, share
+    assert share["released"] < 0.3 and share["released again"] < 0.3, share

@@ -75,9 +75,18 @@ def compile_features() -> str:
         return ""
 
 
-def kernel(fn):
-    """Compile ``fn`` with numba (nopython, cached); ``fn.py_func`` stays the eager reference."""
-    return numba.njit(**_FLAGS)(fn)
+def kernel(fn=None, *, hold_lock: bool = False):
+    """Compile ``fn`` with numba (nopython, cached); ``fn.py_func`` stays the eager reference.
+
+    A kernel releases Python's interpreter lock while it runs (another thread — the diagnostics' — runs
+    Python meanwhile), except with ``hold_lock=True`` (``@kernel(hold_lock=True)``): for a kernel of well
+    under a microsecond called from Python, where the release only hands the lock to the waiting thread,
+    which may keep it for microseconds of its own Python before the caller gets it back (measured on
+    ``step()``'s measurement check while the diagnostics thread worked: 13 µs on average, up to 2 ms, for a
+    0.6 µs call)."""
+    if fn is None:
+        return lambda f: kernel(f, hold_lock=hold_lock)
+    return numba.njit(**dict(_FLAGS, nogil=not hold_lock))(fn)
 
 
 def entry_point(dispatcher, *args):

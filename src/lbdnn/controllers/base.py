@@ -20,7 +20,7 @@ from ..plants.base import Plant
 from ..references import Reference
 
 
-@kernel
+@kernel(hold_lock=True)     # 0.3 µs: releasing the interpreter lock would cost more (see kernel)
 def all_finite(y):
     """Whether every entry of the vector ``y`` is finite."""
     for v in y:
