@@ -46,6 +46,7 @@ def test_bench_quick_writes_json(tmp_path, capsys):
         for key in ("step_us_median", "step_us_p95", "floor_us", "sim_100s_s"):
             assert np.isfinite(case[key]) and case[key] > 0, key
         assert case["step_us_p95"] >= case["step_us_median"]
+        assert case["sim_100s_s"] == float(np.median(case["sim_100s_runs_s"]))
         assert set(case["parts_us_median"]) == {"network", "gamma", "theta", "observer", "diagnostics", "control"}
         # every case runs the composite law with its monitor: the thread's work per window is timed too
         assert case["diagnostics_window_ms"] > 0 and case["diagnostics_window_samples"] >= 1

@@ -22,8 +22,9 @@ only) and the 7-DOF Franka Panda 5×5 (p = 237, Pinocchio plant, ``lbdnn run pan
   run on the diagnostics thread and so escape the step's timing — in thread CPU time, and per step
   (``diagnostics_window_ms``, ``diagnostics_per_step_us``);
 * a full 100 s closed-loop simulation on the default engine (controller + the compiled plant's RK4
-  integration + logging, no measurement noise, no test-set logging).  For p = 1062 a 10 s run
-  is timed and scaled by 10 (reported as ``sim_scaled_from_s``);
+  integration + logging, no measurement noise, no test-set logging), wall time, the median of
+  :data:`SIM_RUNS` runs (each in ``sim_100s_runs_s``).  For p = 1062 a 10 s run is timed and scaled by
+  10 (reported as ``sim_scaled_from_s``);
 * in a full run (no ``--quick``, no ``--cases``), the wall time of a whole ``lbdnn run two-link`` in a
   fresh process (``run_two_link_s``).
 
@@ -67,6 +68,9 @@ class Case:
 
 #: the user-plant example of docs/own_system.md, as shipped in the repository
 DUFFING_TOML = "examples/duffing_vdp.toml"
+
+#: runs of each case's simulation; their median is ``sim_100s_s``
+SIM_RUNS = 3
 
 CASES = (
     Case("two-link 5x5", "two-link", 5, 5, 100.0, 3000),
@@ -329,7 +333,9 @@ def bench_case(case: Case, machine: dict, quick: bool) -> dict:
         fl, fl_mem, fl_flop = floor_us(p, n, machine)
         fl_packed = floor_us(p, n, machine, packed=True)[0]
     with threadpool_limits(limits=1, user_api="blas"):
-        sim_s = _time_sim(cfg, sim_seconds) * (100.0 / sim_seconds)
+        # three runs, their median: one run's wall time moves by 20 % on a shared machine
+        sim_runs = [_time_sim(cfg, sim_seconds) * (100.0 / sim_seconds) for _ in range(1 if quick else SIM_RUNS)]
+    sim_s = float(np.median(sim_runs))
     st = _stats(total)
     return {
         "name": case.name, "p": p, "n": n,
@@ -344,7 +350,7 @@ def bench_case(case: Case, machine: dict, quick: bool) -> dict:
         "parts_us_mean": {k: float(np.mean(v)) for k, v in split.items()},
         "autodiff_step_us_median": autodiff,
         "floor_us": fl, "floor_memory_us": fl_mem, "floor_flops_us": fl_flop, "floor_packed_us": fl_packed,
-        "sim_100s_s": sim_s, "sim_scaled_from_s": sim_seconds,
+        "sim_100s_s": sim_s, "sim_100s_runs_s": sim_runs, "sim_scaled_from_s": sim_seconds,
         # the diagnostics thread's work per window, and per step: what the step's own timing leaves out
         "diagnostics_window_ms": None if win is None else win[0],
         "diagnostics_window_samples": None if win is None else win[1],
