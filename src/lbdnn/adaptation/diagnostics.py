@@ -130,10 +130,42 @@ def window_tridiagonal(Z, rows, d, e):
         for q in range(p):
             if not np.isfinite(Zr[i, q]):
                 return -1
-    A = Zr @ Zr.T if rows < p else Zr.T @ Zr
-    m = A.shape[0]
+    m = min(rows, p)
+    A = np.empty((m, m))
+    window_gram(Zr, A)
     tridiagonalize(A, d, e, np.zeros(m), np.zeros(m), np.empty(m))
     return m
+
+
+@kernel
+def window_gram(Zr, A):
+    """``A = ZrᵀZr`` (``Zr`` with at least as many rows as columns) or else ``ZrZrᵀ``: the dot products of
+    the rows of ``Zrᵀ`` (copied row-major) or of ``Zr``, two by two, exactly symmetric.
+
+    Our loops, not BLAS: numba calls the BLAS that SciPy bundles, loads it at its first call — after any
+    thread limit the caller set — and that BLAS then ran the product on its own threads, which took the
+    control loop's core: the step after each window close waited 1 ms (measured, two-link 5×5).  As fast
+    as one BLAS thread here (0.16 ms at 200 × 157; 1.5 against 1.3 ms at 200 × 1062)."""
+    m, p = Zr.shape
+    X = np.ascontiguousarray(Zr.T) if m >= p else Zr
+    k, length = X.shape
+    for a in range(0, k, 2):
+        a1 = min(a + 1, k - 1)           # an odd last row is paired with itself
+        xa, xb = X[a], X[a1]
+        for b in range(a, k, 2):
+            b1 = min(b + 1, k - 1)
+            ya, yb = X[b], X[b1]
+            s00 = s01 = s10 = s11 = 0.0
+            for q in range(length):
+                u, v, w, z = xa[q], xb[q], ya[q], yb[q]
+                s00 += u * w
+                s01 += u * z
+                s10 += v * w
+                s11 += v * z
+            A[a, b] = A[b, a] = s00
+            A[a, b1] = A[b1, a] = s01
+            A[a1, b] = A[b, a1] = s10
+            A[a1, b1] = A[b1, a1] = s11
 
 
 _WORKER = None
@@ -198,12 +230,13 @@ class ExcitationMonitor:
         describe the window as it closed, never a later Γ), and a simulation's log is rebuilt after the
         run (:meth:`settle`) so that it is the same as with ``background=False``, bit for bit.  At most
         one window is in flight: a step that closes a window while the previous one is still being
-        decomposed waits for it.  The decompositions are compiled and run without Python's interpreter
-        lock, so the control loop is not held up by them.  Measured on a 2-core machine (two-link,
-        replaying a run through ``step()``): at p = 157 the 99.9th-percentile step is 0.2 ms instead of
-        2.3 ms (the windows' decompositions), the median unchanged; at p = 1062 a 10 s run takes 0.9–1.0 s
-        instead of 1.57 s, its worst step 31–39 ms instead of 89–93 ms (Γ's copy and, when the thread
-        falls behind, the wait).  ``False`` computes them in the closing step.
+        decomposed waits for it.  The decompositions are compiled, run without Python's interpreter
+        lock and on no thread but this one (no BLAS: :func:`window_gram`), so the control loop is not held
+        up by them.  Measured on a 2-vCPU machine (two-link 5×5, a 3,000-sample run replayed through
+        ``step()``): the 99.9th-percentile step 83–91 µs instead of 1.1 ms, the mean 27 instead of 35 µs,
+        the median unchanged; on an earlier day at p = 1062, a 10 s run 0.9–1.0 s instead of 1.57 s, its
+        worst step 31–39 ms instead of 89–93 ms (Γ's copy and, when the thread falls behind, the wait).
+        ``False`` computes them in the closing step.
     """
 
     def __init__(self, p: int, window: float = 1.0, rel_threshold: float = 1e-6, gain=None,
