@@ -299,7 +299,7 @@ class ExcitationMonitor:
         """Add ``dt · HᵀH`` (``H = Φ'``, n×p) to the window; close it when it is full. True if it closed.
 
         ``W = Σ dt HᵀH = ZᵀZ`` with ``Z`` the stacked rows ``√dt · H``: the step only stores those
-        ``n`` rows (O(n p)); the products are formed once per window, as one BLAS-3 call.
+        ``n`` rows (O(n p)); the products are formed once per window (:func:`window_gram`).
         """
         self._rows, self._elapsed, full = window_add(self.room(H.shape[0], dt), self._rows, self._elapsed,
                                                      np.ascontiguousarray(H, dtype=float), float(dt), self.window)
