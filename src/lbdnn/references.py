@@ -70,6 +70,7 @@ class TracedReference:
         self._fn = ca.Function("reference", [t], outs)
         self._call = Buffered(self._fn)
         self._maps: dict[int, object] = {}   # sample's mapped functions by size (an MPC asks for one size each step)
+        self._untranslatable = False         # the graph has an instruction the tape does not run
 
     def __call__(self, t):
         return tuple(r.copy() for r in self._call(t))
@@ -83,10 +84,12 @@ class TracedReference:
         from . import tape_native
         from .tape import Untranslatable, evaluate_rows, traced_tape
 
-        try:
-            tape = traced_tape(self, "at", lambda: self._fn)
-        except Untranslatable:
-            tape = None
+        tape = None
+        if not self._untranslatable:
+            try:
+                tape = traced_tape(self, "at", lambda: self._fn)
+            except Untranslatable:
+                self._untranslatable = True        # asked once: an MPC samples at every step
         if tape is not None:
             n = self.n
             out = np.empty((times.size, 3 * n))

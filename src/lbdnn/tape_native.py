@@ -22,7 +22,6 @@ import os
 import threading
 from pathlib import Path
 
-import numpy as np
 
 from . import tape as T
 from .io import atomic_write_bytes
@@ -154,10 +153,8 @@ def _machine():
 
 
 def _digest(tape: T.Tape) -> str:
-    h = hashlib.sha1()
-    for arr in tape.arrays():
-        h.update(np.ascontiguousarray(arr).tobytes())
-    h.update(repr((tape.sizes_in, tape.sizes_out, OPT, _host())).encode())
+    h = hashlib.sha1(T.content_key(tape))
+    h.update(repr((OPT, _host())).encode())
     h.update(_SOURCE)
     return h.hexdigest()[:24]
 
