@@ -22,7 +22,6 @@ import os
 import threading
 from pathlib import Path
 
-
 from . import tape as T
 from .io import atomic_write_bytes
 from .jit import cache_dir, compile_features
