@@ -136,7 +136,7 @@ class PDController(Controller):
 
     @property
     def _t_prev(self) -> float | None:
-        return float(self._sf[ks.T_PREV]) if self._si[ks.HAS_PREV] else None
+        return self._sf.item(ks.T_PREV) if self._si.item(ks.HAS_PREV) else None   # item(): half the time
 
     @_t_prev.setter
     def _t_prev(self, value) -> None:
