@@ -140,32 +140,42 @@ def window_tridiagonal(Z, rows, d, e):
 @kernel
 def window_gram(Zr, A):
     """``A = ZrᵀZr`` (``Zr`` with at least as many rows as columns) or else ``ZrZrᵀ``: the dot products of
-    the rows of ``Zrᵀ`` (copied row-major) or of ``Zr``, two by two, exactly symmetric.
+    the rows of ``Zrᵀ`` (copied row-major) or of ``Zr``, four rows against two at a time, exactly symmetric.
 
     Our loops, not BLAS: numba calls the BLAS that SciPy bundles, loads it at its first call — after any
     thread limit the caller set — and that BLAS then ran the product on its own threads, which took the
     control loop's core: the step after each window close waited 1 ms (measured, two-link 5×5).  As fast
-    as one BLAS thread here (0.16 ms at 200 × 157; 1.5 against 1.3 ms at 200 × 1062)."""
+    as one BLAS thread here (0.17 ms at 200 × 157; 1.5 against 1.3 ms at 200 × 1062; 0.8 ms at the UUV's
+    600 × 221, where two rows against two took 1.0)."""
     m, p = Zr.shape
     X = np.ascontiguousarray(Zr.T) if m >= p else Zr
     k, length = X.shape
-    for a in range(0, k, 2):
-        a1 = min(a + 1, k - 1)           # an odd last row is paired with itself
-        xa, xb = X[a], X[a1]
-        for b in range(a, k, 2):
+    for a in range(0, k, 4):                 # rows past the end repeat the last one (the same numbers)
+        a1, a2, a3 = min(a + 1, k - 1), min(a + 2, k - 1), min(a + 3, k - 1)
+        x0, x1, x2, x3 = X[a], X[a1], X[a2], X[a3]
+        for b in range(a, k, 2):             # from a: the block's own pairs too, both ways
             b1 = min(b + 1, k - 1)
-            ya, yb = X[b], X[b1]
-            s00 = s01 = s10 = s11 = 0.0
+            y0, y1 = X[b], X[b1]
+            s00 = s01 = s10 = s11 = s20 = s21 = s30 = s31 = 0.0
             for q in range(length):
-                u, v, w, z = xa[q], xb[q], ya[q], yb[q]
-                s00 += u * w
-                s01 += u * z
-                s10 += v * w
-                s11 += v * z
+                u0, u1 = y0[q], y1[q]
+                v0, v1, v2, v3 = x0[q], x1[q], x2[q], x3[q]
+                s00 += v0 * u0
+                s01 += v0 * u1
+                s10 += v1 * u0
+                s11 += v1 * u1
+                s20 += v2 * u0
+                s21 += v2 * u1
+                s30 += v3 * u0
+                s31 += v3 * u1
             A[a, b] = A[b, a] = s00
             A[a, b1] = A[b1, a] = s01
             A[a1, b] = A[b, a1] = s10
             A[a1, b1] = A[b1, a1] = s11
+            A[a2, b] = A[b, a2] = s20
+            A[a2, b1] = A[b1, a2] = s21
+            A[a3, b] = A[b, a3] = s30
+            A[a3, b1] = A[b1, a3] = s31
 
 
 _WORKER = None
