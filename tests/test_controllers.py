@@ -194,3 +194,37 @@ def test_a_reference_or_g_of_the_wrong_shape_is_named_not_read_out_of_bounds():
         PDController(TwoLink(), Short(), 5.0, 5.0).step(0.0, np.zeros(4))
     with pytest.raises(ControllerError, match=r"g must have shape \(2, 2\), got \(3, 3\)"):
         PDController(WideG(), TwoLinkReference(), 5.0, 5.0).step(0.0, np.zeros(4))
+
+
+@pytest.mark.parametrize("method", ["composite", "tracking", "observer", "pd"])
+def test_steps_short_path_is_controller_step_bit_for_bit_and_refuses_the_same(method):
+    """step()'s short path (a float time, a float64 vector: the measurement checked in the kernel) gives what
+    Controller.step's full checks give, bit for bit, and a measurement or time they refuse it refuses with
+    the same message, changing nothing; with nan_is_lost a NaN sample is lost feedback on both."""
+    from lbdnn.controllers.base import Controller
+    from lbdnn.experiments import registry
+
+    cfg = short_cfg()
+    plant, ref = registry.build_plant(cfg), registry.build_reference(cfg)
+    a, b = (common.build_controller(cfg, method, plant, ref) for _ in range(2))
+    rng = np.random.default_rng(1)
+    X = np.array([0.2, -0.1, 0.0, 0.1])
+    for k in range(120):
+        t = 0.01 * k
+        y = X + rng.normal(0, 1e-3, 4)
+        ua, ub = a.step(t, y), Controller.step(b, t, y.copy())
+        np.testing.assert_array_equal(ua, ub)
+        if k in (40, 80):                                   # refused: the same error, nothing moved
+            for bad_t, bad_y in ((t + 0.005, np.array([0.1, np.nan, 0.0, 0.0])), (t, y),
+                                 (t + 0.005, np.array([0.1, np.inf, 0.0, 0.0]))):
+                with pytest.raises(MeasurementError) as ea:
+                    a.step(bad_t, bad_y)
+                with pytest.raises(MeasurementError) as eb:
+                    Controller.step(b, bad_t, bad_y)
+                assert str(ea.value) == str(eb.value)
+        X = X + 0.01 * np.array([X[2], X[3], -X[0], -X[1]])
+    np.testing.assert_array_equal(getattr(a, "theta", np.zeros(1)), getattr(b, "theta", np.zeros(1)))
+    a.nan_is_lost = b.nan_is_lost = True
+    lost = np.array([np.nan, np.nan, np.nan, np.nan])
+    np.testing.assert_array_equal(a.step(1.2, lost), Controller.step(b, 1.2, lost.copy()))
+    np.testing.assert_array_equal(a.step(1.21, X), Controller.step(b, 1.21, X.copy()))

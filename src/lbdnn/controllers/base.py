@@ -31,6 +31,9 @@ def all_finite(y):
 
 _finite = None
 
+#: what a failing sample raises (besides lbdnn's own errors), turned into a ControllerError by step()
+STEP_FAILURES = (ArithmeticError, ValueError, TypeError, IndexError, MemoryError, np.linalg.LinAlgError)
+
 
 def _is_finite(y: np.ndarray) -> bool:
     """:func:`all_finite` of a float64 vector, called through its entry point (0.3 µs; ``y.dot(y)`` took 1)."""
@@ -218,14 +221,17 @@ class Controller(ABC):
             u = self._sample(t, dt, meas)
         except LbdnnError:
             raise
-        except (ArithmeticError, ValueError, TypeError, IndexError, MemoryError, np.linalg.LinAlgError) as exc:
-            # The contract of step(): only lbdnn errors escape, naming the step and the time; the original is
-            # chained (``--debug`` shows it).  The controller's state is undefined afterwards: call reset().
-            raise ControllerError(f"step {self._k} (t = {t:g} s, dt = {dt!r}): {self.method} controller failed: "
-                                  f"{type(exc).__name__}: {exc}") from exc
+        except STEP_FAILURES as exc:
+            raise self._failure(t, dt, exc) from exc
         self._t_prev = t
         self._k += 1
         return u
+
+    def _failure(self, t: float, dt: float | None, exc: Exception) -> ControllerError:
+        """The contract of step(): only lbdnn errors escape, naming the step and the time; the original is
+        chained (``--debug`` shows it).  The controller's state is undefined afterwards: call reset()."""
+        return ControllerError(f"step {self._k} (t = {t:g} s, dt = {dt!r}): {self.method} controller failed: "
+                               f"{type(exc).__name__}: {exc}")
 
     def _sample(self, t: float, dt: float | None, y: np.ndarray | None) -> np.ndarray:
         """The input at ``t`` for the validated measurement ``y`` (``None``: feedback lost), ``dt`` the time

@@ -17,7 +17,7 @@ from ..adaptation import (BallProjection, CompositeAdaptation, LeastSquaresGain,
 from ..adaptation.composite import EulerCompositeAdaptation
 from ..adaptation.diagnostics import ExcitationMonitor
 from ..adaptation.least_squares import GAIN_STATE, EulerGain, matvec
-from ..errors import ControllerError, DivergenceError
+from ..errors import ControllerError, DivergenceError, LbdnnError
 from ..jit import entry_point
 from ..network import MLP, Network
 from ..plants.base import Plant
@@ -25,7 +25,7 @@ from ..references import Reference
 from ..network_resnet import ResNet
 from .. import tape_native
 from ..tape import Untranslatable
-from .base import Controller, check_pinv_status
+from .base import STEP_FAILURES, Controller, check_pinv_status
 from . import sample as ks
 from .sample import closed_sample, control_input, open_loop_input, tracking_errors  # noqa: F401 — re-exported (their old home)
 
@@ -48,6 +48,7 @@ def _shaped(t, what: str, value, shape: tuple) -> np.ndarray:
 _U = -8
 _NO_ROWS = np.zeros((0, 1))
 _sample_step, _DONE = ks.sample_step, ks.DONE
+_FLOATS, _F8 = (float, np.float64), np.dtype(np.float64)     # step()'s short path takes these
 _PROJ_ACTIVE, _Z_ROWS, _WINDOWS, _Z_ELAPSED = ks.PROJ_ACTIVE, ks.Z_ROWS, ks.WINDOWS, ks.Z_ELAPSED
 _NO_ADAPTATION = (0.0,) * 10     # fp's adaptation gains, for the laws without adaptation
 _NO_GAIN: dict = {}
@@ -108,6 +109,7 @@ class PDController(Controller):
         self._fp = np.zeros(ks.K_F + 1)
         self._fp_of = ()            # the gains _fp holds
         self._no_y = np.zeros(2 * self.n)   # the compiled sample's measurement while feedback is lost
+        self._y_shape = (2 * self.n,)
         self._ctl = None        # the compiled sample's arguments (_kernel_args), made at its first use
 
     def _num_params(self) -> int:
@@ -239,10 +241,40 @@ class PDController(Controller):
     def _window_closed(self) -> None:
         """The compiled sample filled an excitation window."""
 
+    def step(self, t: float, measurement) -> np.ndarray:
+        # The common case — the compiled sample, a float time after the last, a float64 vector of the right
+        # shape — takes a short path: Python's share of a step is most of what separates it from the
+        # compiled sample's own time.  Its measurement is checked finite in the kernel, before anything
+        # moves; anything else, or a refused measurement, takes Controller.step and its checks.
+        ctl = self._ctl
+        if (ctl is not None and ctl[1] is not None and type(measurement) is np.ndarray and type(t) in _FLOATS
+                and measurement.shape == self._y_shape and measurement.dtype == _F8
+                and measurement.flags.c_contiguous and self.compiled_step and t - t == 0.0):
+            t = float(t)
+            dt = t - self._sf.item(ks.T_PREV) if self._si.item(ks.HAS_PREV) else None
+            if dt is None or (dt > 0.0 and dt - dt == 0.0):
+                args = self._kernel_args()
+                if args is not None:
+                    try:
+                        u = self._compiled_sample(t, dt, measurement, args)
+                    except LbdnnError:
+                        raise
+                    except STEP_FAILURES as exc:
+                        raise self._failure(t, dt, exc) from exc
+                    if u is not None:
+                        self._k += 1
+                        return u
+        return super().step(t, measurement)
+
     def _sample(self, t, dt, y):
         ctl = self._kernel_args() if self.compiled_step else None
         if ctl is None:
             return super()._sample(t, dt, y)
+        return self._compiled_sample(t, dt, y, ctl)
+
+    def _compiled_sample(self, t, dt, y, ctl):
+        """The sample as one compiled call on the cached arguments ``ctl``; ``None`` (nothing moved) when the
+        kernel refuses the measurement."""
         lost = y is None
         self._sync_in()
         try:
@@ -251,6 +283,8 @@ class PDController(Controller):
             self._sync_out()
         if code == _DONE:
             return ctl[_U].copy()
+        if code == ks.MEASUREMENT:
+            return None
         if code == ks.WINDOW:
             self._window_closed()
         elif code == ks.PINV:

@@ -287,7 +287,12 @@ def sample_args(args):
 @kernel
 def sample_step(t, y, lost, Z, a):
     """:func:`controller_sample` on the arguments the record ``a`` holds — what ``step()`` calls (the
-    arrays borrowed from the record: no reference counted per field)."""
+    arrays borrowed from the record: no reference counted per field).  A measurement that is not finite
+    returns MEASUREMENT before anything moves (``step()``'s own checks then tell what is wrong with it)."""
+    if not lost:
+        for i in range(y.shape[0]):
+            if not np.isfinite(y[i]):
+                return MEASUREMENT
     return controller_sample(t, y, lost, Z, *borrowed_fields(a))
 
 
