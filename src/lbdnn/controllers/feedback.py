@@ -289,6 +289,7 @@ class PDController(Controller):
             self._window_closed()
         elif code == ks.PINV:
             check_pinv_status(int(self._si[ks.STATUS]), self._prev.g, t)
+            self._t_prev = t        # not refused after all (the kernel stopped before it set the time)
         elif code == ks.DEFINITENESS:
             t_prev = self._t_prev
             raise DivergenceError(t_prev + (t - t_prev), self.adaptation.QUANTITY, float(self._sf[ks.LAM]), 0.0,
