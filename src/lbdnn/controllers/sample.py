@@ -29,7 +29,7 @@ from ..jit import borrowed, borrowed_fields, kernel, numba, structref
 from ..network import mlp_forward, mlp_forward_jacobian
 from ..network_resnet import resnet_forward, resnet_forward_jacobian
 from ..tape import Untranslatable, evaluate, traced_tape
-from .base import g_pinv_solve
+from .base import all_finite, g_pinv_solve
 
 @kernel
 def tracking_errors(x, xdot, x_d, xdot_d, alpha1, e, r):
@@ -289,10 +289,8 @@ def sample_step(t, y, lost, Z, a):
     """:func:`controller_sample` on the arguments the record ``a`` holds — what ``step()`` calls (the
     arrays borrowed from the record: no reference counted per field).  A measurement that is not finite
     returns MEASUREMENT before anything moves (``step()``'s own checks then tell what is wrong with it)."""
-    if not lost:
-        for i in range(y.shape[0]):
-            if not np.isfinite(y[i]):
-                return MEASUREMENT
+    if not lost and not all_finite(y):
+        return MEASUREMENT
     return controller_sample(t, y, lost, Z, *borrowed_fields(a))
 
 
