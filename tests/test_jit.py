@@ -159,7 +159,7 @@ def test_a_kernel_that_holds_the_lock_lets_no_python_run_meanwhile():
     from lbdnn.jit import kernel
 
     released, held = kernel(_spin), kernel(hold_lock=True)(_spin_held)
-    n = 60_000_000                      # 0.1–0.3 s
+    n = 150_000_000                     # 0.3–0.8 s: a stray millisecond of scheduling is a small part of it
     released(10), held(10)              # compiled before the clock runs
     pauses, stop = [], threading.Event()
 
