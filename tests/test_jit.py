@@ -194,3 +194,36 @@ def test_a_kernel_that_holds_the_lock_lets_no_python_run_meanwhile():
     # scheduler may pause it for a while, but not for nine tenths of the call)
     assert share["held"] > 0.9, share
     assert share["released"] < 0.9 and share["released again"] < 0.9, share
+
+
+def test_two_processes_on_a_cold_cache_compile_a_kernel_once(tmp_path):
+    """While one process compiles, another waits (and says so), then loads what the first compiled."""
+    import fcntl
+    import os
+    import time
+
+    from lbdnn.jit import LOCK_NAME, kernel_digest
+
+    code = ("import numpy as np, lbdnn.jit as j; from lbdnn.controllers.base import all_finite as k; "
+            "j.compile_notice = j.print_compile_notice; k(np.zeros(3)); s = k.stats; "
+            "print(sum(s.cache_misses.values()), sum(s.cache_hits.values()))")
+    env = {"LBDNN_CACHE_DIR": str(tmp_path), "PATH": "/usr/bin:/bin"}
+    folder = tmp_path / kernel_digest()
+    folder.mkdir(parents=True)
+    fd = os.open(folder / LOCK_NAME, os.O_RDWR | os.O_CREAT)
+    fcntl.flock(fd, fcntl.LOCK_EX)                      # as if a third process were compiling
+    procs = [subprocess.Popen([sys.executable, "-c", code], env=env, stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True) for _ in range(2)]
+    try:
+        time.sleep(6)                                   # both have imported and reached the lock by now
+        assert all(p.poll() is None for p in procs), "a process compiled past the lock"
+        assert not list(folder.glob("*.nbi")), "a kernel was compiled while the lock was held"
+    finally:
+        fcntl.flock(fd, fcntl.LOCK_UN)
+        os.close(fd)
+    results = [p.communicate(timeout=120) for p in procs]
+    counts = sorted(tuple(map(int, out.split())) for out, _ in results)
+    assert counts == [(0, 1), (1, 0)], results          # one compiled it, the other loaded it
+    for _, err in results:
+        assert "waiting for another process to finish compiling" in err
+    assert sum("kernels for this machine" in err for _, err in results) == 1

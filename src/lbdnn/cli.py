@@ -49,7 +49,7 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--workers", type=int, default=None, help="with --seeds or ablation: worker processes")
     r.add_argument("--dask", default=None, metavar="ADDRESS|local", help="with --seeds or ablation: run on Dask")
     r.add_argument("--out", default=None, help="output folder (default results/<experiment>)")
-    r.add_argument("--no-progress", action="store_true", help="no progress bar")
+    r.add_argument("--no-progress", action="store_true", help="no progress bar, no notice of compiling")
     r.add_argument("--wait", action="store_true",
                    help="if another lbdnn process is writing into --out, wait for it instead of refusing")
     r.add_argument("--debug", action="store_true", help="show tracebacks")
@@ -63,7 +63,7 @@ def _parser() -> argparse.ArgumentParser:
                    help="worker processes (default: CPU count; 0: run in this process)")
     s.add_argument("--dask", default=None, metavar="ADDRESS|local",
                    help="run on Dask: a scheduler address (tcp://host:port) or 'local' for a LocalCluster on 127.0.0.1")
-    s.add_argument("--no-progress", action="store_true", help="no progress bar")
+    s.add_argument("--no-progress", action="store_true", help="no progress bar, no notice of compiling")
     s.add_argument("--wait", action="store_true",
                    help="if another lbdnn process is writing into --out, wait for it instead of refusing")
     s.add_argument("--ablation", action="store_true",
@@ -326,6 +326,10 @@ def main(argv=None) -> int:
     parser = _parser()
     args = parser.parse_args(argv)
     debug = args.debug
+    from . import jit
+
+    # a cold cache costs a minute or two of compiling before the first sample: say so, unless asked not to
+    jit.compile_notice = None if getattr(args, "no_progress", False) else jit.print_compile_notice
     try:
         rc = int(args._command(args) or 0)
         sys.stdout.flush()   # a closed pipe shows up here, inside the handlers below

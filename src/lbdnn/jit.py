@@ -16,8 +16,10 @@ the old Γ step.  With the digest, changing any file that defines a kernel start
 """
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import os
+import sys
 from pathlib import Path
 
 
@@ -47,7 +49,7 @@ def cache_dir() -> Path:
 os.environ.setdefault("NUMBA_CACHE_DIR", str(cache_dir()))
 
 import numba  # noqa: E402 — after NUMBA_CACHE_DIR
-from numba.core import cgutils as _cgutils, types as _types  # noqa: E402
+from numba.core import cgutils as _cgutils, event as _event, types as _types  # noqa: E402
 from numba.extending import intrinsic, overload  # noqa: E402 — for the few kernels that speak LLVM
 from numba.experimental import structref  # noqa: E402 — a record of arrays, one argument to unbox
 from numba import config as _numba_config  # noqa: E402
@@ -86,7 +88,118 @@ def kernel(fn=None, *, hold_lock: bool = False):
     0.6 µs call)."""
     if fn is None:
         return lambda f: kernel(f, hold_lock=hold_lock)
-    return numba.njit(**dict(_FLAGS, nogil=not hold_lock))(fn)
+    dispatcher = numba.njit(**dict(_FLAGS, nogil=not hold_lock))(fn)
+    dispatcher.compile = _one_compiler_at_a_time(dispatcher.compile, dispatcher.overloads)
+    return dispatcher
+
+
+# -- one process compiles at a time ------------------------------------------------------------------------
+# Two processes on a cold cache (the test suite's workers, a sweep's pool) would otherwise compile the same
+# kernels side by side, each for itself: on two cores, twice the work and no sooner done.  The first kernel a
+# process must compile or load takes an OS file lock in the cache folder, held until that kernel and every
+# kernel it calls are in (numba compiles callees while it types their caller); a second process waits, then
+# finds them in the cache.  The kernel drops the lock when its holder exits, however it exits.
+
+LOCK_NAME = ".compile.lock"
+_depth = 0          # nesting of lbdnn kernels being compiled in this process (under numba's compiler lock)
+_lock_fd: int | None = None
+_told: set[str] = set()   # the notices this process has given
+
+#: called at most once per process with ``"compile"`` when it first compiles (not loads) a kernel, and once
+#: with ``"wait"`` when it first waits for another process's compiling; the CLI prints them unless
+#: ``--no-progress`` (:func:`print_compile_notice`).  ``None``: silent.
+compile_notice = None
+
+
+def _one_compiler_at_a_time(compile_, overloads):
+    from numba.core import sigutils
+    from numba.core.compiler_lock import global_compiler_lock
+
+    def compile(sig):
+        args, _ = sigutils.normalize_signature(sig)
+        if tuple(args) in overloads:          # compiled or loaded already: numba's own quick return
+            return compile_(sig)
+        global _depth
+        with global_compiler_lock:            # numba's lock first, the file's second: one order, no deadlock
+            outer = _depth == 0
+            if outer:
+                _acquire_file_lock()
+            _depth += 1
+            try:
+                return compile_(sig)
+            finally:
+                _depth -= 1
+                if outer:
+                    _release_file_lock()
+
+    return compile
+
+
+def _acquire_file_lock() -> None:
+    global _lock_fd
+    try:
+        import fcntl
+
+        folder = Path(_numba_config.CACHE_DIR)
+        folder.mkdir(parents=True, exist_ok=True)
+        fd = os.open(folder / LOCK_NAME, os.O_RDWR | os.O_CREAT, 0o644)
+    except (ImportError, OSError):   # no lock to be had (no fcntl, a read-only cache): compile unshared
+        return
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            _notify("wait")
+            fcntl.flock(fd, fcntl.LOCK_EX)
+    except OSError:
+        os.close(fd)
+        return
+    _lock_fd = fd
+
+
+def _release_file_lock() -> None:
+    global _lock_fd
+    if _lock_fd is not None:
+        import fcntl
+
+        fcntl.flock(_lock_fd, fcntl.LOCK_UN)
+        os.close(_lock_fd)
+        _lock_fd = None
+
+
+def _notify(what: str) -> None:
+    if what in _told:
+        return
+    _told.add(what)
+    if compile_notice is not None:
+        try:
+            compile_notice(what)
+        except Exception:             # a notice must never break a compile
+            pass
+
+
+class _FirstCompile(_event.Listener):
+    """Tells of this process's first real compile of a kernel (numba's event fires on a cache miss only)."""
+
+    def on_start(self, event):
+        if _depth:
+            _notify("compile")
+
+    def on_end(self, event):
+        pass
+
+
+_event.register("numba:compile", _FirstCompile())
+
+
+def print_compile_notice(what: str, stream=None) -> None:
+    """The CLI's :data:`compile_notice`: a line on standard error."""
+    if what == "wait":
+        text = "waiting for another process to finish compiling the control law's kernels …"
+    else:
+        text = (f"compiling the control law's kernels for this machine: a minute or two, once "
+                f"(cached in {_numba_config.CACHE_DIR}) …")
+    print(f"lbdnn: {text}", file=stream or sys.stderr, flush=True)
 
 
 def entry_point(dispatcher, *args):
@@ -203,5 +316,5 @@ def eager(fn):
     return getattr(fn, "py_func", fn)
 
 
-__all__ = ["borrowed", "borrowed_fields", "cache_dir", "compile_features", "entry_point", "kernel", "eager", "intrinsic",
-           "numba", "record_fields", "structref"]
+__all__ = ["borrowed", "borrowed_fields", "cache_dir", "compile_features", "compile_notice", "entry_point", "kernel",
+           "eager", "intrinsic", "numba", "print_compile_notice", "record_fields", "structref"]
