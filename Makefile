@@ -14,8 +14,14 @@ $(BIN)/python:
 	       "install one, or name it: make PYTHON=/path/to/python3.12 ..." >&2; exit 1; fi
 	$(PYTHON) -m venv $(VENV)
 
+# uv installs the same pinned ranges as pip in a fraction of the time (15 s against 2 min here); pip, without
+# byte-compiling everything it unpacks, is the fallback where uv cannot be had.
+UV_RANGE := uv>=0.5,<1
+
 $(STAMP): $(BIN)/python pyproject.toml
-	$(BIN)/pip install -qq -e '.[test]'
+	( $(BIN)/pip install -qq --no-compile '$(UV_RANGE)' && \
+	  $(BIN)/uv pip install -q --python $(BIN)/python -e '.[test]' ) || \
+	  $(BIN)/pip install -qq --no-compile -e '.[test]'
 	touch $(STAMP)
 
 install: $(STAMP)
