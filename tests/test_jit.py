@@ -202,22 +202,30 @@ def test_two_processes_on_a_cold_cache_compile_a_kernel_once(tmp_path):
     import os
     import time
 
-    from lbdnn.jit import LOCK_NAME, kernel_digest
+    from lbdnn.controllers.base import all_finite
+    from lbdnn.jit import lock_path, numba
 
     code = ("import numpy as np, lbdnn.jit as j; from lbdnn.controllers.base import all_finite as k; "
             "j.compile_notice = j.print_compile_notice; k(np.zeros(3)); s = k.stats; "
             "print(sum(s.cache_misses.values()), sum(s.cache_hits.values()))")
     env = {"LBDNN_CACHE_DIR": str(tmp_path), "PATH": "/usr/bin:/bin"}
-    folder = tmp_path / kernel_digest()
-    folder.mkdir(parents=True)
-    fd = os.open(folder / LOCK_NAME, os.O_RDWR | os.O_CREAT)
+    folder = Path(subprocess.run([sys.executable, "-c", "import lbdnn.jit as j; print(j.numba.config.CACHE_DIR)"],
+                                 env=env, capture_output=True, text=True, check=True).stdout.strip())
+    lock = lock_path(all_finite.py_func, (numba.float64[::1],)).relative_to(Path(numba.config.CACHE_DIR))
+    (folder / lock).parent.mkdir(parents=True)
+    fd = os.open(folder / lock, os.O_RDWR | os.O_CREAT)
     fcntl.flock(fd, fcntl.LOCK_EX)                      # as if a third process were compiling
     procs = [subprocess.Popen([sys.executable, "-c", code], env=env, stdout=subprocess.PIPE,
                               stderr=subprocess.PIPE, text=True) for _ in range(2)]
+    other = ("from lbdnn.adaptation.least_squares import forgetting as k; k(1.0, 2.0, 0.5); "
+             "print(sum(k.stats.cache_misses.values()))")
     try:
-        time.sleep(6)                                   # both have imported and reached the lock by now
+        # another kernel compiles meanwhile: the lock is the kernel's, not the cache's
+        assert subprocess.run([sys.executable, "-c", other], env=env, capture_output=True, text=True, check=True,
+                              timeout=120).stdout.split() == ["1"]
+        time.sleep(3)                                   # both have imported and reached the lock by now
         assert all(p.poll() is None for p in procs), "a process compiled past the lock"
-        assert not list(folder.glob("*.nbi")), "a kernel was compiled while the lock was held"
+        assert not list(folder.rglob("base.all_finite-*.nbi")), "a kernel was compiled while its lock was held"
     finally:
         fcntl.flock(fd, fcntl.LOCK_UN)
         os.close(fd)

@@ -89,20 +89,21 @@ def kernel(fn=None, *, hold_lock: bool = False):
     if fn is None:
         return lambda f: kernel(f, hold_lock=hold_lock)
     dispatcher = numba.njit(**dict(_FLAGS, nogil=not hold_lock))(fn)
-    dispatcher.compile = _one_compiler_at_a_time(dispatcher.compile, dispatcher.overloads)
+    dispatcher.compile = _one_compiler_at_a_time(dispatcher.compile, dispatcher)
     return dispatcher
 
 
-# -- one process compiles at a time ------------------------------------------------------------------------
+# -- one process compiles a kernel at a time ---------------------------------------------------------------
 # Two processes on a cold cache (the test suite's workers, a sweep's pool) would otherwise compile the same
-# kernels side by side, each for itself: on two cores, twice the work and no sooner done.  The first kernel a
-# process must compile or load takes an OS file lock in the cache folder, held until that kernel and every
-# kernel it calls are in (numba compiles callees while it types their caller); a second process waits, then
-# finds them in the cache.  The kernel drops the lock when its holder exits, however it exits.
+# kernels side by side, each for itself: on two cores, twice the work and no sooner done.  A process about to
+# compile or load a kernel for a signature takes an OS file lock of that kernel and signature in the cache
+# folder, held until it is in; another process asking for the same kernel waits, then finds it in the cache.
+# Different kernels still compile side by side.  numba compiles callees while it types their caller, so a
+# process holds the locks of one chain of calls, caller first; the calls between kernels form no cycle, so
+# neither do the waits.  The OS drops a lock when its holder exits, however it exits.
 
-LOCK_NAME = ".compile.lock"
+LOCK_FOLDER = "locks"
 _depth = 0          # nesting of lbdnn kernels being compiled in this process (under numba's compiler lock)
-_lock_fd: int | None = None
 _told: set[str] = set()   # the notices this process has given
 
 #: called at most once per process with ``"compile"`` when it first compiles (not loads) a kernel, and once
@@ -111,40 +112,44 @@ _told: set[str] = set()   # the notices this process has given
 compile_notice = None
 
 
-def _one_compiler_at_a_time(compile_, overloads):
+def lock_path(fn, args) -> Path:
+    """The lock file of kernel ``fn`` compiled for the numba types ``args``."""
+    key = f"{fn.__module__}.{fn.__qualname__}{tuple(args)!r}".encode()
+    return Path(_numba_config.CACHE_DIR) / LOCK_FOLDER / f"{hashlib.sha1(key).hexdigest()[:20]}.lock"
+
+
+def _one_compiler_at_a_time(compile_, dispatcher):
     from numba.core import sigutils
     from numba.core.compiler_lock import global_compiler_lock
+
+    overloads, fn = dispatcher.overloads, dispatcher.py_func
 
     def compile(sig):
         args, _ = sigutils.normalize_signature(sig)
         if tuple(args) in overloads:          # compiled or loaded already: numba's own quick return
             return compile_(sig)
         global _depth
-        with global_compiler_lock:            # numba's lock first, the file's second: one order, no deadlock
-            outer = _depth == 0
-            if outer:
-                _acquire_file_lock()
+        with global_compiler_lock:            # numba's lock first, the file's second: one order in a process
+            fd = _lock(lock_path(fn, args))
             _depth += 1
             try:
                 return compile_(sig)
             finally:
                 _depth -= 1
-                if outer:
-                    _release_file_lock()
+                if fd is not None:
+                    os.close(fd)              # closing the file drops its lock
 
     return compile
 
 
-def _acquire_file_lock() -> None:
-    global _lock_fd
+def _lock(path: Path) -> int | None:
     try:
         import fcntl
 
-        folder = Path(_numba_config.CACHE_DIR)
-        folder.mkdir(parents=True, exist_ok=True)
-        fd = os.open(folder / LOCK_NAME, os.O_RDWR | os.O_CREAT, 0o644)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
     except (ImportError, OSError):   # no lock to be had (no fcntl, a read-only cache): compile unshared
-        return
+        return None
     try:
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -153,18 +158,8 @@ def _acquire_file_lock() -> None:
             fcntl.flock(fd, fcntl.LOCK_EX)
     except OSError:
         os.close(fd)
-        return
-    _lock_fd = fd
-
-
-def _release_file_lock() -> None:
-    global _lock_fd
-    if _lock_fd is not None:
-        import fcntl
-
-        fcntl.flock(_lock_fd, fcntl.LOCK_UN)
-        os.close(_lock_fd)
-        _lock_fd = None
+        return None
+    return fd
 
 
 def _notify(what: str) -> None:
