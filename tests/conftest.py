@@ -1,6 +1,11 @@
 import os
 
 os.environ.setdefault("MPLBACKEND", "Agg")
+if os.environ.get("PYTEST_XDIST_WORKER"):
+    # the workers fill the cores already: a BLAS pool of its own per worker (and per process it starts) only
+    # oversubscribes them (the numpy oracles' 157×157 products and SVDs ran 10-20 % slower on two threads)
+    for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(_var, "1")
 
 from hypothesis import settings  # noqa: E402
 

@@ -20,7 +20,7 @@ def test_cache_lives_outside_the_sources(tmp_path):
                          env={"LBDNN_CACHE_DIR": str(tmp_path), "PATH": "/usr/bin:/bin"})
     from lbdnn.jit import kernel_digest
 
-    assert out.stdout.strip() == str(tmp_path / kernel_digest())
+    assert out.stdout.strip() == str(tmp_path / f"{kernel_digest()}-O1")
     assert any(tmp_path.rglob("*.nbi")), "the compiled kernels were not cached in LBDNN_CACHE_DIR"
     assert not list(PKG.rglob("*.nbi")), "numba cache files next to the sources"
 

@@ -9,7 +9,8 @@ Compiled machine code is cached across processes under ``$LBDNN_CACHE_DIR`` or e
 second process, and every sweep worker, loads it instead of compiling again.  ``NUMBA_CACHE_DIR`` must be
 set before numba is imported, hence this module is the only place lbdnn imports numba from.
 
-The cache lives in a subfolder named by a digest of every kernel's source file (:func:`kernel_digest`).
+The cache lives in a subfolder named by a digest of every kernel's source file (:func:`kernel_digest`) and
+the optimization level (:data:`OPT_LEVEL`).
 numba checks only the file of the function it loads, and a cached kernel carries its callees compiled
 in: after an edit of ``least_squares.py`` alone, ``composite_step`` (in ``composite.py``) would still run
 the old Γ step.  With the digest, changing any file that defines a kernel starts a fresh cache.
@@ -43,9 +44,25 @@ def cache_dir() -> Path:
     else:
         home = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
         base = Path(home) / "lbdnn" / "numba"
-    return base / kernel_digest()
+    return base / f"{kernel_digest()}-O{opt_level()}"
 
 
+#: LLVM's optimization level for numba (``NUMBA_OPT``) unless the user set one before lbdnn imported numba.
+#: The kernels' hot loops are blocked by hand; at 1 they compiled in 0.68 of the time of numba's default 3
+#: (a cold two-link composite run: 59 against 86 s) and ran as fast (docs/performance.md).
+OPT_LEVEL = 1
+
+
+def opt_level() -> str:
+    """The optimization level the kernels are compiled at (part of the cache folder's name: numba's own cache
+    does not tell the levels apart)."""
+    if "numba" in sys.modules:                  # numba is loaded: its level stands
+        level = sys.modules["numba"].config.OPT
+        return "max" if level.is_opt_max else str(int(level))
+    return os.environ.get("NUMBA_OPT", str(OPT_LEVEL))
+
+
+os.environ.setdefault("NUMBA_OPT", str(OPT_LEVEL))
 os.environ.setdefault("NUMBA_CACHE_DIR", str(cache_dir()))
 
 import numba  # noqa: E402 — after NUMBA_CACHE_DIR
