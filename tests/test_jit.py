@@ -235,3 +235,14 @@ def test_two_processes_on_a_cold_cache_compile_a_kernel_once(tmp_path):
     for _, err in results:
         assert "waiting for another process to finish compiling" in err
     assert sum("kernels for this machine" in err for _, err in results) == 1
+
+
+def test_a_kernel_that_calls_itself_compiles_under_its_own_lock(tmp_path):
+    """numba types a recursive call without compiling the kernel again: its lock is asked for once (no wait on
+    itself)."""
+    (tmp_path / "rec.py").write_text("from lbdnn.jit import kernel\n\n\n@kernel\ndef fact(n):\n"
+                                     "    return 1 if n <= 1 else n * fact(n - 1)\n")
+    code = "import rec; print(rec.fact(5))"
+    env = {"LBDNN_CACHE_DIR": str(tmp_path / "c"), "PATH": "/usr/bin:/bin", "PYTHONPATH": str(tmp_path)}
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0 and out.stdout.split() == ["120"], out.stderr
