@@ -11,3 +11,10 @@ from hypothesis import settings  # noqa: E402
 
 settings.register_profile("ci", max_examples=40, deadline=None)
 settings.load_profile("ci")
+
+
+def pytest_collection_modifyitems(items):
+    # The hostile-input corpus is the longest file (one fixture: the kernels' warm-up, then 96 processes):
+    # started first, its worker is not the one still running after the other has finished everything else
+    # (`--dist loadfile` deals files out in this order).
+    items.sort(key=lambda item: item.path.name != "test_hostile.py")
