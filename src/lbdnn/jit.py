@@ -17,7 +17,6 @@ the old Γ step.  With the digest, changing any file that defines a kernel start
 """
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import os
 import sys
@@ -102,7 +101,10 @@ def kernel(fn=None, *, hold_lock: bool = False):
     under a microsecond called from Python, where the release only hands the lock to the waiting thread,
     which may keep it for microseconds of its own Python before the caller gets it back (measured on
     ``step()``'s measurement check while the diagnostics thread worked: 13 µs on average, up to 2 ms, for a
-    0.6 µs call)."""
+    0.6 µs call).
+
+    Its compiling (or loading from the cache) holds the kernel's file lock: another process asking for the
+    same kernel meanwhile waits, then loads it (below).
     if fn is None:
         return lambda f: kernel(f, hold_lock=hold_lock)
     dispatcher = numba.njit(**dict(_FLAGS, nogil=not hold_lock))(fn)
