@@ -456,7 +456,7 @@ def test_killed_faults_run_leaves_no_metrics_json(tmp_path):
     proc = subprocess.Popen([str(exe), "run", "faults", "--duration", "2", "--methods", "pd,observer", "--out", str(out),
                              "--no-progress"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
-        deadline = time.monotonic() + 120
+        deadline = time.monotonic() + 300   # a cold cache compiles the kernels first
         while not list(out.glob("*/*.npz")) and proc.poll() is None and time.monotonic() < deadline:
             time.sleep(0.02)
         assert proc.poll() is None, "the run finished before it could be interrupted"

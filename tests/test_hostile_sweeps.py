@@ -97,7 +97,7 @@ def test_killed_sweep_then_another(tmp_path):
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     big_keys = {r.key for r in load_sweep(big)}
     try:
-        _wait_for(lambda: any((out / "runs" / f"{k}.json").is_file() for k in big_keys), 120,
+        _wait_for(lambda: any((out / "runs" / f"{k}.json").is_file() for k in big_keys), 300,
                   "the big sweep's first result")
         assert proc.poll() is None
         os.killpg(proc.pid, signal.SIGKILL)

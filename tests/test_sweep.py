@@ -88,7 +88,7 @@ def test_killed_sweep_resumes_without_recomputing(tmp_path):
     proc = subprocess.Popen([LBDNN, "sweep", str(cfg), "--workers", "2", "--out", str(out), "--no-progress"],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     try:
-        deadline = time.monotonic() + 60
+        deadline = time.monotonic() + 300             # on a cold cache the workers compile the kernels first
         while time.monotonic() < deadline and proc.poll() is None:
             if (out / "runs").is_dir() and any((out / "runs").glob("*.json")):
                 break
@@ -239,3 +239,13 @@ def test_runs_start_longest_first_and_the_results_do_not_depend_on_it(tmp_path, 
     assert sorted(work, reverse=True) == [work[[(r.settings["network"]["neurons"], r.method) for r in runs].index(o)]
                                           for o in order]
     assert set(s["computed"]) == {r.key for r in runs} and not s["failed"]
+
+
+@pytest.mark.parametrize("told", [True, False])
+def test_pool_workers_tell_of_compiling_as_their_parent_does(told):
+    """A sweep's workers print the compile notice when the parent would (the CLI without --no-progress)."""
+    code = ("import os, lbdnn.jit as j, lbdnn.sweep as s; j.compile_notice = j.print_compile_notice if "
+            f"{told} else None; told = s._parent_notices(); j.compile_notice = None; "
+            "s._worker_init(os.getppid(), told); print(j.compile_notice is j.print_compile_notice)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=60)
+    assert out.stdout.split() == [str(told)]

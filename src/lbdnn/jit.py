@@ -104,7 +104,7 @@ def kernel(fn=None, *, hold_lock: bool = False):
     0.6 µs call).
 
     Its compiling (or loading from the cache) holds the kernel's file lock: another process asking for the
-    same kernel meanwhile waits, then loads it (below).
+    same kernel meanwhile waits, then loads it (below)."""
     if fn is None:
         return lambda f: kernel(f, hold_lock=hold_lock)
     dispatcher = numba.njit(**dict(_FLAGS, nogil=not hold_lock))(fn)

@@ -156,11 +156,21 @@ def _watch_parent(parent_pid: int) -> None:
             os._exit(3)   # the sweep was killed: do not linger as an orphan
 
 
-def _worker_init(parent_pid: int) -> None:
+def _worker_init(parent_pid: int, compile_notice: bool = False) -> None:
     import signal
 
+    from . import jit
+
     signal.signal(signal.SIGINT, signal.SIG_IGN)   # Ctrl-C is the sweep's to handle
+    if compile_notice:   # the parent tells of compiling (the CLI, unless --no-progress): so do its workers
+        jit.compile_notice = jit.print_compile_notice
     threading.Thread(target=_watch_parent, args=(parent_pid,), daemon=True, name="lbdnn-parent-watch").start()
+
+
+def _parent_notices() -> bool:
+    from . import jit
+
+    return jit.compile_notice is not None
 
 
 def _iter_pool(execute, pending, workers):
@@ -178,7 +188,7 @@ def _iter_pool(execute, pending, workers):
                 yield run, output, None
         return
     ex = cf.ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
-                                initializer=_worker_init, initargs=(os.getpid(),))
+                                initializer=_worker_init, initargs=(os.getpid(), _parent_notices()))
     finished = False
     try:
         futures = {ex.submit(execute, run.settings, run.sources): run for run in pending}
