@@ -246,3 +246,16 @@ def test_a_kernel_that_calls_itself_compiles_under_its_own_lock(tmp_path):
     env = {"LBDNN_CACHE_DIR": str(tmp_path / "c"), "PATH": "/usr/bin:/bin", "PYTHONPATH": str(tmp_path)}
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
     assert out.returncode == 0 and out.stdout.split() == ["120"], out.stderr
+
+
+def test_an_unwritable_cache_folder_compiles_in_memory_not_next_to_the_sources(tmp_path):
+    """numba, denied its cache folder, would fall back to ``__pycache__`` beside the sources."""
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    before = set(PKG.rglob("*.nb[ic]"))
+    code = "import numpy as np; from lbdnn.controllers.base import all_finite as k; print(k(np.zeros(3)))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+                         env={"LBDNN_CACHE_DIR": str(blocker / "cache"), "PATH": "/usr/bin:/bin"})
+    assert out.returncode == 0 and out.stdout.split() == ["True"], out.stderr
+    assert f"the kernel cache folder {blocker / 'cache'}" in out.stderr and "LBDNN_CACHE_DIR" in out.stderr
+    assert set(PKG.rglob("*.nb[ic]")) == before, "numba cache files next to the sources"

@@ -73,9 +73,32 @@ from numba import config as _numba_config  # noqa: E402
 if not getattr(_numba_config, "CACHE_DIR", ""):   # numba was imported before us: point it at the cache anyway
     _numba_config.CACHE_DIR = os.environ["NUMBA_CACHE_DIR"]
 
+
+
+def cache_writable(folder: Path) -> bool:
+    """Whether kernels can be cached in ``folder`` (made if missing)."""
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        probe = folder / f".probe-{os.getpid()}"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError:
+        return False
+    return True
+
+
+# numba, denied its cache folder, would write next to the sources (``__pycache__``): compile in memory instead
+CACHE_OK = cache_writable(Path(_numba_config.CACHE_DIR))
+if not CACHE_OK:
+    import warnings
+
+    warnings.warn(f"lbdnn: the kernel cache folder {_numba_config.CACHE_DIR} cannot be written (set "
+                  "LBDNN_CACHE_DIR to a writable folder): every process compiles the kernels anew", RuntimeWarning,
+                  stacklevel=2)
+
 #: reassociation and contraction only: LLVM may vectorize reductions; NaN/inf semantics are kept (faults and
 #: divergence checks rely on them).
-_FLAGS = dict(cache=True, nogil=True, error_model="numpy", fastmath={"contract", "reassoc"})
+_FLAGS = dict(cache=CACHE_OK, nogil=True, error_model="numpy", fastmath={"contract", "reassoc"})
 
 
 def compile_features() -> str:
