@@ -74,7 +74,6 @@ if not getattr(_numba_config, "CACHE_DIR", ""):   # numba was imported before us
     _numba_config.CACHE_DIR = os.environ["NUMBA_CACHE_DIR"]
 
 
-
 def cache_writable(folder: Path) -> bool:
     """Whether kernels can be cached in ``folder`` (made if missing)."""
     try:
