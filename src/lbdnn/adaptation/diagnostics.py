@@ -42,7 +42,7 @@ import os
 
 import numpy as np
 
-from ..jit import kernel
+from ..jit import borrowed, kernel
 from .tridiagonal import count_above, tridiagonal_extremes, tridiagonalize
 
 #: keys every LbDNN controller with a monitor logs each sample (with a gain: also lambda_min_gamma, lambda_max_gamma).
@@ -148,7 +148,13 @@ def window_gram(Zr, A):
     as one BLAS thread here (0.17 ms at 200 × 157; 1.5 against 1.3 ms at 200 × 1062; 0.8 ms at the UUV's
     600 × 221, where two rows against two took 1.0)."""
     m, p = Zr.shape
-    X = np.ascontiguousarray(Zr.T) if m >= p else Zr
+    _gram_rows(np.ascontiguousarray(Zr.T) if m >= p else Zr, A)
+
+
+@kernel
+def _gram_rows(X, A):
+    """``A = XXᵀ`` for :func:`window_gram` (``X`` row-major)."""
+    X, A = borrowed((X, A))    # owned by the caller: the row views below count no references
     k, length = X.shape
     for a in range(0, k, 4):                 # rows past the end repeat the last one (the same numbers)
         a1, a2, a3 = min(a + 1, k - 1), min(a + 2, k - 1), min(a + 3, k - 1)

@@ -50,7 +50,7 @@ import math
 
 import numpy as np
 
-from ..jit import compile_features, eager, kernel
+from ..jit import borrowed, compile_features, eager, kernel
 from .tridiagonal import tridiagonal_eigenvector, tridiagonal_extremes
 
 #: The gain's scalar state, one typed record (read and written by :func:`gain_step`).
@@ -585,7 +585,24 @@ def gamma_extremes(G, Wt, st, x, steps):
         nrm = math.sqrt(float(p))
     for q in range(p):
         Q[0, q] = x[q] / nrm
-    m = k
+    m = _lanczos(G, Q, alpha, beta, c, w)
+    lo, hi = tridiagonal_extremes(alpha, beta, m)
+    s = np.empty(m)
+    tridiagonal_eigenvector(alpha, beta, m, lo, s)
+    for q in range(p):
+        acc = 0.0
+        for j in range(m):
+            acc += Q[j, q] * s[j]
+        x[q] = acc
+    return lo, max(hi, st[0]["norm_est"])   # the step's power estimate: another lower bound of λ_max
+
+
+@kernel
+def _lanczos(G, Q, alpha, beta, c, w):
+    """The steps of :func:`gamma_extremes` from ``Q[0]``: ``Q``'s rows the Lanczos vectors, ``alpha``, ``beta``
+    the tridiagonal matrix; returns its size (fewer than ``Q``'s rows at an invariant subspace)."""
+    G, Q, alpha, beta, c, w = borrowed((G, Q, alpha, beta, c, w))   # the caller's: views count no references
+    k, p = Q.shape
     for j in range(k):
         matvec(G, Q[j], w)
         alpha[j] = np.dot(Q[j], w)
@@ -597,22 +614,13 @@ def gamma_extremes(G, Wt, st, x, steps):
                     w[q] -= ci * qi[q]
         b = math.sqrt(np.dot(w, w))
         if j + 1 == k:
-            break
+            return k
         if not b > 1e-12 * abs(alpha[j]):      # an invariant subspace: T's eigenvalues are Γ's own
-            m = j + 1
-            break
+            return j + 1
         beta[j] = b
         for q in range(p):
             Q[j + 1, q] = w[q] / b
-    lo, hi = tridiagonal_extremes(alpha, beta, m)
-    s = np.empty(m)
-    tridiagonal_eigenvector(alpha, beta, m, lo, s)
-    for q in range(p):
-        acc = 0.0
-        for j in range(m):
-            acc += Q[j, q] * s[j]
-        x[q] = acc
-    return lo, max(hi, st[0]["norm_est"])   # the step's power estimate: another lower bound of λ_max
+    return k
 
 
 class LeastSquaresGain:

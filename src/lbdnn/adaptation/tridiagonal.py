@@ -24,7 +24,7 @@ import math
 
 import numpy as np
 
-from ..jit import kernel
+from ..jit import borrowed, kernel
 
 _EPS = 2.220446049250313e-16
 #: the smallest pivot magnitude of a Sturm sequence: a zero pivot is moved to ``−PIVMIN`` (as LAPACK's dstebz)
@@ -250,6 +250,9 @@ def tridiagonalize(A, d, e, v, w, pv):
     trailing matrix ``B ← B − v wᵀ − w vᵀ`` (``w = p − (τ/2)(pᵀv) v``, ``p = τ B v``, LAPACK's dsytd2).  That
     rank-2 update is not applied at once: step k + 1's single sweep over its rows writes it and, while each
     row is in cache, forms the next ``B v`` — one pass over the trailing matrix per step instead of two."""
+    # the caller owns the arrays for the call: their row views then count no references (atomic operations
+    # per view: a quarter of the reduction's time at n = 157)
+    A, d, e, v, w, pv = borrowed((A, d, e, v, w, pv))
     n = A.shape[0]
     pend = False                      # a rank-2 update (v, w, indexed like A) waits for the next sweep
     for k in range(n - 1):
