@@ -231,6 +231,15 @@ def test_the_compiled_step_follows_what_changes_between_samples(method):
         for c in ctrls:
             if k == 10:
                 c.k_r = 7.0
+            if k == 12:                                             # a gain of each object the step reads
+                if c.observer is not None:
+                    c.observer.k_f *= 0.8
+                if method == "composite":
+                    c.adaptation.alpha3 *= 0.5
+                    c.adaptation.gain.beta0 *= 0.5
+                    c.adaptation.projection.theta_bar *= 2.0
+                elif method == "tracking":
+                    c.adaptation.gamma0 *= 0.5
             if k == 15 and method != "observer":
                 c.adaptation.theta = c.adaptation.theta * 0.5          # rebound, not written in place
             if k == 18 and method != "observer":
@@ -243,6 +252,34 @@ def test_the_compiled_step_follows_what_changes_between_samples(method):
     assert ctrls[0]._ctl[1] is not None, ctrls[0].kernel_reason()
     if method != "observer":
         np.testing.assert_array_equal(ctrls[0].theta, ctrls[1].theta)
+
+
+def test_a_write_of_a_watched_attribute_is_counted_and_a_read_is_not():
+    """The compiled step re-reads its gains and checks its cached arguments only after a write that
+    lbdnn.watch counted: every gain and every object those arguments come from must count."""
+    from lbdnn import watch
+
+    cfg = _setup(method="composite", duration=0.1)
+    ctrl = common.build_controller(cfg, "composite", registry.build_plant(cfg), registry.build_reference(cfg),
+                                   network=(net := common.build_network(cfg)), theta0=common.initial_weights(cfg, net))
+    ad, obs = ctrl.adaptation, ctrl.observer
+    owners = [(ctrl, ("plant", "reference", "alpha1", "k_r", "observer", "network", "adaptation", "excitation")),
+              (obs, ("alpha1", "alpha2", "k_f", "r_hat")),
+              (ad, ("alpha3", "k_theta", "projection", "theta", "gain")),
+              (ad.projection, ("theta_bar", "radius", "_den")),
+              (ad.gain, ("beta0", "kappa0", "lambda_min", "lambda_max", "_G", "_Kt", "_v"))]
+    for obj, names in owners:
+        for name in names:
+            before = watch.writes[0]
+            value = getattr(obj, name)
+            assert watch.writes[0] == before, f"reading {type(obj).__name__}.{name} counted"
+            setattr(obj, name, value)
+            assert watch.writes[0] == before + 1, f"{type(obj).__name__}.{name} is not watched"
+    before = watch.writes[0]
+    ctrl.plant.compile()                     # unchanged: the same trace, nothing to count
+    ctrl.plant.__dict__.pop("_compile_fp")
+    ctrl.plant.compile()                     # traced again: a new trace the cached arguments must not keep
+    assert watch.writes[0] > before
 
 
 def test_the_step_record_holds_the_compiled_samples_arguments_in_order():

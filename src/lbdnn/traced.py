@@ -17,6 +17,8 @@ from contextlib import contextmanager
 
 import numpy as np
 
+from . import watch
+
 
 def as_column(value):
     """A traced result (CasADi matrix, numpy object array of symbols, list of symbols) as a dense SX column."""
@@ -69,6 +71,7 @@ class Traceable:
         else:
             traced, note = self._trace()
         self.__dict__.update(_compiled=traced, _compile_note=note, _compile_fp=fp)
+        watch.changed()                     # a controller's compiled step was made from the old trace
         return self
 
     @property
@@ -99,11 +102,13 @@ def fingerprint(obj) -> bytes | None:
 def untraced(objs):
     """Run with the traces of ``objs`` set aside (the Python equations evaluated instead), then put back."""
     saved = [(o, o.__dict__.pop("_compiled")) for o in objs if o.compiled is not None]
+    watch.changed()
     try:
         yield
     finally:
         for o, traced in saved:
             o.__dict__["_compiled"] = traced
+        watch.changed()
 
 
 def agrees(a, b, rtol: float) -> bool:

@@ -38,6 +38,7 @@ import numpy as np
 
 from ..errors import DivergenceError
 from ..jit import eager, kernel
+from ..watch import watched
 from .least_squares import (EulerGain, LeastSquaresGain, cholesky_small, cholesky_solve, euler_gain_step,
                             gain_step, gamma_times, matvec, symv)
 from .projection import BallProjection, euler_step_clipped, project_out, projection_weight
@@ -128,6 +129,9 @@ class CompositeAdaptation:
     """θ̂ and Γ of the composite Lb-DNN."""
 
     uses_prediction_error = True
+    # what the compiled step caches or reads at every sample (lbdnn.watch)
+    alpha3, k_theta, projection, theta, gain = (watched(a) for a in ("alpha3", "k_theta", "projection", "theta",
+                                                                      "gain"))
 
     def __init__(self, theta0: np.ndarray, gain: LeastSquaresGain, alpha3: float, k_theta: float,
                  projection: BallProjection, fast: bool = True):

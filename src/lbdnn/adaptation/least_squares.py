@@ -51,6 +51,7 @@ import math
 import numpy as np
 
 from ..jit import borrowed, compile_features, eager, kernel
+from ..watch import watched
 from .tridiagonal import tridiagonal_eigenvector, tridiagonal_extremes
 
 #: The gain's scalar state, one typed record (read and written by :func:`gain_step`).
@@ -637,6 +638,10 @@ class LeastSquaresGain:
     fast : bool
         Run :func:`gain_step` compiled (default); ``False`` runs the same kernel eagerly in Python.
     """
+
+    # what the compiled step caches or reads at every sample (lbdnn.watch)
+    beta0, kappa0, lambda_min, lambda_max, _G, _Kt, _v = (
+        watched(a) for a in ("beta0", "kappa0", "lambda_min", "lambda_max", "_G", "_Kt", "_v"))
 
     def __init__(self, p: int, gamma0, beta0: float, kappa0: float, lambda_min: float, lambda_max: float,
                  fast: bool = True):

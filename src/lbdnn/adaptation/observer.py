@@ -17,6 +17,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..jit import kernel
+from ..watch import watched
 
 
 #: When f̂ is formed (module docstring): from the ``r`` of the sample where it is used, or of the one before.
@@ -65,6 +66,9 @@ class StateDerivativeObserver:
     ``n`` is the number of coordinates, ``alpha1``, ``alpha2``, ``k_f`` the gains of the law above;
     ``timing`` (one of :data:`TIMINGS`) is the sample whose ``r`` forms f̂.
     """
+
+    # what the compiled step caches or reads at every sample (lbdnn.watch)
+    alpha1, alpha2, k_f, r_hat = (watched(a) for a in ("alpha1", "alpha2", "k_f", "r_hat"))
 
     def __init__(self, n: int, alpha1: float, alpha2: float, k_f: float, timing: str = "same-sample"):
         if timing not in TIMINGS:

@@ -18,6 +18,7 @@ import math
 import numpy as np
 
 from ..jit import kernel
+from ..watch import watched
 
 
 @kernel
@@ -64,6 +65,9 @@ def euler_step_clipped(theta, direction, dt, radius):
 
 class BallProjection:
     """Projection keeping ``‖θ̂‖ ≤ θ̄`` (with a boundary layer of width ``eps``)."""
+
+    # what the compiled step reads at every sample (lbdnn.watch)
+    theta_bar, radius, _den = (watched(a) for a in ("theta_bar", "radius", "_den"))
 
     def __init__(self, theta_bar: float, eps: float):
         if not theta_bar > 0 or not eps > 0:

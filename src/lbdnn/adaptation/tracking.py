@@ -11,6 +11,7 @@ import math
 import numpy as np
 
 from ..jit import kernel
+from ..watch import watched
 from .projection import BallProjection, euler_step_clipped, project_out, projection_weight
 
 
@@ -39,6 +40,8 @@ class TrackingAdaptation:
     """θ̂ adapted from the tracking error only, constant scalar gain."""
 
     uses_prediction_error = False
+    # what the compiled step caches or reads at every sample (lbdnn.watch)
+    gamma0, k_theta, projection, theta = (watched(a) for a in ("gamma0", "k_theta", "projection", "theta"))
 
     def __init__(self, theta0: np.ndarray, gamma0: float, k_theta: float, projection: BallProjection):
         self.theta0 = np.array(theta0, dtype=float)

@@ -25,6 +25,8 @@ from ..references import Reference
 from ..network_resnet import ResNet
 from .. import tape_native
 from ..tape import Untranslatable
+from .. import watch
+from ..watch import watched
 from .base import STEP_FAILURES, Controller, check_pinv_status
 from . import sample as ks
 from .sample import closed_sample, control_input, open_loop_input, tracking_errors  # noqa: F401 — re-exported (their old home)
@@ -89,8 +91,12 @@ class PDController(Controller):
     """
 
     method = "pd"
-    #: the observer of f̂ (the observer-based and composite laws), None for PD and the tracking-error law
-    observer: StateDerivativeObserver | None = None
+    # what the compiled step's cached arguments were made from, and its gains (lbdnn.watch): a write of
+    # any of them makes the next step check its arguments and read its gains again
+    plant, reference, alpha1, k_r = (watched(a) for a in ("plant", "reference", "alpha1", "k_r"))
+    observer = watched("observer", "the observer of f̂ (the observer-based and composite laws), None for PD "
+                                   "and the tracking-error law")
+    _w_observer: StateDerivativeObserver | None = None
     #: True (default): where the law, the network and the traced model allow it, :meth:`step` runs the
     #: sample as one compiled kernel (:func:`lbdnn.controllers.sample.controller_sample`: the kernels the
     #: Python methods call, in their order, the same numbers); False: the Python methods, so that an
@@ -196,8 +202,11 @@ class PDController(Controller):
 
     def _kernel_args(self) -> tuple:
         """The compiled sample's arguments after ``(t, y, lost, Z)``, or ``None`` (:meth:`kernel_reason`);
-        made once, again after a reset or a new trace; the gains are read at every call."""
+        made once, again after a reset or a new trace; the gains are read at every call where a watched
+        attribute was written since the last (:mod:`lbdnn.watch`: otherwise nothing can have changed)."""
         c = self._ctl
+        if c is not None and c[4] == watch.writes[0]:
+            return c[1]
         if c is None or not all(map(operator.is_, c[0], self._kernel_key())):
             args = None
             if not self.kernel_reason():
@@ -219,11 +228,12 @@ class PDController(Controller):
             # a float64 vector y, a bool, the monitor's float64 row buffer or _NO_ROWS, this record)
             record = ks.sample_args(args) if args is not None else None
             call = entry_point(_sample_step, 0.0, self._no_y, False, _NO_ROWS, record) if args is not None else None
-            self._ctl = c = (self._kernel_key(), args, record, call)
+            c = (self._kernel_key(), args, record, call)
         if c[1] is not None:
             gains = self._gains()
             if gains != self._fp_of:                    # a tuple compare costs less than numpy's conversion
                 self._fp[:] = self._fp_of = gains
+        self._ctl = c = c[:4] + (watch.writes[0],)     # what was checked, as of this count of writes
         return c[1]
 
     def _window(self) -> float:
@@ -405,6 +415,7 @@ class LbDNNController(PDController):
     """
 
     has_model = True
+    network, adaptation, excitation = (watched(a) for a in ("network", "adaptation", "excitation"))
 
     def __init__(self, plant, reference, network: Network, adaptation, alpha1, k_r,
                  observer: StateDerivativeObserver | None = None, method: str = "lbdnn",
@@ -441,9 +452,9 @@ class LbDNNController(PDController):
 
     def _kernel_key(self):
         ad = self.adaptation
-        g = ad.gain.__dict__ if type(ad) is not TrackingAdaptation else _NO_GAIN
-        return super()._kernel_key() + (ad.theta, g.get("_G"), g.get("_Kt"), g.get("_v"), self.network,
-                                        self.excitation)
+        g = ad.gain if type(ad) is not TrackingAdaptation else None
+        return super()._kernel_key() + (ad.theta, getattr(g, "_G", None), getattr(g, "_Kt", None),
+                                        getattr(g, "_v", None), self.network, self.excitation)
 
     def _network_args(self):
         nw, ad, n = self.network, self.adaptation, self.n

@@ -21,6 +21,7 @@ import copy
 
 import numpy as np
 
+from .. import watch
 from ..integrate import rk4
 from ..traced import Buffered, agrees
 
@@ -135,6 +136,7 @@ class ParametricTrace(CompiledPlant):
 
         plant.__dict__.update(_compiled=self.at(self.values(plant.params)), _compile_note="",
                               _compile_fp=fingerprint(plant))
+        watch.changed()
         return plant
 
 

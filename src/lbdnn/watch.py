@@ -1,0 +1,34 @@
+"""Attributes whose writes a compiled controller must notice, and one process-wide count of those writes.
+
+A controller's compiled step (:mod:`lbdnn.controllers.feedback`) caches the arguments it was made from
+— the model's traces, θ̂, Γ's storage, the network — and reads its gains at every sample, so that a gain
+changed between samples takes effect at the next.  Comparing those twenty-odd attributes one by one took
+≈ 2 µs of a 20 µs ``step()``.  Instead each of them is a :func:`watched` attribute: reading it costs what
+a plain attribute costs, writing it increments :data:`writes`, and the step compares that one number
+with the value it saw when it last checked.
+"""
+from __future__ import annotations
+
+import operator
+
+#: writes of watched attributes so far, on every object of the process (a one-element list: mutable)
+writes = [0]
+
+
+def changed() -> None:
+    """Count a write that does not go through a :func:`watched` attribute (a trace set in ``__dict__``)."""
+    writes[0] += 1
+
+
+def watched(name: str, doc: str | None = None) -> property:
+    """A property for the attribute ``name`` of a class body (``alpha1 = watched("alpha1")``): the value
+    lives in the instance's ``_w_<name>`` and is read at C speed; every write counts in :data:`writes`.
+    (A class attribute ``_w_<name>`` is what an instance reads before its first write.)"""
+    slot = "_w_" + name
+
+    def set_(self, value):
+        setattr(self, slot, value)
+        writes[0] += 1
+
+    return property(operator.attrgetter(slot), set_, None, doc)
+
