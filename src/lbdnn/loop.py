@@ -315,8 +315,7 @@ def run(plant, controller, reference, opt, X, noise, lost, t, log, progress, che
     ctl = ctrl._kernel_args()                       # the controller's own arrays, read and written in place
     si, sf = ctl[0], ctl[1]
     s = ctrl._prev
-    mon = getattr(ctrl, "excitation", None)
-    ctrl._sync_in()
+    mon = getattr(ctrl, "excitation", None)     # its counters are views of si, sf (PDController._bind_state)
     si[STUCK_HELD] = 0
     # the log's columns this controller has (in the order its diagnostics() gives them)
     keys = list(ctrl.diagnostics())
@@ -344,7 +343,6 @@ def run(plant, controller, reference, opt, X, noise, lost, t, log, progress, che
 
     def write_back(k_end):
         ctrl._k = k_end
-        ctrl._sync_out()
 
     k = 0
     next_progress = 200
@@ -377,9 +375,7 @@ def run(plant, controller, reference, opt, X, noise, lost, t, log, progress, che
             k = kk
         elif code == WINDOW:
             k = kk + 1
-            ctrl._sync_out()
             ctrl._window_closed()
-            ctrl._sync_in()
             Z = z_buffer()
         else:
             write_back(kk)

@@ -270,7 +270,43 @@ class ExcitationMonitor:
         self._Z: np.ndarray | None = None     # rows √Δt·Φ' of the open window (allocated on first use)
         self._spare: np.ndarray | None = None  # the other buffer: the window being decomposed
         self._history: list = []              # one future (or _Done) per closed window
+        self._counts = np.zeros(2, dtype=np.int64)   # the open window's rows, the windows closed (bind)
+        self._clock = np.zeros(1)                    # the open window's seconds
         self.reset()
+
+    # The counters live in two small arrays, which a controller's compiled step writes in place (bind).
+    @property
+    def _rows(self) -> int:
+        return int(self._counts[0])
+
+    @_rows.setter
+    def _rows(self, value) -> None:
+        self._counts[0] = value
+
+    @property
+    def windows(self) -> int:
+        """Windows closed so far."""
+        return int(self._counts[1])
+
+    @windows.setter
+    def windows(self, value) -> None:
+        self._counts[1] = value
+
+    @property
+    def _elapsed(self) -> float:
+        return float(self._clock[0])
+
+    @_elapsed.setter
+    def _elapsed(self, value) -> None:
+        self._clock[0] = value
+
+    def bind(self, counts: np.ndarray, clock: np.ndarray) -> None:
+        """Keep the counters in ``counts`` (two int64: the open window's rows, the windows closed) and ``clock``
+        (one float64: its seconds) — views of a controller's state arrays, which its compiled step writes in
+        place — from their values now."""
+        counts[:] = self._counts
+        clock[:] = self._clock
+        self._counts, self._clock = counts, clock
 
     def __getstate__(self):   # futures do not pickle: finish them
         state = self.__dict__.copy()

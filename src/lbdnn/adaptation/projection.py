@@ -76,7 +76,23 @@ class BallProjection:
         self.eps = float(eps)
         self.radius = self.theta_bar + self.eps
         self._den = eps * eps + 2 * eps * theta_bar
+        self._active = np.zeros(1, dtype=np.int64)
         self.active_steps = 0
+
+    # The count lives in a one-element array, which a controller's compiled step increments in place (bind).
+    @property
+    def active_steps(self) -> int:
+        """Steps at which the projection was active."""
+        return int(self._active[0])
+
+    @active_steps.setter
+    def active_steps(self, value) -> None:
+        self._active[0] = value
+
+    def bind(self, active: np.ndarray) -> None:
+        """Keep the count in ``active`` (one int64, e.g. a view of a controller's state array), from its value now."""
+        active[0] = self._active[0]
+        self._active = active
 
     def apply(self, theta: np.ndarray, direction: np.ndarray, gamma_times) -> np.ndarray:
         """Project ``direction = Γy`` at ``theta``; ``gamma_times(v)`` returns ``Γv``.

@@ -52,6 +52,7 @@ _NO_ROWS = np.zeros((0, 1))
 _sample_step, _DONE = ks.sample_step, ks.DONE
 _FLOATS, _F8 = (float, np.float64), np.dtype(np.float64)     # step()'s short path takes these
 _PROJ_ACTIVE, _Z_ROWS, _WINDOWS, _Z_ELAPSED = ks.PROJ_ACTIVE, ks.Z_ROWS, ks.WINDOWS, ks.Z_ELAPSED
+assert _WINDOWS == _Z_ROWS + 1          # the monitor keeps both as one view of si (_bind_state)
 _NO_ADAPTATION = (0.0,) * 10     # fp's adaptation gains, for the laws without adaptation
 _NO_GAIN: dict = {}
 
@@ -229,6 +230,8 @@ class PDController(Controller):
             record = ks.sample_args(args) if args is not None else None
             call = entry_point(_sample_step, 0.0, self._no_y, False, _NO_ROWS, record) if args is not None else None
             c = (self._kernel_key(), args, record, call)
+            if args is not None:
+                self._bind_state()
         if c[1] is not None:
             gains = self._gains()
             if gains != self._fp_of:                    # a tuple compare costs less than numpy's conversion
@@ -239,11 +242,9 @@ class PDController(Controller):
     def _window(self) -> float:
         return 1.0
 
-    def _sync_in(self) -> None:
-        """Counters the Python objects keep, into the sample's arrays (before a compiled sample)."""
-
-    def _sync_out(self) -> None:
-        """… and back (after it)."""
+    def _bind_state(self) -> None:
+        """Have the objects whose counters the compiled sample writes (the projection's, the excitation
+        window's) keep them in the sample's state arrays, so that nothing is copied between them per step."""
 
     def _z_buffer(self, dt) -> np.ndarray:
         return _NO_ROWS
@@ -286,11 +287,7 @@ class PDController(Controller):
         """The sample as one compiled call on the cached arguments ``ctl``; ``None`` (nothing moved) when the
         kernel refuses the measurement."""
         lost = y is None
-        self._sync_in()
-        try:
-            code = self._ctl[3](t, self._no_y if lost else y, lost, self._z_buffer(dt), self._ctl[2])
-        finally:
-            self._sync_out()
+        code = self._ctl[3](t, self._no_y if lost else y, lost, self._z_buffer(dt), self._ctl[2])
         if code == _DONE:
             return ctl[_U].copy()
         if code == ks.MEASUREMENT:
@@ -454,7 +451,7 @@ class LbDNNController(PDController):
         ad = self.adaptation
         g = ad.gain if type(ad) is not TrackingAdaptation else None
         return super()._kernel_key() + (ad.theta, getattr(g, "_G", None), getattr(g, "_Kt", None),
-                                        getattr(g, "_v", None), self.network, self.excitation)
+                                        getattr(g, "_v", None), self.network, self.excitation, ad.projection)
 
     def _network_args(self):
         nw, ad, n = self.network, self.adaptation, self.n
@@ -489,20 +486,11 @@ class LbDNNController(PDController):
     def _window(self):
         return self.excitation.window if self.excitation is not None else 1.0
 
-    def _sync_in(self):
+    def _bind_state(self):
         si, mon = self._si, self.excitation
-        si[_PROJ_ACTIVE] = self.adaptation.projection.active_steps
-        if mon is not None:
-            si[_Z_ROWS] = mon._rows
-            si[_WINDOWS] = mon.windows
-            self._sf[_Z_ELAPSED] = mon._elapsed
-
-    def _sync_out(self):
-        si, mon = self._si, self.excitation
-        self.adaptation.projection.active_steps = si.item(_PROJ_ACTIVE)
-        if mon is not None:
-            mon._rows = si.item(_Z_ROWS)
-            mon._elapsed = self._sf.item(_Z_ELAPSED)
+        self.adaptation.projection.bind(si[_PROJ_ACTIVE:_PROJ_ACTIVE + 1])
+        if mon is not None:                          # rows and windows are neighbours in si
+            mon.bind(si[_Z_ROWS:_WINDOWS + 1], self._sf[_Z_ELAPSED:_Z_ELAPSED + 1])
 
     def _z_buffer(self, dt):
         mon = self.excitation
@@ -510,7 +498,7 @@ class LbDNNController(PDController):
 
     def _window_closed(self):
         mon = self.excitation
-        mon.windows = int(self._si[ks.WINDOWS]) - 1   # _close counts it
+        mon.windows -= 1          # the kernel counted the window in si, where mon keeps it; _close counts it
         mon._close()
 
     @property
