@@ -228,6 +228,10 @@ def test_the_compiled_step_follows_what_changes_between_samples(method):
     ctrls = [common.build_controller(cfg, method, plant, ref, **kw) for _ in range(2)]
     ctrls[1].compiled_step = False
     for k in range(Y.shape[0]):
+        if k == 20:
+            ctrls = [copy.deepcopy(c) for c in ctrls]     # a copy's counters are its own (bound again)
+            for c in ctrls:
+                c.plant.compile(), c.reference.compile()     # a copy is untraced
         for c in ctrls:
             if k == 10:
                 c.k_r = 7.0
@@ -252,6 +256,13 @@ def test_the_compiled_step_follows_what_changes_between_samples(method):
     assert ctrls[0]._ctl[1] is not None, ctrls[0].kernel_reason()
     if method != "observer":
         np.testing.assert_array_equal(ctrls[0].theta, ctrls[1].theta)
+        a, b = (c.adaptation.projection.active_steps for c in ctrls)
+        assert a == b
+    mons = [getattr(c, "excitation", None) for c in ctrls]
+    if mons[0] is not None:                            # the counters the compiled sample writes in place
+        assert (mons[0].windows, mons[0]._rows, mons[0]._elapsed) == (mons[1].windows, mons[1]._rows,
+                                                                        mons[1]._elapsed)
+        assert mons[0]._rows > 0
 
 
 def test_a_write_of_a_watched_attribute_is_counted_and_a_read_is_not():
