@@ -283,12 +283,28 @@ def test_householder_tridiagonalization_keeps_the_spectrum(seed, n, rank, kind):
     assert np.abs(evt - ev).max() <= 1e-13 * scale * max(1.0, np.sqrt(n))
 
 
-@given(seed=st.integers(0, 2**31 - 1), p=st.integers(1, 60), steps=st.integers(1, 50),
-       spread=st.sampled_from([1.0, 1e2, 1e5]), deferred=st.booleans())
+@given(seed=st.integers(0, 2**31 - 1), p=st.integers(1, 300))
+def test_symv_upper_reads_the_upper_triangle_only(seed, p):
+    """:func:`symv_upper` (Γ's products in the large Lanczos): ``A v`` of the symmetric matrix its upper
+    triangle stands for, whatever the lower triangle holds (NaN here)."""
+    from lbdnn.adaptation.least_squares import symv_upper
+
+    rng = np.random.default_rng(seed)
+    A = rng.standard_normal((p, p))
+    S = np.triu(A) + np.triu(A, 1).T
+    A[np.tril_indices(p, -1)] = np.nan
+    v, out = rng.standard_normal(p), np.empty(p)
+    symv_upper(A, v, out)
+    np.testing.assert_allclose(out, S @ v, rtol=0, atol=1e-12 * (np.abs(S).sum(axis=1).max() * np.abs(v).max()))
+
+
+@given(seed=st.integers(0, 2**31 - 1), p=st.one_of(st.integers(1, 60), st.integers(185, 215)),
+       steps=st.integers(1, 50), spread=st.sampled_from([1.0, 1e2, 1e5]), deferred=st.booleans())
 def test_lanczos_extremes_lie_in_the_spectrum_and_are_exact_with_p_steps(seed, p, steps, spread, deferred):
     """:func:`gamma_extremes` (the diagnostics' λ(Γ)): Ritz values are inside [λ_min, λ_max] of the Γ the
     storage stands for (a deferred update included), exact to rounding once ``steps ≥ p``, and its vector
-    comes back unit-norm for the next start."""
+    comes back unit-norm for the next start — on both sides of :data:`SYMV_UPPER_FROM` (products from the
+    whole of Γ, or from its upper triangle)."""
     from lbdnn.adaptation.least_squares import GAIN_STATE, gamma_extremes
 
     rng = np.random.default_rng(seed)

@@ -130,6 +130,33 @@ symv = matvec
 
 
 @kernel
+def symv_upper(A, v, out):
+    """``out = A v`` for a symmetric ``A`` read from its upper triangle only: row r's part right of the
+    diagonal gives its dot with ``v`` and, as a column, ``v_r`` times itself to the rows below — half the
+    memory of :func:`matvec`, for a Γ too large for a core's caches (38 % faster at p = 1062, 13 % at 221,
+    23 % slower at 157 where Γ is in L2).  The loops run over slices, whose indices the compiler can tell
+    are nonnegative (indexing ``A[r, q]`` from ``q = r + 1`` kept a negative-index check in the loop and
+    ran 2.4× slower than :func:`matvec`)."""
+    A, v, out = borrowed((A, v, out))   # the caller's: the slices count no references
+    p = A.shape[0]
+    for r in range(p):
+        out[r] = 0.0
+    for r in range(p):
+        seg, vs, os = A[r, r + 1:], v[r + 1:], out[r + 1:]
+        vr = v[r]
+        s = A[r, r] * vr
+        for q in range(seg.shape[0]):
+            a = seg[q]
+            s += a * vs[q]
+            os[q] += a * vr
+        out[r] += s
+
+
+#: the order from which :func:`gamma_extremes` multiplies by Γ's upper triangle (:func:`symv_upper`)
+SYMV_UPPER_FROM = 192
+
+
+@kernel
 def update_row(G, Wt, inv_a, j):
     """Row j of the rank-n update Γ ← (Γ − WWᵀ)/a, in place; returns the row.
 
@@ -572,8 +599,12 @@ def gamma_extremes(G, Wt, st, x, steps):
     receives the Ritz vector of ``θ_min``: passed to the next call (Γ moves little between windows), it
     makes that call start near Γ's lowest eigenvector, which a cold start resolves slowly (λ_min(Γ) sits
     close to 0 against a spread of κ0)."""
-    materialize_symmetric(G, Wt, st)
     p = G.shape[0]
+    upper = p >= SYMV_UPPER_FROM
+    if upper:
+        materialize(G, Wt, st)          # the lower triangle is not read: no mirror (0.5 ms at p = 1062)
+    else:
+        materialize_symmetric(G, Wt, st)
     k = min(steps, p)
     Q = np.zeros((k, p))
     alpha = np.zeros(k)
@@ -586,7 +617,7 @@ def gamma_extremes(G, Wt, st, x, steps):
         nrm = math.sqrt(float(p))
     for q in range(p):
         Q[0, q] = x[q] / nrm
-    m = _lanczos(G, Q, alpha, beta, c, w)
+    m = _lanczos(G, Q, alpha, beta, c, w, upper)
     lo, hi = tridiagonal_extremes(alpha, beta, m)
     s = np.empty(m)
     tridiagonal_eigenvector(alpha, beta, m, lo, s)
@@ -599,13 +630,17 @@ def gamma_extremes(G, Wt, st, x, steps):
 
 
 @kernel
-def _lanczos(G, Q, alpha, beta, c, w):
+def _lanczos(G, Q, alpha, beta, c, w, upper):
     """The steps of :func:`gamma_extremes` from ``Q[0]``: ``Q``'s rows the Lanczos vectors, ``alpha``, ``beta``
-    the tridiagonal matrix; returns its size (fewer than ``Q``'s rows at an invariant subspace)."""
+    the tridiagonal matrix; returns its size (fewer than ``Q``'s rows at an invariant subspace).  ``upper``:
+    Γ's products from its upper triangle (:func:`symv_upper`)."""
     G, Q, alpha, beta, c, w = borrowed((G, Q, alpha, beta, c, w))   # the caller's: views count no references
     k, p = Q.shape
     for j in range(k):
-        matvec(G, Q[j], w)
+        if upper:
+            symv_upper(G, Q[j], w)
+        else:
+            matvec(G, Q[j], w)
         alpha[j] = np.dot(Q[j], w)
         for _ in range(2):                      # twice: orthogonal to working precision
             matvec(Q[: j + 1], w, c)            # c = Q w, then w −= Qᵀc: two vectorized sweeps
