@@ -248,6 +248,22 @@ def test_a_kernel_that_calls_itself_compiles_under_its_own_lock(tmp_path):
     assert out.returncode == 0 and out.stdout.split() == ["120"], out.stderr
 
 
+def test_scratch_vectors_live_on_the_callers_stack_and_are_given_back_at_its_return(tmp_path):
+    """:func:`lbdnn.jit.scratch` in a kernel that another calls 200,000 times in a loop: each call's vector is
+    its own (the sums are right) and the stack it took is given back (kept, 200,000 × 8 kB would overflow the
+    8 MB stack: a crash); two vectors of one kernel do not overlap; from Python it is ``np.empty``."""
+    (tmp_path / "scr.py").write_text(
+        "import numpy as np\nfrom lbdnn.jit import kernel, scratch\n\n\n@kernel\ndef one(k):\n"
+        "    a = scratch(1000)\n    b = scratch(3)\n    for i in range(1000):\n        a[i] = k + i\n"
+        "    for i in range(3):\n        b[i] = -1.0\n    return a.sum() + b.sum()\n\n\n"
+        "@kernel\ndef many(n):\n    s = 0.0\n    for k in range(n):\n        s += one(k)\n    return s\n")
+    code = ("import scr, numpy as np; n = 200_000; print(scr.many(n) == sum(1000 * k + 499500 - 3 for k in range(n)),"
+            " scr.one.py_func(2) == 2000 + 499500 - 3)")
+    env = {"LBDNN_CACHE_DIR": str(tmp_path / "c"), "PATH": "/usr/bin:/bin", "PYTHONPATH": str(tmp_path)}
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0 and out.stdout.split() == ["True", "True"], (out.returncode, out.stdout, out.stderr)
+
+
 def test_an_unwritable_cache_folder_compiles_in_memory_not_next_to_the_sources(tmp_path):
     """numba, denied its cache folder, would fall back to ``__pycache__`` beside the sources."""
     blocker = tmp_path / "a-file"

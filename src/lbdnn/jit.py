@@ -66,9 +66,10 @@ os.environ.setdefault("NUMBA_CACHE_DIR", str(cache_dir()))
 
 import numba  # noqa: E402 — after NUMBA_CACHE_DIR
 from numba.core import cgutils as _cgutils, event as _event, types as _types  # noqa: E402
-from numba.extending import intrinsic, overload  # noqa: E402 — for the few kernels that speak LLVM
+from numba.extending import intrinsic, lower_builtin, overload, type_callable  # noqa: E402 — for the few kernels that speak LLVM
 from numba.experimental import structref  # noqa: E402 — a record of arrays, one argument to unbox
 from numba import config as _numba_config  # noqa: E402
+import numpy as np  # noqa: E402
 
 if not getattr(_numba_config, "CACHE_DIR", ""):   # numba was imported before us: point it at the cache anyway
     _numba_config.CACHE_DIR = os.environ["NUMBA_CACHE_DIR"]
@@ -288,6 +289,34 @@ def _borrowed_overload(x):
     return lambda x: _borrowed(x)
 
 
+def scratch(n):
+    """A float64 work vector of length ``n``; in a kernel, on the calling kernel's stack instead of the heap
+    (a heap array costs ≈ 55 ns to make and free, and counts its references; the closed loop made eight a
+    period).  Its contents start undefined, as ``np.empty``'s, and it lives until the kernel that made it
+    returns: for small buffers used inside that kernel only — never returned or stored, and never made in
+    a loop (each call takes more stack until the kernel returns)."""
+    return np.empty(n)
+
+
+@type_callable(scratch)
+def _scratch_type(context):
+    return lambda n: _types.Array(_types.float64, 1, "C") if isinstance(n, _types.Integer) else None
+
+
+@lower_builtin(scratch, _types.Integer)
+def _scratch_lower(context, builder, sig, args):
+    # lowered into the calling kernel itself (an overload would be a function of its own, whose stack
+    # is gone when it returns)
+    from numba.np.arrayobj import populate_array
+
+    n = context.cast(builder, args[0], sig.args[0], _types.intp)
+    view = context.make_array(sig.return_type)(context, builder)
+    data = builder.alloca(context.get_value_type(_types.float64), size=n)
+    itemsize = context.get_constant(_types.intp, 8)
+    populate_array(view, data=data, shape=[n], strides=[itemsize], itemsize=itemsize, meminfo=None)
+    return view._getvalue()
+
+
 def record_fields(record):
     """The fields of a ``structref`` record as a tuple, in their order (in a kernel: one read of each)."""
     return _fields_kernel(record)       # from Python: a record's fields are only readable compiled
@@ -353,4 +382,4 @@ def eager(fn):
 
 
 __all__ = ["borrowed", "borrowed_fields", "cache_dir", "compile_features", "compile_notice", "entry_point", "kernel",
-           "eager", "intrinsic", "numba", "print_compile_notice", "record_fields", "structref"]
+           "eager", "intrinsic", "numba", "print_compile_notice", "record_fields", "scratch", "structref"]

@@ -70,9 +70,10 @@ def closed_loop(k0, k1, dt, times, X, noise, lost, bound, plant_fg, plant_w, adv
         step_max[j] = rate[j] * dt
     Xn = np.empty(2 * n)
     gt = np.empty((n, m))
-    hh = np.empty(1)
-    hh[0] = adv_h
     pk = p_tab[0] if p_tab.shape[0] > 0 else np.empty(0)    # the drifted parameters of the period
+    # the RK4 period's inputs [X, u, h] (and the drifted parameters), and f, g's [X, p]: filled per period
+    npk = p_tab.shape[1]
+    adv_in, dadv_in, dfg_in = np.empty(2 * n + m + 1), np.empty(2 * n + m + 1 + npk), np.empty(2 * n + npk)
     for k in range(k0, k1):
         si[K_AT] = k
         t = times[k]
@@ -147,7 +148,11 @@ def closed_loop(k0, k1, dt, times, X, noise, lost, bound, plant_fg, plant_w, adv
                     matvec(g_s, u, gu_s)
         # the log, as the Python loop keeps it
         if drifted:
-            tape_fg(dfg_tape, dfg_w, np.concatenate((X, pk)), n, fk, gt)
+            for i in range(2 * n):
+                dfg_in[i] = X[i]
+            for i in range(npk):
+                dfg_in[2 * n + i] = pk[i]
+            tape_fg(dfg_tape, dfg_w, dfg_in, n, fk, gt)
         else:
             tape_fg(plant_fg, plant_w, X, n, fk, gt)
         for i in range(2 * n):
@@ -181,11 +186,20 @@ def closed_loop(k0, k1, dt, times, X, noise, lost, bound, plant_fg, plant_w, adv
         # the plant's period: the traced RK4 steps, u held
         for i in range(2 * n):
             Xn[i] = X[i]
+        xin = dadv_in if drifted else adv_in
+        for j in range(m):
+            xin[2 * n + j] = u[j]
+        xin[2 * n + m] = adv_h
+        if drifted:
+            for i in range(npk):
+                xin[2 * n + m + 1 + i] = pk[i]
         for _ in range(adv_calls):
+            for i in range(2 * n):
+                xin[i] = Xn[i]
             if drifted:
-                evaluate(dadv_tape, dadv_w, np.concatenate((Xn, u, hh, pk)), Xn)
+                evaluate(dadv_tape, dadv_w, xin, Xn)
             else:
-                evaluate(adv_tape, adv_w, np.concatenate((Xn, u, hh)), Xn)
+                evaluate(adv_tape, adv_w, xin, Xn)
         for i in range(2 * n):
             X[i] = Xn[i]
         nx = math.sqrt(X.dot(X))

@@ -15,7 +15,7 @@ from abc import ABC, abstractmethod
 import numpy as np
 
 from ..errors import ControllerError, LbdnnError, MeasurementError, SingularInputMatrixError  # noqa: F401
-from ..jit import entry_point, kernel
+from ..jit import entry_point, kernel, scratch
 from ..plants.base import Plant
 from ..references import Reference
 
@@ -58,7 +58,7 @@ def g_pinv_solve(g, v, out):
         for j in range(m):
             if not np.isfinite(g[i, j]):
                 return 1
-    a = np.empty((n, n))
+    a = scratch(n * n).reshape((n, n))
     if n == m:
         a[:, :] = g
     else:
@@ -74,7 +74,9 @@ def g_pinv_solve(g, v, out):
         vmax = max(vmax, abs(v[i]))
         for k in range(n):
             amax = max(amax, abs(a[i, k]))
-    sol = v.copy()
+    sol = scratch(n)
+    for i in range(n):
+        sol[i] = v[i]
     for c in range(n):                       # elimination with partial pivoting
         piv = c
         for i in range(c + 1, n):

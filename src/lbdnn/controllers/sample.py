@@ -25,7 +25,7 @@ from ..adaptation.diagnostics import window_add
 from ..adaptation.least_squares import matvec
 from ..adaptation.observer import observer_advance, observer_estimate
 from ..adaptation.tracking import tracking_step
-from ..jit import borrowed, borrowed_fields, kernel, numba, structref
+from ..jit import borrowed, borrowed_fields, kernel, numba, scratch, structref
 from ..network import mlp_forward, mlp_forward_jacobian
 from ..network_resnet import resnet_forward, resnet_forward_jacobian
 from ..tape import Untranslatable, evaluate, traced_tape
@@ -45,7 +45,7 @@ def control_input(xddot_d, e, r, w, alpha1, k_r, g, u, gu):
     """The control law (module docstring): ``v = ẍ_d − (α1 + k_r) r + (α1² − 1) e − w``, ``u = g⁺ v`` and
     ``g u`` into ``u``, ``gu``; returns :func:`~lbdnn.controllers.base.g_pinv_solve`'s status."""
     n = g.shape[0]
-    v = np.empty(n)
+    v = scratch(n)
     c_r = alpha1 + k_r
     c_e = alpha1 * alpha1 - 1.0
     for i in range(n):
@@ -67,7 +67,7 @@ def closed_sample(x, xdot, xr, vr, ar, g, phi, has_net, has_obs, alpha1, k_r,
     tracking_errors(x, xdot, xr, vr, alpha1, e, r)
     if has_obs:
         observer_estimate(r, flags, r_f, r_hat, integral, r_tilde0, k_f, r_tilde, f_hat)
-    w = np.empty(n)
+    w = scratch(n)
     for i in range(n):
         if has_net:
             w[i] = phi[i]
@@ -85,7 +85,7 @@ def closed_sample(x, xdot, xr, vr, ar, g, phi, has_net, has_obs, alpha1, k_r,
 def open_loop_input(ar, phi, g, u):
     """The open-loop law without feedback, ``u = g⁺(x_d, ẋ_d) (ẍ_d − Φ(X_d, θ̂(t_loss)))`` (paper eq. (open
     loop control); ``phi`` = 0 without a network); returns :func:`~lbdnn.controllers.base.g_pinv_solve`'s status."""
-    v = np.empty(ar.shape[0])
+    v = scratch(ar.shape[0])
     for i in range(ar.shape[0]):
         v[i] = ar[i] - phi[i]
     return g_pinv_solve(g, v, u)
@@ -126,7 +126,7 @@ def network_f(code, x, theta, offs, rows, k, L, nout, kind, Phi, D, h, y):
 @kernel
 def tape_fg(tape, w, X, n, f, g):
     """``f``, ``g`` at ``X = [x, ẋ]`` through a plant's fg tape (``g`` comes out column-major)."""
-    out = np.empty(n + g.size)
+    out = scratch(n + g.size)
     evaluate(tape, w, X, out)
     m = g.shape[1]
     for i in range(n):
@@ -139,9 +139,9 @@ def tape_fg(tape, w, X, n, f, g):
 def tape_reference(tape, w, t, xr, vr, ar):
     """``(x_d, ẋ_d, ẍ_d)`` at ``t`` through a reference's tape."""
     n = xr.shape[0]
-    tt = np.empty(1)
+    tt = scratch(1)
     tt[0] = t
-    out = np.empty(3 * n)
+    out = scratch(3 * n)
     evaluate(tape, w, tt, out)
     for i in range(n):
         xr[i] = out[i]
