@@ -5,7 +5,8 @@ A controller's compiled step (:mod:`lbdnn.controllers.feedback`) caches the argu
 changed between samples takes effect at the next.  Comparing those twenty-odd attributes one by one took
 ≈ 2 µs of a 20 µs ``step()``.  Instead each of them is a :func:`watched` attribute: reading it costs what
 a plain attribute costs, writing it increments :data:`writes`, and the step compares that one number
-with the value it saw when it last checked.
+with the value it saw when it last checked.  (:func:`slot`: the counters that the step and the Python
+objects share, as views of the step's state arrays.)
 """
 from __future__ import annotations
 
@@ -31,4 +32,16 @@ def watched(name: str, doc: str | None = None) -> property:
         writes[0] += 1
 
     return property(operator.attrgetter(slot), set_, None, doc)
+
+
+def slot(array: str, index: int, kind, doc: str | None = None) -> property:
+    """A property over element ``index`` of the instance's array attribute ``array``, read as ``kind``: a
+    counter a compiled step writes in place, once that array is a view of the step's state (``bind``)."""
+    def get(self):
+        return kind(getattr(self, array)[index])
+
+    def set_(self, value):
+        getattr(self, array)[index] = value
+
+    return property(get, set_, None, doc)
 

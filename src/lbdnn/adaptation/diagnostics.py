@@ -43,6 +43,7 @@ import os
 import numpy as np
 
 from ..jit import borrowed, kernel
+from ..watch import slot
 from .tridiagonal import count_above, tridiagonal_extremes, tridiagonalize
 
 #: keys every LbDNN controller with a monitor logs each sample (with a gain: also lambda_min_gamma, lambda_max_gamma).
@@ -275,30 +276,9 @@ class ExcitationMonitor:
         self.reset()
 
     # The counters live in two small arrays, which a controller's compiled step writes in place (bind).
-    @property
-    def _rows(self) -> int:
-        return int(self._counts[0])
-
-    @_rows.setter
-    def _rows(self, value) -> None:
-        self._counts[0] = value
-
-    @property
-    def windows(self) -> int:
-        """Windows closed so far."""
-        return int(self._counts[1])
-
-    @windows.setter
-    def windows(self, value) -> None:
-        self._counts[1] = value
-
-    @property
-    def _elapsed(self) -> float:
-        return float(self._clock[0])
-
-    @_elapsed.setter
-    def _elapsed(self, value) -> None:
-        self._clock[0] = value
+    _rows = slot("_counts", 0, int)
+    windows = slot("_counts", 1, int, "Windows closed so far.")
+    _elapsed = slot("_clock", 0, float)
 
     def bind(self, counts: np.ndarray, clock: np.ndarray) -> None:
         """Keep the counters in ``counts`` (two int64: the open window's rows, the windows closed) and ``clock``

@@ -18,7 +18,7 @@ import math
 import numpy as np
 
 from ..jit import kernel
-from ..watch import watched
+from ..watch import slot, watched
 
 
 @kernel
@@ -80,14 +80,7 @@ class BallProjection:
         self.active_steps = 0
 
     # The count lives in a one-element array, which a controller's compiled step increments in place (bind).
-    @property
-    def active_steps(self) -> int:
-        """Steps at which the projection was active."""
-        return int(self._active[0])
-
-    @active_steps.setter
-    def active_steps(self, value) -> None:
-        self._active[0] = value
+    active_steps = slot("_active", 0, int, "Steps at which the projection was active.")
 
     def bind(self, active: np.ndarray) -> None:
         """Keep the count in ``active`` (one int64, e.g. a view of a controller's state array), from its value now."""
