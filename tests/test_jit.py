@@ -135,6 +135,45 @@ def test_a_host_llvm_cannot_describe_gets_the_portable_variants(monkeypatch):
     assert host()[1] == ""
 
 
+def test_512_bit_vectors_only_where_they_run_at_full_clock(monkeypatch):
+    """:func:`lbdnn.jit._wide_vectors`: the host's features with LLVM's 256-bit preference turned off on a CPU
+    of WIDE_VECTOR_CPUS with AVX-512, nothing elsewhere, nor when the user chose features, opted out, or
+    numba was imported before lbdnn (its features stand then)."""
+    import llvmlite.binding as llvm
+
+    from lbdnn import jit
+
+    class Features:
+        def __init__(self, text):
+            self.text = text
+
+        def flatten(self):
+            return self.text
+
+    features = "+avx2,+avx512f,+fma"
+    monkeypatch.setattr(llvm, "get_host_cpu_features", lambda: Features(features))
+    monkeypatch.delenv("NUMBA_CPU_FEATURES", raising=False)
+    monkeypatch.delenv("LBDNN_WIDE_VECTORS", raising=False)
+    monkeypatch.delitem(sys.modules, "numba")          # as before lbdnn's first import of numba
+    monkeypatch.setattr(llvm, "get_host_cpu_name", lambda: "emeraldrapids")
+    assert jit._wide_vectors() == features + ",-prefer-256-bit"
+    for name in ("skylake-avx512", "cascadelake", "znver3"):
+        monkeypatch.setattr(llvm, "get_host_cpu_name", lambda name=name: name)
+        assert jit._wide_vectors() is None
+    monkeypatch.setattr(llvm, "get_host_cpu_name", lambda: "sapphirerapids")
+    features = "+avx2,+fma"                            # no AVX-512 (a hypervisor hid it)
+    assert jit._wide_vectors() is None
+    features = "+avx2,+avx512f,+fma"
+    monkeypatch.setenv("LBDNN_WIDE_VECTORS", "0")
+    assert jit._wide_vectors() is None
+    monkeypatch.delenv("LBDNN_WIDE_VECTORS")
+    monkeypatch.setenv("NUMBA_CPU_FEATURES", "+avx2")
+    assert jit._wide_vectors() is None
+    monkeypatch.delenv("NUMBA_CPU_FEATURES")
+    monkeypatch.setitem(sys.modules, "numba", object())
+    assert jit._wide_vectors() is None
+
+
 def _spin(n):
     x = 1.0
     for _ in range(n):

@@ -61,8 +61,35 @@ def opt_level() -> str:
     return os.environ.get("NUMBA_OPT", str(OPT_LEVEL))
 
 
+#: LLVM's names of the CPUs whose 512-bit vectors run at full clock, for which the kernels are compiled to
+#: use them.  On every AVX-512 CPU LLVM prefers 256-bit vectors, for the clock drop 512-bit code caused on
+#: Skylake and Cascade Lake servers; on Emerald Rapids the 100 s simulations ran 6–15 % faster with 512-bit
+#: vectors, interleaved with 256-bit runs (docs/performance.md).  ``LBDNN_WIDE_VECTORS=0`` keeps LLVM's choice.
+WIDE_VECTOR_CPUS = frozenset({"sapphirerapids", "emeraldrapids", "graniterapids", "graniterapids-d"})
+
+
+def _wide_vectors() -> str | None:
+    """The CPU features for numba with 512-bit vectors preferred, on a CPU of :data:`WIDE_VECTOR_CPUS`; None
+    elsewhere, when ``NUMBA_CPU_FEATURES`` or ``LBDNN_WIDE_VECTORS=0`` is set, or when numba was imported first
+    (its features stand)."""
+    if ("NUMBA_CPU_FEATURES" in os.environ or os.environ.get("LBDNN_WIDE_VECTORS", "1") == "0"
+            or "numba" in sys.modules):
+        return None
+    try:
+        import llvmlite.binding as llvm
+
+        if llvm.get_host_cpu_name() not in WIDE_VECTOR_CPUS:
+            return None
+        features = llvm.get_host_cpu_features().flatten()
+    except Exception:   # noqa: BLE001 — an LLVM that cannot describe the host: its default choice
+        return None
+    return features + ",-prefer-256-bit" if "+avx512f" in features.split(",") else None
+
+
 os.environ.setdefault("NUMBA_OPT", str(OPT_LEVEL))
 os.environ.setdefault("NUMBA_CACHE_DIR", str(cache_dir()))
+if (_wide := _wide_vectors()) is not None:
+    os.environ["NUMBA_CPU_FEATURES"] = _wide   # read by numba at its import, by compile_features, and by children
 
 import numba  # noqa: E402 — after NUMBA_CACHE_DIR
 from numba.core import cgutils as _cgutils, event as _event, types as _types  # noqa: E402
