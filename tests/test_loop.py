@@ -265,6 +265,30 @@ def test_the_compiled_step_follows_what_changes_between_samples(method):
         assert mons[0]._rows > 0
 
 
+def test_the_compiled_step_grows_the_window_buffer_when_the_period_shrinks():
+    """step() with a period 20 times shorter than the one the excitation window's row buffer was sized for:
+    the buffer grows (no 'buffer is full'), and the compiled and the Python-method steps agree bit for bit,
+    window counts and the closed window's values included."""
+    cfg = _setup(method="composite", duration=0.5)
+    ref, plant = registry.build_reference(cfg), registry.build_plant(cfg)
+    net = common.build_network(cfg)
+    ctrls = [common.build_controller(cfg, "composite", plant, ref, network=net, theta0=common.initial_weights(cfg, net))
+             for _ in range(2)]
+    ctrls[1].compiled_step = False
+    t, rng = 0.0, np.random.default_rng(3)
+    for k in range(2600):
+        t += 0.01 if k < 50 else 0.0005
+        y = np.concatenate([ref.at(t)[0], ref.at(t)[1]]) + 0.01 * rng.standard_normal(4)
+        us = [c.step(t, y) for c in ctrls]
+        np.testing.assert_array_equal(us[0], us[1], err_msg=f"step {k}")
+    mons = [c.excitation for c in ctrls]
+    assert mons[0].windows == mons[1].windows >= 1 and mons[0]._rows == mons[1]._rows
+    assert mons[0]._Z.shape[0] > 2 * int(1.25 / 0.01 + 2)          # grew past its first size
+    for m in mons:
+        m._publish(wait=True)                   # the diagnostics thread's last window, on both
+    np.testing.assert_equal(mons[0].values(), mons[1].values())
+
+
 def test_a_write_of_a_watched_attribute_is_counted_and_a_read_is_not():
     """The compiled step re-reads its gains and checks its cached arguments only after a write that
     lbdnn.watch counted: every gain and every object those arguments come from must count."""
