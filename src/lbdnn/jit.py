@@ -63,8 +63,9 @@ def opt_level() -> str:
 
 #: LLVM's names of the CPUs whose 512-bit vectors run at full clock, for which the kernels are compiled to
 #: use them.  On every AVX-512 CPU LLVM prefers 256-bit vectors, for the clock drop 512-bit code caused on
-#: Skylake and Cascade Lake servers; on Emerald Rapids the 100 s simulations ran 6–15 % faster with 512-bit
-#: vectors, interleaved with 256-bit runs (docs/performance.md).  ``LBDNN_WIDE_VECTORS=0`` keeps LLVM's choice.
+#: Skylake and Cascade Lake servers; on Emerald Rapids, alternating with 256-bit runs, the 100 s simulations
+#: ran 0–10 % faster and the UUV's ``step()`` 6–13 % (docs/performance.md).  ``LBDNN_WIDE_VECTORS=0`` keeps
+#: LLVM's choice.
 WIDE_VECTOR_CPUS = frozenset({"sapphirerapids", "emeraldrapids", "graniterapids", "graniterapids-d"})
 
 

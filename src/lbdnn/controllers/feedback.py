@@ -54,7 +54,6 @@ _FLOATS, _F8 = (float, np.float64), np.dtype(np.float64)     # step()'s short pa
 _PROJ_ACTIVE, _Z_ROWS, _WINDOWS, _Z_ELAPSED = ks.PROJ_ACTIVE, ks.Z_ROWS, ks.WINDOWS, ks.Z_ELAPSED
 assert _WINDOWS == _Z_ROWS + 1          # the monitor keeps both as one view of si (_bind_state)
 _NO_ADAPTATION = (0.0,) * 10     # fp's adaptation gains, for the laws without adaptation
-_NO_GAIN: dict = {}
 
 
 @dataclass
