@@ -290,17 +290,22 @@ def test_a_kernel_that_calls_itself_compiles_under_its_own_lock(tmp_path):
 def test_scratch_vectors_live_on_the_callers_stack_and_are_given_back_at_its_return(tmp_path):
     """:func:`lbdnn.jit.scratch` in a kernel that another calls 200,000 times in a loop: each call's vector is
     its own (the sums are right) and the stack it took is given back (kept, 200,000 × 8 kB would overflow the
-    8 MB stack: a crash); two vectors of one kernel do not overlap; from Python it is ``np.empty``."""
+    8 MB stack: a crash); two vectors of one kernel do not overlap; a vector of 32 MB, 50 times, is a heap
+    array (on the stack: a crash); from Python it is ``np.empty``."""
     (tmp_path / "scr.py").write_text(
         "import numpy as np\nfrom lbdnn.jit import kernel, scratch\n\n\n@kernel\ndef one(k):\n"
         "    a = scratch(1000)\n    b = scratch(3)\n    for i in range(1000):\n        a[i] = k + i\n"
         "    for i in range(3):\n        b[i] = -1.0\n    return a.sum() + b.sum()\n\n\n"
         "@kernel\ndef many(n):\n    s = 0.0\n    for k in range(n):\n        s += one(k)\n    return s\n")
-    code = ("import scr, numpy as np; n = 200_000; print(scr.many(n) == sum(1000 * k + 499500 - 3 for k in range(n)),"
-            " scr.one.py_func(2) == 2000 + 499500 - 3)")
+    (tmp_path / "big.py").write_text(
+        "from lbdnn.jit import kernel, scratch\n\n\n@kernel\ndef big(n):\n    a = scratch(n)\n"
+        "    for i in range(n):\n        a[i] = 1.0\n    return a.sum()\n\n\n"
+        "@kernel\ndef many_big(k, n):\n    s = 0.0\n    for _ in range(k):\n        s += big(n)\n    return s\n")
+    code = ("import scr, big, numpy as np; n = 200_000; print(scr.many(n) == sum(1000 * k + 499500 - 3 for k in range(n)),"
+            " scr.one.py_func(2) == 2000 + 499500 - 3, big.many_big(50, 4_000_000) == 2e8)")
     env = {"LBDNN_CACHE_DIR": str(tmp_path / "c"), "PATH": "/usr/bin:/bin", "PYTHONPATH": str(tmp_path)}
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300)
-    assert out.returncode == 0 and out.stdout.split() == ["True", "True"], (out.returncode, out.stdout, out.stderr)
+    assert out.returncode == 0 and out.stdout.split() == ["True"] * 3, (out.returncode, out.stdout, out.stderr)
 
 
 def test_an_unwritable_cache_folder_compiles_in_memory_not_next_to_the_sources(tmp_path):

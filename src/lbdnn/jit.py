@@ -317,12 +317,16 @@ def _borrowed_overload(x):
     return lambda x: _borrowed(x)
 
 
+#: the longest :func:`scratch` vector put on the stack (32 KiB); a longer one is a heap array, as ``np.empty``'s
+SCRATCH_STACK_MAX = 4096
+
+
 def scratch(n):
     """A float64 work vector of length ``n``; in a kernel, on the calling kernel's stack instead of the heap
     (a heap array costs ≈ 55 ns to make and free, and counts its references; the closed loop made eight a
-    period).  Its contents start undefined, as ``np.empty``'s, and it lives until the kernel that made it
-    returns: for small buffers used inside that kernel only — never returned or stored, and never made in
-    a loop (each call takes more stack until the kernel returns)."""
+    period) while ``n ≤`` :data:`SCRATCH_STACK_MAX`.  Its contents start undefined, as ``np.empty``'s, and it
+    lives until the kernel that made it returns: for buffers used inside that kernel only — never returned
+    or stored, and never made in a loop (each call takes more stack until the kernel returns)."""
     return np.empty(n)
 
 
@@ -338,11 +342,19 @@ def _scratch_lower(context, builder, sig, args):
     from numba.np.arrayobj import populate_array
 
     n = context.cast(builder, args[0], sig.args[0], _types.intp)
-    view = context.make_array(sig.return_type)(context, builder)
-    data = builder.alloca(context.get_value_type(_types.float64), size=n)
-    itemsize = context.get_constant(_types.intp, 8)
-    populate_array(view, data=data, shape=[n], strides=[itemsize], itemsize=itemsize, meminfo=None)
-    return view._getvalue()
+    out = _cgutils.alloca_once(builder, context.get_value_type(sig.return_type))
+    small = builder.icmp_signed("<=", n, context.get_constant(_types.intp, SCRATCH_STACK_MAX))
+    with builder.if_else(small) as (on_stack, on_heap):
+        with on_stack:                  # no reference count: nothing to free but the stack, at return
+            view = context.make_array(sig.return_type)(context, builder)
+            data = builder.alloca(context.get_value_type(_types.float64), size=n)
+            itemsize = context.get_constant(_types.intp, 8)
+            populate_array(view, data=data, shape=[n], strides=[itemsize], itemsize=itemsize, meminfo=None)
+            builder.store(view._getvalue(), out)
+        with on_heap:                   # a size no stack should take (a negative one: np.empty's error)
+            heap = context.compile_internal(builder, lambda n: np.empty(n), sig.return_type(_types.intp), [n])
+            builder.store(heap, out)
+    return builder.load(out)
 
 
 def record_fields(record):
