@@ -3,10 +3,10 @@
 A controller's compiled step (:mod:`lbdnn.controllers.feedback`) caches the arguments it was made from
 — the model's traces, θ̂, Γ's storage, the network — and reads its gains at every sample, so that a gain
 changed between samples takes effect at the next.  Comparing those twenty-odd attributes one by one took
-≈ 2 µs of a 20 µs ``step()``.  Instead each of them is a :func:`watched` attribute: reading it costs what
-a plain attribute costs, writing it increments :data:`writes`, and the step compares that one number
-with the value it saw when it last checked.  (:func:`slot`: the counters that the step and the Python
-objects share, as views of the step's state arrays.)
+≈ 2 µs of a 20 µs ``step()``.  Instead each of them is a :func:`watched` attribute: reading it costs
+little more than a plain attribute (a C-level getter), writing it increments :data:`writes`, and the step
+compares that one number with the value it saw when it last checked.  (:func:`slot`: the counters that
+the step and the Python objects share, as views of the step's state arrays.)
 """
 from __future__ import annotations
 
@@ -25,13 +25,13 @@ def watched(name: str, doc: str | None = None) -> property:
     """A property for the attribute ``name`` of a class body (``alpha1 = watched("alpha1")``): the value
     lives in the instance's ``_w_<name>`` and is read at C speed; every write counts in :data:`writes`.
     (A class attribute ``_w_<name>`` is what an instance reads before its first write.)"""
-    slot = "_w_" + name
+    field = "_w_" + name
 
     def set_(self, value):
-        setattr(self, slot, value)
+        setattr(self, field, value)
         writes[0] += 1
 
-    return property(operator.attrgetter(slot), set_, None, doc)
+    return property(operator.attrgetter(field), set_, None, doc)
 
 
 def slot(array: str, index: int, kind, doc: str | None = None) -> property:
