@@ -342,12 +342,12 @@ class ExcitationMonitor:
 
     def room(self, n: int, dt: float) -> np.ndarray:
         """The row buffer of the open window, with room for one more sample of ``n`` rows at ``dt``."""
-        if self._Z is None or self._rows + n > self._Z.shape[0]:
-            cap = n * max(16, int(1.25 * self.window / dt) + 2) if self._Z is None else 2 * self._Z.shape[0]
-            Z = np.empty((cap, self.p))
-            if self._Z is not None:
-                Z[: self._rows] = self._Z[: self._rows]
-            self._Z = Z
+        Z, rows = self._Z, self._counts.item(0)    # called at every compiled step: the count read directly
+        if Z is None or rows + n > Z.shape[0]:
+            cap = n * max(16, int(1.25 * self.window / dt) + 2) if Z is None else 2 * Z.shape[0]
+            self._Z = np.empty((cap, self.p))
+            if Z is not None:
+                self._Z[:rows] = Z[:rows]
         return self._Z
 
     def window_matrix(self) -> np.ndarray:

@@ -493,10 +493,7 @@ class LbDNNController(PDController):
 
     def _z_buffer(self, dt):
         mon = self.excitation
-        if mon is None or dt is None:
-            return _NO_ROWS
-        Z = mon._Z                  # room for this sample's rows: the monitor's rows are si's (_bind_state)
-        return Z if Z is not None and self._si.item(_Z_ROWS) + self.n <= Z.shape[0] else mon.room(self.n, dt)
+        return _NO_ROWS if mon is None or dt is None else mon.room(self.n, dt)
 
     def _window_closed(self):
         mon = self.excitation
