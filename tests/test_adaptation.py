@@ -183,7 +183,7 @@ def test_both_n6_sweeps_write_the_same_gamma(p):
     outs = []
     for sweep in (gamma_pass6_one_row, gamma_pass6_two_rows):
         Gk, Kt, Gy, Gv = G.copy(), np.empty((6, p)), np.empty(p), np.empty(p)
-        sweep(Gk, Wt, 1.0 / 0.97, H, y, v, Kt, Gy, Gv)
+        sweep(Gk, Wt, 1.0 / 0.97, H, y, v, Kt, Gy, Gv, 0, p, p)
         outs.append((Gk, Kt, Gy, Gv))
     G_ref = (G - Wt.T @ Wt) / 0.97
     np.testing.assert_allclose(outs[0][1], (G_ref @ H.T).T, rtol=0, atol=1e-12 * np.abs(G_ref @ H.T).max())
@@ -204,11 +204,35 @@ def test_both_n2_sweeps_write_the_same_gamma(p):
     outs = []
     for sweep in (gamma_pass2_two_rows, gamma_pass2_four_rows):
         Gk, Kt, Gy, Gv = G.copy(), np.empty((2, p)), np.empty(p), np.empty(p)
-        sweep(Gk, Wt, 1.0 / 0.97, H, y, v, Kt, Gy, Gv)
+        sweep(Gk, Wt, 1.0 / 0.97, H, y, v, Kt, Gy, Gv, 0, p, p)
         for got, want in ((Kt, (G_ref @ H.T).T), (Gy, G_ref @ y), (Gv, G_ref @ v)):
             np.testing.assert_allclose(got, want, rtol=0, atol=1e-13 * max(1.0, float(np.abs(want).max())))
         outs.append(Gk)
     assert np.array_equal(outs[0], outs[1]) and np.array_equal(outs[0], outs[0].T)
+
+
+@pytest.mark.parametrize("p", [1, 7, 8, 9, 15, 16, 17, 157, 221, 224])
+@pytest.mark.parametrize("n", [2, 6])
+def test_blocked_pass_writes_the_same_gamma_as_whole_rows(n, p):
+    """The pass in blocks (the last ``p mod 8`` rows whole, the rest over whole vectors of columns, their last
+    columns copied from the symmetric rows) writes Γ bit for bit as sweeping every row whole, and the same
+    products to rounding — for each sweep variant, whichever the machine picks."""
+    from lbdnn.adaptation import least_squares as ls
+
+    G, Wt, H, y, v = _pass_inputs(n, p, 3 * p + n)
+    sweeps = ((ls.gamma_pass6_one_row, ls.gamma_pass6_two_rows) if n == 6
+              else (ls.gamma_pass2_two_rows, ls.gamma_pass2_four_rows))
+    m = p - p % ls.VECTOR_BLOCK
+    for sweep in sweeps:
+        whole, blocked = [G.copy(), np.empty((n, p)), np.empty(p), np.empty(p)], []
+        sweep(whole[0], Wt, 1.0 / 0.97, H, y, v, *whole[1:], 0, p, p)
+        blocked = [G.copy(), np.empty((n, p)), np.empty(p), np.empty(p)]
+        sweep(blocked[0], Wt, 1.0 / 0.97, H, y, v, *blocked[1:], m, p, p)
+        sweep(blocked[0], Wt, 1.0 / 0.97, H, y, v, *blocked[1:], 0, m, m)
+        ls.tail_columns(blocked[0], H, y, v, *blocked[1:], m)
+        assert np.array_equal(whole[0], blocked[0]), sweep.__name__
+        for a, b in zip(whole[1:], blocked[1:]):
+            np.testing.assert_allclose(b, a, rtol=0, atol=1e-13 * max(1.0, float(np.abs(a).max())))
 
 
 @given(seed=st.integers(0, 2**31 - 1), m=st.integers(1, 45), spread=st.sampled_from([1.0, 1e3, 1e8]),

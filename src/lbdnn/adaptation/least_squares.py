@@ -219,32 +219,17 @@ FOUR_ROWS_FROM = 512
 
 
 @kernel
-def gamma_pass6(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv):
-    """:func:`gamma_pass` for six rows of ``W`` and ``H`` (n = 4 arrives padded with zero rows): each row of
-    Γ updated and its eight products accumulated in one sweep, so that the row is read and written once.
-    Two rows per sweep where the compile target has AVX-512's 32 vector registers (their 16 reductions fit;
-    each loaded element of ``W``, ``H``, ``y``, ``v`` serves both: 78–84 against 90–95 µs at p = 221), one
-    elsewhere (16 reductions would spill AVX2's 16 registers).  The update subtracts the pairs in
-    :func:`update_row`'s order (a zero pair subtracts an exact 0), so Γ comes out bit for bit the same either
-    way.  (An odd n would not: :func:`update_row` subtracts its last row alone, which the compiler may fuse
-    into one rounding.)"""
-    if WIDE_REGISTERS:
-        gamma_pass6_two_rows(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv)
-    else:
-        gamma_pass6_one_row(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv)
-
-
-@kernel
-def gamma_pass6_one_row(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv):
-    """:func:`gamma_pass6`, one row of Γ per sweep (8 reductions)."""
-    p = G.shape[0]
+def gamma_pass6_one_row(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv, j0, j1, qn):
+    """The pass for six rows of ``W`` and ``H`` over rows ``j0 ≤ j < j1`` of Γ and their first ``qn`` columns,
+    one row per sweep (8 reductions): each row updated and its eight products accumulated while it is in
+    cache, so that it is read and written once."""
     W0, W1, W2, W3, W4, W5 = Wt[0], Wt[1], Wt[2], Wt[3], Wt[4], Wt[5]
     H0, H1, H2, H3, H4, H5 = H[0], H[1], H[2], H[3], H[4], H[5]
-    for j in range(p):
+    for j in range(j0, j1):
         a0, a1, a2, a3, a4, a5 = W0[j], W1[j], W2[j], W3[j], W4[j], W5[j]
         row = G[j]
         s0 = s1 = s2 = s3 = s4 = s5 = s6 = s7 = 0.0
-        for q in range(p):
+        for q in range(qn):
             g = (((row[q] - (a0 * W0[q] + a1 * W1[q])) - (a2 * W2[q] + a3 * W3[q]))
                  - (a4 * W4[q] + a5 * W5[q])) * inv_a
             row[q] = g
@@ -261,20 +246,20 @@ def gamma_pass6_one_row(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv):
 
 
 @kernel
-def gamma_pass6_two_rows(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv):
-    """:func:`gamma_pass6`, two rows of Γ per sweep (16 reductions: for 32 vector registers); an odd last
-    row is paired with itself (read twice before it is written: the same numbers)."""
-    p = G.shape[0]
+def gamma_pass6_two_rows(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv, j0, j1, qn):
+    """:func:`gamma_pass6_one_row`, two rows of Γ per sweep (16 reductions: for 32 vector registers; each
+    loaded element of ``W``, ``H``, ``y``, ``v`` serves both); an odd last row is paired with itself (read
+    twice before it is written: the same numbers)."""
     W0, W1, W2, W3, W4, W5 = Wt[0], Wt[1], Wt[2], Wt[3], Wt[4], Wt[5]
     H0, H1, H2, H3, H4, H5 = H[0], H[1], H[2], H[3], H[4], H[5]
-    for j in range(0, p, 2):
-        k = min(j + 1, p - 1)
+    for j in range(j0, j1, 2):
+        k = min(j + 1, j1 - 1)
         a0, a1, a2, a3, a4, a5 = W0[j], W1[j], W2[j], W3[j], W4[j], W5[j]
         b0, b1, b2, b3, b4, b5 = W0[k], W1[k], W2[k], W3[k], W4[k], W5[k]
         ra, rb = G[j], G[k]
         s0 = s1 = s2 = s3 = s4 = s5 = s6 = s7 = 0.0
         t0 = t1 = t2 = t3 = t4 = t5 = t6 = t7 = 0.0
-        for q in range(p):
+        for q in range(qn):
             x0, x1, x2, x3, x4, x5 = W0[q], W1[q], W2[q], W3[q], W4[q], W5[q]
             g = (((ra[q] - (a0 * x0 + a1 * x1)) - (a2 * x2 + a3 * x3)) - (a4 * x4 + a5 * x5)) * inv_a
             h = (((rb[q] - (b0 * x0 + b1 * x1)) - (b2 * x2 + b3 * x3)) - (b4 * x4 + b5 * x5)) * inv_a
@@ -305,18 +290,17 @@ def gamma_pass6_two_rows(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv):
 
 
 @kernel
-def gamma_pass2_two_rows(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv):
-    """:func:`gamma_pass` for n = 2, two rows of Γ per sweep (8 reductions), an odd last row paired with
-    itself (read twice before it is written: the same numbers)."""
-    p = G.shape[0]
+def gamma_pass2_two_rows(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv, j0, j1, qn):
+    """The pass for n = 2 over rows ``j0 ≤ j < j1`` of Γ and their first ``qn`` columns, two rows per sweep
+    (8 reductions), an odd last row paired with itself (read twice before it is written: the same numbers)."""
     W0, W1, H0, H1 = Wt[0], Wt[1], H[0], H[1]
-    for j in range(0, p, 2):
-        k = min(j + 1, p - 1)
+    for j in range(j0, j1, 2):
+        k = min(j + 1, j1 - 1)
         a0, a1, b0, b1 = W0[j], W1[j], W0[k], W1[k]
         ra, rb = G[j], G[k]
         sa0 = sa1 = sa2 = sa3 = 0.0
         sb0 = sb1 = sb2 = sb3 = 0.0
-        for q in range(p):
+        for q in range(qn):
             x0, x1 = W0[q], W1[q]
             ga = (ra[q] - (a0 * x0 + a1 * x1)) * inv_a      # symmetric in (j, q): see update_row
             gb = (rb[q] - (b0 * x0 + b1 * x1)) * inv_a
@@ -336,19 +320,19 @@ def gamma_pass2_two_rows(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv):
 
 
 @kernel
-def gamma_pass2_four_rows(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv):
-    """:func:`gamma_pass` for n = 2, four rows of Γ per sweep (16 reductions: for 32 vector registers); the
-    last rows of a p not divisible by 4 repeat the last one (read before written: the same numbers)."""
-    p = G.shape[0]
+def gamma_pass2_four_rows(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv, j0, j1, qn):
+    """:func:`gamma_pass2_two_rows`, four rows of Γ per sweep (16 reductions: for 32 vector registers); the
+    last rows of a range not divisible by 4 repeat its last one (read before written: the same numbers)."""
     W0, W1, H0, H1 = Wt[0], Wt[1], H[0], H[1]
-    for j in range(0, p, 4):
-        j1, j2, j3 = min(j + 1, p - 1), min(j + 2, p - 1), min(j + 3, p - 1)
-        a0, a1, b0, b1 = W0[j], W1[j], W0[j1], W1[j1]
-        c0, c1, d0, d1 = W0[j2], W1[j2], W0[j3], W1[j3]
-        ra, rb, rc, rd = G[j], G[j1], G[j2], G[j3]
+    last = j1 - 1
+    for j in range(j0, j1, 4):
+        k1, k2, k3 = min(j + 1, last), min(j + 2, last), min(j + 3, last)
+        a0, a1, b0, b1 = W0[j], W1[j], W0[k1], W1[k1]
+        c0, c1, d0, d1 = W0[k2], W1[k2], W0[k3], W1[k3]
+        ra, rb, rc, rd = G[j], G[k1], G[k2], G[k3]
         sa0 = sa1 = sa2 = sa3 = sb0 = sb1 = sb2 = sb3 = 0.0
         sc0 = sc1 = sc2 = sc3 = sd0 = sd1 = sd2 = sd3 = 0.0
-        for q in range(p):
+        for q in range(qn):
             x0, x1 = W0[q], W1[q]
             ga = (ra[q] - (a0 * x0 + a1 * x1)) * inv_a
             gb = (rb[q] - (b0 * x0 + b1 * x1)) * inv_a
@@ -376,9 +360,70 @@ def gamma_pass2_four_rows(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv):
             sd2 += gd * yy
             sd3 += gd * vv
         Kt[0, j], Kt[1, j], Gy[j], Gv[j] = sa0, sa1, sa2, sa3
-        Kt[0, j1], Kt[1, j1], Gy[j1], Gv[j1] = sb0, sb1, sb2, sb3
-        Kt[0, j2], Kt[1, j2], Gy[j2], Gv[j2] = sc0, sc1, sc2, sc3
-        Kt[0, j3], Kt[1, j3], Gy[j3], Gv[j3] = sd0, sd1, sd2, sd3
+        Kt[0, k1], Kt[1, k1], Gy[k1], Gv[k1] = sb0, sb1, sb2, sb3
+        Kt[0, k2], Kt[1, k2], Gy[k2], Gv[k2] = sc0, sc1, sc2, sc3
+        Kt[0, k3], Kt[1, k3], Gy[k3], Gv[k3] = sd0, sd1, sd2, sd3
+
+
+#: the width, in doubles, of the whole vectors the pass's main block is swept in: a multiple of every vector
+#: width (8 doubles at most, AVX-512)
+VECTOR_BLOCK = 8
+
+
+@kernel
+def sweep_rows(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv, j0, j1, qn):
+    """The pass over rows ``j0 ≤ j < j1`` of Γ and their first ``qn`` columns, for n = 2 or 6, the sweep
+    the compile target suits: for n = 2 four rows together for a large Γ with AVX-512's registers, else
+    two; for n = 6 two rows with AVX-512's registers, else one (:data:`WIDE_REGISTERS`).  Γ comes out bit
+    for bit the same from each (the update subtracts the pairs in :func:`update_row`'s order), the
+    products equal to rounding."""
+    n, p = H.shape
+    if n == 6:
+        if WIDE_REGISTERS:
+            gamma_pass6_two_rows(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv, j0, j1, qn)
+        else:
+            gamma_pass6_one_row(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv, j0, j1, qn)
+    elif WIDE_REGISTERS and p >= FOUR_ROWS_FROM:
+        gamma_pass2_four_rows(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv, j0, j1, qn)
+    else:
+        gamma_pass2_two_rows(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv, j0, j1, qn)
+
+
+@kernel
+def tail_columns(G, H, y, pv, Kt, Gy, Gv, m):
+    """Columns ``q ≥ m`` of rows ``j < m``, from their mirror: rows ``q ≥ m`` are updated already, so
+    ``Γ_jq = Γ_qj`` is copied and its terms added to ``K``, ``Γy``, ``Γv`` — vectors along the row ``Γ_q·``
+    instead of a scalar tail in every row's sweep."""
+    n, p = H.shape
+    for q in range(m, p):
+        gq = G[q]
+        for j in range(m):
+            G[j, q] = gq[j]
+        for i in range(n):
+            c, ki = H[i, q], Kt[i]
+            for j in range(m):
+                ki[j] += gq[j] * c
+        cy, cv = y[q], pv[q]
+        for j in range(m):
+            Gy[j] += gq[j] * cy
+            Gv[j] += gq[j] * cv
+
+
+@kernel
+def blocked_pass(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv):
+    """:func:`gamma_pass` for n = 2 or 6 without a scalar tail in each row.
+
+    A row's sweep over p columns is vectorized over the first ``m = p − p mod 8`` only; the ``p mod 8`` left
+    ran one element at a time and cost as much as the vectors (at n = 6 the pass took 47–49 µs at p = 221,
+    37–39 µs at p = 224).  So the last ``p mod 8`` rows are swept whole, then rows ``j < m`` over columns
+    ``q < m`` (whole vectors), and their columns ``q ≥ m`` come from the symmetric rows just written
+    (:func:`tail_columns`).  Each entry of Γ is the same number either way: the update is symmetric in
+    (j, q) (:func:`update_row`)."""
+    p = G.shape[0]
+    m = p - p % VECTOR_BLOCK
+    sweep_rows(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv, m, p, p)
+    sweep_rows(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv, 0, m, m)
+    tail_columns(G, H, y, pv, Kt, Gy, Gv, m)
 
 
 @kernel
@@ -388,11 +433,11 @@ def gamma_pass(G, Wt, inv_a, deferred, H, y, pv, Kt, Gy, Gv):
     Each row first receives the deferred update of the previous step, ``Γ ← (Γ − WWᵀ)/a`` (``W`` in
     ``Wt``), and is written back; ``K = ΓHᵀ`` (into ``Kt``), ``Γy`` and ``Γv`` are then accumulated from
     the row while it is in cache.  Without a deferred update ``W = 0, 1/a = 1`` (one code path).  For
-    n = 2 several rows go together, so that each loaded element of ``Wt``, ``H``, ``y``, ``v`` serves all
-    of them: four for a large Γ with AVX-512's registers, else two (:data:`WIDE_REGISTERS`).  For n = 4
-    or 6 :func:`gamma_pass6`, W and H padded to six rows (one row at a time it took 98 µs at n = 6,
-    p = 221, against 154 for the general path, which updates the row in n/2 + 1 sweeps and then forms its
-    products three at a time).
+    n = 2 and 6 several rows go together, so that each loaded element of ``Wt``, ``H``, ``y``, ``v`` serves
+    all of them (:func:`sweep_rows`), and the block of whole vectors is swept apart from the last columns
+    (:func:`blocked_pass`); n = 4 goes through the n = 6 sweep, W and H padded to six rows (one row at a
+    time it took 98 µs at n = 6, p = 221, against 154 for the general path, which updates the row in
+    n/2 + 1 sweeps and then forms its products three at a time).
     """
     n, p = H.shape
     if not deferred:
@@ -400,8 +445,8 @@ def gamma_pass(G, Wt, inv_a, deferred, H, y, pv, Kt, Gy, Gv):
         for i in range(n):
             for q in range(p):
                 Wt[i, q] = 0.0
-    if n == 6:                                  # the UUV's: no padding needed
-        gamma_pass6(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv)
+    if n == 2 or n == 6:
+        blocked_pass(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv)
         return
     if n == 4:
         Wp = np.zeros((6, p))
@@ -411,46 +456,40 @@ def gamma_pass(G, Wt, inv_a, deferred, H, y, pv, Kt, Gy, Gv):
             for q in range(p):
                 Wp[i, q] = Wt[i, q]
                 Hp[i, q] = H[i, q]
-        gamma_pass6(G, Wp, inv_a, Hp, y, pv, Kp, Gy, Gv)
+        blocked_pass(G, Wp, inv_a, Hp, y, pv, Kp, Gy, Gv)
         for i in range(n):
             for q in range(p):
                 Kt[i, q] = Kp[i, q]
         return
-    if n != 2:
-        for j in range(p):
-            row = update_row(G, Wt, inv_a, j)   # in cache for the products that follow
-            s0 = 0.0
-            s1 = 0.0
+    for j in range(p):
+        row = update_row(G, Wt, inv_a, j)   # in cache for the products that follow
+        s0 = 0.0
+        s1 = 0.0
+        for q in range(p):
+            s0 += row[q] * y[q]
+            s1 += row[q] * pv[q]
+        Gy[j] = s0
+        Gv[j] = s1
+        i = 0
+        while i + 2 < n:                    # three rows of H per pass over the row
+            ha, hb, hc = H[i], H[i + 1], H[i + 2]
+            sa = 0.0
+            sb = 0.0
+            sc = 0.0
             for q in range(p):
-                s0 += row[q] * y[q]
-                s1 += row[q] * pv[q]
-            Gy[j] = s0
-            Gv[j] = s1
-            i = 0
-            while i + 2 < n:                    # three rows of H per pass over the row
-                ha, hb, hc = H[i], H[i + 1], H[i + 2]
-                sa = 0.0
-                sb = 0.0
-                sc = 0.0
-                for q in range(p):
-                    g = row[q]
-                    sa += g * ha[q]
-                    sb += g * hb[q]
-                    sc += g * hc[q]
-                Kt[i, j], Kt[i + 1, j], Kt[i + 2, j] = sa, sb, sc
-                i += 3
-            while i < n:
-                ha = H[i]
-                sa = 0.0
-                for q in range(p):
-                    sa += row[q] * ha[q]
-                Kt[i, j] = sa
-                i += 1
-        return
-    if WIDE_REGISTERS and p >= FOUR_ROWS_FROM:
-        gamma_pass2_four_rows(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv)
-    else:
-        gamma_pass2_two_rows(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv)
+                g = row[q]
+                sa += g * ha[q]
+                sb += g * hb[q]
+                sc += g * hc[q]
+            Kt[i, j], Kt[i + 1, j], Kt[i + 2, j] = sa, sb, sc
+            i += 3
+        while i < n:
+            ha = H[i]
+            sa = 0.0
+            for q in range(p):
+                sa += row[q] * ha[q]
+            Kt[i, j] = sa
+            i += 1
 
 
 @kernel
