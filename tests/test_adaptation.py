@@ -224,7 +224,7 @@ def test_blocked_pass_writes_the_same_gamma_as_whole_rows(n, p):
               else (ls.gamma_pass2_two_rows, ls.gamma_pass2_four_rows))
     m = p - p % ls.VECTOR_BLOCK
     for sweep in sweeps:
-        whole, blocked = [G.copy(), np.empty((n, p)), np.empty(p), np.empty(p)], []
+        whole = [G.copy(), np.empty((n, p)), np.empty(p), np.empty(p)]
         sweep(whole[0], Wt, 1.0 / 0.97, H, y, v, *whole[1:], 0, p, p)
         blocked = [G.copy(), np.empty((n, p)), np.empty(p), np.empty(p)]
         sweep(blocked[0], Wt, 1.0 / 0.97, H, y, v, *blocked[1:], m, p, p)

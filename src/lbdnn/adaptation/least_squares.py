@@ -374,9 +374,12 @@ VECTOR_BLOCK = 8
 def sweep_rows(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv, j0, j1, qn):
     """The pass over rows ``j0 ≤ j < j1`` of Γ and their first ``qn`` columns, for n = 2 or 6, the sweep
     the compile target suits: for n = 2 four rows together for a large Γ with AVX-512's registers, else
-    two; for n = 6 two rows with AVX-512's registers, else one (:data:`WIDE_REGISTERS`).  Γ comes out bit
-    for bit the same from each (the update subtracts the pairs in :func:`update_row`'s order), the
-    products equal to rounding."""
+    two; for n = 6 two rows with AVX-512's registers (their 16 reductions fit; 78–84 against 90–95 µs at
+    p = 221), else one (16 reductions would spill AVX2's 16 registers) — :data:`WIDE_REGISTERS`.  Γ comes out
+    bit for bit the same from each, the products equal to rounding: the update subtracts the pairs in
+    :func:`update_row`'s order (n = 4, padded to six rows, subtracts a zero pair: an exact 0; an odd n would
+    not match, :func:`update_row` subtracting its last row alone, which the compiler may fuse into one
+    rounding)."""
     n, p = H.shape
     if n == 6:
         if WIDE_REGISTERS:
