@@ -428,7 +428,7 @@ def run(plant, controller, reference, opt, X, noise, lost, t, log, progress, che
     columns = {"theta_norm": d_theta, "gamma_norm": d_gamma, "lambda_min_gamma_lb": d_lmin, "beta": d_beta,
                "gamma_frozen": d_frozen, "excitation_windows": d_windows}
     for key in keys:
-        log.diag[key] = columns[key].tolist() if key in columns else [math.nan] * steps
+        log.diag[key] = columns[key] if key in columns else np.full(steps, math.nan)   # arrays: no list round trip
     if mon is not None:
         mon._values["excitation_windows"] = float(mon.windows)
     return Xc

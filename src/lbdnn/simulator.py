@@ -297,7 +297,7 @@ class _Log:
         self.us = np.empty((steps, m))
         self.f_true = np.empty((steps, n))
         self.f_est = np.full((steps, n), np.nan) if controller.has_model else None
-        self.diag: dict[str, list] = {}
+        self.diag: dict[str, list | np.ndarray] = {}   # lists, per sample; arrays from the compiled loop
         self.every = max(1, int(round(test_every / dt)))
         self.test_t, self.test_err = [], []
         self.points = test_points
