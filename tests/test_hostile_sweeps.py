@@ -56,7 +56,12 @@ def _wait_for(cond, timeout, what):
 
 
 def test_two_sweeps_into_one_folder(tmp_path):
-    """The second sweep is refused naming the folder and the holder; with --wait it runs after the first."""
+    """A running sweep holds its folder: another writer is refused naming the folder and the holder, and with
+    --wait runs once the holder lets go.  (The refusals are checked against holders that cannot finish
+    first: timing a second process against a running sweep raced — a fast machine finished the sweep
+    before the waiting process started.)"""
+    from lbdnn.folder_lock import FolderBusyError, locked_folder
+
     a = _sweep_file(tmp_path / "a.toml", range(3), duration=10.0, method="composite")
     b = _sweep_file(tmp_path / "b.toml", range(10, 12), duration=0.5)
     out = tmp_path / "out"
@@ -65,21 +70,31 @@ def test_two_sweeps_into_one_folder(tmp_path):
     try:
         _wait_for(lambda: str(first.pid) in (out / ".lbdnn.lock").read_text() if (out / ".lbdnn.lock").is_file()
                   else False, 60, "the first sweep to hold the folder")
-        refused = subprocess.run([LBDNN, "sweep", str(b), "--out", str(out), "--workers", "0", "--no-progress"],
-                                 capture_output=True, text=True, timeout=120)
-        assert refused.returncode == 1, refused.stderr
-        assert f"{out} is being written by another lbdnn process (pid {first.pid}" in refused.stderr
-        assert "Traceback" not in refused.stderr
-        assert first.poll() is None, "the first sweep should still be running"
-        waited = subprocess.run([LBDNN, "sweep", str(b), "--out", str(out), "--workers", "0", "--no-progress", "--wait"],
-                                capture_output=True, text=True, timeout=300)
-        assert waited.returncode == 0, waited.stderr
-        assert "waiting for" in waited.stderr
-        assert first.wait(60) == 0, first.stderr.read()
+        with pytest.raises(FolderBusyError, match=f"is being written by another lbdnn process \\(pid {first.pid}"):
+            with locked_folder(out):        # in this process: microseconds after the sweep took the folder
+                pass
+        assert first.wait(300) == 0, first.stderr.read()
     finally:
         if first.poll() is None:
             first.kill()
             first.wait()
+    with locked_folder(out):                # this process holds the folder until the waiting sweep has said so
+        refused = subprocess.run([LBDNN, "sweep", str(b), "--out", str(out), "--workers", "0", "--no-progress"],
+                                 capture_output=True, text=True, timeout=120)
+        assert refused.returncode == 1, refused.stderr
+        assert f"{out} is being written by another lbdnn process (pid {os.getpid()}" in refused.stderr
+        assert "Traceback" not in refused.stderr
+        waited = subprocess.Popen([LBDNN, "sweep", str(b), "--out", str(out), "--workers", "0", "--no-progress",
+                                   "--wait"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        try:
+            said = []                           # its stderr up to the wait (readline blocks until a line)
+            while not (said and "waiting for" in said[-1]) and (line := waited.stderr.readline()):
+                said.append(line)
+            assert said and said[-1].startswith(f"lbdnn: waiting for {out}, held by pid {os.getpid()}"), said
+        except BaseException:
+            waited.kill()
+            raise
+    assert waited.wait(300) == 0, waited.stderr.read()
     keys = _consistent(out)                                   # the last writer's sweep, whole
     assert set(keys) == {r.key for r in load_sweep(b)}
     assert len(list((out / "runs").glob("*.json"))) == 6 + 4  # both sweeps' runs kept, each once
@@ -92,7 +107,8 @@ def test_killed_sweep_then_another(tmp_path):
     small = _sweep_file(tmp_path / "small.toml", range(2), duration=0.5)
     assert main(["sweep", str(small), "--out", str(out), "--workers", "0", "--no-progress"]) == 0
     _consistent(out)
-    big = _sweep_file(tmp_path / "big.toml", range(100, 106), duration=10.0, method="composite")
+    # 100 s runs (≈ 0.2 s each): the kill must land mid-way, a few polls after the first result
+    big = _sweep_file(tmp_path / "big.toml", range(100, 106), duration=100.0, method="composite")
     proc = subprocess.Popen([LBDNN, "sweep", str(big), "--out", str(out), "--workers", "0", "--no-progress"],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     big_keys = {r.key for r in load_sweep(big)}
