@@ -81,7 +81,7 @@ def test_expand_grid_runs_and_split():
 
 def test_killed_sweep_resumes_without_recomputing(tmp_path):
     """SIGKILL the sweep mid-run; the rerun computes exactly the runs that had not finished."""
-    cfg = _toml(tmp_path / "s.toml", duration=8.0, seeds=range(5))
+    cfg = _toml(tmp_path / "s.toml", duration=40.0, seeds=range(5))   # runs long enough to be killed mid-way
     expected = {r.key for r in load_sweep(cfg)}
     assert len(expected) == 10
     out = tmp_path / "out"
