@@ -144,8 +144,8 @@ def _pass_inputs(n, p, seed):
     return G, Wt, H, rng.standard_normal(p), rng.standard_normal(p)
 
 
-@pytest.mark.parametrize("n,p", [(2, 157), (2, 10), (2, 3), (2, 12), (2, 1), (2, 2), (2, 5), (2, 7), (1, 9), (3, 14), (4, 11), (4, 2), (5, 8), (6, 21), (6, 221), (6, 20), (6, 1),
-                                 (7, 30)])
+@pytest.mark.parametrize("n,p", [(2, 157), (2, 10), (2, 3), (2, 12), (2, 1), (2, 2), (2, 5), (2, 7), (1, 9), (3, 14), (4, 11), (4, 2), (5, 8),
+                                 (5, 1), (5, 29), (6, 21), (6, 221), (6, 20), (6, 1), (7, 30), (7, 1), (7, 237), (8, 19)])
 @pytest.mark.parametrize("deferred", [True, False])
 def test_gamma_pass_kernel_against_numpy(n, p, deferred):
     """The single pass over Γ: deferred update written, then ΓHᵀ, Γy, Γv of the updated Γ (any n, any p mod 4)."""
@@ -212,7 +212,7 @@ def test_both_n2_sweeps_write_the_same_gamma(p):
 
 
 @pytest.mark.parametrize("p", [1, 7, 8, 9, 15, 16, 17, 157, 221, 224])
-@pytest.mark.parametrize("n", [2, 6])
+@pytest.mark.parametrize("n", [2, 6, 7])
 def test_blocked_pass_writes_the_same_gamma_as_whole_rows(n, p):
     """The pass in blocks (the last ``p mod 8`` rows whole, the rest over whole vectors of columns, their last
     columns copied from the symmetric rows) writes Γ bit for bit as sweeping every row whole, and the same
@@ -220,8 +220,8 @@ def test_blocked_pass_writes_the_same_gamma_as_whole_rows(n, p):
     from lbdnn.adaptation import least_squares as ls
 
     G, Wt, H, y, v = _pass_inputs(n, p, 3 * p + n)
-    sweeps = ((ls.gamma_pass6_one_row, ls.gamma_pass6_two_rows) if n == 6
-              else (ls.gamma_pass2_two_rows, ls.gamma_pass2_four_rows))
+    sweeps = {2: (ls.gamma_pass2_two_rows, ls.gamma_pass2_four_rows),
+              6: (ls.gamma_pass6_one_row, ls.gamma_pass6_two_rows), 7: (ls.gamma_pass7_one_row,)}[n]
     m = p - p % ls.VECTOR_BLOCK
     for sweep in sweeps:
         whole = [G.copy(), np.empty((n, p)), np.empty(p), np.empty(p)]

@@ -290,6 +290,35 @@ def gamma_pass6_two_rows(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv, j0, j1, qn):
 
 
 @kernel
+def gamma_pass7_one_row(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv, j0, j1, qn):
+    """The pass for seven rows of ``W`` and ``H`` (a 7-joint arm's; n = 1, 3, 5 arrive padded with zero pairs
+    before their last row), one row of Γ per sweep (9 reductions; two rows at a time spilled AVX-512's
+    registers: 62–66 against 60–62 µs at p = 237, whole rows).  The update subtracts three pairs, then the
+    last row alone — :func:`update_row`'s order for an odd n, so Γ is bit for bit the same."""
+    W0, W1, W2, W3, W4, W5, W6 = Wt[0], Wt[1], Wt[2], Wt[3], Wt[4], Wt[5], Wt[6]
+    H0, H1, H2, H3, H4, H5, H6 = H[0], H[1], H[2], H[3], H[4], H[5], H[6]
+    for j in range(j0, j1):
+        a0, a1, a2, a3, a4, a5, a6 = W0[j], W1[j], W2[j], W3[j], W4[j], W5[j], W6[j]
+        row = G[j]
+        s0 = s1 = s2 = s3 = s4 = s5 = s6 = s7 = s8 = 0.0
+        for q in range(qn):
+            g = ((((row[q] - (a0 * W0[q] + a1 * W1[q])) - (a2 * W2[q] + a3 * W3[q]))
+                  - (a4 * W4[q] + a5 * W5[q])) - a6 * W6[q]) * inv_a
+            row[q] = g
+            s0 += g * H0[q]
+            s1 += g * H1[q]
+            s2 += g * H2[q]
+            s3 += g * H3[q]
+            s4 += g * H4[q]
+            s5 += g * H5[q]
+            s6 += g * H6[q]
+            s7 += g * y[q]
+            s8 += g * pv[q]
+        Kt[0, j], Kt[1, j], Kt[2, j], Kt[3, j], Kt[4, j], Kt[5, j], Kt[6, j] = s0, s1, s2, s3, s4, s5, s6
+        Gy[j], Gv[j] = s7, s8
+
+
+@kernel
 def gamma_pass2_two_rows(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv, j0, j1, qn):
     """The pass for n = 2 over rows ``j0 ≤ j < j1`` of Γ and their first ``qn`` columns, two rows per sweep
     (8 reductions), an odd last row paired with itself (read twice before it is written: the same numbers)."""
@@ -372,7 +401,7 @@ VECTOR_BLOCK = 8
 
 @kernel
 def sweep_rows(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv, j0, j1, qn):
-    """The pass over rows ``j0 ≤ j < j1`` of Γ and their first ``qn`` columns, for n = 2 or 6, the sweep
+    """The pass over rows ``j0 ≤ j < j1`` of Γ and their first ``qn`` columns, for n = 2, 6 or 7, the sweep
     the compile target suits: for n = 2 four rows together for a large Γ with AVX-512's registers, else
     two; for n = 6 two rows with AVX-512's registers (their 16 reductions fit; 78–84 against 90–95 µs at
     p = 221), else one (16 reductions would spill AVX2's 16 registers) — :data:`WIDE_REGISTERS`.  Γ comes out
@@ -381,7 +410,9 @@ def sweep_rows(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv, j0, j1, qn):
     not match, :func:`update_row` subtracting its last row alone, which the compiler may fuse into one
     rounding)."""
     n, p = H.shape
-    if n == 6:
+    if n == 7:
+        gamma_pass7_one_row(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv, j0, j1, qn)
+    elif n == 6:
         if WIDE_REGISTERS:
             gamma_pass6_two_rows(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv, j0, j1, qn)
         else:
@@ -414,7 +445,7 @@ def tail_columns(G, H, y, pv, Kt, Gy, Gv, m):
 
 @kernel
 def blocked_pass(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv):
-    """:func:`gamma_pass` for n = 2 or 6 without a scalar tail in each row.
+    """:func:`gamma_pass` for n = 2, 6 or 7 without a scalar tail in each row.
 
     A row's sweep over p columns is vectorized over the first ``m = p − p mod 8`` only; the ``p mod 8`` left
     ran one element at a time and cost as much as the vectors (at n = 6 the pass took 47–49 µs at p = 221,
@@ -436,11 +467,13 @@ def gamma_pass(G, Wt, inv_a, deferred, H, y, pv, Kt, Gy, Gv):
     Each row first receives the deferred update of the previous step, ``Γ ← (Γ − WWᵀ)/a`` (``W`` in
     ``Wt``), and is written back; ``K = ΓHᵀ`` (into ``Kt``), ``Γy`` and ``Γv`` are then accumulated from
     the row while it is in cache.  Without a deferred update ``W = 0, 1/a = 1`` (one code path).  For
-    n = 2 and 6 several rows go together, so that each loaded element of ``Wt``, ``H``, ``y``, ``v`` serves
-    all of them (:func:`sweep_rows`), and the block of whole vectors is swept apart from the last columns
-    (:func:`blocked_pass`); n = 4 goes through the n = 6 sweep, W and H padded to six rows (one row at a
-    time it took 98 µs at n = 6, p = 221, against 154 for the general path, which updates the row in
-    n/2 + 1 sweeps and then forms its products three at a time).
+    n = 2, 6 and 7 one sweep per row (or two rows) does it all, each loaded element of ``Wt``, ``H``, ``y``,
+    ``v`` serving every row of it (:func:`sweep_rows`), and the block of whole vectors is swept apart from
+    the last columns (:func:`blocked_pass`); n = 4 and 5 go through the n = 6 and 7 sweeps, W and H padded
+    with a zero pair of rows.  Other n take the general path, which updates the row in n/2 + 1 sweeps and
+    then forms its products three at a time (at n = 6, p = 221, one row at a time: 98 µs in one sweep
+    against 154 that way; n = 7, p = 237: 60–62 against 85–90; n = 5, 29 against 35 at p = 157 — but
+    n = 1 and 3 padded to seven rows were slower than the general path, 28 against 18 and 24 µs).
     """
     n, p = H.shape
     if not deferred:
@@ -448,21 +481,26 @@ def gamma_pass(G, Wt, inv_a, deferred, H, y, pv, Kt, Gy, Gv):
         for i in range(n):
             for q in range(p):
                 Wt[i, q] = 0.0
-    if n == 2 or n == 6:
+    if n == 2 or n == 6 or n == 7:
         blocked_pass(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv)
         return
-    if n == 4:
-        Wp = np.zeros((6, p))
-        Hp = np.zeros((6, p))
-        Kp = np.empty((6, p))
+    if n == 4 or n == 5:
+        # through the n = 6 or 7 sweep: a zero pair of rows after n = 4's rows, before n = 5's last (which
+        # update_row subtracts alone); a zero pair subtracts an exact 0, so Γ is what update_row writes
+        m = n + 2
+        Wp = np.zeros((m, p))
+        Hp = np.zeros((m, p))
+        Kp = np.empty((m, p))
         for i in range(n):
+            r = i + 2 if i == n - 1 and n % 2 == 1 else i
             for q in range(p):
-                Wp[i, q] = Wt[i, q]
-                Hp[i, q] = H[i, q]
+                Wp[r, q] = Wt[i, q]
+                Hp[r, q] = H[i, q]
         blocked_pass(G, Wp, inv_a, Hp, y, pv, Kp, Gy, Gv)
         for i in range(n):
+            r = i + 2 if i == n - 1 and n % 2 == 1 else i
             for q in range(p):
-                Kt[i, q] = Kp[i, q]
+                Kt[i, q] = Kp[r, q]
         return
     for j in range(p):
         row = update_row(G, Wt, inv_a, j)   # in cache for the products that follow
