@@ -212,7 +212,7 @@ def test_both_n2_sweeps_write_the_same_gamma(p):
 
 
 @pytest.mark.parametrize("p", [1, 7, 8, 9, 15, 16, 17, 157, 221, 224])
-@pytest.mark.parametrize("n", [2, 6, 7])
+@pytest.mark.parametrize("n", [1, 2, 3, 6, 7])
 def test_blocked_pass_writes_the_same_gamma_as_whole_rows(n, p):
     """The pass in blocks (the last ``p mod 8`` rows whole, the rest over whole vectors of columns, their last
     columns copied from the symmetric rows) writes Γ bit for bit as sweeping every row whole, and the same
@@ -220,8 +220,9 @@ def test_blocked_pass_writes_the_same_gamma_as_whole_rows(n, p):
     from lbdnn.adaptation import least_squares as ls
 
     G, Wt, H, y, v = _pass_inputs(n, p, 3 * p + n)
-    sweeps = {2: (ls.gamma_pass2_two_rows, ls.gamma_pass2_four_rows),
-              6: (ls.gamma_pass6_one_row, ls.gamma_pass6_two_rows), 7: (ls.gamma_pass7_one_row,)}[n]
+    sweeps = {1: (ls.gamma_pass1_two_rows,), 2: (ls.gamma_pass2_two_rows, ls.gamma_pass2_four_rows),
+              3: (ls.gamma_pass3_two_rows,), 6: (ls.gamma_pass6_one_row, ls.gamma_pass6_two_rows),
+              7: (ls.gamma_pass7_one_row,)}[n]
     m = p - p % ls.VECTOR_BLOCK
     for sweep in sweeps:
         whole = [G.copy(), np.empty((n, p)), np.empty(p), np.empty(p)]

@@ -319,6 +319,65 @@ def gamma_pass7_one_row(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv, j0, j1, qn):
 
 
 @kernel
+def gamma_pass3_two_rows(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv, j0, j1, qn):
+    """The pass for n = 3 (a pair of rows of ``W``, then the last alone: :func:`update_row`'s order), two rows
+    of Γ per sweep (10 reductions), an odd last row paired with itself."""
+    W0, W1, W2, H0, H1, H2 = Wt[0], Wt[1], Wt[2], H[0], H[1], H[2]
+    for j in range(j0, j1, 2):
+        k = min(j + 1, j1 - 1)
+        a0, a1, a2, b0, b1, b2 = W0[j], W1[j], W2[j], W0[k], W1[k], W2[k]
+        ra, rb = G[j], G[k]
+        sa0 = sa1 = sa2 = sa3 = sa4 = 0.0
+        sb0 = sb1 = sb2 = sb3 = sb4 = 0.0
+        for q in range(qn):
+            x0, x1, x2 = W0[q], W1[q], W2[q]
+            ga = ((ra[q] - (a0 * x0 + a1 * x1)) - a2 * x2) * inv_a
+            gb = ((rb[q] - (b0 * x0 + b1 * x1)) - b2 * x2) * inv_a
+            ra[q] = ga
+            rb[q] = gb
+            h0, h1, h2, yy, vv = H0[q], H1[q], H2[q], y[q], pv[q]
+            sa0 += ga * h0
+            sa1 += ga * h1
+            sa2 += ga * h2
+            sa3 += ga * yy
+            sa4 += ga * vv
+            sb0 += gb * h0
+            sb1 += gb * h1
+            sb2 += gb * h2
+            sb3 += gb * yy
+            sb4 += gb * vv
+        Kt[0, j], Kt[1, j], Kt[2, j], Gy[j], Gv[j] = sa0, sa1, sa2, sa3, sa4
+        Kt[0, k], Kt[1, k], Kt[2, k], Gy[k], Gv[k] = sb0, sb1, sb2, sb3, sb4
+
+
+@kernel
+def gamma_pass1_two_rows(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv, j0, j1, qn):
+    """The pass for n = 1 (one joint), two rows of Γ per sweep (6 reductions), an odd last row paired with
+    itself."""
+    W0, H0 = Wt[0], H[0]
+    for j in range(j0, j1, 2):
+        k = min(j + 1, j1 - 1)
+        a0, b0 = W0[j], W0[k]
+        ra, rb = G[j], G[k]
+        sa0 = sa1 = sa2 = sb0 = sb1 = sb2 = 0.0
+        for q in range(qn):
+            x0 = W0[q]
+            ga = (ra[q] - a0 * x0) * inv_a
+            gb = (rb[q] - b0 * x0) * inv_a
+            ra[q] = ga
+            rb[q] = gb
+            h0, yy, vv = H0[q], y[q], pv[q]
+            sa0 += ga * h0
+            sa1 += ga * yy
+            sa2 += ga * vv
+            sb0 += gb * h0
+            sb1 += gb * yy
+            sb2 += gb * vv
+        Kt[0, j], Gy[j], Gv[j] = sa0, sa1, sa2
+        Kt[0, k], Gy[k], Gv[k] = sb0, sb1, sb2
+
+
+@kernel
 def gamma_pass2_two_rows(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv, j0, j1, qn):
     """The pass for n = 2 over rows ``j0 ≤ j < j1`` of Γ and their first ``qn`` columns, two rows per sweep
     (8 reductions), an odd last row paired with itself (read twice before it is written: the same numbers)."""
@@ -401,16 +460,20 @@ VECTOR_BLOCK = 8
 
 @kernel
 def sweep_rows(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv, j0, j1, qn):
-    """The pass over rows ``j0 ≤ j < j1`` of Γ and their first ``qn`` columns, for n = 2, 6 or 7, the sweep
-    the compile target suits: for n = 2 four rows together for a large Γ with AVX-512's registers, else
-    two; for n = 6 two rows with AVX-512's registers (their 16 reductions fit; 78–84 against 90–95 µs at
-    p = 221), else one (16 reductions would spill AVX2's 16 registers) — :data:`WIDE_REGISTERS`.  Γ comes out
-    bit for bit the same from each, the products equal to rounding: the update subtracts the pairs in
-    :func:`update_row`'s order (n = 4, padded to six rows, subtracts a zero pair: an exact 0; an odd n would
-    not match, :func:`update_row` subtracting its last row alone, which the compiler may fuse into one
-    rounding)."""
+    """The pass over rows ``j0 ≤ j < j1`` of Γ and their first ``qn`` columns, for n = 1, 2, 3, 6 or 7: the
+    sweep the compile target suits — for n = 2 four rows together for a large Γ with AVX-512's registers,
+    else two; for n = 6 two rows with AVX-512's registers (their 16 reductions fit; 78–84 against 90–95 µs
+    at p = 221), else one (16 reductions would spill AVX2's 16 registers) — :data:`WIDE_REGISTERS`; n = 1
+    and 3 two rows, n = 7 one.  Γ comes out bit for bit the same from each, the products equal to rounding:
+    the update subtracts the pairs in :func:`update_row`'s order (n = 4 and 5, padded, subtract a zero pair:
+    an exact 0; an odd n's last row is subtracted alone, as there — paired with a zero row it would round
+    twice where the compiler fuses one)."""
     n, p = H.shape
-    if n == 7:
+    if n == 1:
+        gamma_pass1_two_rows(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv, j0, j1, qn)
+    elif n == 3:
+        gamma_pass3_two_rows(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv, j0, j1, qn)
+    elif n == 7:
         gamma_pass7_one_row(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv, j0, j1, qn)
     elif n == 6:
         if WIDE_REGISTERS:
@@ -445,7 +508,7 @@ def tail_columns(G, H, y, pv, Kt, Gy, Gv, m):
 
 @kernel
 def blocked_pass(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv):
-    """:func:`gamma_pass` for n = 2, 6 or 7 without a scalar tail in each row.
+    """:func:`gamma_pass` for n = 1, 2, 3, 6 or 7 without a scalar tail in each row.
 
     A row's sweep over p columns is vectorized over the first ``m = p − p mod 8`` only; the ``p mod 8`` left
     ran one element at a time and cost as much as the vectors (at n = 6 the pass took 47–49 µs at p = 221,
@@ -467,13 +530,13 @@ def gamma_pass(G, Wt, inv_a, deferred, H, y, pv, Kt, Gy, Gv):
     Each row first receives the deferred update of the previous step, ``Γ ← (Γ − WWᵀ)/a`` (``W`` in
     ``Wt``), and is written back; ``K = ΓHᵀ`` (into ``Kt``), ``Γy`` and ``Γv`` are then accumulated from
     the row while it is in cache.  Without a deferred update ``W = 0, 1/a = 1`` (one code path).  For
-    n = 2, 6 and 7 one sweep per row (or two rows) does it all, each loaded element of ``Wt``, ``H``, ``y``,
-    ``v`` serving every row of it (:func:`sweep_rows`), and the block of whole vectors is swept apart from
-    the last columns (:func:`blocked_pass`); n = 4 and 5 go through the n = 6 and 7 sweeps, W and H padded
-    with a zero pair of rows.  Other n take the general path, which updates the row in n/2 + 1 sweeps and
-    then forms its products three at a time (at n = 6, p = 221, one row at a time: 98 µs in one sweep
-    against 154 that way; n = 7, p = 237: 60–62 against 85–90; n = 5, 29 against 35 at p = 157 — but
-    n = 1 and 3 padded to seven rows were slower than the general path, 28 against 18 and 24 µs).
+    n = 1, 2, 3, 6 and 7 one sweep per row (or two rows) does it all, each loaded element of ``Wt``, ``H``,
+    ``y``, ``v`` serving every row of it (:func:`sweep_rows`), and the block of whole vectors is swept apart
+    from the last columns (:func:`blocked_pass`); n = 4 and 5 go through the n = 6 and 7 sweeps, W and H
+    padded with a zero pair of rows.  Other n (8 and more) take the general path, which updates the row in
+    n/2 + 1 sweeps and then forms its products three at a time (at n = 6, p = 221, one row at a time: 98 µs
+    in one sweep against 154 that way; n = 7, p = 237: 60–62 against 85–90; n = 5 padded to seven rows, 29
+    against 35 at p = 157; n = 1 and 3 padded to seven, 28 against 18 and 24, slower: they have their own).
     """
     n, p = H.shape
     if not deferred:
@@ -481,7 +544,7 @@ def gamma_pass(G, Wt, inv_a, deferred, H, y, pv, Kt, Gy, Gv):
         for i in range(n):
             for q in range(p):
                 Wt[i, q] = 0.0
-    if n == 2 or n == 6 or n == 7:
+    if n <= 3 or n == 6 or n == 7:
         blocked_pass(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv)
         return
     if n == 4 or n == 5:
