@@ -145,7 +145,8 @@ def _pass_inputs(n, p, seed):
 
 
 @pytest.mark.parametrize("n,p", [(2, 157), (2, 10), (2, 3), (2, 12), (2, 1), (2, 2), (2, 5), (2, 7), (1, 9), (3, 14), (4, 11), (4, 2), (5, 8),
-                                 (5, 1), (5, 29), (6, 21), (6, 221), (6, 20), (6, 1), (7, 30), (7, 1), (7, 237), (8, 19)])
+                                 (5, 1), (5, 29), (6, 21), (6, 221), (6, 20), (6, 1), (7, 30), (7, 1), (7, 237), (8, 19),
+                                 (9, 40), (12, 50), (13, 17), (14, 1), (20, 33)])
 @pytest.mark.parametrize("deferred", [True, False])
 def test_gamma_pass_kernel_against_numpy(n, p, deferred):
     """The single pass over Γ: deferred update written, then ΓHᵀ, Γy, Γv of the updated Γ (any n, any p mod 4)."""
