@@ -50,7 +50,7 @@ import math
 
 import numpy as np
 
-from ..jit import borrowed, compile_features, eager, kernel
+from ..jit import borrowed, compile_features, eager, kernel, scratch
 from ..watch import watched
 from .tridiagonal import tridiagonal_eigenvector, tridiagonal_extremes
 
@@ -291,8 +291,8 @@ def gamma_pass6_two_rows(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv, j0, j1, qn):
 
 @kernel
 def gamma_pass7_one_row(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv, j0, j1, qn):
-    """The pass for seven rows of ``W`` and ``H`` (a 7-joint arm's; n = 1, 3, 5 arrive padded with zero pairs
-    before their last row), one row of Γ per sweep (9 reductions; two rows at a time spilled AVX-512's
+    """The pass for seven rows of ``W`` and ``H`` (a 7-joint arm's; n = 5 arrives padded with a zero pair
+    before its last row), one row of Γ per sweep (9 reductions; two rows at a time spilled AVX-512's
     registers: 62–66 against 60–62 µs at p = 237, whole rows).  The update subtracts three pairs, then the
     last row alone — :func:`update_row`'s order for an odd n, so Γ is bit for bit the same."""
     W0, W1, W2, W3, W4, W5, W6 = Wt[0], Wt[1], Wt[2], Wt[3], Wt[4], Wt[5], Wt[6]
@@ -548,20 +548,22 @@ def gamma_pass(G, Wt, inv_a, deferred, H, y, pv, Kt, Gy, Gv):
         blocked_pass(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv)
         return
     if n == 4 or n == 5:
-        # through the n = 6 or 7 sweep: a zero pair of rows after n = 4's rows, before n = 5's last (which
-        # update_row subtracts alone); a zero pair subtracts an exact 0, so Γ is what update_row writes
-        m = n + 2
-        Wp = np.zeros((m, p))
-        Hp = np.zeros((m, p))
-        Kp = np.empty((m, p))
+        # through the n = 6 or 7 sweep: a zero pair of rows z, z + 1 after n = 4's rows, before n = 5's last
+        # (which update_row subtracts alone); a zero pair subtracts an exact 0, so Γ is what update_row writes
+        m, z = n + 2, n - n % 2
+        Wp = scratch(m * p).reshape((m, p))      # this call's work (jit.scratch: no heap arrays a step)
+        Hp = scratch(m * p).reshape((m, p))
+        Kp = scratch(m * p).reshape((m, p))
+        for q in range(p):
+            Wp[z, q] = Wp[z + 1, q] = Hp[z, q] = Hp[z + 1, q] = 0.0
         for i in range(n):
-            r = i + 2 if i == n - 1 and n % 2 == 1 else i
+            r = i if i < z else i + 2
             for q in range(p):
                 Wp[r, q] = Wt[i, q]
                 Hp[r, q] = H[i, q]
         blocked_pass(G, Wp, inv_a, Hp, y, pv, Kp, Gy, Gv)
         for i in range(n):
-            r = i + 2 if i == n - 1 and n % 2 == 1 else i
+            r = i if i < z else i + 2
             for q in range(p):
                 Kt[i, q] = Kp[r, q]
         return
