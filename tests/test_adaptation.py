@@ -309,6 +309,79 @@ def test_householder_tridiagonalization_keeps_the_spectrum(seed, n, rank, kind):
     assert np.abs(evt - ev).max() <= 1e-13 * scale * max(1.0, np.sqrt(n))
 
 
+def _low_rank_rows(rng, m, length, rank, decay):
+    """``m × length`` rows of numerical rank about ``rank``: singular values falling by ``decay`` per
+    direction, then a tail at rounding level — what an excitation window looks like."""
+    r = min(rank, m, length)
+    U = np.linalg.qr(rng.standard_normal((m, max(r, 1))))[0][:, :r]
+    V = np.linalg.qr(rng.standard_normal((length, max(r, 1))))[0][:, :r]
+    X = (U * decay ** -np.arange(r)) @ V.T
+    return X + 1e-17 * rng.standard_normal((m, length))
+
+
+@given(seed=st.integers(0, 2**31 - 1), m=st.integers(1, 60), length=st.integers(1, 90),
+       rank=st.integers(0, 25), decay=st.sampled_from([1.0, 1.5, 4.0]),
+       kmax=st.integers(0, 60), rel_tol=st.sampled_from([1e-14, 1e-10, 1e-3]))
+def test_pivoted_cholesky_of_a_gram_matrix_bounds_its_rest(seed, m, length, rank, decay, kmax, rel_tol):
+    """:func:`gram_pivoted_cholesky` (the excitation window's low-rank part): with ``k ≥ 0`` pivots,
+    ``A = XXᵀ = L₁L₁ᵀ + S`` with ``S`` semidefinite and ``trace S ≤ rel_tol · trace A`` (to rounding), so
+    ``L₁ᵀL₁``'s eigenvalues are ``A``'s top ones from below to within ``trace S``; −1 exactly when the
+    ``kmax`` pivots allowed cannot get there."""
+    from lbdnn.adaptation.pivoted_cholesky import gram_pivoted_cholesky
+
+    rng = np.random.default_rng(seed)
+    X = _low_rank_rows(rng, m, length, rank, decay) * 10.0 ** rng.uniform(-3, 3)
+    A = X @ X.T
+    tr = np.trace(A)
+    Lt = np.full((min(kmax, m), m), np.nan)
+    k = gram_pivoted_cholesky(X, Lt, np.empty(m), rel_tol)
+    rounding = 1e-13 * tr + 1e-300
+    if k == -1:                                 # kmax pivots were not enough: the rest must be large
+        assert kmax < m
+        top = np.linalg.eigvalsh(A)[::-1]
+        assert top[kmax:].sum() > rel_tol * tr * 0.99 - rounding    # no kmax-rank part could have done
+        return
+    assert 0 <= k <= min(kmax, m)
+    L1 = Lt[:k].T
+    S = A - L1 @ L1.T
+    evS = np.linalg.eigvalsh(S)
+    assert evS.min() >= -rounding                                   # S ⪰ 0, to rounding
+    assert np.trace(S) <= rel_tol * tr + rounding
+    ev = np.linalg.eigvalsh(A)[::-1]
+    evL = np.sort(np.linalg.eigvalsh(L1.T @ L1))[::-1] if k else np.zeros(0)
+    assert np.all(evL <= ev[:k] + rounding)                         # Weyl: from below …
+    assert np.all(ev[:k] <= evL + np.trace(S) + rounding)           # … to within trace S
+    assert np.all(ev[k:] <= np.trace(S) + rounding)                 # the rest: at most trace S
+
+
+def test_pivoted_cholesky_reports_non_finite_rows():
+    from lbdnn.adaptation.pivoted_cholesky import gram_pivoted_cholesky
+
+    for bad in (np.nan, np.inf, 1e200):          # 1e200² overflows: no finite trace either
+        X = np.ones((4, 6))
+        X[2, 3] = bad
+        assert gram_pivoted_cholesky(X, np.empty((4, 4)), np.empty(4), 1e-14) == -2
+
+
+@given(seed=st.integers(0, 2**31 - 1), rows=st.integers(1, 80), p=st.integers(1, 70),
+       rank=st.integers(0, 80), decay=st.sampled_from([1.0, 1.3, 3.0]))
+def test_window_reduction_has_the_window_spectrum(seed, rows, p, rank, decay):
+    """:func:`window_tridiagonal`: the whole spectrum of ``ZᵀZ`` — by the low-rank route (a tridiagonal
+    matrix of the rank found, the rest zeros) or, for a window of high rank, the whole Gram matrix — is
+    ``eigvalsh``'s to within the low-rank tolerance."""
+    from lbdnn.adaptation.diagnostics import LOW_RANK_RESIDUAL, _full_spectrum, _window_tridiagonal
+
+    rng = np.random.default_rng(seed)
+    Z = _low_rank_rows(rng, rows, p, rank, decay)
+    ev = np.linalg.eigvalsh(Z.T @ Z)
+    tri = _window_tridiagonal(np.vstack([Z, np.full((3, p), np.nan)]), rows, p)   # rows past `rows`: unread
+    assert tri[3] is False
+    got = _full_spectrum(tri)
+    tr = max(np.trace(Z.T @ Z), 1e-300)
+    assert got.shape == (p,)
+    assert np.abs(got - ev).max() <= LOW_RANK_RESIDUAL * tr + 1e-13 * max(ev[-1], 1e-300) * np.sqrt(p)
+
+
 @given(seed=st.integers(0, 2**31 - 1), p=st.integers(1, 300))
 def test_symv_upper_reads_the_upper_triangle_only(seed, p):
     """:func:`symv_upper` (Γ's products in the large Lanczos): ``A v`` of the symmetric matrix its upper

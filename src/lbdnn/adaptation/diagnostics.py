@@ -9,11 +9,14 @@ online, cheaply:
   ``W = ∫_window Φ'ᵀΦ' dt`` (the same ``Φ'ᵀΦ'`` that drives ``d/dt Γ⁻¹``) by storing its factor, the
   ``n`` rows ``√Δt Φ'`` — O(n p) per step, well inside the step's O(n p²) budget;
 - once per window (tumbling windows of ``window`` seconds of closed-loop data, default 1 s) it
-  computes ``W = ZᵀZ`` (or the smaller Gram matrix ``ZZᵀ`` when the window holds fewer than ``p``
-  rows, which has the same nonzero eigenvalues), reduces it to tridiagonal form (Householder, the one
-  O(min(rows, p)³) step of the window) and reads off its extreme eigenvalues and how many exceed the
-  threshold by Sturm counts (:mod:`lbdnn.adaptation.tridiagonal`: exact to rounding, like ``eigvalsh``,
-  without computing the eigenvalues in between) and, when it watches a least-squares
+  splits ``W = ZᵀZ`` (through the smaller Gram matrix ``ZZᵀ`` when the window holds fewer than ``p``
+  rows: the same nonzero eigenvalues) into its part of low rank and a rest below rounding level by a
+  pivoted Cholesky factorization (:func:`window_tridiagonal`: a smooth trajectory excites some
+  20–55 of p = 157–221 directions, so this takes O(p k²) and a few passes over the rows, not the
+  O(p³) of a whole decomposition), reduces that part to tridiagonal form and reads off its extreme
+  eigenvalues and how many exceed the threshold by Sturm counts (:mod:`lbdnn.adaptation.tridiagonal`:
+  exact to rounding, like ``eigvalsh``, without computing the eigenvalues in between) and, when it
+  watches a least-squares
   gain, Γ's extreme eigenvalues, estimated by 40 Lanczos steps warm-started from the previous
   window's vector (:meth:`LeastSquaresGain.extremes_job`; O(p²) per step of it, no O(p³)
   decomposition — ``gamma_exact=True`` computes them exactly with ``eigvalsh``); it then
@@ -44,10 +47,18 @@ import numpy as np
 
 from ..jit import borrowed, kernel
 from ..watch import slot
+from .pivoted_cholesky import gram_pivoted_cholesky
 from .tridiagonal import count_above, tridiagonal_extremes, tridiagonalize
 
 #: keys every LbDNN controller with a monitor logs each sample (with a gain: also lambda_min_gamma, lambda_max_gamma).
 EXCITATION_KEYS = ("excitation_min", "excitation_max", "excitation_rank", "excitation_windows")
+#: a window's Gram matrix is split as ``L₁L₁ᵀ + S`` once ``trace S`` is below this fraction of its trace
+#: (:func:`window_tridiagonal`): 45 ε, the level of the Gram's own rounding.  Its eigenvalues are then known
+#: to within it; some 20–55 of p = 157–221 lie above it in the runs we made.
+LOW_RANK_RESIDUAL = 1e-14
+#: at most ``m // LOW_RANK_FRACTION`` pivots (each a pass over the window's rows) before the window counts
+#: as not of low rank and its whole Gram matrix is formed and reduced instead
+LOW_RANK_FRACTION = 3
 
 
 def _window_values(Z: np.ndarray | None, rows: int, p: int, rel_threshold: float, gamma_job) -> dict:
@@ -122,20 +133,38 @@ def window_add(Z, rows, elapsed, H, dt, window):
 
 @kernel
 def window_tridiagonal(Z, rows, d, e):
-    """The tridiagonal form ``(d, e)`` (:func:`~lbdnn.adaptation.tridiagonal.tridiagonalize`) of ``ZᵀZ`` for
-    ``Z``'s first ``rows`` rows — or of the smaller Gram matrix ``ZZᵀ`` when ``rows < p``, whose eigenvalues
-    are the nonzero ones of ``ZᵀZ``.  Returns its size (``min(rows, p)``), or −1 for non-finite data."""
+    """A tridiagonal matrix ``(d, e)`` whose eigenvalues are the nonzero ones of ``ZᵀZ`` (``Z``'s first ``rows``
+    rows) to rounding, ``ZᵀZ``'s other ``p − q`` being 0 to rounding; returns its size ``q``, or −1 for
+    non-finite data.
+
+    The window's Gram matrix ``A`` (``ZᵀZ``, or the smaller ``ZZᵀ`` when ``rows < p``: the same nonzero
+    eigenvalues; ``m = min(rows, p)``) is split by :func:`~lbdnn.adaptation.pivoted_cholesky.
+    gram_pivoted_cholesky` into ``L₁L₁ᵀ + S`` with ``S ⪰ 0`` and ``trace S ≤ LOW_RANK_RESIDUAL · trace A``,
+    without forming ``A``; the ``k × k`` matrix ``L₁ᵀL₁`` is reduced (``q = k``).  Every eigenvalue of
+    ``A`` is then within ``trace S`` of the one given (from above), the ``m − k`` others in ``[0, trace S]``
+    — rounding level, which is where those of a window of a smooth trajectory lie (λ_min(W) < 1e-13 λ_max
+    in every window we measured).  A window not of low rank (more than ``m // LOW_RANK_FRACTION`` pivots
+    needed) has the whole ``A`` formed and reduced (``q = m``): the O(m³) Householder step, which the
+    low-rank route replaces by O(m k²) work and a few passes over ``Z``."""
     p = Z.shape[1]
     Zr = Z[:rows]
-    for i in range(rows):
-        for q in range(p):
-            if not np.isfinite(Zr[i, q]):
-                return -1
     m = min(rows, p)
-    A = np.empty((m, m))
-    window_gram(Zr, A)
-    tridiagonalize(A, d, e, np.zeros(m), np.zeros(m), np.empty(m))
-    return m
+    X = np.ascontiguousarray(Zr.T) if rows >= p else Zr     # A = XXᵀ, the smaller Gram matrix
+    L1t = np.empty((m // LOW_RANK_FRACTION, m))
+    k = gram_pivoted_cholesky(X, L1t, np.empty(m), LOW_RANK_RESIDUAL)
+    if k == -2:                               # a NaN or an infinity in the window (or squares past overflow)
+        return -1
+    if k < 0:                                 # not of low rank: the whole Gram matrix, reduced
+        A = np.empty((m, m))
+        window_gram(Zr, A)
+        tridiagonalize(A, d, e, np.zeros(m), np.zeros(m), np.empty(m))
+        return m
+    if k == 0:
+        return 0
+    C = np.empty((k, k))
+    _gram_rows(L1t[:k], C)                    # L₁ᵀL₁
+    tridiagonalize(C, d, e, np.zeros(k), np.zeros(k), np.empty(k))
+    return k
 
 
 @kernel

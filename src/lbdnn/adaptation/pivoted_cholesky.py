@@ -1,0 +1,181 @@
+"""Pivoted Cholesky: the low-rank part of a positive semidefinite matrix, with a bound on the rest.
+
+An excitation window's ``W = ZᵀZ`` has p = 157 or 221 eigenvalues, of which only some twenty to fifty
+exceed ``1e-14 · trace W`` (measured on two-link, UUV and Duffing–van der Pol runs): a smooth
+trajectory excites few directions of θ.  A Cholesky factorization that always pivots on the largest
+remaining diagonal entry finds them in ``k`` steps of O(m k) each — not O(m³):
+
+    P W Pᵀ = L₁ L₁ᵀ + S,      S ⪰ 0 the Schur complement of the ``k`` pivots,
+
+and stops as soon as ``trace S`` is below a tolerance.  Since ``S ⪰ 0`` and ``rank L₁L₁ᵀ = k``, Weyl's
+inequalities give ``λ_i(L₁L₁ᵀ) ≤ λ_i(W) ≤ λ_i(L₁L₁ᵀ) + trace S`` for ``i ≤ k`` and ``0 ≤ λ_i(W) ≤ trace S``
+for the others: the eigenvalues of the small ``k × k`` matrix ``L₁ᵀL₁`` are ``W``'s nonzero ones to
+within ``trace S``.  Pivoting on the diagonal makes the factorization of a semidefinite matrix
+backward stable (Higham, *Accuracy and Stability of Numerical Algorithms*, §10.3).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..jit import borrowed, kernel
+
+
+#: candidate pivots whose rows of ``A`` one pass over ``X`` forms (each pass reads all of ``X``; the dot
+#: products of eight rows at once cost little more than one's)
+BLOCK = 4
+#: a candidate is taken as the next pivot while its remaining diagonal is at least this fraction of the
+#: largest one (the factor's entries stay below ``1/√RHO``, as with pivoting on the largest)
+RHO = 0.1
+
+
+@kernel
+def gram_pivoted_cholesky(X, Lt, d, rel_tol):
+    """Factor the Gram matrix ``A = XXᵀ`` of ``X``'s rows (m × length, row-major) as ``P A Pᵀ = L₁L₁ᵀ + S``
+    until ``trace S ≤ rel_tol · trace A``.
+
+    ``A`` is never formed: its diagonal takes one pass over ``X``, and each further pass forms the rows
+    of ``A`` of the :data:`BLOCK` largest remaining diagonal entries, which are then taken as pivots in
+    turn for as long as each is within :data:`RHO` of the largest (any pivot order gives the bound; this
+    one takes ``k`` pivots in about ``k/4`` passes, against ``k`` when each pivot is the largest).  ``Lt``
+    (kmax × m) receives ``L₁ᵀ`` in ``A``'s own row order (row ``c``: the factor's ``c``-th column, 0 at
+    the rows pivoted before it), so that ``Lt[:k] Lt[:k]ᵀ = L₁ᵀL₁`` and each step is vector work over whole
+    rows; ``d`` (m) is work (``S``'s diagonal).  Returns ``k``; −1 when ``kmax`` pivots leave ``trace S``
+    above the tolerance (``A`` is not of low rank: decompose it otherwise); −2 when ``X`` is not finite
+    (its trace is not).  Diagonal entries of ``S`` that rounding makes ≤ 0 (``A`` is semidefinite in
+    exact arithmetic) count as 0."""
+    X, Lt, d = borrowed((X, Lt, d))    # the caller's arrays: row views count no references
+    m, length = X.shape
+    kmax = Lt.shape[0]
+    trace = 0.0
+    for r in range(m):
+        x = X[r]
+        s = 0.0
+        for q in range(length):
+            s += x[q] * x[q]
+        d[r] = s
+        trace += s
+    if not math.isfinite(trace):
+        return -2
+    tol = rel_tol * trace
+    Y = np.empty((BLOCK, length))
+    R = np.empty((BLOCK, m))
+    cand = np.empty(BLOCK, dtype=np.int64)
+    k = 0
+    while True:
+        rest, top = _remaining(d)
+        if rest <= tol or top <= 0.0:
+            return k
+        if k == kmax:
+            return -1
+        nc = _largest(d, cand)
+        for c in range(nc):
+            Y[c] = X[cand[c]]
+        _cross_dots(Y[:nc], X, R[:nc])          # R[c] = row cand[c] of A
+        while True:
+            best = -1
+            for c in range(nc):
+                if cand[c] >= 0 and (best < 0 or d[cand[c]] > d[cand[best]]):
+                    best = c
+            if best < 0 or not d[cand[best]] >= RHO * top:
+                break                            # the next pivot is not among these: another pass
+            _step(Lt, k, R[best], cand[best], d)
+            cand[best] = -1
+            k += 1
+            rest, top = _remaining(d)
+            if rest <= tol or top <= 0.0:
+                return k
+            if k == kmax:
+                return -1
+
+
+@kernel
+def _remaining(d):
+    """``(Σ max(dᵢ, 0), max dᵢ)``."""
+    rest = 0.0
+    top = 0.0
+    for r in range(d.shape[0]):
+        v = d[r]
+        if v > 0.0:
+            rest += v
+            top = max(top, v)
+    return rest, top
+
+
+@kernel
+def _largest(d, cand):
+    """The indices of the (up to) ``len(cand)`` largest positive entries of ``d`` into ``cand``, largest
+    first; returns how many."""
+    b = cand.shape[0]
+    n = 0
+    for r in range(d.shape[0]):
+        v = d[r]
+        if not v > 0.0 or (n == b and v <= d[cand[n - 1]]):
+            continue
+        j = n if n < b else b - 1
+        while j > 0 and d[cand[j - 1]] < v:
+            if j < b:
+                cand[j] = cand[j - 1]
+            j -= 1
+        cand[j] = r
+        n = min(n + 1, b)
+    return n
+
+
+@kernel
+def _step(Lt, i, row, piv, d):
+    """Pivot ``i`` at ``piv``, whose row of ``A`` is ``row``: ``Lt[i]`` ← the factor's column, ``d`` updated."""
+    Lt, row, d = borrowed((Lt, row, d))
+    m = d.shape[0]
+    col = Lt[i]
+    for r in range(m):
+        col[r] = row[r]
+    for c in range(i):                 # col −= L[piv, c] · (column c of L)
+        f = Lt[c, piv]
+        lc = Lt[c]
+        for r in range(m):
+            col[r] -= f * lc[r]
+    lii = math.sqrt(d[piv])
+    inv = 1.0 / lii
+    for r in range(m):
+        v = col[r] * inv if d[r] > 0.0 else 0.0   # rows pivoted before (d = 0) have a 0 here
+        col[r] = v
+        d[r] -= v * v
+    col[piv] = lii
+    d[piv] = 0.0
+
+
+@kernel
+def _cross_dots(Y, X, out):
+    """``out[c, r] = Y[c] · X[r]``: four rows of ``Y`` against two of ``X`` at a time (``Y`` stays in cache
+    while ``X`` streams through once)."""
+    Y, X, out = borrowed((Y, X, out))
+    b, length = Y.shape
+    m = X.shape[0]
+    for a in range(0, b, 4):           # rows past the end repeat the last one (the same numbers)
+        a1, a2, a3 = min(a + 1, b - 1), min(a + 2, b - 1), min(a + 3, b - 1)
+        y0, y1, y2, y3 = Y[a], Y[a1], Y[a2], Y[a3]
+        for r in range(0, m, 2):
+            r1 = min(r + 1, m - 1)
+            u, w = X[r], X[r1]
+            s00 = s01 = s10 = s11 = s20 = s21 = s30 = s31 = 0.0
+            for q in range(length):
+                u0, u1 = u[q], w[q]
+                v0, v1, v2, v3 = y0[q], y1[q], y2[q], y3[q]
+                s00 += v0 * u0
+                s01 += v0 * u1
+                s10 += v1 * u0
+                s11 += v1 * u1
+                s20 += v2 * u0
+                s21 += v2 * u1
+                s30 += v3 * u0
+                s31 += v3 * u1
+            out[a, r] = s00
+            out[a, r1] = s01
+            out[a1, r] = s10
+            out[a1, r1] = s11
+            out[a2, r] = s20
+            out[a2, r1] = s21
+            out[a3, r] = s30
+            out[a3, r1] = s31
