@@ -116,13 +116,32 @@ def cholesky_solve(L, b, z):
 
 @kernel
 def matvec(A, v, out):
-    """``out = A v``, one contiguous dot per row of ``A`` (any shape)."""
+    """``out = A v`` (any shape), four rows at a time: each load of ``v`` serves four dots, and four chains
+    of additions run at once (one row's dot alone waits on its own: 20–30 % slower at p = 157–1062)."""
+    A, v, out = borrowed((A, v, out))   # the caller's: the row views count no references
     rows, cols = A.shape
-    for r in range(rows):
-        s = 0.0
+    r = 0
+    while r + 3 < rows:
+        a0, a1, a2, a3 = A[r], A[r + 1], A[r + 2], A[r + 3]
+        s0 = s1 = s2 = s3 = 0.0
         for c in range(cols):
-            s += A[r, c] * v[c]
-        out[r] = s
+            vc = v[c]
+            s0 += a0[c] * vc
+            s1 += a1[c] * vc
+            s2 += a2[c] * vc
+            s3 += a3[c] * vc
+        out[r] = s0
+        out[r + 1] = s1
+        out[r + 2] = s2
+        out[r + 3] = s3
+        r += 4
+    while r < rows:
+        a0 = A[r]
+        s0 = 0.0
+        for c in range(cols):
+            s0 += a0[c] * v[c]
+        out[r] = s0
+        r += 1
 
 
 #: ``Γ v``: Γ is stored full and symmetric, so its product is the plain row-by-row one
@@ -736,7 +755,8 @@ LANCZOS_STEPS = 40
 @kernel
 def gamma_extremes(G, Wt, st, x, steps):
     """Ritz estimates ``(θ_min, θ_max)`` of Γ's extreme eigenvalues from its storage (overwritten) by
-    ``steps`` Lanczos steps with full reorthogonalization (classical Gram–Schmidt, twice), started from ``x``.
+    ``steps`` Lanczos steps with full reorthogonalization (the three-term recurrence, then one pass of
+    classical Gram–Schmidt against every vector: ‖QᵀQ − I‖ ≈ 1e-15 after 150 steps), started from ``x``.
 
     A Ritz value lies inside the spectrum: ``θ_min ≥ λ_min(Γ)`` and ``θ_max ≤ λ_max(Γ)`` (``θ_max`` is the
     larger of the top Ritz value and the step's power estimate ``norm_est``, both lower bounds; with
@@ -786,13 +806,21 @@ def _lanczos(G, Q, alpha, beta, c, w, upper):
             symv_upper(G, Q[j], w)
         else:
             matvec(G, Q[j], w)
-        alpha[j] = np.dot(Q[j], w)
-        for _ in range(2):                      # twice: orthogonal to working precision
-            matvec(Q[: j + 1], w, c)            # c = Q w, then w −= Qᵀc: two vectorized sweeps
-            for i in range(j + 1):
-                qi, ci = Q[i], c[i]
-                for q in range(p):
-                    w[q] -= ci * qi[q]
+        a = np.dot(Q[j], w)
+        alpha[j] = a
+        qj = Q[j]
+        if j > 0:                               # the three-term recurrence …
+            bj, qm = beta[j - 1], Q[j - 1]
+            for q in range(p):
+                w[q] -= a * qj[q] + bj * qm[q]
+        else:
+            for q in range(p):
+                w[q] -= a * qj[q]
+        matvec(Q[: j + 1], w, c)                # … then against every vector once: c = Q w, w −= Qᵀc
+        for i in range(j + 1):
+            qi, ci = Q[i], c[i]
+            for q in range(p):
+                w[q] -= ci * qi[q]
         b = math.sqrt(np.dot(w, w))
         if j + 1 == k:
             return k
