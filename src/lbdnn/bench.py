@@ -245,24 +245,48 @@ def _time_sim(cfg, seconds):
     return time.perf_counter() - t0
 
 
-def _time_window(ctrl, dt, reps):
+def _time_window(ctrl, T, Y, dt, reps):
     """``(ms, samples)``: thread CPU time of one excitation window's work — the window's decomposition and
     Γ's Lanczos estimate, which the diagnostics thread does once per window and the step's timing does not
-    see — for a window of this run's size (``samples`` periods of ``n`` rows), best of ``reps``; ``None``
-    without a monitor.  The rows are random: the work does not depend on their values."""
+    see — best of ``reps``; ``None`` without a monitor.
+
+    The work depends on the window's data (its low-rank part takes as many pivots as the window excited
+    directions), so the window is a real one: the last to close in a replay of the recorded run, and
+    Γ's estimate starts from the vector the monitor had then (each try from that same vector, on a copy
+    of Γ as the replay left it; the copy, made by the step in a run, is timed here too).  A replay too
+    short to close a window (``--quick``) times random rows, of full rank: the work's upper end."""
     from .adaptation.diagnostics import _window_values
 
     mon = getattr(ctrl, "excitation", None)
     if mon is None:
         return None
-    samples = max(1, int(round(mon.window / dt)))
-    rows = ctrl.n * samples
-    Z = np.random.default_rng(0).standard_normal((rows, mon.p))
+    seen = []
+    close = mon._close
+
+    def grab():                      # the window's rows and the Lanczos start, as the monitor closes it
+        seen.append((mon._Z[: mon._rows].copy(), mon._ritz.copy()))
+        close()
+
+    mon._close = grab
+    try:
+        ctrl.reset()
+        for k in range(len(T)):
+            ctrl.step(T[k], Y[k])
+    finally:
+        del mon._close
+    mon._publish(wait=True)          # no job of the replay may still move the Lanczos start
+    if seen:
+        Z, x0 = seen[-1]
+    else:
+        samples = max(1, int(round(mon.window / dt)))
+        Z, x0 = np.random.default_rng(0).standard_normal((ctrl.n * samples, mon.p)), mon._ritz.copy()
+    rows = Z.shape[0]
 
     def window():
+        mon._ritz[:] = x0            # the job's start (it leaves its Ritz vector there)
         _window_values(Z, rows, mon.p, mon.rel_threshold, mon._gamma_job() if mon.gain is not None else None)
 
-    return _best_cpu_time(window, reps) * 1e3, samples
+    return _best_cpu_time(window, reps) * 1e3, rows // ctrl.n
 
 
 # ----------------------------------------------------------------------------- the machine
@@ -329,7 +353,7 @@ def bench_case(case: Case, machine: dict, quick: bool) -> dict:
         total, _, cpu_total = _time_steps(ctrl, T, Y, steps)
         python_total, split, _ = _time_steps(ctrl, T, Y, steps, parts=True)
         autodiff = _time_autodiff(cfg, T, Y, steps)
-        win = _time_window(ctrl, cfg.sim.dt, 2 if quick else 5)
+        win = _time_window(ctrl, T, Y, cfg.sim.dt, 2 if quick else 5)
         fl, fl_mem, fl_flop = floor_us(p, n, machine)
         fl_packed = floor_us(p, n, machine, packed=True)[0]
     with threadpool_limits(limits=1, user_api="blas"):
