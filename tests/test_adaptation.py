@@ -324,29 +324,28 @@ def _low_rank_rows(rng, m, length, rank, decay):
        kmax=st.integers(0, 60), rel_tol=st.sampled_from([1e-14, 1e-10, 1e-3]))
 def test_pivoted_cholesky_of_a_gram_matrix_bounds_its_rest(seed, m, length, rank, decay, kmax, rel_tol):
     """:func:`gram_pivoted_cholesky` (the excitation window's low-rank part): with ``k ≥ 0`` pivots,
-    ``A = XXᵀ = L₁L₁ᵀ + S`` with ``S`` semidefinite and ``trace S ≤ rel_tol · trace A`` (to rounding), so
-    ``L₁ᵀL₁``'s eigenvalues are ``A``'s top ones from below to within ``trace S``; −1 exactly when the
-    ``kmax`` pivots allowed cannot get there."""
+    ``A = XXᵀ = L₁L₁ᵀ + S`` with ``S`` semidefinite and ``trace S ≤ rel_tol · max A_ii`` (to rounding; the
+    trace returned), so ``L₁ᵀL₁``'s eigenvalues are ``A``'s top ones from below to within ``trace S``; −1
+    exactly when the ``kmax`` pivots allowed cannot get there."""
     from lbdnn.adaptation.pivoted_cholesky import gram_pivoted_cholesky
 
     rng = np.random.default_rng(seed)
     X = _low_rank_rows(rng, m, length, rank, decay) * 10.0 ** rng.uniform(-3, 3)
     A = X @ X.T
-    tr = np.trace(A)
+    tr, big = np.trace(A), np.diag(A).max()
     Lt = np.full((min(kmax, m), m), np.nan)
-    k = gram_pivoted_cholesky(X, Lt, np.empty(m), rel_tol)
+    k, rest = gram_pivoted_cholesky(X, Lt, np.empty(m), rel_tol)
     rounding = 1e-13 * tr + 1e-300
-    if k == -1:                                 # kmax pivots were not enough: the rest must be large
-        assert kmax < m
-        top = np.linalg.eigvalsh(A)[::-1]
-        assert top[kmax:].sum() > rel_tol * tr * 0.99 - rounding    # no kmax-rank part could have done
+    if k == -1:         # kmax pivots would not be enough (or were judged so): it stopped above the tolerance
+        assert rest > rel_tol * big
         return
     assert 0 <= k <= min(kmax, m)
     L1 = Lt[:k].T
     S = A - L1 @ L1.T
     evS = np.linalg.eigvalsh(S)
     assert evS.min() >= -rounding                                   # S ⪰ 0, to rounding
-    assert np.trace(S) <= rel_tol * tr + rounding
+    assert np.trace(S) <= rel_tol * big + rounding
+    assert abs(rest - np.trace(S)) <= rounding
     ev = np.linalg.eigvalsh(A)[::-1]
     evL = np.sort(np.linalg.eigvalsh(L1.T @ L1))[::-1] if k else np.zeros(0)
     assert np.all(evL <= ev[:k] + rounding)                         # Weyl: from below …
@@ -360,26 +359,64 @@ def test_pivoted_cholesky_reports_non_finite_rows():
     for bad in (np.nan, np.inf, 1e200):          # 1e200² overflows: no finite trace either
         X = np.ones((4, 6))
         X[2, 3] = bad
-        assert gram_pivoted_cholesky(X, np.empty((4, 4)), np.empty(4), 1e-14) == -2
+        assert gram_pivoted_cholesky(X, np.empty((4, 4)), np.empty(4), 1e-14)[0] == -2
 
 
 @given(seed=st.integers(0, 2**31 - 1), rows=st.integers(1, 80), p=st.integers(1, 70),
        rank=st.integers(0, 80), decay=st.sampled_from([1.0, 1.3, 3.0]))
 def test_window_reduction_has_the_window_spectrum(seed, rows, p, rank, decay):
     """:func:`window_tridiagonal`: the whole spectrum of ``ZᵀZ`` — by the low-rank route (a tridiagonal
-    matrix of the rank found, the rest zeros) or, for a window of high rank, the whole Gram matrix — is
-    ``eigvalsh``'s to within the low-rank tolerance."""
-    from lbdnn.adaptation.diagnostics import LOW_RANK_RESIDUAL, _full_spectrum, _window_tridiagonal
+    matrix of the rank found, the rest zeros: every eigenvalue within the ``trace S`` it reports, λ_max to
+    rounding) or by the whole Gram matrix (exact: resolution 0, or a window of high rank) — and the values
+    logged from it: λ_max to rounding, the count above the threshold exactly (``eigvalsh``'s, unless an
+    eigenvalue sits at the threshold within rounding)."""
+    from lbdnn.adaptation.diagnostics import (LOW_RANK_RESOLUTION, _full_spectrum, _window_tridiagonal,
+                                              _window_values)
 
     rng = np.random.default_rng(seed)
     Z = _low_rank_rows(rng, rows, p, rank, decay)
-    ev = np.linalg.eigvalsh(Z.T @ Z)
-    tri = _window_tridiagonal(np.vstack([Z, np.full((3, p), np.nan)]), rows, p)   # rows past `rows`: unread
-    assert tri[3] is False
-    got = _full_spectrum(tri)
-    tr = max(np.trace(Z.T @ Z), 1e-300)
-    assert got.shape == (p,)
-    assert np.abs(got - ev).max() <= LOW_RANK_RESIDUAL * tr + 1e-13 * max(ev[-1], 1e-300) * np.sqrt(p)
+    W = Z.T @ Z
+    ev = np.linalg.eigvalsh(W)
+    rounding = 1e-13 * max(ev[-1], 1e-300) * np.sqrt(p)
+    padded = np.vstack([Z, np.full((3, p), np.nan)])                 # rows past `rows`: never read
+    for resolution in (0.0, LOW_RANK_RESOLUTION * 1e-6, 1e-3):
+        tri = _window_tridiagonal(padded, rows, p, resolution)
+        assert tri[3] is False
+        rest = tri[5]
+        big = np.diag(W if rows >= p else Z @ Z.T).max()                # of the smaller Gram matrix
+        assert (rest == 0.0) if resolution == 0.0 else (rest <= resolution * big + rounding)
+        got = _full_spectrum(tri)
+        assert got.shape == (p,)
+        assert np.all(got <= ev + rounding) and np.all(ev <= got + rest + rounding)
+        top = max(got[-1], tri[4])                                   # a lower bound, second order in rest
+        assert ev[-1] - min(rest, rest ** 2 / max(ev[-1], 1e-300)) - rounding <= top <= ev[-1] + rounding
+    out = _window_values(padded, rows, p, 1e-6, None)
+    assert out["excitation_max"] == pytest.approx(ev[-1], rel=1e-12, abs=1e-300)
+    near = np.abs(ev - 1e-6 * ev[-1]) <= 1e-12 * ev[-1]
+    if not near.any():
+        assert out["excitation_rank"] == np.count_nonzero(ev > 1e-6 * ev[-1])
+
+
+def test_window_values_decide_an_eigenvalue_at_the_threshold_exactly(monkeypatch):
+    """An eigenvalue of W within the low-rank part's resolution of the rank threshold is counted by the
+    exact route (the whole W reduced), on the side of the threshold it really is."""
+    import lbdnn.adaptation.diagnostics as diag
+
+    rng = np.random.default_rng(4)
+    p = 30
+    for side in (+1, -1):
+        ev = np.concatenate(([1.0, 0.3, 1e-3], [1e-6 * (1 + side * 1e-7)], 1e-9 * rng.random(3), np.zeros(p - 7)))
+        U = np.linalg.qr(rng.standard_normal((60, p)))[0]
+        V = np.linalg.qr(rng.standard_normal((p, p)))[0]
+        Z = (U * np.sqrt(ev)) @ V.T
+        calls = []
+        real = diag._window_tridiagonal
+        monkeypatch.setattr(diag, "_window_tridiagonal", lambda *a: calls.append(a[-1]) or real(*a))
+        out = diag._window_values(Z, 60, p, 1e-6, None)
+        monkeypatch.undo()
+        lam = np.linalg.eigvalsh(Z.T @ Z)
+        assert calls == [diag.LOW_RANK_RESOLUTION * 1e-6, 0.0]         # ambiguous, then exact
+        assert out["excitation_rank"] == np.count_nonzero(lam > 1e-6 * lam[-1]) == (4 if side > 0 else 3)
 
 
 @given(seed=st.integers(0, 2**31 - 1), p=st.integers(1, 300))

@@ -47,42 +47,44 @@ import numpy as np
 
 from ..jit import borrowed, kernel
 from ..watch import slot
+from .least_squares import matvec
 from .pivoted_cholesky import gram_pivoted_cholesky
 from .tridiagonal import count_above, tridiagonal_extremes, tridiagonalize
 
 #: keys every LbDNN controller with a monitor logs each sample (with a gain: also lambda_min_gamma, lambda_max_gamma).
 EXCITATION_KEYS = ("excitation_min", "excitation_max", "excitation_rank", "excitation_windows")
-#: a window's Gram matrix is split as ``L₁L₁ᵀ + S`` once ``trace S`` is below this fraction of its trace
-#: (:func:`window_tridiagonal`): 45 ε, the level of the Gram's own rounding.  Its eigenvalues are then known
-#: to within it; some 20–55 of p = 157–221 lie above it in the runs we made.
-LOW_RANK_RESIDUAL = 1e-14
-#: at most ``m // LOW_RANK_FRACTION`` pivots (each a pass over the window's rows) before the window counts
-#: as not of low rank and its whole Gram matrix is formed and reduced instead
-LOW_RANK_FRACTION = 3
+#: a window's Gram matrix is split as ``L₁L₁ᵀ + S`` (:func:`window_tridiagonal`) once ``trace S`` is below
+#: this fraction of the rank threshold (``rel_threshold · max_i A_ii`` for the smaller Gram matrix ``A``, at
+#: most ``rel_threshold · λ_max``):
+#: fine enough that the count above the threshold is exact but where an eigenvalue lies within
+#: ``trace S`` of it (then the whole ``W`` is reduced), coarse enough that a noisy window, whose
+#: eigenvalues reach down to rounding level, is of low rank at it (30–45 of p = 157 pivots).
+LOW_RANK_RESOLUTION = 1e-2
+#: at most this share of ``m`` pivots before the window counts as not of low rank and its whole Gram
+#: matrix is formed and reduced instead
+LOW_RANK_SHARE = 0.5
+#: power steps on ``L₁ᵀL₁`` for the Ritz vector whose Rayleigh quotient sharpens λ_max(W) (a k × k product
+#: each: negligible)
+POWER_STEPS = 30
 
 
 def _window_values(Z: np.ndarray | None, rows: int, p: int, rel_threshold: float, gamma_job) -> dict:
     """The values of one closed window: the extreme eigenvalues of ``ZᵀZ`` (``Z``'s first ``rows`` rows) and
-    the number above ``rel_threshold · λ_max``, from its tridiagonal form (kept: :attr:`ExcitationMonitor.
-    last_spectrum` computes the whole spectrum from it when asked) and, with ``gamma_job``, Γ's extremes.
-    Runs on the diagnostics thread (the kernels compiled, without the interpreter lock).  Never raises:
-    non-finite data, or a decomposition that cannot complete, give NaN (a diagnostic must not stop the
-    loop it watches)."""
+    the number above ``rel_threshold · λ_max``, from the tridiagonal matrix of :func:`window_tridiagonal`
+    (kept: :attr:`ExcitationMonitor.last_spectrum` computes a whole spectrum from it when asked) and, with
+    ``gamma_job``, Γ's extremes.  Runs on the diagnostics thread (the kernels compiled, without the
+    interpreter lock).  Never raises: non-finite data, or a decomposition that cannot complete, give NaN
+    (a diagnostic must not stop the loop it watches)."""
     try:
-        tri = _window_tridiagonal(Z, rows, p)
+        tri = _window_tridiagonal(Z, rows, p, LOW_RANK_RESOLUTION * rel_threshold)
+        values = _spectrum_values(tri, rel_threshold)
+        if values is None:  # an eigenvalue within the low-rank part's resolution of the threshold: exactly
+            tri = _window_tridiagonal(Z, rows, p, 0.0)
+            values = _spectrum_values(tri, rel_threshold)
     except (np.linalg.LinAlgError, ValueError, ArithmeticError):
-        tri = (np.zeros(0), np.zeros(0), p, True)
-    d, e, _, bad = tri
-    q = -1 if bad else d.size
-    if q < 0:
-        lo = top = rank = math.nan
-    elif q == 0:
-        lo = top = rank = 0.0
-    else:
-        lo, top = tridiagonal_extremes(d, e, q)
-        if q < p:                               # the Gram route: p − q eigenvalues of ZᵀZ are exactly 0
-            lo, top = 0.0, max(top, 0.0)
-        rank = float(count_above(d, e, q, rel_threshold * top)) if top > 0 else (0.0 if top == top else math.nan)
+        tri = (np.zeros(0), np.zeros(0), p, True, 0.0, 0.0)
+        values = (math.nan, math.nan, math.nan)
+    lo, top, rank = values
     out = {"excitation_min": float(lo), "excitation_max": float(top), "excitation_rank": rank, "spectrum": tri}
     if gamma_job is not None:
         try:
@@ -93,12 +95,37 @@ def _window_values(Z: np.ndarray | None, rows: int, p: int, rel_threshold: float
     return out
 
 
-def _window_tridiagonal(Z: np.ndarray | None, rows: int, p: int) -> tuple:
-    """``(d, e, p, bad)``: the tridiagonal form of the window's ``ZᵀZ`` (:func:`window_tridiagonal`; ``d`` of
-    the size taken, 0 for an empty window), ``bad`` for non-finite data."""
+def _spectrum_values(tri, rel_threshold):
+    """``(λ_min, λ_max, count above rel_threshold · λ_max)`` of a window from :func:`_window_tridiagonal`'s
+    result, or None when the low-rank part cannot decide the count: an eigenvalue within its resolution
+    ``trace S`` of the threshold."""
+    d, e, p, bad, top_lb, rest = tri
+    q = -1 if bad else d.size
+    if q < 0:
+        return math.nan, math.nan, math.nan
+    if q == 0:
+        return 0.0, 0.0, 0.0
+    lo, top = tridiagonal_extremes(d, e, q)
+    top = max(top, top_lb)
+    if not top > 0:
+        return 0.0, (top if top == top else math.nan), (0.0 if top == top else math.nan)
+    count = count_above(d, e, q, rel_threshold * (top + rest))      # sure to be above the threshold
+    if rest > 0.0 and count_above(d, e, q, rel_threshold * top - rest) != count:
+        return None
+    if q < p:            # the other p − q eigenvalues of ZᵀZ: exactly 0 (the Gram route), or in [0, trace S]
+        lo = 0.0
+    return lo, top, float(count)
+
+
+def _window_tridiagonal(Z: np.ndarray | None, rows: int, p: int, resolution: float) -> tuple:
+    """``(d, e, p, bad, top_lb, rest)``: the tridiagonal matrix of the window's ``ZᵀZ`` from
+    :func:`window_tridiagonal` (``d`` of the size taken, 0 for an empty window), ``bad`` for non-finite
+    data, a lower bound of λ_max and the resolution ``trace S`` of the low-rank part (0: exact)."""
     d, e = np.zeros(max(p, 1)), np.zeros(max(p, 1))
-    q = window_tridiagonal(Z, rows, d, e) if Z is not None and rows > 0 else 0
-    return d[: max(q, 0)], e[: max(q - 1, 0)], p, q < 0
+    if Z is None or rows == 0:
+        return d[:0], e[:0], p, False, 0.0, 0.0
+    q, top_lb, rest = window_tridiagonal(Z, rows, d, e, resolution)
+    return d[: max(q, 0)], e[: max(q - 1, 0)], p, q < 0, top_lb, rest
 
 
 def _full_spectrum(tridiagonal) -> np.ndarray:
@@ -106,7 +133,7 @@ def _full_spectrum(tridiagonal) -> np.ndarray:
     ``"spectrum"``): those of the tridiagonal matrix, with the Gram route's ``p − q`` exact zeros."""
     import scipy.linalg
 
-    d, e, p, bad = tridiagonal
+    d, e, p, bad = tridiagonal[:4]
     if bad:
         return np.full(p, np.nan)
     q = d.size
@@ -132,39 +159,85 @@ def window_add(Z, rows, elapsed, H, dt, window):
 
 
 @kernel
-def window_tridiagonal(Z, rows, d, e):
-    """A tridiagonal matrix ``(d, e)`` whose eigenvalues are the nonzero ones of ``ZᵀZ`` (``Z``'s first ``rows``
-    rows) to rounding, ``ZᵀZ``'s other ``p − q`` being 0 to rounding; returns its size ``q``, or −1 for
-    non-finite data.
+def window_tridiagonal(Z, rows, d, e, resolution):
+    """A tridiagonal matrix ``(d, e)`` whose eigenvalues are the nonzero ones of ``ZᵀZ`` (``Z``'s first
+    ``rows`` rows) to within ``rest``, the other ``p − q`` lying in ``[0, rest]``.  Returns ``(q, top_lb,
+    rest)``: ``q`` the matrix's size (−1 for non-finite data), ``top_lb`` a lower bound of λ_max(ZᵀZ)
+    (0 when not computed), ``rest`` 0 when the eigenvalues are exact to rounding.
 
     The window's Gram matrix ``A`` (``ZᵀZ``, or the smaller ``ZZᵀ`` when ``rows < p``: the same nonzero
     eigenvalues; ``m = min(rows, p)``) is split by :func:`~lbdnn.adaptation.pivoted_cholesky.
-    gram_pivoted_cholesky` into ``L₁L₁ᵀ + S`` with ``S ⪰ 0`` and ``trace S ≤ LOW_RANK_RESIDUAL · trace A``,
-    without forming ``A``; the ``k × k`` matrix ``L₁ᵀL₁`` is reduced (``q = k``).  Every eigenvalue of
-    ``A`` is then within ``trace S`` of the one given (from above), the ``m − k`` others in ``[0, trace S]``
-    — rounding level, which is where those of a window of a smooth trajectory lie (λ_min(W) < 1e-13 λ_max
-    in every window we measured).  A window not of low rank (more than ``m // LOW_RANK_FRACTION`` pivots
-    needed) has the whole ``A`` formed and reduced (``q = m``): the O(m³) Householder step, which the
-    low-rank route replaces by O(m k²) work and a few passes over ``Z``."""
+    gram_pivoted_cholesky` into ``L₁L₁ᵀ + S``, ``S ⪰ 0``, ``rest = trace S ≤ resolution · max_i A_ii``,
+    without forming ``A``, and the ``k × k`` matrix ``L₁ᵀL₁`` is reduced (``q = k``): each of its
+    eigenvalues lies within ``rest`` below one of ``A``'s, and ``A``'s others in ``[0, rest]``.  The
+    Rayleigh quotient of ``A`` at ``L₁``'s top Ritz vector gives ``top_lb``, λ_max to second order in
+    ``rest``.  With ``resolution = 0``, or a window not of low rank (more than ``LOW_RANK_SHARE · m``
+    pivots needed), the whole ``A`` is formed and reduced (``q = m``, exact to rounding) — the O(m³)
+    Householder step the low-rank route replaces by O(m k²) work and a few passes over ``Z``."""
     p = Z.shape[1]
     Zr = Z[:rows]
     m = min(rows, p)
     X = np.ascontiguousarray(Zr.T) if rows >= p else Zr     # A = XXᵀ, the smaller Gram matrix
-    L1t = np.empty((m // LOW_RANK_FRACTION, m))
-    k = gram_pivoted_cholesky(X, L1t, np.empty(m), LOW_RANK_RESIDUAL)
+    L1t = np.empty((int(LOW_RANK_SHARE * m) if resolution > 0.0 else 0, m))
+    k, rest = gram_pivoted_cholesky(X, L1t, np.empty(m), resolution)
     if k == -2:                               # a NaN or an infinity in the window (or squares past overflow)
-        return -1
-    if k < 0:                                 # not of low rank: the whole Gram matrix, reduced
+        return -1, 0.0, 0.0
+    if k < 0 or resolution <= 0.0:            # the whole Gram matrix, reduced
         A = np.empty((m, m))
-        window_gram(Zr, A)
+        _gram_rows(X, A)
         tridiagonalize(A, d, e, np.zeros(m), np.zeros(m), np.empty(m))
-        return m
+        return m, 0.0, 0.0
     if k == 0:
-        return 0
+        return 0, 0.0, rest
     C = np.empty((k, k))
-    _gram_rows(L1t[:k], C)                    # L₁ᵀL₁
+    L1t = L1t[:k]
+    _gram_rows(L1t, C)                        # L₁ᵀL₁
+    top_lb = _top_rayleigh_quotient(X, L1t, C)
     tridiagonalize(C, d, e, np.zeros(k), np.zeros(k), np.empty(k))
-    return k
+    return k, top_lb, rest
+
+
+@kernel
+def _top_rayleigh_quotient(X, L1t, C):
+    """``yᵀAy / yᵀy`` for ``A = XXᵀ`` and ``y = L₁s``, ``s`` from :data:`POWER_STEPS` power steps on
+    ``C = L₁ᵀL₁`` (whose top eigenvector makes ``y`` ``L₁L₁ᵀ``'s): a lower bound of λ_max(A), with an
+    error second order in the distance of ``y`` from ``A``'s top eigenvector."""
+    k, m = L1t.shape
+    length = X.shape[1]
+    s = np.empty(k)
+    t = np.empty(k)
+    for c in range(k):
+        s[c] = C[c, 0]
+    for _ in range(POWER_STEPS):
+        nrm = 0.0
+        for c in range(k):
+            nrm += s[c] * s[c]
+        nrm = math.sqrt(nrm)
+        if not nrm > 0.0:
+            return 0.0
+        for c in range(k):
+            s[c] /= nrm
+        matvec(C, s, t)
+        s, t = t, s
+    y = np.zeros(m)
+    for c in range(k):
+        sc = s[c]
+        lc = L1t[c]
+        for r in range(m):
+            y[r] += sc * lc[r]
+    u = np.zeros(length)                      # Xᵀy: one pass over the window's rows
+    for r in range(m):
+        yr = y[r]
+        x = X[r]
+        for q in range(length):
+            u[q] += yr * x[q]
+    yy = 0.0
+    for r in range(m):
+        yy += y[r] * y[r]
+    uu = 0.0
+    for q in range(length):
+        uu += u[q] * u[q]
+    return uu / yy if yy > 0.0 else 0.0
 
 
 @kernel
@@ -393,7 +466,7 @@ class ExcitationMonitor:
         the ``m × m`` Gram matrix ``ZZᵀ`` and the other ``p − m`` are exactly 0: the O(min(m, p)³)
         route is taken.
         """
-        return _full_spectrum(_window_tridiagonal(self._Z, self._rows, self.p))
+        return _full_spectrum(_window_tridiagonal(self._Z, self._rows, self.p, 0.0))
 
     def _close(self) -> None:
         if self._history:

@@ -33,7 +33,7 @@ RHO = 0.1
 @kernel
 def gram_pivoted_cholesky(X, Lt, d, rel_tol):
     """Factor the Gram matrix ``A = XXᵀ`` of ``X``'s rows (m × length, row-major) as ``P A Pᵀ = L₁L₁ᵀ + S``
-    until ``trace S ≤ rel_tol · trace A``.
+    until ``trace S ≤ rel_tol · max_i A_ii`` (a lower bound of ``λ_max(A)``); returns ``(k, trace S)``.
 
     ``A`` is never formed: its diagonal takes one pass over ``X``, and each further pass forms the rows
     of ``A`` of the :data:`BLOCK` largest remaining diagonal entries, which are then taken as pivots in
@@ -41,14 +41,15 @@ def gram_pivoted_cholesky(X, Lt, d, rel_tol):
     one takes ``k`` pivots in about ``k/4`` passes, against ``k`` when each pivot is the largest).  ``Lt``
     (kmax × m) receives ``L₁ᵀ`` in ``A``'s own row order (row ``c``: the factor's ``c``-th column, 0 at
     the rows pivoted before it), so that ``Lt[:k] Lt[:k]ᵀ = L₁ᵀL₁`` and each step is vector work over whole
-    rows; ``d`` (m) is work (``S``'s diagonal).  Returns ``k``; −1 when ``kmax`` pivots leave ``trace S``
-    above the tolerance (``A`` is not of low rank: decompose it otherwise); −2 when ``X`` is not finite
-    (its trace is not).  Diagonal entries of ``S`` that rounding makes ≤ 0 (``A`` is semidefinite in
+    rows; ``d`` (m) is work (``S``'s diagonal).  ``k`` is −1 when ``kmax`` pivots leave ``trace S`` above
+    the tolerance (``A`` is not of low rank: decompose it otherwise), −2 when ``X`` is not finite (its
+    trace is not).  Diagonal entries of ``S`` that rounding makes ≤ 0 (``A`` is semidefinite in
     exact arithmetic) count as 0."""
     X, Lt, d = borrowed((X, Lt, d))    # the caller's arrays: row views count no references
     m, length = X.shape
     kmax = Lt.shape[0]
     trace = 0.0
+    big = 0.0
     for r in range(m):
         x = X[r]
         s = 0.0
@@ -56,19 +57,22 @@ def gram_pivoted_cholesky(X, Lt, d, rel_tol):
             s += x[q] * x[q]
         d[r] = s
         trace += s
+        big = max(big, s)
     if not math.isfinite(trace):
-        return -2
-    tol = rel_tol * trace
+        return -2, math.nan
+    tol = rel_tol * big
     Y = np.empty((BLOCK, length))
     R = np.empty((BLOCK, m))
     cand = np.empty(BLOCK, dtype=np.int64)
+    history = np.empty(kmax + 1)                 # trace S after each pivot
     k = 0
     while True:
         rest, top = _remaining(d)
+        history[k] = rest
         if rest <= tol or top <= 0.0:
-            return k
-        if k == kmax:
-            return -1
+            return k, rest
+        if k == kmax or _hopeless(history, k, tol, kmax):
+            return -1, rest
         nc = _largest(d, cand)
         for c in range(nc):
             Y[c] = X[cand[c]]
@@ -84,10 +88,30 @@ def gram_pivoted_cholesky(X, Lt, d, rel_tol):
             cand[best] = -1
             k += 1
             rest, top = _remaining(d)
+            history[k] = rest
             if rest <= tol or top <= 0.0:
-                return k
+                return k, rest
             if k == kmax:
-                return -1
+                return -1, rest
+
+
+#: pivots before :func:`_hopeless` judges the decay of ``trace S``
+HOPELESS_AFTER = 16
+
+
+@kernel
+def _hopeless(history, k, tol, kmax):
+    """Whether ``trace S`` (``history[:k + 1]``), falling over the last ``k/2`` pivots at the rate it did,
+    would still be above ``tol`` after 1.25 ``kmax`` of them: the matrix is not of low rank, and the
+    pivots still allowed would be spent for nothing (a guess, never a wrong result: the caller then
+    decomposes the whole matrix)."""
+    if k < HOPELESS_AFTER:
+        return False
+    k0 = k // 2
+    if not (history[k] > 0.0 and history[k0] > history[k]):
+        return True                               # no decay at all
+    rate = math.log(history[k0] / history[k]) / (k - k0)
+    return k + math.log(history[k] / tol) / rate > 1.25 * kmax
 
 
 @kernel
