@@ -10,14 +10,13 @@ online, cheaply:
   ``n`` rows ``√Δt Φ'`` — O(n p) per step, well inside the step's O(n p²) budget;
 - once per window (tumbling windows of ``window`` seconds of closed-loop data, default 1 s) it
   splits ``W = ZᵀZ`` (through the smaller Gram matrix ``ZZᵀ`` when the window holds fewer than ``p``
-  rows: the same nonzero eigenvalues) into its part of low rank and a rest below rounding level by a
-  pivoted Cholesky factorization (:func:`window_tridiagonal`: a smooth trajectory excites some
-  20–55 of p = 157–221 directions, so this takes O(p k²) and a few passes over the rows, not the
-  O(p³) of a whole decomposition), reduces that part to tridiagonal form and reads off its extreme
-  eigenvalues and how many exceed the threshold by Sturm counts (:mod:`lbdnn.adaptation.tridiagonal`:
-  exact to rounding, like ``eigvalsh``, without computing the eigenvalues in between) and, when it
-  watches a least-squares
-  gain, Γ's extreme eigenvalues, estimated by 40 Lanczos steps warm-started from the previous
+  rows: the same nonzero eigenvalues) into its part of low rank and a rest below a hundredth of the
+  rank threshold by a pivoted Cholesky factorization (:func:`window_tridiagonal`: a smooth trajectory
+  excites some 15–45 of p = 157 directions above that level, so this takes O(p k²) and a few passes
+  over the rows, not the O(p³) of a whole decomposition, which only windows of high rank get), reduces
+  that part to tridiagonal form and reads off its extreme eigenvalues and how many exceed the threshold
+  by Sturm counts (:mod:`lbdnn.adaptation.tridiagonal`; λ_max to rounding, the count exact, λ_min given
+  as 0 when below the resolution) and, when it watches a least-squares gain, Γ's extreme eigenvalues, estimated by 40 Lanczos steps warm-started from the previous
   window's vector (:meth:`LeastSquaresGain.extremes_job`; O(p²) per step of it, no O(p³)
   decomposition — ``gamma_exact=True`` computes them exactly with ``eigvalsh``); it then
   starts a new window (on a diagnostics thread, off the control step: ``background``).
@@ -426,7 +425,9 @@ class ExcitationMonitor:
 
     @property
     def last_spectrum(self) -> np.ndarray | None:
-        """The last closed window's full spectrum of W (ascending), or None (waits for it if in flight)."""
+        """The last closed window's full spectrum of W (ascending), or None (waits for it if in flight): to
+        within the window's resolution (its low-rank part's ``trace S``, at most a hundredth of the rank
+        threshold), eigenvalues below it as 0; :meth:`window_spectrum` is exact."""
         return _full_spectrum(self._history[-1].result()["spectrum"]) if self._history else None
 
     def add(self, H: np.ndarray, dt: float) -> bool:
