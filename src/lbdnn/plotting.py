@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from .adaptation.diagnostics import DEFAULT_REL_THRESHOLD, LOW_RANK_RESOLUTION
 from .methods import color as method_color
 
 
@@ -59,7 +60,9 @@ def diagnostics_figure(results: dict, out, title: str = "", intervals=(), stem: 
     for ax in axes.flat:
         shade(ax, intervals, label=ax is a_b)
     p = max(int(np.size(r.theta)) if r.theta is not None else 1 for r in ok.values())
-    tiny = 10.0 * p * np.finfo(float).eps          # below it, λ_min/λ_max of W is rounding, not excitation
+    # below it λ_min/λ_max of W is not resolved: the monitor's resolution at its default threshold (it logs
+    # 0 there), or rounding
+    tiny = max(10.0 * p * np.finfo(float).eps, LOW_RANK_RESOLUTION * DEFAULT_REL_THRESHOLD)
     for m, r in ok.items():
         d, t, c = r.diagnostics, r.t, method_color(m)
         # (logs written before the measured λ(Γ) had names of their own call them gamma_min/gamma_max)
@@ -104,7 +107,7 @@ def diagnostics_figure(results: dict, out, title: str = "", intervals=(), stem: 
         if all(np.nanmax(np.asarray(ln.get_ydata(), dtype=float), initial=0) <= tiny for ln in a_l.get_lines()):
             a_l.set_title("λ_min/λ_max of W: below resolution in every window\n(some direction of θ̂ is never "
                           "excited)", fontsize=9)
-        a_l.text(0.01, 0.02, f"not resolved: below ≈ 10·p·ε = {tiny:.1g} (rounding)", transform=a_l.transAxes,
+        a_l.text(0.01, 0.02, f"not resolved: below {tiny:.0e} (the monitor's resolution)", transform=a_l.transAxes,
                  fontsize=8, va="bottom", bbox={"fc": "white", "ec": "none", "alpha": 0.85, "pad": 1})
     a_r.set_ylim(bottom=0)
     for ax in axes.flat:

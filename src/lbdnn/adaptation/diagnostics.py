@@ -52,6 +52,8 @@ from .tridiagonal import count_above, tridiagonal_extremes, tridiagonalize
 
 #: keys every LbDNN controller with a monitor logs each sample (with a gain: also lambda_min_gamma, lambda_max_gamma).
 EXCITATION_KEYS = ("excitation_min", "excitation_max", "excitation_rank", "excitation_windows")
+#: the default rank threshold: an eigenvalue of W counts as an excited direction above this fraction of λ_max
+DEFAULT_REL_THRESHOLD = 1e-6
 #: a window's Gram matrix is split as ``L₁L₁ᵀ + S`` (:func:`window_tridiagonal`) once ``trace S`` is below
 #: this fraction of the rank threshold (``rel_threshold · max_i A_ii`` for the smaller Gram matrix ``A``, at
 #: most ``rel_threshold · λ_max``):
@@ -357,7 +359,7 @@ class ExcitationMonitor:
         ``False`` computes them in the closing step.
     """
 
-    def __init__(self, p: int, window: float = 1.0, rel_threshold: float = 1e-6, gain=None,
+    def __init__(self, p: int, window: float = 1.0, rel_threshold: float = DEFAULT_REL_THRESHOLD, gain=None,
                  background: bool = True, gamma_exact: bool = False):
         if not (isinstance(window, (int, float)) and math.isfinite(window) and window > 0):
             raise ValueError(f"excitation window must be a positive number of seconds, got {window!r}")
