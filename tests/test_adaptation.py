@@ -278,7 +278,7 @@ def test_non_finite_matrices_give_nan_extremes_not_a_hang():
     G = np.eye(5)
     G[2, 3] = G[3, 2] = np.nan
     st_ = np.zeros(1, dtype=GAIN_STATE)
-    lo, hi = gamma_extremes(G, np.zeros((2, 5)), st_, np.ones(5), 40)
+    lo, hi = gamma_extremes(G, np.zeros((2, 5)), st_, np.ones(5), 40, np.zeros((0, 5)))
     assert np.isnan(lo)
 
 
@@ -434,6 +434,55 @@ def test_symv_upper_reads_the_upper_triangle_only(seed, p):
     np.testing.assert_allclose(out, S @ v, rtol=0, atol=1e-12 * (np.abs(S).sum(axis=1).max() * np.abs(v).max()))
 
 
+@given(seed=st.integers(0, 2**31 - 1), p=st.one_of(st.integers(1, 40), st.integers(190, 200)),
+       steps=st.integers(1, 20), r=st.integers(1, 20), spread=st.sampled_from([1.0, 1e3, 1e6]),
+       kind=st.sampled_from(["random", "bottom", "dependent", "zero"]), deferred=st.booleans())
+def test_lanczos_extremes_with_more_directions_lie_in_the_spectrum(seed, p, steps, r, spread, kind, deferred):
+    """:func:`gamma_extremes` with directions ``B`` beside the Krylov vectors (the excitation window's): the
+    Rayleigh–Ritz values still lie inside Γ's spectrum, whatever ``B`` holds — random rows, rows that
+    contain Γ's lowest eigenvector (then λ_min is found to rounding), rows dependent on each other or
+    zero — and the vector for the next start comes back unit-norm."""
+    from lbdnn.adaptation.least_squares import GAIN_STATE, gamma_extremes
+
+    rng = np.random.default_rng(seed)
+    Q, _ = np.linalg.qr(rng.standard_normal((p, p)))
+    lam = np.sort(np.exp(rng.uniform(0.0, np.log(spread), p)) * 1e-3)
+    G = 0.5 * ((Q * lam) @ Q.T + ((Q * lam) @ Q.T).T)
+    Wt = rng.standard_normal((2, p)) * 1e-2 * np.sqrt(lam.min())
+    st_ = np.zeros(1, dtype=GAIN_STATE)
+    st_[0]["deferred"], st_[0]["inv_a"] = int(deferred), 1.0 / 0.99
+    Gamma = (G - Wt.T @ Wt) / 0.99 if deferred else G
+    ev, V = np.linalg.eigh(0.5 * (Gamma + Gamma.T))
+    B = rng.standard_normal((r, p))
+    if kind == "bottom":
+        B[0] = V[:, 0] * 3.0
+    elif kind == "dependent":
+        B[r // 2:] = B[: r - r // 2] * 2.0
+    elif kind == "zero":
+        B[:] = 0.0
+    x = rng.standard_normal(p)
+    lo, hi = gamma_extremes(G.copy(), Wt.copy(), st_.copy(), x, steps, B)
+    tol = 1e-10 * ev[-1]
+    assert ev[0] - tol <= lo <= hi <= ev[-1] + tol
+    if kind == "bottom":
+        assert abs(lo - ev[0]) <= 1e-9 * ev[-1]
+    assert np.linalg.norm(x) == pytest.approx(1.0, rel=1e-8)
+
+
+def test_dense_extremes_match_lapack():
+    """:func:`_dense_extremes` (the Ritz matrix's λ_min, λ_max and λ_min's vector), against ``eigh``."""
+    from lbdnn.adaptation.least_squares import _dense_extremes
+
+    rng = np.random.default_rng(2)
+    for d in (1, 2, 5, 31, 60):
+        A = rng.standard_normal((d, d))
+        H = A @ A.T * 1e-3 + np.diag(np.exp(rng.uniform(-12, 0, d)))
+        ev = np.linalg.eigvalsh(H)
+        lo, hi, s = _dense_extremes(H)
+        assert abs(lo - ev[0]) <= 1e-13 * ev[-1] and abs(hi - ev[-1]) <= 1e-13 * ev[-1]
+        assert np.linalg.norm(s) == pytest.approx(1.0) and np.linalg.norm(H @ s - lo * s) <= 1e-10 * ev[-1]
+
+
 @given(seed=st.integers(0, 2**31 - 1), p=st.one_of(st.integers(1, 60), st.integers(185, 215)),
        steps=st.integers(1, 50), spread=st.sampled_from([1.0, 1e2, 1e5]), deferred=st.booleans())
 def test_lanczos_extremes_lie_in_the_spectrum_and_are_exact_with_p_steps(seed, p, steps, spread, deferred):
@@ -454,7 +503,7 @@ def test_lanczos_extremes_lie_in_the_spectrum_and_are_exact_with_p_steps(seed, p
     Gamma = (G - Wt.T @ Wt) / 0.99 if deferred else G
     ev = np.linalg.eigvalsh(0.5 * (Gamma + Gamma.T))
     x = rng.standard_normal(p)
-    lo, hi = gamma_extremes(G.copy(), Wt.copy(), st_.copy(), x, steps)
+    lo, hi = gamma_extremes(G.copy(), Wt.copy(), st_.copy(), x, steps, np.zeros((0, p)))
     tol = 1e-10 * ev[-1]
     assert ev[0] - tol <= lo <= hi <= ev[-1] + tol
     if steps >= p:

@@ -238,7 +238,7 @@ def test_a_failing_decomposition_is_nan_not_a_traceback(monkeypatch):
     on the thread and in the step alike; the loop goes on."""
     import lbdnn.adaptation.diagnostics as diag
 
-    def broken(Z, rows, d, e, resolution):
+    def broken(Z, rows, d, e, resolution, directions):
         raise np.linalg.LinAlgError("did not converge")
 
     monkeypatch.setattr(diag, "window_tridiagonal", broken)

@@ -46,7 +46,7 @@ import numpy as np
 
 from ..jit import borrowed, kernel
 from ..watch import slot
-from .least_squares import matvec
+from .least_squares import WINDOW_DIRECTIONS, matvec
 from .pivoted_cholesky import gram_pivoted_cholesky
 from .tridiagonal import count_above, tridiagonal_extremes, tridiagonalize
 
@@ -78,18 +78,21 @@ def _window_values(Z: np.ndarray | None, rows: int, p: int, rel_threshold: float
     (a diagnostic must not stop the loop it watches)."""
     try:
         tri = _window_tridiagonal(Z, rows, p, LOW_RANK_RESOLUTION * rel_threshold)
+        directions = tri[6]
         values = _spectrum_values(tri, rel_threshold)
         if values is None:  # an eigenvalue within the low-rank part's resolution of the threshold: exactly
             tri = _window_tridiagonal(Z, rows, p, 0.0)
             values = _spectrum_values(tri, rel_threshold)
     except (np.linalg.LinAlgError, ValueError, ArithmeticError):
-        tri = (np.zeros(0), np.zeros(0), p, True, 0.0, 0.0)
+        tri = (np.zeros(0), np.zeros(0), p, True, 0.0, 0.0, np.zeros((0, p)))
+        directions = tri[6]
         values = (math.nan, math.nan, math.nan)
     lo, top, rank = values
-    out = {"excitation_min": float(lo), "excitation_max": float(top), "excitation_rank": rank, "spectrum": tri}
+    out = {"excitation_min": float(lo), "excitation_max": float(top), "excitation_rank": rank,
+           "spectrum": tri[:6]}
     if gamma_job is not None:
         try:
-            lo, hi = gamma_job()
+            lo, hi = gamma_job(directions)     # the window's leading directions join Γ's Lanczos subspace
         except (np.linalg.LinAlgError, ValueError, ArithmeticError):
             lo = hi = math.nan
         out["lambda_min_gamma"], out["lambda_max_gamma"] = float(lo), float(hi)
@@ -100,7 +103,7 @@ def _spectrum_values(tri, rel_threshold):
     """``(λ_min, λ_max, count above rel_threshold · λ_max)`` of a window from :func:`_window_tridiagonal`'s
     result, or None when the low-rank part cannot decide the count: an eigenvalue within its resolution
     ``trace S`` of the threshold."""
-    d, e, p, bad, top_lb, rest = tri
+    d, e, p, bad, top_lb, rest = tri[:6]
     q = -1 if bad else d.size
     if q < 0:
         return math.nan, math.nan, math.nan
@@ -119,14 +122,16 @@ def _spectrum_values(tri, rel_threshold):
 
 
 def _window_tridiagonal(Z: np.ndarray | None, rows: int, p: int, resolution: float) -> tuple:
-    """``(d, e, p, bad, top_lb, rest)``: the tridiagonal matrix of the window's ``ZᵀZ`` from
+    """``(d, e, p, bad, top_lb, rest, directions)``: the tridiagonal matrix of the window's ``ZᵀZ`` from
     :func:`window_tridiagonal` (``d`` of the size taken, 0 for an empty window), ``bad`` for non-finite
-    data, a lower bound of λ_max and the resolution ``trace S`` of the low-rank part (0: exact)."""
+    data, a lower bound of λ_max, the resolution ``trace S`` of the low-rank part (0: exact) and the
+    window's leading directions in θ (rows; none on the exact route)."""
     d, e = np.zeros(max(p, 1)), np.zeros(max(p, 1))
+    directions = np.empty((WINDOW_DIRECTIONS, max(p, 1)))
     if Z is None or rows == 0:
-        return d[:0], e[:0], p, False, 0.0, 0.0
-    q, top_lb, rest = window_tridiagonal(Z, rows, d, e, resolution)
-    return d[: max(q, 0)], e[: max(q - 1, 0)], p, q < 0, top_lb, rest
+        return d[:0], e[:0], p, False, 0.0, 0.0, directions[:0]
+    q, top_lb, rest, nd = window_tridiagonal(Z, rows, d, e, resolution, directions)
+    return d[: max(q, 0)], e[: max(q - 1, 0)], p, q < 0, top_lb, rest, directions[:nd, :p]
 
 
 def _full_spectrum(tridiagonal) -> np.ndarray:
@@ -160,11 +165,14 @@ def window_add(Z, rows, elapsed, H, dt, window):
 
 
 @kernel
-def window_tridiagonal(Z, rows, d, e, resolution):
+def window_tridiagonal(Z, rows, d, e, resolution, directions):
     """A tridiagonal matrix ``(d, e)`` whose eigenvalues are the nonzero ones of ``ZᵀZ`` (``Z``'s first
     ``rows`` rows) to within ``rest``, the other ``p − q`` lying in ``[0, rest]``.  Returns ``(q, top_lb,
-    rest)``: ``q`` the matrix's size (−1 for non-finite data), ``top_lb`` a lower bound of λ_max(ZᵀZ)
-    (0 when not computed), ``rest`` 0 when the eigenvalues are exact to rounding.
+    rest, nd)``: ``q`` the matrix's size (−1 for non-finite data), ``top_lb`` a lower bound of λ_max(ZᵀZ)
+    (0 when not computed), ``rest`` 0 when the eigenvalues are exact to rounding, and ``nd`` rows of
+    ``directions`` (up to its row count) written with the window's leading directions in θ: the factor's
+    first columns (in θ's coordinates ``Zᵀ`` times them when ``rows < p``), which span what the window
+    excited most (none on the exact route).
 
     The window's Gram matrix ``A`` (``ZᵀZ``, or the smaller ``ZZᵀ`` when ``rows < p``: the same nonzero
     eigenvalues; ``m = min(rows, p)``) is split by :func:`~lbdnn.adaptation.pivoted_cholesky.
@@ -182,20 +190,34 @@ def window_tridiagonal(Z, rows, d, e, resolution):
     L1t = np.empty((int(LOW_RANK_SHARE * m) if resolution > 0.0 else 0, m))
     k, rest = gram_pivoted_cholesky(X, L1t, np.empty(m), resolution)
     if k == -2:                               # a NaN or an infinity in the window (or squares past overflow)
-        return -1, 0.0, 0.0
+        return -1, 0.0, 0.0, 0
     if k < 0 or resolution <= 0.0:            # the whole Gram matrix, reduced
         A = np.empty((m, m))
         _gram_rows(X, A)
         tridiagonalize(A, d, e, np.zeros(m), np.zeros(m), np.empty(m))
-        return m, 0.0, 0.0
+        return m, 0.0, 0.0, 0
     if k == 0:
-        return 0, 0.0, rest
-    C = np.empty((k, k))
+        return 0, 0.0, rest, 0
     L1t = L1t[:k]
+    nd = min(k, directions.shape[0])
+    for c in range(nd):
+        out = directions[c]
+        if rows >= p:                         # the factor's rows are θ's coordinates
+            for q in range(p):
+                out[q] = L1t[c, q]
+        else:                                 # … or the window's rows': θ's are Zᵀ times them
+            for q in range(p):
+                out[q] = 0.0
+            for i in range(rows):
+                f = L1t[c, i]
+                zi = Zr[i]
+                for q in range(p):
+                    out[q] += f * zi[q]
+    C = np.empty((k, k))
     _gram_rows(L1t, C)                        # L₁ᵀL₁
     top_lb = _top_rayleigh_quotient(X, L1t, C)
     tridiagonalize(C, d, e, np.zeros(k), np.zeros(k), np.empty(k))
-    return k, top_lb, rest
+    return k, top_lb, rest, nd
 
 
 @kernel
@@ -415,15 +437,16 @@ class ExcitationMonitor:
         self._initial = dict(self._values)
 
     def _gamma_job(self):
-        """A function giving Γ's extremes as Γ is now (a snapshot: Γ may move on before it runs); the
-        Lanczos estimate leaves its vector in ``_ritz`` for the next window's (one window in flight)."""
+        """A function ``job(directions=None)`` giving Γ's extremes as Γ is now (a snapshot: Γ may move on before
+        it runs; ``directions``: the window's, for the Lanczos estimate's subspace); the Lanczos estimate
+        leaves its vector in ``_ritz`` for the next window's (one window in flight)."""
         scalar = getattr(self.gain, "_scalar0", None)
         if self.gain.updates == 0 and scalar is not None:      # Γ(0) = γ0 I: known spectrum
-            return lambda: (float(scalar), float(scalar))
+            return lambda directions=None: (float(scalar), float(scalar))
         if not self.gamma_exact:
             return self.gain.extremes_job(self._ritz)
         spectrum = self.gain.spectrum_job()
-        return lambda: (lambda ev: (ev[0], ev[-1]))(spectrum())
+        return lambda directions=None: (lambda ev: (ev[0], ev[-1]))(spectrum())
 
     @property
     def last_spectrum(self) -> np.ndarray | None:

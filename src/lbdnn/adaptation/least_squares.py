@@ -52,7 +52,7 @@ import numpy as np
 
 from ..jit import borrowed, compile_features, eager, kernel, scratch
 from ..watch import watched
-from .tridiagonal import tridiagonal_eigenvector, tridiagonal_extremes
+from .tridiagonal import tridiagonal_eigenvector, tridiagonal_extremes, tridiagonalize
 
 #: The gain's scalar state, one typed record (read and written by :func:`gain_step`).
 GAIN_STATE = np.dtype([
@@ -142,6 +142,42 @@ def matvec(A, v, out):
             s0 += a0[c] * v[c]
         out[r] = s0
         r += 1
+
+
+@kernel
+def cross_dots(Y, X, out):
+    """``out[c, r] = Y[c] · X[r]`` (``out = Y Xᵀ``): four rows of ``Y`` against two of ``X`` at a time, so that
+    ``Y`` (a few rows) stays in cache while ``X`` streams through once — the products of a matrix with a
+    block of vectors for the price of about one pass over it."""
+    Y, X, out = borrowed((Y, X, out))
+    b, length = Y.shape
+    m = X.shape[0]
+    for a in range(0, b, 4):           # rows past the end repeat the last one (the same numbers)
+        a1, a2, a3 = min(a + 1, b - 1), min(a + 2, b - 1), min(a + 3, b - 1)
+        y0, y1, y2, y3 = Y[a], Y[a1], Y[a2], Y[a3]
+        for r in range(0, m, 2):
+            r1 = min(r + 1, m - 1)
+            u, w = X[r], X[r1]
+            s00 = s01 = s10 = s11 = s20 = s21 = s30 = s31 = 0.0
+            for q in range(length):
+                u0, u1 = u[q], w[q]
+                v0, v1, v2, v3 = y0[q], y1[q], y2[q], y3[q]
+                s00 += v0 * u0
+                s01 += v0 * u1
+                s10 += v1 * u0
+                s11 += v1 * u1
+                s20 += v2 * u0
+                s21 += v2 * u1
+                s30 += v3 * u0
+                s31 += v3 * u1
+            out[a, r] = s00
+            out[a, r1] = s01
+            out[a1, r] = s10
+            out[a1, r1] = s11
+            out[a2, r] = s20
+            out[a2, r1] = s21
+            out[a3, r] = s30
+            out[a3, r1] = s31
 
 
 #: ``Γ v``: Γ is stored full and symmetric, so its product is the plain row-by-row one
@@ -745,27 +781,37 @@ def gamma_spectrum(G, Wt, st):
     return np.linalg.eigvalsh(G)
 
 
-#: Lanczos steps of :func:`gamma_extremes` (at most p): with the previous window's vector as the start, the
-#: estimates were within 0.4 % (p = 157), 5e-9 (UUV, p = 221) and 2.8 % (p = 1062) of the exact λ_min(Γ)
-#: and 1e-3 of λ_max(Γ) in every window of 100 s composite runs (docs/diagnostics.md), for 40 O(p²)
-#: products per window instead of an O(p³) eigvalsh.
+#: Lanczos steps of :func:`gamma_extremes` (at most p) from the previous window's vector alone: the estimates
+#: were within 0.4 % (p = 157), 5e-9 (UUV, p = 221) and 2.8 % (p = 1062) of the exact λ_min(Γ) and 1e-3 of
+#: λ_max(Γ) in every window of 100 s composite runs (docs/diagnostics.md), for 40 O(p²) products per
+#: window instead of an O(p³) eigvalsh.
 LANCZOS_STEPS = 40
+#: Lanczos steps when the excitation window's directions join the subspace (``B`` of :func:`gamma_extremes`):
+#: Γ's lowest eigenvectors are the directions the regressor excited most, which a window's leading
+#: directions come close to — with 15 steps and them, λ_min(Γ) came out 10× closer than with 40 steps alone
+#: on a recorded two-link run (docs/diagnostics.md)
+LANCZOS_STEPS_WITH_DIRECTIONS = 15
+#: at most this many of the window's directions (its leading pivots' columns)
+WINDOW_DIRECTIONS = 16
 
 
 @kernel
-def gamma_extremes(G, Wt, st, x, steps):
-    """Ritz estimates ``(θ_min, θ_max)`` of Γ's extreme eigenvalues from its storage (overwritten) by
-    ``steps`` Lanczos steps with full reorthogonalization (the three-term recurrence, then one pass of
-    classical Gram–Schmidt against every vector: ‖QᵀQ − I‖ ≈ 1e-15 after 150 steps), started from ``x``.
+def gamma_extremes(G, Wt, st, x, steps, B):
+    """Ritz estimates ``(θ_min, θ_max)`` of Γ's extreme eigenvalues from its storage (overwritten): the
+    Rayleigh–Ritz values of Γ on ``steps`` Lanczos vectors from ``x`` (full reorthogonalization: the
+    three-term recurrence, then one pass of classical Gram–Schmidt against every vector; ‖QᵀQ − I‖ ≈ 1e-15
+    after 150 steps) together with the rows of ``B`` (r × p, r ≥ 0: more directions, e.g. those an
+    excitation window excited; their products with Γ in one pass over it).
 
-    A Ritz value lies inside the spectrum: ``θ_min ≥ λ_min(Γ)`` and ``θ_max ≤ λ_max(Γ)`` (``θ_max`` is the
-    larger of the top Ritz value and the step's power estimate ``norm_est``, both lower bounds; with
-    ``steps ≥ p``, or an invariant subspace reached, they are the exact extremes up to rounding).  ``x``
-    receives the Ritz vector of ``θ_min``: passed to the next call (Γ moves little between windows), it
-    makes that call start near Γ's lowest eigenvector, which a cold start resolves slowly (λ_min(Γ) sits
-    close to 0 against a spread of κ0)."""
+    A Ritz value lies inside the spectrum, whatever the subspace: ``θ_min ≥ λ_min(Γ)`` and ``θ_max ≤
+    λ_max(Γ)`` (``θ_max`` is the larger of the top Ritz value and the step's power estimate ``norm_est``,
+    both lower bounds; with ``steps ≥ p``, or an invariant subspace reached, they are the exact extremes up
+    to rounding).  ``x`` receives the Ritz vector of ``θ_min``: passed to the next call (Γ moves little
+    between windows), it makes that call start near Γ's lowest eigenvector, which a cold start resolves
+    slowly (λ_min(Γ) sits close to 0 against a spread of κ0)."""
     p = G.shape[0]
-    upper = p >= SYMV_UPPER_FROM
+    r = B.shape[0]
+    upper = p >= SYMV_UPPER_FROM and r == 0
     if upper:
         materialize(G, Wt, st)          # the lower triangle is not read: no mirror (0.5 ms at p = 1062)
     else:
@@ -774,7 +820,7 @@ def gamma_extremes(G, Wt, st, x, steps):
     Q = np.zeros((k, p))
     alpha = np.zeros(k)
     beta = np.zeros(k)
-    c = np.zeros(k)
+    c = np.zeros(max(k, r))
     w = np.empty(p)
     nrm = math.sqrt(np.dot(x, x))
     if not (nrm > 0.0 and math.isfinite(nrm)):
@@ -783,15 +829,132 @@ def gamma_extremes(G, Wt, st, x, steps):
     for q in range(p):
         Q[0, q] = x[q] / nrm
     m = _lanczos(G, Q, alpha, beta, c, w, upper)
-    lo, hi = tridiagonal_extremes(alpha, beta, m)
-    s = np.empty(m)
-    tridiagonal_eigenvector(alpha, beta, m, lo, s)
+    D = np.empty((r, p))
+    nd = _orthonormal_rest(Q[:m], B, D, c)
+    if nd == 0:
+        lo, hi = tridiagonal_extremes(alpha, beta, m)
+        s = np.empty(m)
+        tridiagonal_eigenvector(alpha, beta, m, lo, s)
+    else:
+        H = _ritz_matrix(G, Q[:m], alpha, beta, D[:nd])
+        lo, hi, s = _dense_extremes(H)
     for q in range(p):
         acc = 0.0
         for j in range(m):
             acc += Q[j, q] * s[j]
+        for j in range(nd):
+            acc += D[j, q] * s[m + j]
         x[q] = acc
     return lo, max(hi, st[0]["norm_est"])   # the step's power estimate: another lower bound of λ_max
+
+
+@kernel
+def _orthonormal_rest(Q, B, D, c):
+    """``B``'s rows made orthonormal to ``Q``'s (orthonormal) rows and to each other, into ``D``'s first rows
+    (Gram–Schmidt, twice; a row that has (almost) nothing left is dropped); returns how many."""
+    nd = 0
+    for i in range(B.shape[0]):
+        v = D[nd]
+        v[:] = B[i]
+        n0 = math.sqrt(np.dot(v, v))
+        if not (n0 > 0.0 and math.isfinite(n0)):
+            continue
+        for _ in range(2):
+            for basis in (Q, D[:nd]):
+                if basis.shape[0]:
+                    cb = c[: basis.shape[0]]
+                    matvec(basis, v, cb)
+                    for j in range(basis.shape[0]):
+                        bj, cj = basis[j], cb[j]
+                        for q in range(v.shape[0]):
+                            v[q] -= cj * bj[q]
+        n1 = math.sqrt(np.dot(v, v))
+        if not n1 > 1e-6 * n0:
+            continue
+        for q in range(v.shape[0]):
+            v[q] /= n1
+        nd += 1
+    return nd
+
+
+@kernel
+def _ritz_matrix(G, Q, alpha, beta, D):
+    """``[Q; D] Γ [Q; D]ᵀ`` for the Lanczos vectors ``Q`` (their block is the tridiagonal ``(alpha, beta)``)
+    and further orthonormal rows ``D``: Γ's products with ``D`` in one pass over Γ (:func:`cross_dots`)."""
+    m, nd = Q.shape[0], D.shape[0]
+    p = G.shape[0]
+    GD = np.empty((nd, p))
+    cross_dots(D, G, GD)                # GD[c] = Γ D[c] (Γ symmetric: the rows' dots are the products)
+    H = np.zeros((m + nd, m + nd))
+    for j in range(m):
+        H[j, j] = alpha[j]
+        if j + 1 < m:
+            H[j, j + 1] = H[j + 1, j] = beta[j]
+    QGD = np.empty((nd, m))
+    cross_dots(GD, Q, QGD)
+    DGD = np.empty((nd, nd))
+    cross_dots(GD, D, DGD)
+    for a in range(nd):
+        for j in range(m):
+            H[j, m + a] = H[m + a, j] = QGD[a, j]
+        for b in range(nd):
+            H[m + a, m + b] = 0.5 * (DGD[a, b] + DGD[b, a])
+    return H
+
+
+@kernel
+def _dense_extremes(H):
+    """``(λ_min, λ_max, s)`` of the small symmetric ``H``: its tridiagonal form's extremes by Sturm bisection,
+    and ``s`` a unit eigenvector of λ_min by two steps of inverse iteration on ``H`` itself (Gaussian
+    elimination with partial pivoting; a vanishing pivot — λ_min is an eigenvalue — becomes ``ε‖H‖``)."""
+    d = H.shape[0]
+    dd = np.empty(d)
+    ee = np.zeros(d)
+    tridiagonalize(H.copy(), dd, ee, np.zeros(d), np.zeros(d), np.empty(d))
+    lo, hi = tridiagonal_extremes(dd, ee, d)
+    A = H.copy()
+    norm = 0.0
+    for i in range(d):
+        A[i, i] -= lo
+        for j in range(d):
+            norm = max(norm, abs(H[i, j]))
+    tiny = 2.220446049250313e-16 * max(norm, 1e-300)
+    piv = np.empty(d, dtype=np.int64)
+    for i in range(d):                  # LU with partial pivoting, in place
+        best = i
+        for j in range(i + 1, d):
+            if abs(A[j, i]) > abs(A[best, i]):
+                best = j
+        piv[i] = best
+        if best != i:
+            for j in range(d):
+                A[i, j], A[best, j] = A[best, j], A[i, j]
+        if abs(A[i, i]) < tiny:
+            A[i, i] = tiny
+        for j in range(i + 1, d):
+            f = A[j, i] / A[i, i]
+            A[j, i] = f
+            for q in range(i + 1, d):
+                A[j, q] -= f * A[i, q]
+    s = np.ones(d)
+    for _ in range(2):
+        for i in range(d):              # the row exchanges, in order; then L (unit diagonal), then U
+            if piv[i] != i:
+                s[i], s[piv[i]] = s[piv[i]], s[i]
+        for i in range(d):
+            acc = s[i]
+            for j in range(i):
+                acc -= A[i, j] * s[j]
+            s[i] = acc
+        for i in range(d - 1, -1, -1):
+            acc = s[i]
+            for j in range(i + 1, d):
+                acc -= A[i, j] * s[j]
+            s[i] = acc / A[i, i]
+        nrm = math.sqrt(np.dot(s, s))
+        for i in range(d):
+            s[i] /= nrm
+    return lo, hi, s
 
 
 @kernel
@@ -975,11 +1138,20 @@ class LeastSquaresGain:
         return lambda: gamma_spectrum(G, Wt, st)
 
     def extremes_job(self, x: np.ndarray, steps: int = LANCZOS_STEPS):
-        """A function returning estimates ``(θ_min, θ_max)`` of Γ's extreme eigenvalues as Γ is now
-        (:func:`gamma_extremes`: ``steps`` Lanczos steps from ``x``, which receives the next start): Γ's
-        storage is copied here (O(p²)), the O(steps · p²) work runs when the function does."""
+        """A function ``job(directions=None)`` returning estimates ``(θ_min, θ_max)`` of Γ's extreme
+        eigenvalues as Γ is now (:func:`gamma_extremes`: ``steps`` Lanczos steps from ``x``, which receives
+        the next start; given ``directions`` (r × p, r ≥ 1), :data:`LANCZOS_STEPS_WITH_DIRECTIONS` steps
+        and those rows): Γ's storage is copied here (O(p²)), the O(steps · p²) work runs when the
+        function does."""
         G, Wt, st = self._G.copy(), self._Wt.copy(), self.state.copy()
-        return lambda: gamma_extremes(G, Wt, st, x, steps)
+
+        def job(directions=None):
+            if directions is None or len(directions) == 0:
+                return gamma_extremes(G, Wt, st, x, steps, np.zeros((0, G.shape[0])))
+            return gamma_extremes(G, Wt, st, x, min(steps, LANCZOS_STEPS_WITH_DIRECTIONS),
+                                  np.ascontiguousarray(directions, dtype=float))
+
+        return job
 
     def diagnostics(self) -> dict:
         st = self.state.item(0)   # one read of the record (logged every step)
@@ -1060,6 +1232,7 @@ class EulerGain(LeastSquaresGain):
         return lambda: ev
 
     def extremes_job(self, x: np.ndarray, steps: int = LANCZOS_STEPS):
-        """Γ's exact extremes, which this gain's step computed (``x`` and ``steps`` are not needed)."""
+        """Γ's exact extremes, which this gain's step computed (``x``, ``steps`` and the job's ``directions``
+        are not needed)."""
         ev = self._ev.copy()
-        return lambda: (ev[0], ev[-1])
+        return lambda directions=None: (ev[0], ev[-1])

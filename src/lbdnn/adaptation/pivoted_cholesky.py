@@ -20,6 +20,7 @@ import math
 import numpy as np
 
 from ..jit import borrowed, kernel
+from .least_squares import cross_dots
 
 
 #: candidate pivots whose rows of ``A`` one pass over ``X`` forms (each pass reads all of ``X``; the dot
@@ -76,7 +77,7 @@ def gram_pivoted_cholesky(X, Lt, d, rel_tol):
         nc = _largest(d, cand)
         for c in range(nc):
             Y[c] = X[cand[c]]
-        _cross_dots(Y[:nc], X, R[:nc])          # R[c] = row cand[c] of A
+        cross_dots(Y[:nc], X, R[:nc])          # R[c] = row cand[c] of A
         while True:
             best = -1
             for c in range(nc):
@@ -168,38 +169,3 @@ def _step(Lt, i, row, piv, d):
         d[r] -= v * v
     col[piv] = lii
     d[piv] = 0.0
-
-
-@kernel
-def _cross_dots(Y, X, out):
-    """``out[c, r] = Y[c] · X[r]``: four rows of ``Y`` against two of ``X`` at a time (``Y`` stays in cache
-    while ``X`` streams through once)."""
-    Y, X, out = borrowed((Y, X, out))
-    b, length = Y.shape
-    m = X.shape[0]
-    for a in range(0, b, 4):           # rows past the end repeat the last one (the same numbers)
-        a1, a2, a3 = min(a + 1, b - 1), min(a + 2, b - 1), min(a + 3, b - 1)
-        y0, y1, y2, y3 = Y[a], Y[a1], Y[a2], Y[a3]
-        for r in range(0, m, 2):
-            r1 = min(r + 1, m - 1)
-            u, w = X[r], X[r1]
-            s00 = s01 = s10 = s11 = s20 = s21 = s30 = s31 = 0.0
-            for q in range(length):
-                u0, u1 = u[q], w[q]
-                v0, v1, v2, v3 = y0[q], y1[q], y2[q], y3[q]
-                s00 += v0 * u0
-                s01 += v0 * u1
-                s10 += v1 * u0
-                s11 += v1 * u1
-                s20 += v2 * u0
-                s21 += v2 * u1
-                s30 += v3 * u0
-                s31 += v3 * u1
-            out[a, r] = s00
-            out[a, r1] = s01
-            out[a1, r] = s10
-            out[a1, r1] = s11
-            out[a2, r] = s20
-            out[a2, r1] = s21
-            out[a3, r] = s30
-            out[a3, r1] = s31
