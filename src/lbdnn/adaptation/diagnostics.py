@@ -16,8 +16,9 @@ online, cheaply:
   over the rows, not the O(p³) of a whole decomposition, which only windows of high rank get), reduces
   that part to tridiagonal form and reads off its extreme eigenvalues and how many exceed the threshold
   by Sturm counts (:mod:`lbdnn.adaptation.tridiagonal`; λ_max to rounding, the count exact, λ_min given
-  as 0 when below the resolution) and, when it watches a least-squares gain, Γ's extreme eigenvalues, estimated by 40 Lanczos steps warm-started from the previous
-  window's vector (:meth:`LeastSquaresGain.extremes_job`; O(p²) per step of it, no O(p³)
+  as 0 when below the resolution) and, when it watches a least-squares gain, Γ's extreme eigenvalues,
+  estimated by Rayleigh–Ritz on 15 Lanczos vectors warm-started from the previous window's vector and
+  the window's leading directions (:meth:`LeastSquaresGain.extremes_job`; O(p²) per vector, no O(p³)
   decomposition — ``gamma_exact=True`` computes them exactly with ``eigvalsh``); it then
   starts a new window (on a diagnostics thread, off the control step: ``background``).
   Between windows the last values are held, so every logged sample has a value
@@ -364,7 +365,8 @@ class ExcitationMonitor:
         Also report λ_min(Γ), λ_max(Γ) of this gain at each window end.
     gamma_exact : bool
         Compute them exactly (``eigvalsh``, O(p³): ≈ 150 ms at p = 1062) instead of the default Lanczos
-        estimates (:func:`~lbdnn.adaptation.least_squares.gamma_extremes`, 40 products with Γ, ≈ 10 ms there).
+        estimates (:func:`~lbdnn.adaptation.least_squares.gamma_extremes`, 15 products with Γ and the
+        window's directions, ≈ 10 ms there).
     background : bool
         Compute each closed window's decompositions on a diagnostics thread, not in the control step
         that closes the window.  The step then only hands over the window's rows and a copy of Γ;
