@@ -47,7 +47,7 @@ import numpy as np
 
 from ..jit import borrowed, kernel
 from ..watch import slot
-from .least_squares import WINDOW_DIRECTIONS, matvec
+from .least_squares import WINDOW_DIRECTIONS, dots_4x2, matvec
 from .pivoted_cholesky import gram_pivoted_cholesky
 from .tridiagonal import count_above, tridiagonal_extremes, tridiagonalize
 
@@ -282,25 +282,12 @@ def window_gram(Zr, A):
 def _gram_rows(X, A):
     """``A = XXᵀ`` for :func:`window_gram` (``X`` row-major)."""
     X, A = borrowed((X, A))    # owned by the caller: the row views below count no references
-    k, length = X.shape
+    k = X.shape[0]
     for a in range(0, k, 4):                 # rows past the end repeat the last one (the same numbers)
         a1, a2, a3 = min(a + 1, k - 1), min(a + 2, k - 1), min(a + 3, k - 1)
-        x0, x1, x2, x3 = X[a], X[a1], X[a2], X[a3]
         for b in range(a, k, 2):             # from a: the block's own pairs too, both ways
             b1 = min(b + 1, k - 1)
-            y0, y1 = X[b], X[b1]
-            s00 = s01 = s10 = s11 = s20 = s21 = s30 = s31 = 0.0
-            for q in range(length):
-                u0, u1 = y0[q], y1[q]
-                v0, v1, v2, v3 = x0[q], x1[q], x2[q], x3[q]
-                s00 += v0 * u0
-                s01 += v0 * u1
-                s10 += v1 * u0
-                s11 += v1 * u1
-                s20 += v2 * u0
-                s21 += v2 * u1
-                s30 += v3 * u0
-                s31 += v3 * u1
+            s00, s01, s10, s11, s20, s21, s30, s31 = dots_4x2(X[a], X[a1], X[a2], X[a3], X[b], X[b1])
             A[a, b] = A[b, a] = s00
             A[a, b1] = A[b1, a] = s01
             A[a1, b] = A[b, a1] = s10

@@ -145,39 +145,38 @@ def matvec(A, v, out):
 
 
 @kernel
+def dots_4x2(y0, y1, y2, y3, u, w):
+    """``(y0·u, y0·w, y1·u, y1·w, y2·u, y2·w, y3·u, y3·w)`` in one sweep: each load of ``u``, ``w`` serves four
+    dots and each of ``y0 … y3`` two, eight chains of additions at once."""
+    s00 = s01 = s10 = s11 = s20 = s21 = s30 = s31 = 0.0   # (the callers' rows: views of borrowed arrays)
+    for q in range(u.shape[0]):
+        u0, u1 = u[q], w[q]
+        v0, v1, v2, v3 = y0[q], y1[q], y2[q], y3[q]
+        s00 += v0 * u0
+        s01 += v0 * u1
+        s10 += v1 * u0
+        s11 += v1 * u1
+        s20 += v2 * u0
+        s21 += v2 * u1
+        s30 += v3 * u0
+        s31 += v3 * u1
+    return s00, s01, s10, s11, s20, s21, s30, s31
+
+
+@kernel
 def cross_dots(Y, X, out):
-    """``out[c, r] = Y[c] · X[r]`` (``out = Y Xᵀ``): four rows of ``Y`` against two of ``X`` at a time, so that
-    ``Y`` (a few rows) stays in cache while ``X`` streams through once — the products of a matrix with a
-    block of vectors for the price of about one pass over it."""
+    """``out[c, r] = Y[c] · X[r]`` (``out = Y Xᵀ``): four rows of ``Y`` against two of ``X`` at a time
+    (:func:`dots_4x2`), so that ``Y`` (a few rows) stays in cache while ``X`` streams through once — the
+    products of a matrix with a block of vectors for the price of about one pass over it."""
     Y, X, out = borrowed((Y, X, out))
-    b, length = Y.shape
+    b = Y.shape[0]
     m = X.shape[0]
     for a in range(0, b, 4):           # rows past the end repeat the last one (the same numbers)
         a1, a2, a3 = min(a + 1, b - 1), min(a + 2, b - 1), min(a + 3, b - 1)
-        y0, y1, y2, y3 = Y[a], Y[a1], Y[a2], Y[a3]
         for r in range(0, m, 2):
             r1 = min(r + 1, m - 1)
-            u, w = X[r], X[r1]
-            s00 = s01 = s10 = s11 = s20 = s21 = s30 = s31 = 0.0
-            for q in range(length):
-                u0, u1 = u[q], w[q]
-                v0, v1, v2, v3 = y0[q], y1[q], y2[q], y3[q]
-                s00 += v0 * u0
-                s01 += v0 * u1
-                s10 += v1 * u0
-                s11 += v1 * u1
-                s20 += v2 * u0
-                s21 += v2 * u1
-                s30 += v3 * u0
-                s31 += v3 * u1
-            out[a, r] = s00
-            out[a, r1] = s01
-            out[a1, r] = s10
-            out[a1, r1] = s11
-            out[a2, r] = s20
-            out[a2, r1] = s21
-            out[a3, r] = s30
-            out[a3, r1] = s31
+            (out[a, r], out[a, r1], out[a1, r], out[a1, r1],
+             out[a2, r], out[a2, r1], out[a3, r], out[a3, r1]) = dots_4x2(Y[a], Y[a1], Y[a2], Y[a3], X[r], X[r1])
 
 
 #: ``Γ v``: Γ is stored full and symmetric, so its product is the plain row-by-row one
