@@ -12,7 +12,7 @@ online, cheaply:
   splits ``W = ZᵀZ`` (through the smaller Gram matrix ``ZZᵀ`` when the window holds fewer than ``p``
   rows: the same nonzero eigenvalues) into its part of low rank and a rest below a hundredth of the
   rank threshold by a pivoted Cholesky factorization (:func:`window_tridiagonal`: a smooth trajectory
-  excites some 15–45 of p = 157 directions above that level, so this takes O(p k²) and a few passes
+  excites some 20–70 of p = 157 directions above that level, so this takes O(p k²) and a few passes
   over the rows, not the O(p³) of a whole decomposition, which only windows of high rank get), reduces
   that part to tridiagonal form and reads off its extreme eigenvalues and how many exceed the threshold
   by Sturm counts (:mod:`lbdnn.adaptation.tridiagonal`; λ_max to rounding, the count exact, λ_min given
@@ -60,7 +60,8 @@ DEFAULT_REL_THRESHOLD = 1e-6
 #: most ``rel_threshold · λ_max``):
 #: fine enough that the count above the threshold is exact but where an eigenvalue lies within
 #: ``trace S`` of it (then the whole ``W`` is reduced), coarse enough that a noisy window, whose
-#: eigenvalues reach down to rounding level, is of low rank at it (30–45 of p = 157 pivots).
+#: eigenvalues reach down to rounding level, is of low rank at it (27–69 of p = 157 pivots, median 44,
+#: on the two-link's paper preset).
 LOW_RANK_RESOLUTION = 1e-2
 #: at most this share of ``m`` pivots before the window counts as not of low rank and its whole Gram
 #: matrix is formed and reduced instead
