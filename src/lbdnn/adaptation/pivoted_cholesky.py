@@ -67,9 +67,9 @@ def gram_pivoted_cholesky(X, Lt, d, rel_tol):
     cand = np.empty(BLOCK, dtype=np.int64)
     history = np.empty(kmax + 1)                 # trace S after each pivot
     k = 0
-    while True:
-        rest, top = _remaining(d)
-        history[k] = rest
+    rest, top = _remaining(d)
+    history[0] = rest
+    while True:                                  # (rest, top) are those of d as it stands
         if rest <= tol or top <= 0.0:
             return k, rest
         if k == kmax or _hopeless(history, k, tol, kmax):
@@ -90,10 +90,8 @@ def gram_pivoted_cholesky(X, Lt, d, rel_tol):
             k += 1
             rest, top = _remaining(d)
             history[k] = rest
-            if rest <= tol or top <= 0.0:
-                return k, rest
-            if k == kmax:
-                return -1, rest
+            if rest <= tol or top <= 0.0 or k == kmax:
+                break                            # the checks above decide
 
 
 #: pivots before :func:`_hopeless` judges the decay of ``trace S``
