@@ -281,15 +281,16 @@ def _child_windows():
 @settings(max_examples=40, deadline=None)
 @given(st.integers(1, 9), st.integers(1, 9), st.integers(0, 2 ** 31 - 1))
 def test_the_window_gram_is_the_smaller_product_exactly_symmetric(rows, p, seed):
-    """``window_gram`` (our loops: no BLAS thread pool beside the control loop) is ``ZᵀZ`` or ``ZZᵀ``, the
-    smaller, to rounding and exactly symmetric — odd sizes (a row paired with itself) included."""
-    from lbdnn.adaptation.diagnostics import window_gram
+    """``gram_matrix`` of ``gram_rows_of`` (our loops: no BLAS thread pool beside the control loop) is ``ZᵀZ``
+    or ``ZZᵀ``, the smaller, to rounding and exactly symmetric — odd sizes (a row paired with itself)
+    included."""
+    from lbdnn.adaptation.diagnostics import gram_matrix, gram_rows_of
 
     rows, p = 3 * rows + seed % 3, 2 * p + seed % 2
     Z = np.random.default_rng(seed).standard_normal((rows + 4, p))
     Zr = Z[:rows]
     want = Zr.T @ Zr if rows >= p else Zr @ Zr.T
     A = np.full(want.shape, np.nan)
-    window_gram(Zr, A)
+    gram_matrix(gram_rows_of(Zr), A)
     assert np.array_equal(A, A.T)
     np.testing.assert_allclose(A, want, rtol=1e-12, atol=1e-12 * np.abs(want).max())

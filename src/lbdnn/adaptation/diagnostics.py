@@ -188,14 +188,14 @@ def window_tridiagonal(Z, rows, d, e, resolution, directions):
     p = Z.shape[1]
     Zr = Z[:rows]
     m = min(rows, p)
-    X = np.ascontiguousarray(Zr.T) if rows >= p else Zr     # A = XXᵀ, the smaller Gram matrix
+    X = gram_rows_of(Zr)                      # A = XXᵀ, the smaller Gram matrix
     L1t = np.empty((int(LOW_RANK_SHARE * m) if resolution > 0.0 else 0, m))
     k, rest = gram_pivoted_cholesky(X, L1t, np.empty(m), resolution)
     if k == -2:                               # a NaN or an infinity in the window (or squares past overflow)
         return -1, 0.0, 0.0, 0
     if k < 0 or resolution <= 0.0:            # the whole Gram matrix, reduced
         A = np.empty((m, m))
-        _gram_rows(X, A)
+        gram_matrix(X, A)
         tridiagonalize(A, d, e, np.zeros(m), np.zeros(m), np.empty(m))
         return m, 0.0, 0.0, 0
     if k == 0:
@@ -216,7 +216,7 @@ def window_tridiagonal(Z, rows, d, e, resolution, directions):
                 for q in range(p):
                     out[q] += f * zi[q]
     C = np.empty((k, k))
-    _gram_rows(L1t, C)                        # L₁ᵀL₁
+    gram_matrix(L1t, C)                       # L₁ᵀL₁
     top_lb = _top_rayleigh_quotient(X, L1t, C)
     tridiagonalize(C, d, e, np.zeros(k), np.zeros(k), np.empty(k))
     return k, top_lb, rest, nd
@@ -266,22 +266,23 @@ def _top_rayleigh_quotient(X, L1t, C):
 
 
 @kernel
-def window_gram(Zr, A):
-    """``A = ZrᵀZr`` (``Zr`` with at least as many rows as columns) or else ``ZrZrᵀ``: the dot products of
-    the rows of ``Zrᵀ`` (copied row-major) or of ``Zr``, four rows against two at a time, exactly symmetric.
+def gram_rows_of(Zr):
+    """The rows whose dot products make ``Zr``'s smaller Gram matrix: those of ``Zrᵀ`` (copied row-major)
+    when ``Zr`` has at least as many rows as columns, else ``Zr``'s own."""
+    m, p = Zr.shape
+    return np.ascontiguousarray(Zr.T) if m >= p else Zr
+
+
+@kernel
+def gram_matrix(X, A):
+    """``A = XXᵀ`` (``X`` row-major; the window's :func:`gram_rows_of`, or ``L₁ᵀ``), four rows against two at a
+    time (:func:`~lbdnn.adaptation.least_squares.dots_4x2`), exactly symmetric.
 
     Our loops, not BLAS: numba calls the BLAS that SciPy bundles, loads it at its first call — after any
     thread limit the caller set — and that BLAS then ran the product on its own threads, which took the
     control loop's core: the step after each window close waited 1 ms (measured, two-link 5×5).  As fast
     as one BLAS thread here (0.17 ms at 200 × 157; 1.5 against 1.3 ms at 200 × 1062; 0.8 ms at the UUV's
     600 × 221, where two rows against two took 1.0)."""
-    m, p = Zr.shape
-    _gram_rows(np.ascontiguousarray(Zr.T) if m >= p else Zr, A)
-
-
-@kernel
-def _gram_rows(X, A):
-    """``A = XXᵀ`` for :func:`window_gram` (``X`` row-major)."""
     X, A = borrowed((X, A))    # owned by the caller: the row views below count no references
     k = X.shape[0]
     for a in range(0, k, 4):                 # rows past the end repeat the last one (the same numbers)
@@ -363,7 +364,7 @@ class ExcitationMonitor:
         run (:meth:`settle`) so that it is the same as with ``background=False``, bit for bit.  At most
         one window is in flight: a step that closes a window while the previous one is still being
         decomposed waits for it.  The decompositions are compiled, run without Python's interpreter
-        lock and on no thread but this one (no BLAS: :func:`window_gram`), so the control loop is not held
+        lock and on no thread but this one (no BLAS: :func:`gram_matrix`), so the control loop is not held
         up by them.  Measured on a 2-vCPU machine (two-link 5×5, a 3,000-sample run replayed through
         ``step()``): the 99.9th-percentile step 83–91 µs instead of 1.1 ms, the mean 27 instead of 35 µs,
         the median unchanged; on an earlier day at p = 1062, a 10 s run 0.9–1.0 s instead of 1.57 s, its
@@ -449,7 +450,7 @@ class ExcitationMonitor:
         """Add ``dt · HᵀH`` (``H = Φ'``, n×p) to the window; close it when it is full. True if it closed.
 
         ``W = Σ dt HᵀH = ZᵀZ`` with ``Z`` the stacked rows ``√dt · H``: the step only stores those
-        ``n`` rows (O(n p)); the products are formed once per window (:func:`window_gram`).
+        ``n`` rows (O(n p)); the products are formed once per window (:func:`window_tridiagonal`).
         """
         self._rows, self._elapsed, full = window_add(self.room(H.shape[0], dt), self._rows, self._elapsed,
                                                      np.ascontiguousarray(H, dtype=float), float(dt), self.window)
