@@ -434,7 +434,7 @@ def test_symv_upper_reads_the_upper_triangle_only(seed, p):
     np.testing.assert_allclose(out, S @ v, rtol=0, atol=1e-12 * (np.abs(S).sum(axis=1).max() * np.abs(v).max()))
 
 
-@given(seed=st.integers(0, 2**31 - 1), p=st.one_of(st.integers(1, 40), st.integers(190, 200)),
+@given(seed=st.integers(0, 2**31 - 1), p=st.one_of(st.integers(1, 40), st.integers(445, 455)),
        steps=st.integers(1, 20), r=st.integers(1, 20), spread=st.sampled_from([1.0, 1e3, 1e6]),
        kind=st.sampled_from(["random", "bottom", "dependent", "zero"]), deferred=st.booleans())
 def test_lanczos_extremes_with_more_directions_lie_in_the_spectrum(seed, p, steps, r, spread, kind, deferred):
@@ -469,6 +469,35 @@ def test_lanczos_extremes_with_more_directions_lie_in_the_spectrum(seed, p, step
     assert np.linalg.norm(x) == pytest.approx(1.0, rel=1e-8)
 
 
+@given(seed=st.integers(0, 2**31 - 1), m=st.integers(1, 40), kind=st.sampled_from(["dense", "banded", "tiny tail"]))
+def test_reflect_back_gives_the_reduction_s_orthogonal_q(seed, m, kind):
+    """The reflectors :func:`tridiagonalize` leaves in ``A`` make an orthogonal ``Q`` (:func:`reflect_back` of
+    the unit vectors) with ``QᵀAQ = T`` — also where steps reflect nothing (a banded ``A``: rows already
+    tridiagonal) or a row's tail is far below its first entry (a reflector ``v ≈ e₁``, ``τ ≈ 2``)."""
+    from lbdnn.adaptation.tridiagonal import reflect_back, tridiagonalize
+
+    rng = np.random.default_rng(seed)
+    A = rng.standard_normal((m, m))
+    A = A + A.T
+    if kind == "banded":
+        A[np.abs(np.subtract.outer(np.arange(m), np.arange(m))) > 1 + int(rng.integers(0, 3))] = 0.0
+    elif kind == "tiny tail":
+        A[np.abs(np.subtract.outer(np.arange(m), np.arange(m))) > 1] *= 1e-9
+    d, e = np.empty(m), np.zeros(m)
+    R = A.copy()
+    tridiagonalize(R, d, e, np.zeros(m), np.zeros(m), np.empty(m))
+    Q = np.empty((m, m))
+    for j in range(m):
+        x = np.zeros(m)
+        x[j] = 1.0
+        reflect_back(R, x)
+        Q[:, j] = x
+    T = np.diag(d) + np.diag(e[: m - 1], 1) + np.diag(e[: m - 1], -1)
+    scale = max(1.0, np.abs(A).max())
+    np.testing.assert_allclose(Q.T @ Q, np.eye(m), rtol=0, atol=1e-13 * m)
+    np.testing.assert_allclose(Q.T @ A @ Q, T, rtol=0, atol=1e-13 * m * scale)
+
+
 def test_dense_extremes_match_lapack():
     """:func:`_dense_extremes` (the Ritz matrix's λ_min, λ_max and λ_min's vector), against ``eigh``."""
     from lbdnn.adaptation.least_squares import _dense_extremes
@@ -483,7 +512,7 @@ def test_dense_extremes_match_lapack():
         assert np.linalg.norm(s) == pytest.approx(1.0) and np.linalg.norm(H @ s - lo * s) <= 1e-10 * ev[-1]
 
 
-@given(seed=st.integers(0, 2**31 - 1), p=st.one_of(st.integers(1, 60), st.integers(185, 215)),
+@given(seed=st.integers(0, 2**31 - 1), p=st.one_of(st.integers(1, 60), st.integers(445, 455)),
        steps=st.integers(1, 50), spread=st.sampled_from([1.0, 1e2, 1e5]), deferred=st.booleans())
 def test_lanczos_extremes_lie_in_the_spectrum_and_are_exact_with_p_steps(seed, p, steps, spread, deferred):
     """:func:`gamma_extremes` (the diagnostics' λ(Γ)): Ritz values are inside [λ_min, λ_max] of the Γ the

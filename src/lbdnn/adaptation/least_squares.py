@@ -42,7 +42,8 @@ accepted at step k is *deferred* — step k needs only ``Γ⁺y``, ``Γ⁺v`` an
 O(np) from ``Γy``, ``Γv``, ``ΓHᵀ`` and ``W`` — and step k+1's single pass over Γ (:func:`gamma_pass`)
 writes it into each row and, while the row is in cache, accumulates that step's ``ΓHᵀ``, ``Γy``
 (``y``: the θ̂ step's vector) and ``Γv``.  Whatever reads Γ itself (:attr:`LeastSquaresGain.Gamma`,
-the exact eigenvalue check, the diagnostics) first writes the deferred update (:func:`materialize`).
+the exact eigenvalue check) first writes the deferred update (:func:`materialize`); the diagnostics'
+products apply it to each vector instead (:func:`deferred_part`).
 """
 from __future__ import annotations
 
@@ -52,7 +53,7 @@ import numpy as np
 
 from ..jit import borrowed, compile_features, eager, kernel, scratch
 from ..watch import watched
-from .tridiagonal import tridiagonal_eigenvector, tridiagonal_extremes, tridiagonalize
+from .tridiagonal import reflect_back, tridiagonal_eigenvector, tridiagonal_extremes, tridiagonalize
 
 #: The gain's scalar state, one typed record (read and written by :func:`gain_step`).
 GAIN_STATE = np.dtype([
@@ -187,8 +188,7 @@ symv = matvec
 def symv_upper(A, v, out):
     """``out = A v`` for a symmetric ``A`` read from its upper triangle only: row r's part right of the
     diagonal gives its dot with ``v`` and, as a column, ``v_r`` times itself to the rows below — half the
-    memory of :func:`matvec`, for a Γ too large for a core's caches (38 % faster at p = 1062, 13 % at 221,
-    23 % slower at 157 where Γ is in L2).  The loops run over slices, whose indices the compiler can tell
+    memory of :func:`matvec`, for a Γ too large for a core's 2 MB L2 (:data:`SYMV_UPPER_FROM`).  The loops run over slices, whose indices the compiler can tell
     are nonnegative (indexing ``A[r, q]`` from ``q = r + 1`` kept a negative-index check in the loop and
     ran 2.4× slower than :func:`matvec`)."""
     A, v, out = borrowed((A, v, out))   # the caller's: the slices count no references
@@ -206,8 +206,11 @@ def symv_upper(A, v, out):
         out[r] += s
 
 
-#: the order from which :func:`gamma_extremes` multiplies by Γ's upper triangle (:func:`symv_upper`)
-SYMV_UPPER_FROM = 192
+#: the order from which :func:`gamma_extremes` multiplies by Γ's upper triangle (:func:`symv_upper`): where Γ
+#: (8p² bytes) no longer sits in a core's L2 and the product waits on memory.  One process, alternating, µs
+#: (Emerald Rapids, 2 MB L2): p = 157 3.2 against 4.6 (full rows against the upper triangle), 221 6.0 / 7.5,
+#: 400 22.0 / 27.7, 500 51.4 / 42.2, 800 181 / 132, 1062 342 / 220
+SYMV_UPPER_FROM = 450
 
 
 @kernel
@@ -249,6 +252,13 @@ def materialize(G, Wt, st):
 def gamma_times(G, Wt, st, v, out):
     """``out = Γ v`` for the current Γ, a deferred update included: ``(G v − W (Wᵀv))/a``."""
     symv(G, v, out)
+    deferred_part(Wt, st, v, out)
+
+
+@kernel
+def deferred_part(Wt, st, v, out):
+    """``out ← (out − W (Wᵀv))/a`` when the record ``st`` holds a deferred update (else nothing): ``out = G v``
+    becomes ``Γ v`` for O(n p), without writing the update into ``G``."""
     if st[0]["deferred"] == 1:
         n, p = Wt.shape
         inv_a = st[0]["inv_a"]
@@ -796,8 +806,8 @@ WINDOW_DIRECTIONS = 16
 
 @kernel
 def gamma_extremes(G, Wt, st, x, steps, B):
-    """Ritz estimates ``(θ_min, θ_max)`` of Γ's extreme eigenvalues from its storage (overwritten): the
-    Rayleigh–Ritz values of Γ on ``steps`` Lanczos vectors from ``x`` (full reorthogonalization: the
+    """Ritz estimates ``(θ_min, θ_max)`` of Γ's extreme eigenvalues from its storage (read only: a deferred
+    update is applied to each product, :func:`deferred_part`, not written): the Rayleigh–Ritz values of Γ on ``steps`` Lanczos vectors from ``x`` (full reorthogonalization: the
     three-term recurrence, then one pass of classical Gram–Schmidt against every vector; ‖QᵀQ − I‖ ≈ 1e-15
     after 150 steps) together with the rows of ``B`` (r × p, r ≥ 0: more directions, e.g. those an
     excitation window excited; their products with Γ in one pass over it).
@@ -810,11 +820,9 @@ def gamma_extremes(G, Wt, st, x, steps, B):
     slowly (λ_min(Γ) sits close to 0 against a spread of κ0)."""
     p = G.shape[0]
     r = B.shape[0]
-    upper = p >= SYMV_UPPER_FROM and r == 0
-    if upper:
-        materialize(G, Wt, st)          # the lower triangle is not read: no mirror (0.5 ms at p = 1062)
-    else:
-        materialize_symmetric(G, Wt, st)
+    # Γ's storage is symmetric but for the last bit of some entries (:attr:`LeastSquaresGain.Gamma`), below
+    # the products' own rounding: it is read as it stands, neither mirrored nor updated (1 ms at p = 1062)
+    upper = p >= SYMV_UPPER_FROM
     k = min(steps, p)
     Q = np.zeros((k, p))
     alpha = np.zeros(k)
@@ -827,7 +835,7 @@ def gamma_extremes(G, Wt, st, x, steps, B):
         nrm = math.sqrt(float(p))
     for q in range(p):
         Q[0, q] = x[q] / nrm
-    m = _lanczos(G, Q, alpha, beta, c, w, upper)
+    m = _lanczos(G, Wt, st, Q, alpha, beta, c, w, upper)
     D = np.empty((r, p))
     nd = _orthonormal_rest(Q[:m], B, D, c)
     if nd == 0:
@@ -835,7 +843,7 @@ def gamma_extremes(G, Wt, st, x, steps, B):
         s = np.empty(m)
         tridiagonal_eigenvector(alpha, beta, m, lo, s)
     else:
-        H = _ritz_matrix(G, Q[:m], alpha, beta, D[:nd])
+        H = _ritz_matrix(G, Wt, st, Q[:m], alpha, beta, D[:nd])
         lo, hi, s = _dense_extremes(H)
     for q in range(p):
         acc = 0.0
@@ -849,41 +857,63 @@ def gamma_extremes(G, Wt, st, x, steps, B):
 
 @kernel
 def _orthonormal_rest(Q, B, D, c):
-    """``B``'s rows made orthonormal to ``Q``'s (orthonormal) rows and to each other, into ``D``'s first rows
-    (Gram–Schmidt, twice; a row that has (almost) nothing left is dropped); returns how many."""
-    nd = 0
-    for i in range(B.shape[0]):
-        v = D[nd]
-        v[:] = B[i]
-        n0 = math.sqrt(np.dot(v, v))
-        if not (n0 > 0.0 and math.isfinite(n0)):
-            continue
+    """``B``'s rows made orthonormal to ``Q``'s (orthonormal) rows and to each other, into ``D``'s first rows;
+    returns how many.  Against ``Q`` as a block — classical Gram–Schmidt twice, each time the products
+    with every row of ``Q`` in one pass (:func:`cross_dots`) — then row by row against the rows kept before
+    it (twice); a row with (almost) nothing left, or not finite, is dropped.  ``c`` is work (≥ ``B``'s
+    rows)."""
+    Q, B, D, c = borrowed((Q, B, D, c))
+    r, p = B.shape
+    m = Q.shape[0]
+    n0 = np.empty(r)
+    for i in range(r):
+        D[i] = B[i]
+        n0[i] = math.sqrt(np.dot(B[i], B[i]))
+    if m:
+        C = np.empty((r, m))
         for _ in range(2):
-            for basis in (Q, D[:nd]):
-                if basis.shape[0]:
-                    cb = c[: basis.shape[0]]
-                    matvec(basis, v, cb)
-                    for j in range(basis.shape[0]):
-                        bj, cj = basis[j], cb[j]
-                        for q in range(v.shape[0]):
-                            v[q] -= cj * bj[q]
-        n1 = math.sqrt(np.dot(v, v))
-        if not n1 > 1e-6 * n0:
+            cross_dots(D[:r], Q, C)             # C = D Qᵀ
+            for i in range(r):
+                v = D[i]
+                for j in range(m):
+                    cij, qj = C[i, j], Q[j]
+                    for q in range(p):
+                        v[q] -= cij * qj[q]
+    nd = 0
+    for i in range(r):
+        if not (n0[i] > 0.0 and math.isfinite(n0[i])):
             continue
-        for q in range(v.shape[0]):
+        v = D[nd]
+        if nd != i:
+            v[:] = D[i]
+        if nd:
+            for _ in range(2):
+                cb = c[:nd]
+                matvec(D[:nd], v, cb)
+                for j in range(nd):
+                    bj, cj = D[j], cb[j]
+                    for q in range(p):
+                        v[q] -= cj * bj[q]
+        n1 = math.sqrt(np.dot(v, v))
+        if not n1 > 1e-6 * n0[i]:
+            continue
+        for q in range(p):
             v[q] /= n1
         nd += 1
     return nd
 
 
 @kernel
-def _ritz_matrix(G, Q, alpha, beta, D):
+def _ritz_matrix(G, Wt, st, Q, alpha, beta, D):
     """``[Q; D] Γ [Q; D]ᵀ`` for the Lanczos vectors ``Q`` (their block is the tridiagonal ``(alpha, beta)``)
-    and further orthonormal rows ``D``: Γ's products with ``D`` in one pass over Γ (:func:`cross_dots`)."""
+    and further orthonormal rows ``D``: Γ's products with ``D`` in one pass over its storage ``G``
+    (:func:`cross_dots`), a deferred update ``(Wt, st)`` applied to each."""
     m, nd = Q.shape[0], D.shape[0]
     p = G.shape[0]
     GD = np.empty((nd, p))
-    cross_dots(D, G, GD)                # GD[c] = Γ D[c] (Γ symmetric: the rows' dots are the products)
+    cross_dots(D, G, GD)                # GD[c] = G D[c] (G symmetric: the rows' dots are the products)
+    for a in range(nd):
+        deferred_part(Wt, st, D[a], GD[a])
     H = np.zeros((m + nd, m + nd))
     for j in range(m):
         H[j, j] = alpha[j]
@@ -904,70 +934,34 @@ def _ritz_matrix(G, Q, alpha, beta, D):
 @kernel
 def _dense_extremes(H):
     """``(λ_min, λ_max, s)`` of the small symmetric ``H``: its tridiagonal form's extremes by Sturm bisection,
-    and ``s`` a unit eigenvector of λ_min by two steps of inverse iteration on ``H`` itself (Gaussian
-    elimination with partial pivoting; a vanishing pivot — λ_min is an eigenvalue — becomes ``ε‖H‖``)."""
+    and ``s`` a unit eigenvector of λ_min — the tridiagonal matrix's (inverse iteration), carried back
+    through the reduction's reflections (:func:`~lbdnn.adaptation.tridiagonal.reflect_back`)."""
     d = H.shape[0]
+    A = H.copy()
     dd = np.empty(d)
     ee = np.zeros(d)
-    tridiagonalize(H.copy(), dd, ee, np.zeros(d), np.zeros(d), np.empty(d))
+    tridiagonalize(A, dd, ee, np.zeros(d), np.zeros(d), np.empty(d))
     lo, hi = tridiagonal_extremes(dd, ee, d)
-    A = H.copy()
-    norm = 0.0
-    for i in range(d):
-        A[i, i] -= lo
-        for j in range(d):
-            norm = max(norm, abs(H[i, j]))
-    tiny = 2.220446049250313e-16 * max(norm, 1e-300)
-    piv = np.empty(d, dtype=np.int64)
-    for i in range(d):                  # LU with partial pivoting, in place
-        best = i
-        for j in range(i + 1, d):
-            if abs(A[j, i]) > abs(A[best, i]):
-                best = j
-        piv[i] = best
-        if best != i:
-            for j in range(d):
-                A[i, j], A[best, j] = A[best, j], A[i, j]
-        if abs(A[i, i]) < tiny:
-            A[i, i] = tiny
-        for j in range(i + 1, d):
-            f = A[j, i] / A[i, i]
-            A[j, i] = f
-            for q in range(i + 1, d):
-                A[j, q] -= f * A[i, q]
-    s = np.ones(d)
-    for _ in range(2):
-        for i in range(d):              # the row exchanges, in order; then L (unit diagonal), then U
-            if piv[i] != i:
-                s[i], s[piv[i]] = s[piv[i]], s[i]
-        for i in range(d):
-            acc = s[i]
-            for j in range(i):
-                acc -= A[i, j] * s[j]
-            s[i] = acc
-        for i in range(d - 1, -1, -1):
-            acc = s[i]
-            for j in range(i + 1, d):
-                acc -= A[i, j] * s[j]
-            s[i] = acc / A[i, i]
-        nrm = math.sqrt(np.dot(s, s))
-        for i in range(d):
-            s[i] /= nrm
+    s = np.empty(d)
+    tridiagonal_eigenvector(dd, ee, d, lo, s)
+    reflect_back(A, s)
     return lo, hi, s
 
 
 @kernel
-def _lanczos(G, Q, alpha, beta, c, w, upper):
+def _lanczos(G, Wt, st, Q, alpha, beta, c, w, upper):
     """The steps of :func:`gamma_extremes` from ``Q[0]``: ``Q``'s rows the Lanczos vectors, ``alpha``, ``beta``
-    the tridiagonal matrix; returns its size (fewer than ``Q``'s rows at an invariant subspace).  ``upper``:
-    Γ's products from its upper triangle (:func:`symv_upper`)."""
-    G, Q, alpha, beta, c, w = borrowed((G, Q, alpha, beta, c, w))   # the caller's: views count no references
+    the tridiagonal matrix; returns its size (fewer than ``Q``'s rows at an invariant subspace).  Γ is the
+    storage ``G`` with the deferred update ``(Wt, st)``; ``upper``: its products from the upper triangle
+    (:func:`symv_upper`)."""
+    G, Wt, Q, alpha, beta, c, w = borrowed((G, Wt, Q, alpha, beta, c, w))   # the caller's: views count no references
     k, p = Q.shape
     for j in range(k):
         if upper:
             symv_upper(G, Q[j], w)
         else:
             matvec(G, Q[j], w)
+        deferred_part(Wt, st, Q[j], w)
         a = np.dot(Q[j], w)
         alpha[j] = a
         qj = Q[j]

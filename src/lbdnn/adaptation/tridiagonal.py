@@ -249,7 +249,8 @@ def tridiagonalize(A, d, e, v, w, pv):
     Step k reflects row k's part right of the diagonal (= column k below it) to ``β e₁`` and transforms the
     trailing matrix ``B ← B − v wᵀ − w vᵀ`` (``w = p − (τ/2)(pᵀv) v``, ``p = τ B v``, LAPACK's dsytd2).  That
     rank-2 update is not applied at once: step k + 1's single sweep over its rows writes it and, while each
-    row is in cache, forms the next ``B v`` — one pass over the trailing matrix per step instead of two."""
+    row is in cache, forms the next ``B v`` — one pass over the trailing matrix per step instead of two.
+    Afterwards row k of ``A`` right of the diagonal holds step k's reflector (:func:`reflect_back`)."""
     # the caller owns the arrays for the call: their row views then count no references (atomic operations
     # per view: a quarter of the reduction's time at n = 157)
     A, d, e, v, w, pv = borrowed((A, d, e, v, w, pv))
@@ -288,3 +289,27 @@ def tridiagonalize(A, d, e, v, w, pv):
         pend = True
     if n == 1:
         d[0] = A[0, 0]
+
+
+@kernel
+def reflect_back(A, x):
+    """``x ← Q x`` for the ``Q`` of :func:`tridiagonalize` (``T = QᵀAQ``), from the reflectors it left in
+    ``A``'s rows: an eigenvector of ``T`` becomes one of the original matrix.  ``Q = H₀H₁⋯``, step k's
+    ``H_k = I − τvvᵀ`` acting on indices k+1 … with ``v = (1, A[k, k+2:])`` and ``τ = 2/vᵀv``; a step
+    that reflected nothing left ``A[k, k+2:] = 0`` (its ``H_k = I``)."""
+    n = A.shape[0]
+    for k in range(n - 3, -1, -1):
+        row = A[k]
+        vv = 1.0
+        vx = x[k + 1]
+        reflected = False
+        for i in range(k + 2, n):
+            vv += row[i] * row[i]
+            vx += row[i] * x[i]
+            reflected |= row[i] != 0.0
+        if not reflected:             # (a tail of v too small to change vv still reflects: τ = 2)
+            continue
+        f = 2.0 / vv * vx
+        x[k + 1] -= f
+        for i in range(k + 2, n):
+            x[i] -= f * row[i]
