@@ -800,8 +800,10 @@ LANCZOS_STEPS = 40
 #: directions come close to — with 15 steps and them, λ_min(Γ) came out 10× closer than with 40 steps alone
 #: on a recorded two-link run (docs/diagnostics.md)
 LANCZOS_STEPS_WITH_DIRECTIONS = 15
-#: at most this many of the window's directions (its leading pivots' columns)
-WINDOW_DIRECTIONS = 16
+#: at most this many of the window's directions (its leading pivots' columns): the first few carry what they
+#: add — with 8 instead of 16, λ_min(Γ)'s median error went 9.7e-5 → 1.2e-4 on the two-link's paper preset,
+#: 1.5e-3 → 1.6e-3 at p = 1062, and the estimate cost 14–33 % less (docs/diagnostics.md)
+WINDOW_DIRECTIONS = 8
 
 
 @kernel
