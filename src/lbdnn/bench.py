@@ -353,7 +353,9 @@ def bench_case(case: Case, machine: dict, quick: bool) -> dict:
         total, _, cpu_total = _time_steps(ctrl, T, Y, steps)
         python_total, split, _ = _time_steps(ctrl, T, Y, steps, parts=True)
         autodiff = _time_autodiff(cfg, T, Y, steps)
-        win = _time_window(ctrl, T, Y, cfg.sim.dt, 2 if quick else 5)
+        # best of 30 below p = 500 (≈ 0.3 ms a window: five tries moved the two-link's result by half between
+        # runs), of 8 above (≈ 10 ms a window)
+        win = _time_window(ctrl, T, Y, cfg.sim.dt, 2 if quick else (30 if p < 500 else 8))
         fl, fl_mem, fl_flop = floor_us(p, n, machine)
         fl_packed = floor_us(p, n, machine, packed=True)[0]
     with threadpool_limits(limits=1, user_api="blas"):
