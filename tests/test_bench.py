@@ -52,6 +52,10 @@ def test_bench_quick_writes_json(tmp_path, capsys):
         assert case["diagnostics_window_ms"] > 0 and case["diagnostics_window_samples"] >= 1
         assert case["diagnostics_per_step_us"] == pytest.approx(
             1e3 * case["diagnostics_window_ms"] / case["diagnostics_window_samples"])
+        if case["diagnostics_run_window_ms"] is not None:     # a run long enough to close a window
+            assert case["diagnostics_run_window_ms"] > 0
+            assert case["diagnostics_run_per_step_us"] == pytest.approx(
+                1e3 * case["diagnostics_run_window_ms"] / case["diagnostics_window_samples"])
     m = data["machine"]
     assert m["matmul_GFLOPs"] > 0 and all(v > 0 for v in m["copy_bandwidth_GBps"].values())
     printed = capsys.readouterr().out

@@ -229,6 +229,10 @@ def test_background_windows_log_the_same_as_computed_in_the_step_and_pickle():
         mon.add(rng.standard_normal((2, mon.p)), 0.01)
     copy = pickle.loads(pickle.dumps(mon))
     assert copy.windows == mon.windows == 6
+    # what each window's work cost where it ran: one time per window, never logged as a value
+    work = mon.work_seconds
+    assert work.shape == (6,) and np.all(work > 0) and np.all(work < 10.0)
+    assert "thread_cpu_s" not in mon.values() and "thread_cpu_s" not in bg.diagnostics
     np.testing.assert_array_equal(copy.last_spectrum, mon.last_spectrum)
     assert mon.values()["excitation_max"] == copy.values()["excitation_max"]
 

@@ -19,8 +19,10 @@ only) and the 7-DOF Franka Panda 5×5 (p = 237, Pinocchio plant, ``lbdnn run pan
   the floor is a lower bound even on a shared machine: a ratio below 1 is printed as a measurement
   fault, not a result.  ``floor_packed_us`` is the same floor with Γ stored as its upper triangle;
 * the excitation diagnostics' work per window — the window's decomposition and Γ's Lanczos estimate, which
-  run on the diagnostics thread and so escape the step's timing — in thread CPU time, and per step
-  (``diagnostics_window_ms``, ``diagnostics_per_step_us``);
+  run on the diagnostics thread and so escape the step's timing — in thread CPU time, and per step: one real
+  window alone, best of several tries (``diagnostics_window_ms``, ``diagnostics_per_step_us``), and as the
+  windows of the simulations below ran, beside the loop, their median (``diagnostics_run_window_ms``,
+  ``diagnostics_run_per_step_us``: fresh data each window, the other core busy — what a run pays);
 * a full 100 s closed-loop simulation on the default engine (controller + the compiled plant's RK4
   integration + logging, no measurement noise, no test-set logging), wall time, the median of
   :data:`SIM_RUNS` runs (each in ``sim_100s_runs_s``).  For p = 1062 a 10 s run is timed and scaled by
@@ -236,13 +238,17 @@ def _time_autodiff(cfg, T, Y, count):
 
 
 def _time_sim(cfg, seconds):
+    """``(wall seconds, work)``: one simulation's wall time, and the thread CPU seconds of each of its
+    excitation windows' work where it ran, beside the loop (empty without a monitor)."""
     from .simulator import simulate
 
     plant, ref, ctrl = _controller(cfg)
     opt = _sim_options(cfg, seconds)
     t0 = time.perf_counter()
     simulate(plant, ctrl, ref, cfg.x0, cfg.xd0, opt)
-    return time.perf_counter() - t0
+    wall = time.perf_counter() - t0
+    mon = getattr(ctrl, "excitation", None)
+    return wall, ([] if mon is None else list(mon.work_seconds))
 
 
 def _time_window(ctrl, T, Y, dt, reps):
@@ -360,8 +366,11 @@ def bench_case(case: Case, machine: dict, quick: bool) -> dict:
         fl_packed = floor_us(p, n, machine, packed=True)[0]
     with threadpool_limits(limits=1, user_api="blas"):
         # three runs, their median: one run's wall time moves by 20 % on a shared machine
-        sim_runs = [_time_sim(cfg, sim_seconds) * (100.0 / sim_seconds) for _ in range(1 if quick else SIM_RUNS)]
+        sims = [_time_sim(cfg, sim_seconds) for _ in range(1 if quick else SIM_RUNS)]
+    sim_runs = [wall * (100.0 / sim_seconds) for wall, _ in sims]
     sim_s = float(np.median(sim_runs))
+    in_run = [w for _, work in sims for w in work]
+    run_ms = 1e3 * float(np.median(in_run)) if in_run and win is not None else None
     st = _stats(total)
     return {
         "name": case.name, "p": p, "n": n,
@@ -381,6 +390,9 @@ def bench_case(case: Case, machine: dict, quick: bool) -> dict:
         "diagnostics_window_ms": None if win is None else win[0],
         "diagnostics_window_samples": None if win is None else win[1],
         "diagnostics_per_step_us": None if win is None else 1e3 * win[0] / win[1],
+        # … and as it ran in the simulations above, beside the loop: the median over their windows
+        "diagnostics_run_window_ms": run_ms,
+        "diagnostics_run_per_step_us": None if run_ms is None else 1e3 * run_ms / win[1],
     }
 
 
@@ -414,7 +426,8 @@ def format_table(cases: list[dict]) -> str:
     backends = sorted({b for c in cases for b in c.get("autodiff_step_us_median", {})})
     head2 = ("| case | floor (µs) | step, wall | step, thread CPU | CPU/floor | "
              + "".join(f"autodiff ({b}) step | " for b in backends)
-             + "diagnostics per step, on their thread | 100 s sim (s) |\n" + "|---" * (7 + len(backends)) + "|\n")
+             + "diagnostics per step, on their thread: one window alone | in the runs | 100 s sim (s) |\n"
+             + "|---" * (8 + len(backends)) + "|\n")
     rows2 = []
     for c in cases:
         scaled = "" if c["sim_scaled_from_s"] == 100.0 else f" (×{100 / c['sim_scaled_from_s']:g})"
@@ -423,7 +436,8 @@ def format_table(cases: list[dict]) -> str:
             f"| {c['name']} | {c['floor_us']:.1f} | {c['step_us_median']:.1f} | {c['step_cpu_us_median']:.1f} "
             f"| {_ratio(c['step_cpu_us_median'] / c['floor_us'])} | "
             + "".join(f"{_fmt(ad.get(b))} | " for b in backends)
-            + f"{_fmt(c.get('diagnostics_per_step_us'))} | {c['sim_100s_s']:.2f}{scaled} |")
+            + f"{_fmt(c.get('diagnostics_per_step_us'))} | {_fmt(c.get('diagnostics_run_per_step_us'))} "
+            f"| {c['sim_100s_s']:.2f}{scaled} |")
     return (head + "\n".join(rows) + "\n\nThe step against the floor, µs (medians):\n\n"
             + head2 + "\n".join(rows2) + "\n")
 

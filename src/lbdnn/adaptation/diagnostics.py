@@ -42,6 +42,7 @@ from __future__ import annotations
 
 import math
 import os
+import time
 
 import numpy as np
 
@@ -77,7 +78,8 @@ def _window_values(Z: np.ndarray | None, rows: int, p: int, rel_threshold: float
     (kept: :attr:`ExcitationMonitor.last_spectrum` computes a whole spectrum from it when asked) and, with
     ``gamma_job``, Γ's extremes.  Runs on the diagnostics thread (the kernels compiled, without the
     interpreter lock).  Never raises: non-finite data, or a decomposition that cannot complete, give NaN
-    (a diagnostic must not stop the loop it watches)."""
+    (a diagnostic must not stop the loop it watches).  ``"thread_cpu_s"``: the thread CPU time it took."""
+    start = time.thread_time()
     try:
         tri = _window_tridiagonal(Z, rows, p, LOW_RANK_RESOLUTION * rel_threshold)
         directions = tri[6]
@@ -98,7 +100,12 @@ def _window_values(Z: np.ndarray | None, rows: int, p: int, rel_threshold: float
         except (np.linalg.LinAlgError, ValueError, ArithmeticError):
             lo = hi = math.nan
         out["lambda_min_gamma"], out["lambda_max_gamma"] = float(lo), float(hi)
+    out["thread_cpu_s"] = time.thread_time() - start
     return out
+
+
+#: the keys of a window's result that are not logged values (:meth:`ExcitationMonitor.values`)
+_NOT_LOGGED = ("spectrum", "thread_cpu_s")
 
 
 def _spectrum_values(tri, rel_threshold):
@@ -440,6 +447,12 @@ class ExcitationMonitor:
         return lambda directions=None: (lambda ev: (ev[0], ev[-1]))(spectrum())
 
     @property
+    def work_seconds(self) -> np.ndarray:
+        """The thread CPU seconds each closed window's work took where it ran (the diagnostics thread, beside
+        the loop, by default): what the monitor costs a run, window by window (waits for one in flight)."""
+        return np.array([f.result()["thread_cpu_s"] for f in self._history], dtype=float)
+
+    @property
     def last_spectrum(self) -> np.ndarray | None:
         """The last closed window's full spectrum of W (ascending), or None (waits for it if in flight): to
         within the window's resolution (its low-rank part's ``trace S``, at most a hundredth of the rank
@@ -510,7 +523,7 @@ class ExcitationMonitor:
             last = f.result()
             self._published = w + 1
         if last is not None:
-            self._values.update({k: v for k, v in last.items() if k != "spectrum"})
+            self._values.update({k: v for k, v in last.items() if k not in _NOT_LOGGED})
 
     def values(self) -> dict:
         """The held diagnostics (the same keys at every sample): ``excitation_windows`` counts the windows
