@@ -188,9 +188,9 @@ symv = matvec
 def symv_upper(A, v, out):
     """``out = A v`` for a symmetric ``A`` read from its upper triangle only: row r's part right of the
     diagonal gives its dot with ``v`` and, as a column, ``v_r`` times itself to the rows below — half the
-    memory of :func:`matvec`, for a Γ too large for a core's 2 MB L2 (:data:`SYMV_UPPER_FROM`).  The loops run over slices, whose indices the compiler can tell
-    are nonnegative (indexing ``A[r, q]`` from ``q = r + 1`` kept a negative-index check in the loop and
-    ran 2.4× slower than :func:`matvec`)."""
+    memory of :func:`matvec`, for a Γ too large for a core's 2 MB L2 (:data:`SYMV_UPPER_FROM`).  The loops
+    run over slices, whose indices the compiler can tell are nonnegative (indexing ``A[r, q]`` from
+    ``q = r + 1`` kept a negative-index check in the loop and ran 2.4× slower than :func:`matvec`)."""
     A, v, out = borrowed((A, v, out))   # the caller's: the slices count no references
     p = A.shape[0]
     for r in range(p):
@@ -809,10 +809,11 @@ WINDOW_DIRECTIONS = 8
 @kernel
 def gamma_extremes(G, Wt, st, x, steps, B):
     """Ritz estimates ``(θ_min, θ_max)`` of Γ's extreme eigenvalues from its storage (read only: a deferred
-    update is applied to each product, :func:`deferred_part`, not written): the Rayleigh–Ritz values of Γ on ``steps`` Lanczos vectors from ``x`` (full reorthogonalization: the
-    three-term recurrence, then one pass of classical Gram–Schmidt against every vector; ‖QᵀQ − I‖ ≈ 1e-15
-    after 150 steps) together with the rows of ``B`` (r × p, r ≥ 0: more directions, e.g. those an
-    excitation window excited; their products with Γ in one pass over it).
+    update is applied to each product, :func:`deferred_part`, not written): the Rayleigh–Ritz values of Γ
+    on ``steps`` Lanczos vectors from ``x`` (full reorthogonalization: the three-term recurrence, then one
+    pass of classical Gram–Schmidt against every vector; ‖QᵀQ − I‖ ≈ 1e-15 after 150 steps) together with
+    the rows of ``B`` (r × p, r ≥ 0: more directions, e.g. those an excitation window excited; their
+    products with Γ in one pass over it).
 
     A Ritz value lies inside the spectrum, whatever the subspace: ``θ_min ≥ λ_min(Γ)`` and ``θ_max ≤
     λ_max(Γ)`` (``θ_max`` is the larger of the top Ritz value and the step's power estimate ``norm_est``,
@@ -956,7 +957,8 @@ def _lanczos(G, Wt, st, Q, alpha, beta, c, w, upper):
     the tridiagonal matrix; returns its size (fewer than ``Q``'s rows at an invariant subspace).  Γ is the
     storage ``G`` with the deferred update ``(Wt, st)``; ``upper``: its products from the upper triangle
     (:func:`symv_upper`)."""
-    G, Wt, Q, alpha, beta, c, w = borrowed((G, Wt, Q, alpha, beta, c, w))   # the caller's: views count no references
+    # the caller's arrays: their views count no references
+    G, Wt, Q, alpha, beta, c, w = borrowed((G, Wt, Q, alpha, beta, c, w))
     k, p = Q.shape
     for j in range(k):
         if upper:
