@@ -449,7 +449,8 @@ class ExcitationMonitor:
     @property
     def work_seconds(self) -> np.ndarray:
         """The thread CPU seconds each closed window's work took where it ran (the diagnostics thread, beside
-        the loop, by default): what the monitor costs a run, window by window (waits for one in flight)."""
+        the loop, by default): what the monitor costs a run, window by window (waits for one in flight).  In a
+        process that has to compile the kernels first, the first window's includes that compile."""
         return np.array([f.result()["thread_cpu_s"] for f in self._history], dtype=float)
 
     @property
