@@ -62,7 +62,7 @@ def test_two_sweeps_into_one_folder(tmp_path):
     before the waiting process started.)"""
     from lbdnn.folder_lock import FolderBusyError, locked_folder
 
-    a = _sweep_file(tmp_path / "a.toml", range(3), duration=10.0, method="composite")
+    a = _sweep_file(tmp_path / "a.toml", range(3), duration=3.0, method="composite")
     b = _sweep_file(tmp_path / "b.toml", range(10, 12), duration=0.5)
     out = tmp_path / "out"
     first = subprocess.Popen([LBDNN, "sweep", str(a), "--out", str(out), "--workers", "0", "--no-progress"],
