@@ -877,11 +877,7 @@ def _orthonormal_rest(Q, B, D, c):
         for _ in range(2):
             cross_dots(D[:r], Q, C)             # C = D Qᵀ
             for i in range(r):
-                v = D[i]
-                for j in range(m):
-                    cij, qj = C[i, j], Q[j]
-                    for q in range(p):
-                        v[q] -= cij * qj[q]
+                subtract_rows(D[i], Q, C[i])
     nd = 0
     for i in range(r):
         if not (n0[i] > 0.0 and math.isfinite(n0[i])):
@@ -891,12 +887,8 @@ def _orthonormal_rest(Q, B, D, c):
             v[:] = D[i]
         if nd:
             for _ in range(2):
-                cb = c[:nd]
-                matvec(D[:nd], v, cb)
-                for j in range(nd):
-                    bj, cj = D[j], cb[j]
-                    for q in range(p):
-                        v[q] -= cj * bj[q]
+                matvec(D[:nd], v, c[:nd])
+                subtract_rows(v, D[:nd], c[:nd])
         n1 = math.sqrt(np.dot(v, v))
         if not n1 > 1e-6 * n0[i]:
             continue
@@ -904,6 +896,18 @@ def _orthonormal_rest(Q, B, D, c):
             v[q] /= n1
         nd += 1
     return nd
+
+
+@kernel
+def subtract_rows(v, B, c):
+    """``v ← v − Bᵀc``: ``v`` less the combination of ``B``'s rows weighted by ``c`` (a projection's second
+    half, after ``c = B v``), row by row."""
+    v, B, c = borrowed((v, B, c))
+    p = v.shape[0]
+    for j in range(B.shape[0]):
+        bj, cj = B[j], c[j]
+        for q in range(p):
+            v[q] -= cj * bj[q]
 
 
 @kernel
@@ -977,10 +981,7 @@ def _lanczos(G, Wt, st, Q, alpha, beta, c, w, upper):
             for q in range(p):
                 w[q] -= a * qj[q]
         matvec(Q[: j + 1], w, c)                # … then against every vector once: c = Q w, w −= Qᵀc
-        for i in range(j + 1):
-            qi, ci = Q[i], c[i]
-            for q in range(p):
-                w[q] -= ci * qi[q]
+        subtract_rows(w, Q[: j + 1], c)
         b = math.sqrt(np.dot(w, w))
         if j + 1 == k:
             return k
