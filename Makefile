@@ -14,14 +14,18 @@ $(BIN)/python:
 	       "install one, or name it: make PYTHON=/path/to/python3.12 ..." >&2; exit 1; fi
 	$(PYTHON) -m venv $(VENV)
 
-# uv installs the same pinned ranges as pip in a fraction of the time (15 s against 2 min here); pip, without
-# byte-compiling everything it unpacks, is the fallback where uv cannot be had.
+# uv installs the same pinned ranges as pip in a fraction of the time (15 s against 2 min here); pip is the
+# fallback where uv cannot be had.  Both byte-compile what they install, and lbdnn's own sources are compiled
+# after: where PYTHONDONTWRITEBYTECODE is set (as on this project's machines) Python never writes a .pyc
+# itself, and every process would compile numpy, numba, scipy and lbdnn from source again — 2.5 s instead of
+# 0.85 s for an `lbdnn` command that stops at a bad setting, each of the test suite's hundreds of processes.
 UV_RANGE := uv>=0.5,<1
 
 $(STAMP): $(BIN)/python pyproject.toml
 	( $(BIN)/pip install -qq --no-compile '$(UV_RANGE)' && \
-	  $(BIN)/uv pip install -q --python $(BIN)/python -e '.[test]' ) || \
-	  $(BIN)/pip install -qq --no-compile -e '.[test]'
+	  $(BIN)/uv pip install -q --compile-bytecode --python $(BIN)/python -e '.[test]' ) || \
+	  $(BIN)/pip install -qq -e '.[test]'
+	$(BIN)/python -m compileall -q src >/dev/null
 	touch $(STAMP)
 
 install: $(STAMP)

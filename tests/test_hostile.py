@@ -84,6 +84,10 @@ def _prepare(case, d: Path) -> None:
 def corpus_results(tmp_path_factory):
     root = tmp_path_factory.mktemp("hostile")
     home = tmp_path_factory.mktemp("hostile-home")   # caches (matplotlib, …) live outside the case folders
+    from lbdnn.jit import cache_dir
+    # … but the kernels' is the suite's, which the warm-up below fills: under the case's HOME, without
+    # XDG_CACHE_HOME (as in CI), each case that reaches the kernels would compile them again
+    kernels = {"LBDNN_CACHE_DIR": str(cache_dir().parent)}
 
     def one(case):
         d = root / case["id"]
@@ -91,7 +95,8 @@ def corpus_results(tmp_path_factory):
         _prepare(case, d)
         before = _snapshot(d)
         argv = [a.replace("{d}", str(d)) for a in case["argv"]]
-        res = run_lbdnn(argv, d, {"HOME": str(home), "MPLCONFIGDIR": str(home / "mpl"), **case.get("env", {})})
+        env = {"HOME": str(home), "MPLCONFIGDIR": str(home / "mpl"), **kernels, **case.get("env", {})}
+        res = run_lbdnn(argv, d, env)
         res["touched"] = sorted(set(before.items()) ^ set(_snapshot(d).items()))
         out = d / "out"
         res["stray_tmp"] = [str(p) for p in out.rglob("*.tmp")] if out.is_dir() else []
