@@ -256,6 +256,8 @@ def test_tridiagonal_extremes_count_and_eigenvector_match_lapack(seed, m, spread
     norm = np.abs(ev).max()
     lo, hi = tridiagonal_extremes(alpha, beta, m)
     assert abs(lo - ev[0]) <= 1e-13 * norm and abs(hi - ev[-1]) <= 1e-13 * norm
+    no_lo, top = tridiagonal_extremes(alpha, beta, m, False)     # λ_max alone, every point on it
+    assert np.isnan(no_lo) and abs(top - ev[-1]) <= 1e-13 * norm
     for x in (ev[0] - 1.0, ev[m // 2] * (1 + 1e-6) + 1e-9 * norm, ev[-1] + 1.0):
         assert count_above(alpha, beta, m, x) == np.count_nonzero(ev > x)
     s = np.empty(m)
@@ -272,9 +274,9 @@ def test_non_finite_matrices_give_nan_extremes_not_a_hang():
 
     for bad in (np.nan, np.inf, -np.inf):
         d, e = np.array([1.0, bad, 2.0]), np.array([0.5, 0.1, 0.0])
-        assert all(np.isnan(tridiagonal_extremes(d, e, 3)))
+        assert all(np.isnan(tridiagonal_extremes(d, e, 3))) and all(np.isnan(tridiagonal_extremes(d, e, 3, False)))
         d, e = np.array([1.0, 3.0, 2.0]), np.array([bad, 0.1, 0.0])
-        assert all(np.isnan(tridiagonal_extremes(d, e, 3)))
+        assert all(np.isnan(tridiagonal_extremes(d, e, 3))) and all(np.isnan(tridiagonal_extremes(d, e, 3, False)))
     G = np.eye(5)
     G[2, 3] = G[3, 2] = np.nan
     st_ = np.zeros(1, dtype=GAIN_STATE)

@@ -118,7 +118,7 @@ def _spectrum_values(tri, rel_threshold):
         return math.nan, math.nan, math.nan
     if q == 0:
         return 0.0, 0.0, 0.0
-    lo, top = tridiagonal_extremes(d, e, q)
+    lo, top = tridiagonal_extremes(d, e, q, q == p)     # λ_min only where it is not 0 (below)
     top = max(top, top_lb)
     if not top > 0:
         return 0.0, (top if top == top else math.nan), (0.0 if top == top else math.nan)

@@ -74,9 +74,13 @@ def count_above(d, e, n, x):
 
 
 @kernel
-def tridiagonal_extremes(d, e, n):
+def tridiagonal_extremes(d, e, n, lowest=True):
     """``(λ_min, λ_max)`` of the tridiagonal ``(d[:n], e[:n-1])``: Gershgorin's interval, then multisection
-    by Sturm counts (both extremes in each sweep, :data:`SECTIONS` points each) to a width of ``4ε·max|x|``."""
+    by Sturm counts (both extremes in each sweep, :data:`SECTIONS` points each) to a width of ``4ε·max|x|``.
+
+    ``lowest=False``: λ_max alone (λ_min is NaN), all ``2·SECTIONS`` points of a sweep on it.  For a window
+    whose λ_min is not reported (the low-rank route gives 0), whose small λ_min took the most sweeps: to
+    ``4ε`` of itself, some 75 bits below Gershgorin's width against λ_max's 52."""
     for i in range(n):                    # NaN or ±inf in the matrix (min/max skip NaN): nothing to bracket
         if not (math.isfinite(d[i]) and (i + 1 == n or math.isfinite(e[i]))):
             return math.nan, math.nan
@@ -90,34 +94,36 @@ def tridiagonal_extremes(d, e, n):
     pad = 4.0 * _EPS * max(abs(lo), abs(hi)) + PIVMIN
     # brackets [a, b] with count(a) < target ≤ count(b): target 1 for λ_min, n for λ_max
     a0, b0, a1, b1 = lo - pad, hi + pad, lo - pad, hi + pad
-    k = SECTIONS
-    x = np.empty(2 * k)
-    q = np.empty(2 * k)
-    c = np.empty(2 * k, dtype=np.int64)
+    k0 = SECTIONS if lowest else 0        # the sweep's points on λ_min's bracket, the others on λ_max's
+    k1 = 2 * SECTIONS - k0
+    x = np.empty(2 * SECTIONS)
+    q = np.empty(2 * SECTIONS)
+    c = np.empty(2 * SECTIONS, dtype=np.int64)
     for _ in range(MAX_SWEEPS):
         w0, w1 = b0 - a0, b1 - a1
-        if (w0 <= 4.0 * _EPS * max(abs(a0), abs(b0)) + PIVMIN
+        if ((not lowest or w0 <= 4.0 * _EPS * max(abs(a0), abs(b0)) + PIVMIN)
                 and w1 <= 4.0 * _EPS * max(abs(a1), abs(b1)) + PIVMIN):
             break
-        for j in range(k):
-            x[j] = a0 + w0 * (j + 1) / (k + 1)
-            x[k + j] = a1 + w1 * (j + 1) / (k + 1)
+        for j in range(k0):
+            x[j] = a0 + w0 * (j + 1) / (k0 + 1)
+        for j in range(k1):
+            x[k0 + j] = a1 + w1 * (j + 1) / (k1 + 1)
         sturm_counts(d, e2, n, x, q, c)
         na0, nb0, na1, nb1 = a0, b0, a1, b1
-        for j in range(k):                         # the first point at or above λ_min
+        for j in range(k0):                        # the first point at or above λ_min
             if c[j] >= 1:
                 nb0 = x[j]
                 break
             na0 = x[j]
-        for j in range(k):                         # the first point at or above λ_max
-            if c[k + j] >= n:
-                nb1 = x[k + j]
+        for j in range(k1):                        # the first point at or above λ_max
+            if c[k0 + j] >= n:
+                nb1 = x[k0 + j]
                 break
-            na1 = x[k + j]
+            na1 = x[k0 + j]
         if (na0, nb0, na1, nb1) == (a0, b0, a1, b1):   # no representable point left inside
             break
         a0, b0, a1, b1 = na0, nb0, na1, nb1
-    return 0.5 * (a0 + b0), 0.5 * (a1 + b1)
+    return (0.5 * (a0 + b0) if lowest else math.nan), 0.5 * (a1 + b1)
 
 
 @kernel
