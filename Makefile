@@ -18,7 +18,7 @@ $(BIN)/python:
 # fallback where uv cannot be had.  Both byte-compile what they install, and lbdnn's own sources are compiled
 # after: where PYTHONDONTWRITEBYTECODE is set (as on this project's machines) Python never writes a .pyc
 # itself, and every process would compile numpy, numba, scipy and lbdnn from source again — 2.5 s instead of
-# 0.85 s for an `lbdnn` command that stops at a bad setting, each of the test suite's hundreds of processes.
+# 0.85 s for an `lbdnn` command that stops at a bad setting (the hostile-input tests alone start 96 of them).
 UV_RANGE := uv>=0.5,<1
 
 $(STAMP): $(BIN)/python pyproject.toml

@@ -274,9 +274,11 @@ def test_non_finite_matrices_give_nan_extremes_not_a_hang():
 
     for bad in (np.nan, np.inf, -np.inf):
         d, e = np.array([1.0, bad, 2.0]), np.array([0.5, 0.1, 0.0])
-        assert all(np.isnan(tridiagonal_extremes(d, e, 3))) and all(np.isnan(tridiagonal_extremes(d, e, 3, False)))
+        for lowest in (True, False):
+            assert all(np.isnan(tridiagonal_extremes(d, e, 3, lowest)))
         d, e = np.array([1.0, 3.0, 2.0]), np.array([bad, 0.1, 0.0])
-        assert all(np.isnan(tridiagonal_extremes(d, e, 3))) and all(np.isnan(tridiagonal_extremes(d, e, 3, False)))
+        for lowest in (True, False):
+            assert all(np.isnan(tridiagonal_extremes(d, e, 3, lowest)))
     G = np.eye(5)
     G[2, 3] = G[3, 2] = np.nan
     st_ = np.zeros(1, dtype=GAIN_STATE)

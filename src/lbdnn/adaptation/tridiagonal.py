@@ -78,9 +78,9 @@ def tridiagonal_extremes(d, e, n, lowest=True):
     """``(λ_min, λ_max)`` of the tridiagonal ``(d[:n], e[:n-1])``: Gershgorin's interval, then multisection
     by Sturm counts (both extremes in each sweep, :data:`SECTIONS` points each) to a width of ``4ε·max|x|``.
 
-    ``lowest=False``: λ_max alone (λ_min is NaN), all ``2·SECTIONS`` points of a sweep on it.  For a window
-    whose λ_min is not reported (the low-rank route gives 0), whose small λ_min took the most sweeps: to
-    ``4ε`` of itself, some 75 bits below Gershgorin's width against λ_max's 52."""
+    ``lowest=False``: λ_max alone (λ_min is NaN), all ``2·SECTIONS`` points of a sweep on it — for an
+    excitation window's matrix, whose λ_min the low-rank route reports as 0 anyway, and which took the most
+    sweeps there: to ``4ε`` of itself, some 75 bits below Gershgorin's width, against λ_max's 52."""
     for i in range(n):                    # NaN or ±inf in the matrix (min/max skip NaN): nothing to bracket
         if not (math.isfinite(d[i]) and (i + 1 == n or math.isfinite(e[i]))):
             return math.nan, math.nan
