@@ -114,12 +114,16 @@ def traced_tape(traced, key, function) -> Tape:
 
 
 def content_key(tape: Tape) -> bytes:
-    """A digest of what ``tape`` computes: its instructions, constants and sizes."""
-    h = hashlib.sha1()
-    for arr in tape.arrays():
-        h.update(np.ascontiguousarray(arr).tobytes())
-    h.update(repr((tape.work, tape.sizes_in, tape.sizes_out)).encode())
-    return h.digest()
+    """A digest of what ``tape`` computes: its instructions, constants and sizes (kept with the tape, which
+    never changes: an MPC asks for its reference's tape at every step)."""
+    key = tape.__dict__.get("_content_key")
+    if key is None:
+        h = hashlib.sha1()
+        for arr in tape.arrays():
+            h.update(np.ascontiguousarray(arr).tobytes())
+        h.update(repr((tape.work, tape.sizes_in, tape.sizes_out)).encode())
+        key = tape.__dict__["_content_key"] = h.digest()   # frozen: past __setattr__, into the instance
+    return key
 
 
 #: tapes of graphs built from another traced graph alone (a plant's RK4 period from its ``f`` and ``g``), by

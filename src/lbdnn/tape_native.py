@@ -151,11 +151,15 @@ def _machine():
     return _engine
 
 
+@functools.cache
+def _salt() -> bytes:
+    """What every digest shares: the compile target and this module's source (hashed once a process, not at
+    every call: an MPC's reference asks for its program at every step)."""
+    return hashlib.sha1(repr((OPT, _host())).encode() + _SOURCE).digest()
+
+
 def _digest(tape: T.Tape) -> str:
-    h = hashlib.sha1(T.content_key(tape))
-    h.update(repr((OPT, _host())).encode())
-    h.update(_SOURCE)
-    return h.hexdigest()[:24]
+    return hashlib.sha1(T.content_key(tape) + _salt()).hexdigest()[:24]
 
 
 def _compile(tape: T.Tape, name: str) -> None:
