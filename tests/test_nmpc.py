@@ -162,6 +162,27 @@ def test_solution_is_a_local_optimum_and_warm_start_does_not_change_it():
         assert euler_cost(cold, t, x0[:2], x0[2:], Up) >= J0 - 1e-12
 
 
+@pytest.mark.parametrize("solver,warm_dual", [("sqp", False), ("sqp", True), ("ipopt", False), ("ipopt", True)])
+def test_buffered_solve_is_the_dict_call(solver, warm_dual):
+    """:meth:`NMPC._nlp_solve` (numpy buffers) gives CasADi's own dict call's numbers, bit for bit, along a
+    warm-started sequence: every input in its place, λ_x(0) zero without a dual warm start."""
+    c = NMPC(PLANT, REF, NMPCSettings(solver=solver, warm_start_dual=warm_dual))
+    x0 = np.array([0.3, -0.2, 0.5, 0.1])
+    for k in range(4):
+        c.step(k * DT, x0 * (1 - 0.05 * k))            # a warm start and duals that are not zero
+        p = c._params(k * DT, x0[:2], x0[2:])
+        args = {"x0": c._w0, "p": p, "lbx": c._lbx, "ubx": c._ubx}
+        if warm_dual:
+            args["lam_x0"] = c._lam0
+            assert np.any(c._lam0 != 0) or k == 0
+        sol = c._solver(**args)
+        status = c._solver.stats()["return_status"]
+        w, lam, stats = c._nlp_solve(p)
+        np.testing.assert_array_equal(w, np.asarray(sol["x"]).ravel())
+        np.testing.assert_array_equal(lam, np.asarray(sol["lam_x"]).ravel())
+        assert stats["return_status"] == status
+
+
 # ---------------------------------------------------------------- closed loop
 def test_closed_loop_converges_on_nominal_two_link():
     c = NMPC(PLANT, REF, NMPCSettings())
@@ -216,22 +237,18 @@ def test_max_iter_zero_fails_and_applies_previous_input(caplog):
     assert "Maximum_Iterations_Exceeded" in msgs[0]
 
 
-class _FakeSolver:
-    """Stands in for the CasADi solver: fails in a chosen way."""
+def _fake_solve(controller, mode):
+    """Stands in for the NLP solve (:meth:`NMPC._nlp_solve`): fails in a chosen way."""
 
-    def __init__(self, mode):
-        self.mode = mode
-
-    def __call__(self, **kw):
-        if self.mode == "raise":
+    def solve(p):
+        if mode == "raise":
             raise RuntimeError("boom")
-        w = np.full(kw["x0"].shape, np.nan if self.mode == "nan" else 1e6)
-        return {"x": w, "lam_x": np.zeros_like(w)}
+        w = np.full(controller._w0.shape, np.nan if mode == "nan" else 1e6)
+        stats = ({"success": True, "return_status": "Solve_Succeeded"} if mode == "nan"
+                 else {"success": False, "return_status": "Infeasible_Problem_Detected"})
+        return w, np.zeros_like(w), stats
 
-    def stats(self):
-        if self.mode == "nan":
-            return {"success": True, "return_status": "Solve_Succeeded"}
-        return {"success": False, "return_status": "Infeasible_Problem_Detected"}
+    return solve
 
 
 @pytest.mark.parametrize("mode,status", [("nan", "non-finite"), ("fail", "Infeasible_Problem_Detected"),
@@ -241,8 +258,7 @@ def test_injected_failure_applies_previous_input(mode, status, caplog):
     y = np.array([0.5, -0.5, 0.0, 0.0])
     u_prev = c.step(0.0, y)
     assert np.any(u_prev != 0)
-    real = c._solver
-    c._solver = _FakeSolver(mode)
+    c._nlp_solve = _fake_solve(c, mode)
     with caplog.at_level(logging.WARNING, logger="lbdnn.nmpc"):
         u = c.step(DT, y)
         u2 = c.step(2 * DT, y)
@@ -253,7 +269,7 @@ def test_injected_failure_applies_previous_input(mode, status, caplog):
     rec = [r.getMessage() for r in caplog.records if r.name == "lbdnn.nmpc"]
     assert len(rec) == 2 and status in rec[0] and "t = 0.01" in rec[0]
     # The real solver recovers from whatever warm start is left.
-    c._solver = real
+    del c._nlp_solve
     u3 = c.step(3 * DT, y)
     assert np.all(np.isfinite(u3)) and np.all(np.abs(u3) <= 50.0)
     assert c.solver_failures == 2

@@ -50,6 +50,10 @@ class Buffered:
         self._trigger()
         return self.results
 
+    def stats(self) -> dict:
+        """The statistics of the last evaluation through these buffers (a solver's status, iterations)."""
+        return self._buf.stats()
+
 
 class Traceable:
     """What a plant and a reference share: ``compile()`` traces the object once (``_trace``, written by
