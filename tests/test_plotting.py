@@ -176,3 +176,44 @@ def test_mat_export_loads_in_scipy_with_the_documented_names(tmp_path):
     np.testing.assert_array_equal(S["diag_theta_norm"].ravel(), res.diagnostics["theta_norm"])
     assert str(S["method"][0]) == "composite"
     assert json.loads(str(S["meta_json"][0]))["settings"] == {"seed": 3}
+
+
+def _panels(plt, offset_title=False):
+    """A figure of the kinds save_figure sees: log axes (one with a title long enough to reach the offset
+    text's corner), a linear axes whose data make matplotlib write an offset text, a twin."""
+    fig, axes = plt.subplots(1, 3, figsize=(9, 3))
+    t = np.linspace(0.0, 1.0, 200)
+    axes[0].semilogy(t, 1e-3 + t ** 2)
+    axes[0].set_title("(a) a log axis, its title pinned where matplotlib puts it")
+    axes[1].plot(t, 1e5 + 1e-2 * t)                      # an offset text above the axis: the title must rise
+    axes[1].set_title("(b) " + "a long title over an axis with offset text " * offset_title)
+    axes[2].semilogy(t, 1.0 + t)
+    axes[2].twinx().plot(t, t)
+    axes[2].set_title("(c) a twin: left as it is")
+    return fig, axes
+
+
+def test_save_figure_pins_only_log_axes_titles_and_draws_the_same_pixels(tmp_path):
+    """io.save_figure skips matplotlib's title placement only where its answer is known (a log y axis: no
+    offset text); the PNG it writes has the pixels of matplotlib's own placement, title by title."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.image as mimage
+    import matplotlib.pyplot as plt
+
+    from lbdnn.io import save_figure
+
+    for offset_title in (False, True):
+        fig, axes = _panels(plt, offset_title)
+        (png,) = save_figure(fig, tmp_path, f"ours{offset_title}", formats=("png",), dpi=80)
+        assert [ax._autotitlepos for ax in axes] == [False, True, True]   # (c) has a twin
+        fig.canvas.draw()
+        lifted = axes[1].title.get_position()[1]
+        plt.close(fig)
+        ref, _ = _panels(plt, offset_title)
+        ref.savefig(tmp_path / "ref.png", dpi=80)
+        plt.close(ref)
+        assert np.array_equal(mimage.imread(png), mimage.imread(tmp_path / "ref.png"))
+        if offset_title:
+            assert lifted > 1.0                         # matplotlib still lifts a title over offset text

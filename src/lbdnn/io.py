@@ -142,14 +142,41 @@ def _json_default(o):
     raise TypeError(f"not JSON serializable: {type(o).__name__}")
 
 
+#: zlib level of PNG figures: 3, not PIL's 6 — the same pixels; figure 1 of a two-link run encoded 0.2–0.3 s
+#: faster and 9 % larger (763 → 833 kB)
+PNG_COMPRESS_LEVEL = 3
+
+
+def _pin_log_axes_titles(fig) -> None:
+    """Pin the titles of axes with a logarithmic y axis where matplotlib would put them anyway (y = 1).
+
+    matplotlib lifts an axes' title above the y axis's offset text; to find that text it lays out the
+    axis's ticks once more at every save (a quarter of figure 1's drawing time, measured).  A log axis's
+    formatter writes no offset text, so for such an axes — ticks and label below, no twin, no child
+    axes, its title not placed by hand — the answer is known: the title stays where it is."""
+    from matplotlib.ticker import LogFormatter
+
+    for ax in fig.axes:
+        if (getattr(ax, "_autotitlepos", None) and ax.get_yscale() == "log"
+                and isinstance(ax.yaxis.get_major_formatter(), LogFormatter)
+                and ax.xaxis.get_ticks_position() == "bottom" and ax.xaxis.get_label_position() == "bottom"
+                and not ax.child_axes and len(ax._twinned_axes.get_siblings(ax)) == 1
+                and len(fig._align_label_groups["title"].get_siblings(ax)) == 1):
+            for title in (ax.title, ax._left_title, ax._right_title):
+                title.set_y(1.0)
+            ax._autotitlepos = False
+
+
 def save_figure(fig, out, stem: str, formats=("png", "pdf"), dpi: int = 150) -> list[Path]:
     """Write ``fig`` as ``out/stem.<fmt>`` for each format, atomically; returns the paths (the figure stays open)."""
     import io as _io
 
+    _pin_log_axes_titles(fig)
     paths = []
     for ext in formats:
         buf = _io.BytesIO()
-        fig.savefig(buf, format=ext, dpi=dpi)
+        extra = {"pil_kwargs": {"compress_level": PNG_COMPRESS_LEVEL}} if ext == "png" else {}
+        fig.savefig(buf, format=ext, dpi=dpi, **extra)
         p = Path(out) / f"{stem}.{ext}"
         atomic_write_bytes(p, buf.getvalue())
         paths.append(p)
