@@ -106,6 +106,7 @@ def figures(cfg: ExperimentConfig, results: dict, out: Path, *, title: str | Non
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import MaxNLocator
 
     from ..figure_options import DEFAULT, fit_ylim, shade
     from ..io import save_figure
@@ -179,6 +180,8 @@ def figures(cfg: ExperimentConfig, results: dict, out: Path, *, title: str | Non
                 transform=ax.transAxes, fontsize=7, va="top", color=method_registry.color(m),
                 bbox={"fc": "white", "ec": "none", "alpha": 0.8, "pad": 1})
         ax.tick_params(labelsize=7)
+        # no label at a strip's top edge, where the strip above has its 0
+        ax.yaxis.set_major_locator(MaxNLocator(nbins=3, prune="upper"))
         ax.grid(alpha=0.3, lw=0.4)
         if ax is not a_us[-1]:
             ax.tick_params(labelbottom=False)
