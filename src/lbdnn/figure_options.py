@@ -100,3 +100,27 @@ def fit_ylim(ax, arrays, yscale: str, pad: float = 1.25) -> None:
         ax.set_ylim(float(np.percentile(pos, 0.5)) / pad, top * pad)
     else:
         ax.set_ylim(min(0.0, float(vals.min())), top * (1 + (pad - 1) / 2) if top > 0 else 1.0)
+
+
+def plain_log_labels(ax) -> None:
+    """Label a log y axis with plain numbers (``0.6``, ``2``) instead of ``6 × 10⁻¹``, on the ticks
+    matplotlib chose to label — for an axis spanning a decade or two of moderate values, where the
+    scientific labels of its minor ticks crowd each other (the ablation's box plots)."""
+    from matplotlib.ticker import Formatter
+
+    class Plain(Formatter):
+        def __init__(self, inner):
+            self.inner = inner
+
+        def set_axis(self, axis):
+            super().set_axis(axis)
+            self.inner.set_axis(axis)
+
+        def set_locs(self, locs):
+            self.inner.set_locs(locs)
+
+        def __call__(self, x, pos=None):
+            return f"{x:g}" if self.inner(x, pos) else ""
+
+    ax.yaxis.set_major_formatter(Plain(ax.yaxis.get_major_formatter()))
+    ax.yaxis.set_minor_formatter(Plain(ax.yaxis.get_minor_formatter()))

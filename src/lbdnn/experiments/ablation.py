@@ -13,6 +13,7 @@ from pathlib import Path
 
 from .._version import __version__
 from ..errors import SettingsError
+from ..figure_options import plain_log_labels
 from ..io import atomic_write_json, atomic_write_text, save_figure
 from ..methods import color as method_color
 from ..metrics import steady_start
@@ -183,6 +184,7 @@ def ablation_figure(numbers: dict, out: Path) -> Path:
         ax.set_title(METRIC_TITLES[k])
         if k != "u_rms":
             ax.set_yscale("log")
+            plain_log_labels(ax)
         ax.grid(alpha=0.3, which="both")
     handles, labels = axes[0].get_legend_handles_labels()
     fig.legend(handles, labels, loc="lower center", ncol=4, fontsize=8, frameon=False)
