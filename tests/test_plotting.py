@@ -217,3 +217,18 @@ def test_save_figure_pins_only_log_axes_titles_and_draws_the_same_pixels(tmp_pat
         assert np.array_equal(mimage.imread(png), mimage.imread(tmp_path / "ref.png"))
         if offset_title:
             assert lifted > 1.0                         # matplotlib still lifts a title over offset text
+
+
+def test_seeds_metrics_groups_are_in_the_order_of_their_values():
+    """The cross-seed metrics figure puts its groups along x by value (10 after 5, not before it as text),
+    labelled by their values; text and booleans sort after numbers without an error."""
+    from lbdnn.seed_figures import _facet_names, _facet_order, _facet_values
+
+    paths = ["methods", "network.hidden_layers", "network.neurons"]
+    sizes = [(5, 10), (10, 10), (3, 3), (5, 5), (4, 3), (4, 4)]
+    groups = [{"methods": ["composite"], "network.hidden_layers": a, "network.neurons": b} for a, b in sizes]
+    ordered = sorted(groups, key=lambda g: _facet_order(g, paths))
+    assert [_facet_values(g, paths) for g in ordered] == ["3, 3", "4, 3", "4, 4", "5, 5", "5, 10", "10, 10"]
+    assert _facet_names(paths) == "hidden_layers, neurons"
+    mixed = [{"x": "tanh"}, {"x": True}, {"x": 2.5}]
+    assert [g["x"] for g in sorted(mixed, key=lambda g: _facet_order(g, ["x"]))] == [2.5, "tanh", True]

@@ -75,6 +75,23 @@ def _facet_label(settings: dict, paths) -> str:
     return ", ".join(parts) or "all runs"
 
 
+def _facet_values(settings: dict, paths) -> str:
+    """A group's settings other than the method as a short tick label: their values, ``5, 10``."""
+    parts = [json.dumps(settings[p]) for p in paths if p != "methods"]
+    return ", ".join(parts) or "all runs"
+
+
+def _facet_order(settings: dict, paths) -> tuple:
+    """A sort key of a group's settings other than the method: numbers by value, the rest by their text."""
+    return tuple((0, v, "") if isinstance(v, (int, float)) and not isinstance(v, bool) else (1, 0, json.dumps(v))
+                 for v in (settings[p] for p in paths if p != "methods"))
+
+
+def _facet_names(paths) -> str:
+    """What :func:`_facet_values` lists, by name (the last part of each setting's path)."""
+    return ", ".join(p.split(".")[-1] for p in paths if p != "methods")
+
+
 def _method(settings: dict) -> str:
     ms = settings.get("methods")
     return ms[0] if isinstance(ms, (list, tuple)) and len(ms) == 1 else json.dumps(ms)
@@ -166,32 +183,52 @@ def seed_figures(agg: dict, out, traces: dict, opts=None, title: str = "", info=
     keys = [k for k in keys if k in agg["metric_keys"]] or list(agg["metric_keys"])[:4]
     keys = [k for k in keys if any(g["metrics"].get(k, {}).get("n") for g in groups)]
     if keys and groups:
-        ncol = min(4, len(keys))
+        # the groups of other settings along x, in the order of their values (tick labels: the values; the
+        # settings' names below), each method a box of its colour beside the others: a label per group
+        flabels = sorted(facets, key=lambda f: _facet_order(facets[f][0]["settings"], agg["varying"]))
+        methods = method_registry.ordered(sorted({_method(g["settings"]) for g in groups}))
+        many = len(flabels) > 1
+        width = 0.8 / len(methods) if many else 0.5
+        wide = max(len(flabels) if many else len(methods), 1)
+        panel_w = min(7.0, max(4.4, 0.45 * (len(methods) if many else 1) * wide + 1.0))
+        ncol = max(1, min(4, len(keys), int(18.0 // panel_w)))
         nrow = -(-len(keys) // ncol)
-        fig, axes = plt.subplots(nrow, ncol, figsize=(4.4 * ncol, 3.6 * nrow + 0.8), squeeze=False)
-        names = [(method_registry.short(_method(g["settings"])) + ("" if len(facets) == 1 else "\n" + _facet_label(g["settings"], agg["varying"])))
-                 for g in groups]
+        fig, axes = plt.subplots(nrow, ncol, figsize=(panel_w * ncol, 3.6 * nrow + 0.9), squeeze=False)
+
+        def place(g):
+            m = _method(g["settings"])
+            if not many:
+                return methods.index(m)
+            return flabels.index(_facet_label(g["settings"], agg["varying"])) + (methods.index(m) - (len(methods) - 1) / 2) * width
+
         rng = np.random.default_rng(0)
         any_paper = False
         for ax, k in zip(axes.flat, keys):
             drew_paper = False
-            for x, g in enumerate(groups):
+            for g in groups:
+                x = place(g)
                 vals = g["metrics"].get(k, {}).get("values") or []
                 m = _method(g["settings"])
                 if vals:
-                    bp = ax.boxplot([vals], positions=[x], widths=0.5, patch_artist=True, showfliers=False,
+                    bp = ax.boxplot([vals], positions=[x], widths=0.8 * width, patch_artist=True, showfliers=False,
                                     medianprops={"color": "k"})
                     bp["boxes"][0].set_facecolor(method_registry.color(m) or "0.7")
                     bp["boxes"][0].set_alpha(0.35)
-                    ax.scatter(x + rng.uniform(-0.12, 0.12, len(vals)), vals, s=14, color=method_registry.color(m) or "0.3",
-                               zorder=3)
+                    ax.scatter(x + rng.uniform(-0.2, 0.2, len(vals)) * width, vals, s=14,
+                               color=method_registry.color(m) or "0.3", zorder=3)
                 pv = paper.get(m, {}).get(k) if g.get("paper_comparable") else None
                 if pv is not None:
                     ax.scatter([x], [pv], marker="x", s=60, color="k", zorder=4,
                                label=None if drew_paper else "paper (single run)")
                     drew_paper = True
-            ax.set_xticks(range(len(groups)))
-            ax.set_xticklabels(names, fontsize=7, rotation=30 if len(groups) > 4 else 0, ha="right" if len(groups) > 4 else "center")
+            if many:
+                ax.set_xticks(range(len(flabels)))
+                ax.set_xticklabels([_facet_values(facets[f][0]["settings"], agg["varying"]) for f in flabels], fontsize=8)
+                ax.set_xlabel(_facet_names(agg["varying"]), fontsize=8)
+            else:
+                ax.set_xticks(range(len(methods)))
+                ax.set_xticklabels([method_registry.short(m) for m in methods], fontsize=8)
+            ax.set_xlim(-0.6, wide - 0.4)
             ax.set_title(labels.get(k, k), fontsize=10)
             ax.grid(alpha=0.3, axis="y", lw=0.4)
             if drew_paper:
@@ -202,7 +239,15 @@ def seed_figures(agg: dict, out, traces: dict, opts=None, title: str = "", info=
         n_seeds = max(len(g["seeds"]) for g in groups)
         fig.suptitle((title + " — " if title else "") + f"final metrics over {n_seeds} seed{'s' * (n_seeds != 1)}: box = quartiles, "
                      "dots = seeds" + (", × = the paper's single run" if any_paper else ""), fontsize=10)
-        fig.tight_layout()
+        if many:
+            from matplotlib.patches import Patch
+
+            fig.legend([Patch(facecolor=method_registry.color(m) or "0.7", alpha=0.5) for m in methods],
+                       [method_registry.label(m) for m in methods], loc="lower center", ncol=len(methods),
+                       fontsize=8, frameon=False)
+            fig.tight_layout(rect=(0, 0.07, 1, 1))
+        else:
+            fig.tight_layout()
         paths += save_figure(fig, out, "seeds_metrics", formats=opts.formats, dpi=opts.dpi)
         plt.close(fig)
     return paths
