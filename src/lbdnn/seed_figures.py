@@ -130,8 +130,8 @@ def seed_figures(agg: dict, out, traces: dict, opts=None, title: str = "", info=
         groups = [g for g in groups if _method(g["settings"]) in opts.methods]
     exps = {g.get("experiment") for g in groups}
     exp = exps.pop() if len(exps) == 1 else None
-    facets: dict = {}
-    for g in groups:
+    facets: dict = {}      # the groups of other settings than the method, in the order of their values
+    for g in sorted(groups, key=lambda g: _facet_order(g["settings"], agg["varying"])):
         facets.setdefault(_facet_label(g["settings"], agg["varying"]), []).append(g)
     quantities = (panels(exp) if (panels is not None and exp is not None) else ()) or DEFAULT_PANELS
     paths: list[Path] = []
@@ -183,9 +183,9 @@ def seed_figures(agg: dict, out, traces: dict, opts=None, title: str = "", info=
     keys = [k for k in keys if k in agg["metric_keys"]] or list(agg["metric_keys"])[:4]
     keys = [k for k in keys if any(g["metrics"].get(k, {}).get("n") for g in groups)]
     if keys and groups:
-        # the groups of other settings along x, in the order of their values (tick labels: the values; the
-        # settings' names below), each method a box of its colour beside the others: a label per group
-        flabels = sorted(facets, key=lambda f: _facet_order(facets[f][0]["settings"], agg["varying"]))
+        # the groups of other settings along x (tick labels: their values; the settings' names below), each
+        # method a box of its colour beside the others: a label per group
+        flabels = list(facets)
         methods = method_registry.ordered(sorted({_method(g["settings"]) for g in groups}))
         many = len(flabels) > 1
         width = 0.8 / len(methods) if many else 0.5
