@@ -77,7 +77,7 @@ def _facet_label(settings: dict, paths) -> str:
 
 def _facet_values(settings: dict, paths) -> str:
     """A group's settings other than the method as a short tick label: their values, ``5, 10``."""
-    parts = [json.dumps(settings[p]) for p in paths if p != "methods"]
+    parts = [v if isinstance(v, str) else json.dumps(v) for v in (settings[p] for p in paths if p != "methods")]
     return ", ".join(parts) or "all runs"
 
 
@@ -191,7 +191,8 @@ def seed_figures(agg: dict, out, traces: dict, opts=None, title: str = "", info=
         width = 0.8 / len(methods) if many else 0.5
         wide = max(len(flabels) if many else len(methods), 1)
         panel_w = min(7.0, max(4.4, 0.45 * (len(methods) if many else 1) * wide + 1.0))
-        ncol = max(1, min(4, len(keys), int(18.0 // panel_w)))
+        fits = [c for c in range(1, min(4, len(keys)) + 1) if c * panel_w <= 18.0] or [1]
+        ncol = max(fits, key=lambda c: (len(keys) % c == 0, c))     # full rows first, then the widest
         nrow = -(-len(keys) // ncol)
         fig, axes = plt.subplots(nrow, ncol, figsize=(panel_w * ncol, 3.6 * nrow + 0.9), squeeze=False)
 
