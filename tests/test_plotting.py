@@ -180,55 +180,92 @@ def test_mat_export_loads_in_scipy_with_the_documented_names(tmp_path):
 
 def _panels(plt, offset_title=False):
     """A figure of the kinds save_figure sees: log axes (one with a title long enough to reach the offset
-    text's corner), a linear axes whose data make matplotlib write an offset text, a twin."""
-    fig, axes = plt.subplots(1, 3, figsize=(9, 3))
+    text's corner), a linear axes whose data make matplotlib write an offset text, a twin, and log axes
+    whose titles matplotlib must lift — no pad, a large font, a descender, a colour bar's extension."""
+    from matplotlib.colors import LogNorm
+
+    fig, axes = plt.subplots(2, 4, figsize=(12, 6))
     t = np.linspace(0.0, 1.0, 200)
-    axes[0].semilogy(t, 1e-3 + t ** 2)
-    axes[0].set_title("(a) a log axis, its title pinned where matplotlib puts it")
-    axes[1].plot(t, 1e5 + 1e-2 * t)                      # an offset text above the axis: the title must rise
-    axes[1].set_title("(b) " + "a long title over an axis with offset text " * offset_title)
-    axes[2].semilogy(t, 1.0 + t)
-    axes[2].twinx().plot(t, t)
-    axes[2].set_title("(c) a twin: left as it is")
-    return fig, axes
+    a = axes.flat
+    a[0].semilogy(t, 1e-3 + t ** 2)
+    a[0].set_title("(a) a log axis, its title pinned where matplotlib puts it")
+    a[1].plot(t, 1e5 + 1e-2 * t)                         # an offset text above the axis: the title must rise
+    a[1].set_title("(b) " + "a long title over an axis with offset text " * offset_title)
+    a[2].semilogy(t, 1.0 + t)
+    a[2].twinx().plot(t, t)
+    a[2].set_title("(c) a twin: left as it is")
+    a[3].semilogy(t, 2.0 + t)
+    a[3].set_title("(d) no pad", pad=0)
+    a[4].semilogy(t, 2.0 + t)
+    a[4].set_title("(e) large", fontsize=40)
+    a[5].semilogy(t, 2.0 + t)
+    a[5].set_title(r"(f) $\frac{a}{b_j}$")
+    im = a[6].imshow(np.outer(t, t) + 1e-3, norm=LogNorm())
+    cb = fig.colorbar(im, ax=a[6], extend="both")
+    cb.ax.set_title("bar")
+    a[7].semilogy(t, 2.0 + t)
+    a[7].set_title("(h) left only", loc="left", pad=0)
+    return fig, list(a) + [cb.ax]
 
 
 def test_save_figure_pins_only_log_axes_titles_and_draws_the_same_pixels(tmp_path):
     """io.save_figure skips matplotlib's title placement only where its answer is known (a log y axis: no
-    offset text); the PNG it writes has the pixels of matplotlib's own placement, title by title."""
+    offset text; a title clear of the axes' top); the PNG it writes has the pixels of matplotlib's own
+    placement, title by title, and the figure is left as matplotlib would place it afterwards."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.image as mimage
     import matplotlib.pyplot as plt
 
-    from lbdnn.io import save_figure
+    import lbdnn.io as lio
 
     for offset_title in (False, True):
         fig, axes = _panels(plt, offset_title)
-        (png,) = save_figure(fig, tmp_path, f"ours{offset_title}", formats=("png",), dpi=80)
-        assert [ax._autotitlepos for ax in axes] == [False, True, True]   # (c) has a twin
-        fig.canvas.draw()
-        lifted = axes[1].title.get_position()[1]
+        assert lio._pin_log_axes_titles(fig) == [axes[0]]   # the rest: linear, twinned, or a title to lift
+        for ax in axes:
+            ax._autotitlepos = True
+        (png,) = lio.save_figure(fig, tmp_path, f"ours{offset_title}", formats=("png",), dpi=80)
+        assert all(ax._autotitlepos for ax in axes)         # unpinned after the saves
         plt.close(fig)
         ref, _ = _panels(plt, offset_title)
         ref.savefig(tmp_path / "ref.png", dpi=80)
         plt.close(ref)
         assert np.array_equal(mimage.imread(png), mimage.imread(tmp_path / "ref.png"))
-        if offset_title:
-            assert lifted > 1.0                         # matplotlib still lifts a title over offset text
 
 
-def test_seeds_metrics_groups_are_in_the_order_of_their_values():
+def _metrics_figure(monkeypatch, sizes, keys):
+    """The cross-seed metrics figure seed_figures draws for groups of (hidden_layers, neurons) × two methods."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import lbdnn.io as lio
+    from lbdnn.seed_figures import seed_figures
+
+    figs = []
+    monkeypatch.setattr(lio, "save_figure", lambda fig, out, stem, **kw: figs.append(fig) or [])
+    groups = [{"settings": {"methods": [m], "network.hidden_layers": a, "network.neurons": b},
+               "metrics": {k: {"n": 2, "values": [1.0 + a, 2.0 + b]} for k in keys}, "seeds": [0, 1], "keys": [],
+               "experiment": "two-link", "paper_comparable": False}
+              for a, b in sizes for m in ("tracking", "composite")]
+    agg = {"groups": groups, "varying": ["methods", "network.hidden_layers", "network.neurons"], "metric_keys": keys}
+    seed_figures(agg, "unused", {}, info=lambda experiment: (keys, {}, {}))
+    return figs[-1]
+
+
+def test_seeds_metrics_groups_are_in_the_order_of_their_values(monkeypatch):
     """The cross-seed metrics figure puts its groups along x by value (10 after 5, not before it as text),
-    labelled by their values; text and booleans sort after numbers without an error."""
-    from lbdnn.seed_figures import _facet_names, _facet_order, _facet_values
+    labelled by their values, the settings' names below, each group's methods side by side; five metrics
+    fill two rows (3 + 2), not five."""
+    fig = _metrics_figure(monkeypatch, [(5, 10), (10, 10), (3, 3), (5, 5), (4, 3), (4, 4)], ["e_rms", "u_rms"])
+    ax = fig.axes[0]
+    assert [t.get_text() for t in ax.get_xticklabels()] == ["3, 3", "4, 3", "4, 4", "5, 5", "5, 10", "10, 10"]
+    assert ax.get_xlabel() == "hidden_layers, neurons"
+    assert len(ax.patches) == 12                      # a box per method and group
+    fig = _metrics_figure(monkeypatch, [(3, 3), (4, 4)], ["a", "b", "c", "d", "e"])
+    shown = [a for a in fig.axes if a.get_visible()]
+    assert len(shown) == 5 and len({round(a.get_position().y0, 3) for a in shown}) == 2
+    from lbdnn.seed_figures import _facet_order
 
-    paths = ["methods", "network.hidden_layers", "network.neurons"]
-    sizes = [(5, 10), (10, 10), (3, 3), (5, 5), (4, 3), (4, 4)]
-    groups = [{"methods": ["composite"], "network.hidden_layers": a, "network.neurons": b} for a, b in sizes]
-    ordered = sorted(groups, key=lambda g: _facet_order(g, paths))
-    assert [_facet_values(g, paths) for g in ordered] == ["3, 3", "4, 3", "4, 4", "5, 5", "5, 10", "10, 10"]
-    assert _facet_names(paths) == "hidden_layers, neurons"
-    mixed = [{"x": "tanh"}, {"x": True}, {"x": 2.5}]
+    mixed = [{"x": "tanh"}, {"x": True}, {"x": 2.5}]       # text and booleans after numbers, without an error
     assert [g["x"] for g in sorted(mixed, key=lambda g: _facet_order(g, ["x"]))] == [2.5, "tanh", True]

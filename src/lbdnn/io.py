@@ -142,42 +142,62 @@ def _json_default(o):
     raise TypeError(f"not JSON serializable: {type(o).__name__}")
 
 
-#: zlib level of PNG figures: 3, not PIL's 6 — the same pixels; figure 1 of a two-link run encoded 0.2–0.3 s
-#: faster and 9 % larger (763 → 833 kB)
+#: zlib level of PNG figures: 3, not PIL's 6 — the same pixels, a little faster to write (a two-link run's
+#: four figure files: 3.29 → 3.17 s median thread CPU, measured), 9–15 % larger (figure 1: 763 → 833 kB)
 PNG_COMPRESS_LEVEL = 3
 
 
-def _pin_log_axes_titles(fig) -> None:
-    """Pin the titles of axes with a logarithmic y axis where matplotlib would put them anyway (y = 1).
+def _pin_log_axes_titles(fig) -> list:
+    """Pin the titles of axes with a logarithmic y axis where matplotlib would put them anyway (y = 1);
+    returns the axes pinned (:func:`save_figure` unpins them after its saves).
 
-    matplotlib lifts an axes' title above the y axis's offset text; to find that text it lays out the
-    axis's ticks once more at every save (a quarter of figure 1's drawing time, measured).  A log axis's
-    formatter writes no offset text, so for such an axes — ticks and label below, no twin, no child
-    axes, its title not placed by hand — the answer is known: the title stays where it is."""
+    At every draw matplotlib lifts an axes' title that would touch the axes' top or its y axis's offset
+    text, and to find that text it lays out the axis's ticks once more (27 % of figure 1's first save,
+    measured).  A log axis's formatter writes no offset text, so for an axes whose title clears its
+    top at y = 1 — measured here once: a positive pad and no descender reaching below — the answer is
+    known.  Only plain axes qualify: ticks and label below, no twin, no child or located axes, automatic
+    aspect, not a colour bar, no title placed by hand, none aligned with others'."""
     from matplotlib.ticker import LogFormatter
 
+    get_renderer = getattr(fig.canvas, "get_renderer", None)
+    if get_renderer is None:                     # a canvas that cannot measure here: matplotlib decides
+        return []
+    aligned = getattr(fig, "_align_label_groups", {}).get("title")     # (matplotlib ≥ 3.9)
+    pinned, renderer = [], None
     for ax in fig.axes:
-        if (getattr(ax, "_autotitlepos", None) and ax.get_yscale() == "log"
+        if not (getattr(ax, "_autotitlepos", None) and ax.get_yscale() == "log"
                 and isinstance(ax.yaxis.get_major_formatter(), LogFormatter)
                 and ax.xaxis.get_ticks_position() == "bottom" and ax.xaxis.get_label_position() == "bottom"
-                and not ax.child_axes and len(ax._twinned_axes.get_siblings(ax)) == 1
-                and len(fig._align_label_groups["title"].get_siblings(ax)) == 1):
-            for title in (ax.title, ax._left_title, ax._right_title):
-                title.set_y(1.0)
+                and not ax.child_axes and ax.get_axes_locator() is None and ax.get_aspect() == "auto"
+                and "outline" not in ax.spines and len(ax._twinned_axes.get_siblings(ax)) == 1
+                and (aligned is None or len(aligned.get_siblings(ax)) == 1)):
+            continue
+        titles = (ax.title, ax._left_title, ax._right_title)
+        renderer = renderer or get_renderer()
+        for title in titles:
+            title.set_y(1.0)
+        top = ax.get_window_extent(renderer).ymax
+        if all(not t.get_text() or t.get_window_extent(renderer).ymin >= top for t in titles):
             ax._autotitlepos = False
+            pinned.append(ax)
+    return pinned
 
 
 def save_figure(fig, out, stem: str, formats=("png", "pdf"), dpi: int = 150) -> list[Path]:
     """Write ``fig`` as ``out/stem.<fmt>`` for each format, atomically; returns the paths (the figure stays open)."""
     import io as _io
 
-    _pin_log_axes_titles(fig)
+    pinned = _pin_log_axes_titles(fig)
     paths = []
-    for ext in formats:
-        buf = _io.BytesIO()
-        extra = {"pil_kwargs": {"compress_level": PNG_COMPRESS_LEVEL}} if ext == "png" else {}
-        fig.savefig(buf, format=ext, dpi=dpi, **extra)
-        p = Path(out) / f"{stem}.{ext}"
-        atomic_write_bytes(p, buf.getvalue())
-        paths.append(p)
+    try:
+        for ext in formats:
+            buf = _io.BytesIO()
+            extra = {"pil_kwargs": {"compress_level": PNG_COMPRESS_LEVEL}} if ext == "png" else {}
+            fig.savefig(buf, format=ext, dpi=dpi, **extra)
+            p = Path(out) / f"{stem}.{ext}"
+            atomic_write_bytes(p, buf.getvalue())
+            paths.append(p)
+    finally:
+        for ax in pinned:               # the figure stays open: a later change to it is placed as matplotlib would
+            ax._autotitlepos = True
     return paths
