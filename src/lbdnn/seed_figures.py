@@ -192,7 +192,8 @@ def seed_figures(agg: dict, out, traces: dict, opts=None, title: str = "", info=
         wide = max(len(flabels) if many else len(methods), 1)
         panel_w = min(7.0, max(4.4, 0.45 * (len(methods) if many else 1) * wide + 1.0))
         fits = [c for c in range(1, min(4, len(keys)) + 1) if c * panel_w <= 18.0] or [1]
-        ncol = max(fits, key=lambda c: (len(keys) % c == 0, c))     # full rows first, then the widest
+        rows = lambda c: -(-len(keys) // c)                              # noqa: E731
+        ncol = min(fits, key=lambda c: (rows(c), rows(c) * c - len(keys)))   # fewest rows, then fewest gaps
         nrow = -(-len(keys) // ncol)
         fig, axes = plt.subplots(nrow, ncol, figsize=(panel_w * ncol, 3.6 * nrow + 0.9), squeeze=False)
 
@@ -222,13 +223,14 @@ def seed_figures(agg: dict, out, traces: dict, opts=None, title: str = "", info=
                     ax.scatter([x], [pv], marker="x", s=60, color="k", zorder=4,
                                label=None if drew_paper else "paper (single run)")
                     drew_paper = True
+            ticks = ([_facet_values(facets[f][0]["settings"], agg["varying"]) for f in flabels] if many
+                     else [method_registry.short(m) for m in methods])
+            # turned where they would run into each other (≈ 0.06 in a character at this size)
+            turn = 0.06 * max(len(t) for t in ticks) > (panel_w - 0.8) / len(ticks)
+            ax.set_xticks(range(len(ticks)))
+            ax.set_xticklabels(ticks, fontsize=8, rotation=30 if turn else 0, ha="right" if turn else "center")
             if many:
-                ax.set_xticks(range(len(flabels)))
-                ax.set_xticklabels([_facet_values(facets[f][0]["settings"], agg["varying"]) for f in flabels], fontsize=8)
                 ax.set_xlabel(_facet_names(agg["varying"]), fontsize=8)
-            else:
-                ax.set_xticks(range(len(methods)))
-                ax.set_xticklabels([method_registry.short(m) for m in methods], fontsize=8)
             ax.set_xlim(-0.6, wide - 0.4)
             ax.set_title(labels.get(k, k), fontsize=10)
             ax.grid(alpha=0.3, axis="y", lw=0.4)
