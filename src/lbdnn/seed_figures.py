@@ -70,26 +70,31 @@ def function_error_panel(label: str):
 DEFAULT_PANELS = (norm_panel("‖e‖", "e"), norm_panel("‖u‖", "u"), function_error_panel("test-set f error"))
 
 
+def _others(paths) -> list:
+    """The varying settings' paths other than the method's: what sets a group apart."""
+    return [p for p in paths if p != "methods"]
+
+
 def _facet_label(settings: dict, paths) -> str:
-    parts = [f"{p} = {json.dumps(settings[p])}" for p in paths if p != "methods"]
+    parts = [f"{p} = {json.dumps(settings[p])}" for p in _others(paths)]
     return ", ".join(parts) or "all runs"
 
 
 def _facet_values(settings: dict, paths) -> str:
     """A group's settings other than the method as a short tick label: their values, ``5, 10``."""
-    parts = [v if isinstance(v, str) else json.dumps(v) for v in (settings[p] for p in paths if p != "methods")]
+    parts = [v if isinstance(v, str) else json.dumps(v) for v in (settings[p] for p in _others(paths))]
     return ", ".join(parts) or "all runs"
 
 
 def _facet_order(settings: dict, paths) -> tuple:
     """A sort key of a group's settings other than the method: numbers by value, the rest by their text."""
     return tuple((0, v, "") if isinstance(v, (int, float)) and not isinstance(v, bool) else (1, 0, json.dumps(v))
-                 for v in (settings[p] for p in paths if p != "methods"))
+                 for v in (settings[p] for p in _others(paths)))
 
 
 def _facet_names(paths) -> str:
     """What :func:`_facet_values` lists, by name (the last part of each setting's path)."""
-    return ", ".join(p.split(".")[-1] for p in paths if p != "methods")
+    return ", ".join(p.split(".")[-1] for p in _others(paths))
 
 
 def _method(settings: dict) -> str:
@@ -194,21 +199,22 @@ def seed_figures(agg: dict, out, traces: dict, opts=None, title: str = "", info=
         fits = [c for c in range(1, min(4, len(keys)) + 1) if c * panel_w <= 18.0] or [1]
         rows = lambda c: -(-len(keys) // c)                              # noqa: E731
         ncol = min(fits, key=lambda c: (rows(c), rows(c) * c - len(keys)))   # fewest rows, then fewest gaps
-        nrow = -(-len(keys) // ncol)
+        nrow = rows(ncol)
         fig, axes = plt.subplots(nrow, ncol, figsize=(panel_w * ncol, 3.6 * nrow + 0.9), squeeze=False)
-
-        def place(g):
-            m = _method(g["settings"])
-            if not many:
-                return methods.index(m)
-            return flabels.index(_facet_label(g["settings"], agg["varying"])) + (methods.index(m) - (len(methods) - 1) / 2) * width
+        # each group's x, and the tick labels, the same in every panel
+        xs = [methods.index(_method(g["settings"])) if not many
+              else flabels.index(_facet_label(g["settings"], agg["varying"]))
+              + (methods.index(_method(g["settings"])) - (len(methods) - 1) / 2) * width for g in groups]
+        ticks = ([_facet_values(facets[f][0]["settings"], agg["varying"]) for f in flabels] if many
+                 else [method_registry.short(m) for m in methods])
+        # turned where they would run into each other (≈ 0.06 in a character at this size)
+        turn = 0.06 * max(len(t) for t in ticks) > (panel_w - 0.8) / len(ticks)
 
         rng = np.random.default_rng(0)
         any_paper = False
         for ax, k in zip(axes.flat, keys):
             drew_paper = False
-            for g in groups:
-                x = place(g)
+            for g, x in zip(groups, xs):
                 vals = g["metrics"].get(k, {}).get("values") or []
                 m = _method(g["settings"])
                 if vals:
@@ -223,10 +229,6 @@ def seed_figures(agg: dict, out, traces: dict, opts=None, title: str = "", info=
                     ax.scatter([x], [pv], marker="x", s=60, color="k", zorder=4,
                                label=None if drew_paper else "paper (single run)")
                     drew_paper = True
-            ticks = ([_facet_values(facets[f][0]["settings"], agg["varying"]) for f in flabels] if many
-                     else [method_registry.short(m) for m in methods])
-            # turned where they would run into each other (≈ 0.06 in a character at this size)
-            turn = 0.06 * max(len(t) for t in ticks) > (panel_w - 0.8) / len(ticks)
             ax.set_xticks(range(len(ticks)))
             ax.set_xticklabels(ticks, fontsize=8, rotation=30 if turn else 0, ha="right" if turn else "center")
             if many:
