@@ -64,6 +64,50 @@ def test_update_equals_exact_inverse_form(seed, beta0):
         np.testing.assert_allclose(gain.Gamma, expected, rtol=1e-10, atol=1e-12)
 
 
+@given(seed=st.integers(0, 2**31 - 1), beta0=st.sampled_from([1.0, 10.0]))
+def test_gamma_follows_the_exact_inverse_form_across_a_renormalized_scale(seed, beta0):
+    """Γ = σ·G with σ ← σ/a at each step: once σ passes 2⁶⁴ its exponent moves into G (:func:`renormalize`)
+    and Γ still follows the oracle Γ⁺ = (a Γ⁻¹ + c HᵀH)⁻¹ — the same Γ stored with σ just below the threshold."""
+    from lbdnn.adaptation.least_squares import RENORMALIZE_ABOVE
+
+    rng = np.random.default_rng(seed)
+    p, dt = 8, 0.01
+    gain = LeastSquaresGain(p, 1.0, beta0=beta0, kappa0=2.0, lambda_min=1e-6, lambda_max=4.0)
+    sigma = RENORMALIZE_ABOVE * (1.0 - 1e-12)
+    gain._G /= sigma                                 # Γ = σ·G = I, as a long run could have stored it
+    gain.state[0]["scale"] = sigma
+    G = np.eye(p)
+    for k in range(5):
+        H = rng.normal(size=(2, p))
+        beta = gain.forgetting(gain.ub_max)
+        a = np.exp(-beta * dt)
+        c = -np.expm1(-beta * dt) / beta
+        assert gain.update(H, dt)
+        G = np.linalg.inv(a * np.linalg.inv(G) + c * H.T @ H)
+        np.testing.assert_allclose(gain.Gamma, G, rtol=1e-10, atol=1e-12)
+        assert 1.0 <= gain.state[0]["scale"] < 4.0 * np.exp(beta0 * dt * (k + 1))   # renormalized at the first
+
+
+@given(seed=st.integers(0, 2**31 - 1), exponent=st.integers(0, 300), deferred=st.booleans())
+def test_renormalizing_the_scale_leaves_gamma_bit_for_bit(seed, exponent, deferred):
+    """Moving σ's exponent into the storage (powers of two: exact) changes no bit of Γ."""
+    from lbdnn.adaptation.least_squares import GAIN_STATE, renormalize
+
+    rng = np.random.default_rng(seed)
+    p = int(rng.integers(1, 12))
+    A = rng.standard_normal((p, p))
+    G = (A @ A.T + np.eye(p)) * 2.0 ** -exponent
+    Wt = rng.standard_normal((2, p)) * 0.1 * 2.0 ** (-exponent / 2)
+    st_ = np.zeros(1, dtype=GAIN_STATE)
+    st_[0]["deferred"], st_[0]["scale"] = int(deferred), 1.37 * 2.0 ** exponent
+    gain = LeastSquaresGain(p, 1.0, beta0=1.0, kappa0=2.0, lambda_min=1e-9, lambda_max=4.0)
+    gain._G, gain._Wt, gain.state = G, Wt, st_
+    before = gain.Gamma
+    renormalize(G, Wt, st_)
+    assert 1.0 <= st_[0]["scale"] < 4.0
+    np.testing.assert_array_equal(gain.Gamma, before)
+
+
 def test_gamma_norm_stays_below_kappa_without_excitation():
     gain = LeastSquaresGain(10, 1.0, beta0=10.0, kappa0=2.0, lambda_min=1e-6, lambda_max=4.0)
     for _ in range(2000):
@@ -149,15 +193,15 @@ def _pass_inputs(n, p, seed):
                                  (9, 40), (12, 50), (13, 17), (14, 1), (20, 33)])
 @pytest.mark.parametrize("deferred", [True, False])
 def test_gamma_pass_kernel_against_numpy(n, p, deferred):
-    """The single pass over Γ: deferred update written, then ΓHᵀ, Γy, Γv of the updated Γ (any n, any p mod 4)."""
+    """The single pass over Γ's storage: deferred update written, then GHᵀ, Gy, Gv of the updated G (any n, any
+    p mod 4)."""
     from lbdnn.adaptation.least_squares import gamma_pass
 
     G, Wt, H, y, v = _pass_inputs(n, p, p + 10 * n)
-    inv_a = 1.0 / 0.97
-    G_ref = (G - Wt.T @ Wt) * inv_a if deferred else G.copy()
+    G_ref = G - Wt.T @ Wt if deferred else G.copy()
     Kt, Gy, Gv = np.empty((n, p)), np.empty(p), np.empty(p)
     Gk, Wk = G.copy(), Wt.copy()
-    gamma_pass(Gk, Wk, inv_a, deferred, H, y, v, Kt, Gy, Gv)
+    gamma_pass(Gk, Wk, deferred, H, y, v, Kt, Gy, Gv)
     for what, got, want in (("Γ after the pass", Gk, G_ref), ("K", Kt, (G_ref @ H.T).T), ("Γy", Gy, G_ref @ y),
                             ("Γv", Gv, G_ref @ v)):
         np.testing.assert_allclose(got, want, rtol=0, atol=1e-13 * max(1.0, float(np.abs(want).max())), err_msg=what)
@@ -167,7 +211,7 @@ def test_gamma_pass_kernel_against_numpy(n, p, deferred):
         from lbdnn.adaptation.least_squares import GAIN_STATE, materialize
 
         st = np.zeros(1, dtype=GAIN_STATE)
-        st[0]["deferred"], st[0]["inv_a"] = 1, inv_a
+        st[0]["deferred"], st[0]["scale"] = 1, 1.0 / 0.97
         Gm = G.copy()
         materialize(Gm, Wt.copy(), st)
         np.testing.assert_array_equal(Gm, Gk)
@@ -184,9 +228,9 @@ def test_both_n6_sweeps_write_the_same_gamma(p):
     outs = []
     for sweep in (gamma_pass6_one_row, gamma_pass6_two_rows):
         Gk, Kt, Gy, Gv = G.copy(), np.empty((6, p)), np.empty(p), np.empty(p)
-        sweep(Gk, Wt, 1.0 / 0.97, H, y, v, Kt, Gy, Gv, 0, p, p)
+        sweep(Gk, Wt, H, y, v, Kt, Gy, Gv, 0, p, p)
         outs.append((Gk, Kt, Gy, Gv))
-    G_ref = (G - Wt.T @ Wt) / 0.97
+    G_ref = G - Wt.T @ Wt
     np.testing.assert_allclose(outs[0][1], (G_ref @ H.T).T, rtol=0, atol=1e-12 * np.abs(G_ref @ H.T).max())
     for a, b in zip(*outs):
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-14 * max(1.0, float(np.abs(a).max())))
@@ -201,11 +245,11 @@ def test_both_n2_sweeps_write_the_same_gamma(p):
     from lbdnn.adaptation.least_squares import gamma_pass2_four_rows, gamma_pass2_two_rows
 
     G, Wt, H, y, v = _pass_inputs(2, p, p)
-    G_ref = (G - Wt.T @ Wt) / 0.97
+    G_ref = G - Wt.T @ Wt
     outs = []
     for sweep in (gamma_pass2_two_rows, gamma_pass2_four_rows):
         Gk, Kt, Gy, Gv = G.copy(), np.empty((2, p)), np.empty(p), np.empty(p)
-        sweep(Gk, Wt, 1.0 / 0.97, H, y, v, Kt, Gy, Gv, 0, p, p)
+        sweep(Gk, Wt, H, y, v, Kt, Gy, Gv, 0, p, p)
         for got, want in ((Kt, (G_ref @ H.T).T), (Gy, G_ref @ y), (Gv, G_ref @ v)):
             np.testing.assert_allclose(got, want, rtol=0, atol=1e-13 * max(1.0, float(np.abs(want).max())))
         outs.append(Gk)
@@ -227,10 +271,10 @@ def test_blocked_pass_writes_the_same_gamma_as_whole_rows(n, p):
     m = p - p % ls.VECTOR_BLOCK
     for sweep in sweeps:
         whole = [G.copy(), np.empty((n, p)), np.empty(p), np.empty(p)]
-        sweep(whole[0], Wt, 1.0 / 0.97, H, y, v, *whole[1:], 0, p, p)
+        sweep(whole[0], Wt, H, y, v, *whole[1:], 0, p, p)
         blocked = [G.copy(), np.empty((n, p)), np.empty(p), np.empty(p)]
-        sweep(blocked[0], Wt, 1.0 / 0.97, H, y, v, *blocked[1:], m, p, p)
-        sweep(blocked[0], Wt, 1.0 / 0.97, H, y, v, *blocked[1:], 0, m, m)
+        sweep(blocked[0], Wt, H, y, v, *blocked[1:], m, p, p)
+        sweep(blocked[0], Wt, H, y, v, *blocked[1:], 0, m, m)
         ls.tail_columns(blocked[0], H, y, v, *blocked[1:], m)
         assert np.array_equal(whole[0], blocked[0]), sweep.__name__
         for a, b in zip(whole[1:], blocked[1:]):
@@ -454,8 +498,8 @@ def test_lanczos_extremes_with_more_directions_lie_in_the_spectrum(seed, p, step
     G = 0.5 * ((Q * lam) @ Q.T + ((Q * lam) @ Q.T).T)
     Wt = rng.standard_normal((2, p)) * 1e-2 * np.sqrt(lam.min())
     st_ = np.zeros(1, dtype=GAIN_STATE)
-    st_[0]["deferred"], st_[0]["inv_a"] = int(deferred), 1.0 / 0.99
-    Gamma = (G - Wt.T @ Wt) / 0.99 if deferred else G
+    st_[0]["deferred"], st_[0]["scale"] = int(deferred), 1.0 / 0.99        # Γ = σ·(G − W̃W̃ᵀ), σ = 1/0.99
+    Gamma = ((G - Wt.T @ Wt) if deferred else G) / 0.99
     ev, V = np.linalg.eigh(0.5 * (Gamma + Gamma.T))
     B = rng.standard_normal((r, p))
     if kind == "bottom":
@@ -532,8 +576,8 @@ def test_lanczos_extremes_lie_in_the_spectrum_and_are_exact_with_p_steps(seed, p
     G = 0.5 * (G + G.T)
     Wt = rng.standard_normal((2, p)) * 1e-2 * np.sqrt(lam.min())
     st_ = np.zeros(1, dtype=GAIN_STATE)
-    st_[0]["deferred"], st_[0]["inv_a"] = int(deferred), 1.0 / 0.99
-    Gamma = (G - Wt.T @ Wt) / 0.99 if deferred else G
+    st_[0]["deferred"], st_[0]["scale"] = int(deferred), 1.0 / 0.99        # Γ = σ·(G − W̃W̃ᵀ), σ = 1/0.99
+    Gamma = ((G - Wt.T @ Wt) if deferred else G) / 0.99
     ev = np.linalg.eigvalsh(0.5 * (Gamma + Gamma.T))
     x = rng.standard_normal(p)
     lo, hi = gamma_extremes(G.copy(), Wt.copy(), st_.copy(), x, steps, np.zeros((0, p)))

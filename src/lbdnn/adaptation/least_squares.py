@@ -37,13 +37,17 @@ exactly ``1/a`` per step, as ``ū`` does.  The warm-started power-iteration step
 a diagnostic (``norm_est``, logged as ``gamma_norm``; within 0.3 % of the exact norm).
 
 One implementation (:func:`gain_step`, a numba kernel; ``fast=False`` runs it eagerly).  Γ is stored
-full and symmetric and streamed through once per step: the rank-n update ``Γ⁺ = (Γ − WWᵀ)/a``
-accepted at step k is *deferred* — step k needs only ``Γ⁺y``, ``Γ⁺v`` and ``Γ⁺Hᵀ``, which follow in
-O(np) from ``Γy``, ``Γv``, ``ΓHᵀ`` and ``W`` — and step k+1's single pass over Γ (:func:`gamma_pass`)
-writes it into each row and, while the row is in cache, accumulates that step's ``ΓHᵀ``, ``Γy``
-(``y``: the θ̂ step's vector) and ``Γv``.  Whatever reads Γ itself (:attr:`LeastSquaresGain.Gamma`,
-the exact eigenvalue check) first writes the deferred update (:func:`materialize`); the diagnostics'
-products apply it to each vector instead (:func:`deferred_part`).
+full and symmetric, as a scale and a matrix, ``Γ = σ·G``, and G is streamed through once per step: the
+rank-n update ``Γ⁺ = (Γ − WWᵀ)/a`` accepted at step k is ``σ⁺ = σ/a`` and ``G⁺ = G − W̃W̃ᵀ`` with
+``W̃ = W/√σ`` — the factor 1/a never touches G, which saves one of the pass's eight vector operations
+per element of Γ (the pass 12–17 % faster at p = 152–216) — and it is *deferred*: step k needs only
+``Γ⁺y``, ``Γ⁺v`` and ``Γ⁺Hᵀ``, which follow in O(np) from ``Γy``, ``Γv``, ``ΓHᵀ`` and ``W``, and step
+k+1's single pass over G (:func:`gamma_pass`) writes it into each row and, while the row is in cache,
+accumulates that step's ``GHᵀ``, ``Gy`` (``y``: the θ̂ step's vector) and ``Gv``, which σ turns into
+Γ's products.  Between exact checks σ = ū/ū(0) < κ0/λ_max(Γ(0)); where exact checks keep re-tightening
+ū it can grow without bound, and past 2⁶⁴ its binary exponent moves into G (:func:`renormalize`, exact).  Whatever reads Γ itself (:attr:`LeastSquaresGain.Gamma`, the exact eigenvalue check) first
+writes the deferred update (:func:`materialize`) and multiplies by σ; the diagnostics' products apply
+both to each vector instead (:func:`storage_to_gamma`).
 """
 from __future__ import annotations
 
@@ -61,12 +65,12 @@ GAIN_STATE = np.dtype([
     ("ub_inv", "f8"),        # certificate ρ̄ ≥ λ_max(Γ⁻¹)
     ("norm_est", "f8"),      # warm-started power-iteration estimate of ‖Γ‖ (capped by ū; a diagnostic)
     ("beta", "f8"),          # β used by the last step
-    ("inv_a", "f8"),         # 1/a of the deferred update
+    ("scale", "f8"),         # σ: Γ = σ·G — the factor 1/a of every step kept here, not multiplied into G
     ("frozen", "i8"),        # 1 once a candidate left the bounds: Γ is held ("otherwise 0")
     ("exact_checks", "i8"),  # exact eigenvalue checks made (certificates inconclusive)
     ("updates", "i8"),       # applied steps
     ("has_gain_ht", "i8"),   # 1 when ``Kt`` holds (Γ⁺Hᵀ)ᵀ of the last applied step
-    ("deferred", "i8"),      # 1 while Γ⁺ = (G − WWᵀ)·inv_a is not yet written into G
+    ("deferred", "i8"),      # 1 while Γ = σ·(G − WWᵀ): the last update not yet written into G
 ])
 
 #: position of each field of :data:`GAIN_STATE` in ``state.item(0)``
@@ -214,11 +218,12 @@ SYMV_UPPER_FROM = 450
 
 
 @kernel
-def update_row(G, Wt, inv_a, j):
-    """Row j of the rank-n update Γ ← (Γ − WWᵀ)/a, in place; returns the row.
+def update_row(G, Wt, j):
+    """Row j of the deferred rank-n update of the storage, ``G ← G − WWᵀ`` (``W`` as stored: scaled by 1/√σ,
+    module docstring), in place; returns the row.
 
-    The terms ``W_ij W_iq`` are subtracted two rows of ``W`` at a time, ``(Γ_jq − (W_0j W_0q + W_1j W_1q)
-    − …)/a`` — the order :func:`gamma_pass` takes, and symmetric in (j, q): Γ stays exactly symmetric.
+    The terms ``W_ij W_iq`` are subtracted two rows of ``W`` at a time, ``G_jq − (W_0j W_0q + W_1j W_1q)
+    − …`` — the order :func:`gamma_pass` takes, and symmetric in (j, q): G stays exactly symmetric.
     """
     n, p = Wt.shape
     row = G[j]
@@ -232,44 +237,42 @@ def update_row(G, Wt, inv_a, j):
         a, wa = Wt[i, j], Wt[i]
         for q in range(p):
             row[q] -= a * wa[q]
-    for q in range(p):
-        row[q] *= inv_a
     return row
 
 
 @kernel
 def materialize(G, Wt, st):
-    """Write a deferred rank-n update into G, so that G is Γ itself."""
+    """Write a deferred rank-n update into G, so that Γ = σ·G (σ: ``st["scale"]``)."""
     s0 = st[0]
     if s0["deferred"] == 0:
         return
     for j in range(G.shape[0]):
-        update_row(G, Wt, s0["inv_a"], j)
+        update_row(G, Wt, j)
     s0["deferred"] = 0
 
 
 @kernel
 def gamma_times(G, Wt, st, v, out):
-    """``out = Γ v`` for the current Γ, a deferred update included: ``(G v − W (Wᵀv))/a``."""
+    """``out = Γ v`` for the current Γ, a deferred update included: ``σ (G v − W (Wᵀv))``."""
     symv(G, v, out)
-    deferred_part(Wt, st, v, out)
+    storage_to_gamma(Wt, st, v, out)
 
 
 @kernel
-def deferred_part(Wt, st, v, out):
-    """``out ← (out − W (Wᵀv))/a`` when the record ``st`` holds a deferred update (else nothing): ``out = G v``
-    becomes ``Γ v`` for O(n p), without writing the update into ``G``."""
+def storage_to_gamma(Wt, st, v, out):
+    """``out = G v`` (a product with the storage) made ``Γ v``: ``out ← σ (out − W (Wᵀv))`` with a deferred
+    update in the record ``st``, else ``out ← σ out`` — O(n p), without writing the update into ``G``."""
+    n, p = Wt.shape
     if st[0]["deferred"] == 1:
-        n, p = Wt.shape
-        inv_a = st[0]["inv_a"]
         for i in range(n):
             c = 0.0
             for q in range(p):
                 c += Wt[i, q] * v[q]
             for q in range(p):
                 out[q] -= c * Wt[i, q]
-        for q in range(p):
-            out[q] *= inv_a
+    scale = st[0]["scale"]
+    for q in range(out.shape[0]):
+        out[q] *= scale
 
 
 #: whether the kernels are compiled for AVX-512's 32 vector registers, which hold 16 reductions: the n = 6
@@ -283,7 +286,7 @@ FOUR_ROWS_FROM = 512
 
 
 @kernel
-def gamma_pass6_one_row(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv, j0, j1, qn):
+def gamma_pass6_one_row(G, Wt, H, y, pv, Kt, Gy, Gv, j0, j1, qn):
     """The pass for six rows of ``W`` and ``H`` over rows ``j0 ≤ j < j1`` of Γ and their first ``qn`` columns,
     one row per sweep (8 reductions): each row updated and its eight products accumulated while it is in
     cache, so that it is read and written once."""
@@ -295,7 +298,7 @@ def gamma_pass6_one_row(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv, j0, j1, qn):
         s0 = s1 = s2 = s3 = s4 = s5 = s6 = s7 = 0.0
         for q in range(qn):
             g = (((row[q] - (a0 * W0[q] + a1 * W1[q])) - (a2 * W2[q] + a3 * W3[q]))
-                 - (a4 * W4[q] + a5 * W5[q])) * inv_a
+                 - (a4 * W4[q] + a5 * W5[q]))
             row[q] = g
             s0 += g * H0[q]
             s1 += g * H1[q]
@@ -310,7 +313,7 @@ def gamma_pass6_one_row(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv, j0, j1, qn):
 
 
 @kernel
-def gamma_pass6_two_rows(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv, j0, j1, qn):
+def gamma_pass6_two_rows(G, Wt, H, y, pv, Kt, Gy, Gv, j0, j1, qn):
     """:func:`gamma_pass6_one_row`, two rows of Γ per sweep (16 reductions: for 32 vector registers; each
     loaded element of ``W``, ``H``, ``y``, ``v`` serves both); an odd last row is paired with itself (read
     twice before it is written: the same numbers)."""
@@ -325,8 +328,8 @@ def gamma_pass6_two_rows(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv, j0, j1, qn):
         t0 = t1 = t2 = t3 = t4 = t5 = t6 = t7 = 0.0
         for q in range(qn):
             x0, x1, x2, x3, x4, x5 = W0[q], W1[q], W2[q], W3[q], W4[q], W5[q]
-            g = (((ra[q] - (a0 * x0 + a1 * x1)) - (a2 * x2 + a3 * x3)) - (a4 * x4 + a5 * x5)) * inv_a
-            h = (((rb[q] - (b0 * x0 + b1 * x1)) - (b2 * x2 + b3 * x3)) - (b4 * x4 + b5 * x5)) * inv_a
+            g = ((ra[q] - (a0 * x0 + a1 * x1)) - (a2 * x2 + a3 * x3)) - (a4 * x4 + a5 * x5)
+            h = ((rb[q] - (b0 * x0 + b1 * x1)) - (b2 * x2 + b3 * x3)) - (b4 * x4 + b5 * x5)
             ra[q] = g
             rb[q] = h
             h0, h1, h2, h3, h4, h5, yy, vv = H0[q], H1[q], H2[q], H3[q], H4[q], H5[q], y[q], pv[q]
@@ -354,7 +357,7 @@ def gamma_pass6_two_rows(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv, j0, j1, qn):
 
 
 @kernel
-def gamma_pass7_one_row(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv, j0, j1, qn):
+def gamma_pass7_one_row(G, Wt, H, y, pv, Kt, Gy, Gv, j0, j1, qn):
     """The pass for seven rows of ``W`` and ``H`` (a 7-joint arm's; n = 5 arrives padded with a zero pair
     before its last row), one row of Γ per sweep (9 reductions; two rows at a time spilled AVX-512's
     registers: 62–66 against 60–62 µs at p = 237, whole rows).  The update subtracts three pairs, then the
@@ -367,7 +370,7 @@ def gamma_pass7_one_row(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv, j0, j1, qn):
         s0 = s1 = s2 = s3 = s4 = s5 = s6 = s7 = s8 = 0.0
         for q in range(qn):
             g = ((((row[q] - (a0 * W0[q] + a1 * W1[q])) - (a2 * W2[q] + a3 * W3[q]))
-                  - (a4 * W4[q] + a5 * W5[q])) - a6 * W6[q]) * inv_a
+                  - (a4 * W4[q] + a5 * W5[q])) - a6 * W6[q])
             row[q] = g
             s0 += g * H0[q]
             s1 += g * H1[q]
@@ -383,7 +386,7 @@ def gamma_pass7_one_row(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv, j0, j1, qn):
 
 
 @kernel
-def gamma_pass3_two_rows(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv, j0, j1, qn):
+def gamma_pass3_two_rows(G, Wt, H, y, pv, Kt, Gy, Gv, j0, j1, qn):
     """The pass for n = 3 (a pair of rows of ``W``, then the last alone: :func:`update_row`'s order), two rows
     of Γ per sweep (10 reductions), an odd last row paired with itself."""
     W0, W1, W2, H0, H1, H2 = Wt[0], Wt[1], Wt[2], H[0], H[1], H[2]
@@ -395,8 +398,8 @@ def gamma_pass3_two_rows(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv, j0, j1, qn):
         sb0 = sb1 = sb2 = sb3 = sb4 = 0.0
         for q in range(qn):
             x0, x1, x2 = W0[q], W1[q], W2[q]
-            ga = ((ra[q] - (a0 * x0 + a1 * x1)) - a2 * x2) * inv_a
-            gb = ((rb[q] - (b0 * x0 + b1 * x1)) - b2 * x2) * inv_a
+            ga = (ra[q] - (a0 * x0 + a1 * x1)) - a2 * x2
+            gb = (rb[q] - (b0 * x0 + b1 * x1)) - b2 * x2
             ra[q] = ga
             rb[q] = gb
             h0, h1, h2, yy, vv = H0[q], H1[q], H2[q], y[q], pv[q]
@@ -415,7 +418,7 @@ def gamma_pass3_two_rows(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv, j0, j1, qn):
 
 
 @kernel
-def gamma_pass1_two_rows(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv, j0, j1, qn):
+def gamma_pass1_two_rows(G, Wt, H, y, pv, Kt, Gy, Gv, j0, j1, qn):
     """The pass for n = 1 (one joint), two rows of Γ per sweep (6 reductions), an odd last row paired with
     itself."""
     W0, H0 = Wt[0], H[0]
@@ -426,8 +429,8 @@ def gamma_pass1_two_rows(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv, j0, j1, qn):
         sa0 = sa1 = sa2 = sb0 = sb1 = sb2 = 0.0
         for q in range(qn):
             x0 = W0[q]
-            ga = (ra[q] - a0 * x0) * inv_a
-            gb = (rb[q] - b0 * x0) * inv_a
+            ga = ra[q] - a0 * x0
+            gb = rb[q] - b0 * x0
             ra[q] = ga
             rb[q] = gb
             h0, yy, vv = H0[q], y[q], pv[q]
@@ -442,7 +445,7 @@ def gamma_pass1_two_rows(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv, j0, j1, qn):
 
 
 @kernel
-def gamma_pass2_two_rows(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv, j0, j1, qn):
+def gamma_pass2_two_rows(G, Wt, H, y, pv, Kt, Gy, Gv, j0, j1, qn):
     """The pass for n = 2 over rows ``j0 ≤ j < j1`` of Γ and their first ``qn`` columns, two rows per sweep
     (8 reductions), an odd last row paired with itself (read twice before it is written: the same numbers)."""
     W0, W1, H0, H1 = Wt[0], Wt[1], H[0], H[1]
@@ -454,8 +457,8 @@ def gamma_pass2_two_rows(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv, j0, j1, qn):
         sb0 = sb1 = sb2 = sb3 = 0.0
         for q in range(qn):
             x0, x1 = W0[q], W1[q]
-            ga = (ra[q] - (a0 * x0 + a1 * x1)) * inv_a      # symmetric in (j, q): see update_row
-            gb = (rb[q] - (b0 * x0 + b1 * x1)) * inv_a
+            ga = ra[q] - (a0 * x0 + a1 * x1)      # symmetric in (j, q): see update_row
+            gb = rb[q] - (b0 * x0 + b1 * x1)
             ra[q] = ga
             rb[q] = gb
             h0, h1, yy, vv = H0[q], H1[q], y[q], pv[q]
@@ -472,7 +475,7 @@ def gamma_pass2_two_rows(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv, j0, j1, qn):
 
 
 @kernel
-def gamma_pass2_four_rows(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv, j0, j1, qn):
+def gamma_pass2_four_rows(G, Wt, H, y, pv, Kt, Gy, Gv, j0, j1, qn):
     """:func:`gamma_pass2_two_rows`, four rows of Γ per sweep (16 reductions: for 32 vector registers); the
     last rows of a range not divisible by 4 repeat its last one (read before written: the same numbers)."""
     W0, W1, H0, H1 = Wt[0], Wt[1], H[0], H[1]
@@ -486,10 +489,10 @@ def gamma_pass2_four_rows(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv, j0, j1, qn):
         sc0 = sc1 = sc2 = sc3 = sd0 = sd1 = sd2 = sd3 = 0.0
         for q in range(qn):
             x0, x1 = W0[q], W1[q]
-            ga = (ra[q] - (a0 * x0 + a1 * x1)) * inv_a
-            gb = (rb[q] - (b0 * x0 + b1 * x1)) * inv_a
-            gc = (rc[q] - (c0 * x0 + c1 * x1)) * inv_a
-            gd = (rd[q] - (d0 * x0 + d1 * x1)) * inv_a
+            ga = ra[q] - (a0 * x0 + a1 * x1)
+            gb = rb[q] - (b0 * x0 + b1 * x1)
+            gc = rc[q] - (c0 * x0 + c1 * x1)
+            gd = rd[q] - (d0 * x0 + d1 * x1)
             ra[q] = ga
             rb[q] = gb
             rc[q] = gc
@@ -523,7 +526,7 @@ VECTOR_BLOCK = 8
 
 
 @kernel
-def sweep_rows(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv, j0, j1, qn):
+def sweep_rows(G, Wt, H, y, pv, Kt, Gy, Gv, j0, j1, qn):
     """The pass over rows ``j0 ≤ j < j1`` of Γ and their first ``qn`` columns, for n = 1, 2, 3, 6 or 7: the
     sweep the compile target suits — for n = 2 four rows together for a large Γ with AVX-512's registers,
     else two; for n = 6 two rows with AVX-512's registers (their 16 reductions fit; 78–84 against 90–95 µs
@@ -534,20 +537,20 @@ def sweep_rows(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv, j0, j1, qn):
     twice where the compiler fuses one)."""
     n, p = H.shape
     if n == 1:
-        gamma_pass1_two_rows(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv, j0, j1, qn)
+        gamma_pass1_two_rows(G, Wt, H, y, pv, Kt, Gy, Gv, j0, j1, qn)
     elif n == 3:
-        gamma_pass3_two_rows(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv, j0, j1, qn)
+        gamma_pass3_two_rows(G, Wt, H, y, pv, Kt, Gy, Gv, j0, j1, qn)
     elif n == 7:
-        gamma_pass7_one_row(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv, j0, j1, qn)
+        gamma_pass7_one_row(G, Wt, H, y, pv, Kt, Gy, Gv, j0, j1, qn)
     elif n == 6:
         if WIDE_REGISTERS:
-            gamma_pass6_two_rows(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv, j0, j1, qn)
+            gamma_pass6_two_rows(G, Wt, H, y, pv, Kt, Gy, Gv, j0, j1, qn)
         else:
-            gamma_pass6_one_row(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv, j0, j1, qn)
+            gamma_pass6_one_row(G, Wt, H, y, pv, Kt, Gy, Gv, j0, j1, qn)
     elif WIDE_REGISTERS and p >= FOUR_ROWS_FROM:
-        gamma_pass2_four_rows(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv, j0, j1, qn)
+        gamma_pass2_four_rows(G, Wt, H, y, pv, Kt, Gy, Gv, j0, j1, qn)
     else:
-        gamma_pass2_two_rows(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv, j0, j1, qn)
+        gamma_pass2_two_rows(G, Wt, H, y, pv, Kt, Gy, Gv, j0, j1, qn)
 
 
 @kernel
@@ -571,7 +574,7 @@ def tail_columns(G, H, y, pv, Kt, Gy, Gv, m):
 
 
 @kernel
-def blocked_pass(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv):
+def blocked_pass(G, Wt, H, y, pv, Kt, Gy, Gv):
     """:func:`gamma_pass` for n = 1, 2, 3, 6 or 7 without a scalar tail in each row.
 
     A row's sweep over p columns is vectorized over the first ``m = p − p mod 8`` only; the ``p mod 8`` left
@@ -582,18 +585,19 @@ def blocked_pass(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv):
     (j, q) (:func:`update_row`)."""
     p = G.shape[0]
     m = p - p % VECTOR_BLOCK
-    sweep_rows(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv, m, p, p)
-    sweep_rows(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv, 0, m, m)
+    sweep_rows(G, Wt, H, y, pv, Kt, Gy, Gv, m, p, p)
+    sweep_rows(G, Wt, H, y, pv, Kt, Gy, Gv, 0, m, m)
     tail_columns(G, H, y, pv, Kt, Gy, Gv, m)
 
 
 @kernel
-def gamma_pass(G, Wt, inv_a, deferred, H, y, pv, Kt, Gy, Gv):
-    """The step's one pass over Γ.
+def gamma_pass(G, Wt, deferred, H, y, pv, Kt, Gy, Gv):
+    """The step's one pass over Γ's storage G (Γ = σ·G).
 
-    Each row first receives the deferred update of the previous step, ``Γ ← (Γ − WWᵀ)/a`` (``W`` in
-    ``Wt``), and is written back; ``K = ΓHᵀ`` (into ``Kt``), ``Γy`` and ``Γv`` are then accumulated from
-    the row while it is in cache.  Without a deferred update ``W = 0, 1/a = 1`` (one code path).  For
+    Each row first receives the deferred update of the previous step, ``G ← G − WWᵀ`` (``W`` in ``Wt``,
+    scaled by 1/√σ), and is written back; ``GHᵀ`` (into ``Kt``), ``Gy`` and ``Gv`` are then accumulated
+    from the row while it is in cache — products with the storage, which the caller multiplies by σ
+    (O(np)).  Without a deferred update ``W = 0`` (one code path).  For
     n = 1, 2, 3, 6 and 7 one sweep per row (or two rows) does it all, each loaded element of ``Wt``, ``H``,
     ``y``, ``v`` serving every row of it (:func:`sweep_rows`), and the block of whole vectors is swept apart
     from the last columns (:func:`blocked_pass`); n = 4 and 5 go through the n = 6 and 7 sweeps, W and H
@@ -604,12 +608,11 @@ def gamma_pass(G, Wt, inv_a, deferred, H, y, pv, Kt, Gy, Gv):
     """
     n, p = H.shape
     if not deferred:
-        inv_a = 1.0
         for i in range(n):
             for q in range(p):
                 Wt[i, q] = 0.0
     if n <= 3 or n == 6 or n == 7:
-        blocked_pass(G, Wt, inv_a, H, y, pv, Kt, Gy, Gv)
+        blocked_pass(G, Wt, H, y, pv, Kt, Gy, Gv)
         return
     if n == 4 or n == 5:
         # through the n = 6 or 7 sweep: a zero pair of rows z, z + 1 after n = 4's rows, before n = 5's last
@@ -625,14 +628,14 @@ def gamma_pass(G, Wt, inv_a, deferred, H, y, pv, Kt, Gy, Gv):
             for q in range(p):
                 Wp[r, q] = Wt[i, q]
                 Hp[r, q] = H[i, q]
-        blocked_pass(G, Wp, inv_a, Hp, y, pv, Kp, Gy, Gv)
+        blocked_pass(G, Wp, Hp, y, pv, Kp, Gy, Gv)
         for i in range(n):
             r = i if i < z else i + 2
             for q in range(p):
                 Kt[i, q] = Kp[r, q]
         return
     for j in range(p):
-        row = update_row(G, Wt, inv_a, j)   # in cache for the products that follow
+        row = update_row(G, Wt, j)   # in cache for the products that follow
         s0 = 0.0
         s1 = 0.0
         for q in range(p):
@@ -668,15 +671,23 @@ def gain_step(G, H, y, dt, beta0, kappa0, lam_min, lam_max, st, v, Kt, Wt, S, L,
 
     Afterwards ``Kt = (Γ⁺Hᵀ)ᵀ`` (n×p), ``Gy = Γ⁺y`` (``y``: any p-vector the caller needs multiplied by
     Γ⁺, e.g. the θ̂ step's), and ``v`` is the power iteration's next vector; ``Γ⁺`` itself is deferred
-    (module docstring).  ``Wt`` (n×p) holds ``W``; ``S``, ``L`` (n×n) and ``Gv`` (p) are work buffers;
-    ``st`` the :data:`GAIN_STATE` record array.
+    (module docstring).  ``Wt`` (n×p) holds ``W`` (scaled by 1/√σ once the step is done); ``S``, ``L``
+    (n×n) and ``Gv`` (p) are work buffers; ``st`` the :data:`GAIN_STATE` record array.
     """
     s0 = st[0]
     s0["has_gain_ht"] = 0
     n, p = H.shape
-    # One pass over Γ: writes the previous step's deferred update, forms K = ΓHᵀ, Γy, Γv.
-    gamma_pass(G, Wt, s0["inv_a"], s0["deferred"] == 1, H, y, v, Kt, Gy, Gv)
+    # One pass over Γ's storage: writes the previous step's deferred update, forms GHᵀ, Gy, Gv; σ times
+    # them is K = ΓHᵀ, Γy, Γv.
+    gamma_pass(G, Wt, s0["deferred"] == 1, H, y, v, Kt, Gy, Gv)
     s0["deferred"] = 0
+    scale = s0["scale"]
+    for q in range(p):
+        Gy[q] *= scale
+        Gv[q] *= scale
+    for i in range(n):
+        for q in range(p):
+            Kt[i, q] *= scale
     if s0["frozen"] != 0:
         return False
     beta = forgetting(beta0, kappa0, s0["ub_max"])     # an upper bound of ‖Γ‖: Γ never passes κ0
@@ -710,26 +721,35 @@ def gain_step(G, H, y, dt, beta0, kappa0, lam_min, lam_max, st, v, Kt, Wt, S, L,
     ub_max = s0["ub_max"] / a
     ub_inv = a * s0["ub_inv"] + c * hh
     inv_a = 1.0 / a
+    # Γ⁺ = (Γ − WWᵀ)/a = σ⁺ (G − W̃W̃ᵀ) with σ⁺ = σ/a and W̃ = W/√σ: the storage takes the rank-n update
+    # alone, the factor 1/a stays in σ (one multiply per element of Γ less in the pass)
+    new_scale = scale * inv_a
+    w_scale = 1.0 / math.sqrt(scale)
     if not (ub_max < lam_max and 1.0 / ub_inv > lam_min):
         # Certificates inconclusive (rare): exact extreme eigenvalues of the candidate.
         cand = G.copy()
+        Ws = Wt * w_scale
         for j in range(p):
-            update_row(cand, Wt, inv_a, j)
+            update_row(cand, Ws, j)
         ev = np.linalg.eigvalsh(cand)
         s0["exact_checks"] += 1
-        if not (lam_min < ev[0] and ev[p - 1] < lam_max):
+        lo, hi = ev[0] * new_scale, ev[p - 1] * new_scale
+        if not (lam_min < lo and hi < lam_max):
             s0["frozen"] = 1                             # Γ, K = ΓHᵀ, Γy stay those of the pass
             return False
-        ub_max, ub_inv = ev[p - 1], 1.0 / ev[0]
+        ub_max, ub_inv = hi, 1.0 / lo
         for j in range(p):
             for q in range(p):
                 G[j, q] = cand[j, q]
+        s0["scale"] = new_scale
         symv(G, y, Gy)
         symv(G, v, Gv)
+        for q in range(p):
+            Gy[q] *= new_scale
+            Gv[q] *= new_scale
     else:
-        # Γ⁺ = (Γ − WWᵀ)/a is deferred to the next pass; Γ⁺x = (Γx − W(Wᵀx))/a meanwhile (O(np)).
+        # Γ⁺ is deferred to the next pass; Γ⁺x = (Γx − W(Wᵀx))/a meanwhile (O(np)).
         s0["deferred"] = 1
-        s0["inv_a"] = inv_a
         for i in range(n):
             cy = 0.0
             cv = 0.0
@@ -759,6 +779,13 @@ def gain_step(G, H, y, dt, beta0, kappa0, lam_min, lam_max, st, v, Kt, Wt, S, L,
         for q in range(p):
             ki[q] *= inv_a
     s0["has_gain_ht"] = 1
+    if s0["deferred"] == 1:                              # W stored as W̃ = W/√σ, σ ← σ/a
+        for i in range(n):
+            for q in range(p):
+                Wt[i, q] *= w_scale
+        s0["scale"] = new_scale
+    if s0["scale"] > RENORMALIZE_ABOVE:
+        renormalize(G, Wt, st)
     nw = 0.0                                             # one warm-started power step for ‖Γ‖, capped by ū
     for q in range(p):
         nw += Gv[q] * Gv[q]
@@ -771,15 +798,48 @@ def gain_step(G, H, y, dt, beta0, kappa0, lam_min, lam_max, st, v, Kt, Wt, S, L,
     return True
 
 
+#: σ (Γ = σ·G) grows by 1/a = e^{βΔt} at every step (bounded by κ0/λ_max(Γ(0)) between exact checks); past
+#: this its exponent moves into the storage (:func:`renormalize`), far from G's entries reaching subnormals
+RENORMALIZE_ABOVE = 2.0 ** 64
+
+
 @kernel
-def materialize_symmetric(G, Wt, st):
-    """Γ itself in G, exactly symmetric: the deferred update written, the upper triangle mirrored (as
-    :attr:`LeastSquaresGain.Gamma` reads it)."""
-    materialize(G, Wt, st)
+def renormalize(G, Wt, st):
+    """Move σ's binary exponent (rounded down to even) into the storage: G and a deferred W̃ scaled by powers
+    of two, so Γ = σ·(G − W̃W̃ᵀ) is the same number for number (one O(p²) sweep, rare: see
+    :data:`RENORMALIZE_ABOVE`)."""
+    s0 = st[0]
+    e = 0
+    scale = s0["scale"]
+    while scale >= 4.0:
+        scale *= 0.25
+        e += 2
+    f, h = 2.0 ** e, 2.0 ** (e // 2)
     p = G.shape[0]
     for j in range(p):
+        for q in range(p):
+            G[j, q] *= f
+    if s0["deferred"] == 1:
+        n = Wt.shape[0]
+        for i in range(n):
+            for q in range(p):
+                Wt[i, q] *= h
+    s0["scale"] = scale
+
+
+@kernel
+def materialize_symmetric(G, Wt, st):
+    """Γ itself in G, exactly symmetric: the deferred update written, the upper triangle mirrored and σ
+    multiplied in (``st["scale"]`` becomes 1), as :attr:`LeastSquaresGain.Gamma` reads it."""
+    materialize(G, Wt, st)
+    p = G.shape[0]
+    scale = st[0]["scale"]
+    for j in range(p):
+        for q in range(j, p):
+            G[j, q] *= scale
         for q in range(j):
             G[j, q] = G[q, j]
+    st[0]["scale"] = 1.0
 
 
 @kernel
@@ -809,7 +869,7 @@ WINDOW_DIRECTIONS = 8
 @kernel
 def gamma_extremes(G, Wt, st, x, steps, B):
     """Ritz estimates ``(θ_min, θ_max)`` of Γ's extreme eigenvalues from its storage (read only: a deferred
-    update is applied to each product, :func:`deferred_part`, not written): the Rayleigh–Ritz values of Γ
+    update is applied to each product, :func:`storage_to_gamma`, not written): the Rayleigh–Ritz values of Γ
     on ``steps`` Lanczos vectors from ``x`` (full reorthogonalization: the three-term recurrence, then one
     pass of classical Gram–Schmidt against every vector; ‖QᵀQ − I‖ ≈ 1e-15 after 150 steps) together with
     the rows of ``B`` (r × p, r ≥ 0: more directions, e.g. those an excitation window excited; their
@@ -920,7 +980,7 @@ def _ritz_matrix(G, Wt, st, Q, alpha, beta, D):
     GD = np.empty((nd, p))
     cross_dots(D, G, GD)                # GD[c] = G D[c] (G symmetric: the rows' dots are the products)
     for a in range(nd):
-        deferred_part(Wt, st, D[a], GD[a])
+        storage_to_gamma(Wt, st, D[a], GD[a])
     H = np.zeros((m + nd, m + nd))
     for j in range(m):
         H[j, j] = alpha[j]
@@ -969,7 +1029,7 @@ def _lanczos(G, Wt, st, Q, alpha, beta, c, w, upper):
             symv_upper(G, Q[j], w)
         else:
             matvec(G, Q[j], w)
-        deferred_part(Wt, st, Q[j], w)
+        storage_to_gamma(Wt, st, Q[j], w)
         a = np.dot(Q[j], w)
         alpha[j] = a
         qj = Q[j]
@@ -1033,17 +1093,19 @@ class LeastSquaresGain:
         mirrored: the stored rows may differ from their transposes in the last bit, where the compiler
         contracted a product differently).  Reading Γ never changes the stored state, so observing leaves
         the run unchanged."""
-        G = self._G.copy()
-        if self.state[0]["deferred"]:
-            materialize(G, self._Wt, self.state.copy())
+        G, st = self._G.copy(), self.state.copy()
+        if st[0]["deferred"]:
+            materialize(G, self._Wt, st)
         lower = np.tril_indices(self.p, -1)
         G[lower] = G.T[lower]
-        return G
+        scale = float(st[0]["scale"])
+        return G if scale == 1.0 else G * scale
 
     @Gamma.setter
     def Gamma(self, value) -> None:
         self._G = np.array(value, dtype=float, order="C")
         self.state[0]["deferred"] = 0
+        self.state[0]["scale"] = 1.0
 
     def _field(name, kind):   # noqa: N805 — a property over one field of the state record
         def set_(self, value):
@@ -1072,7 +1134,6 @@ class LeastSquaresGain:
         st["ub_inv"] = float(1.0 / ev[0])
         st["norm_est"] = float(ev[-1])
         st["beta"] = self.forgetting(float(ev[-1]))
-        st["inv_a"] = 1.0
         for key in ("frozen", "exact_checks", "updates", "has_gain_ht", "deferred"):
             st[key] = 0
         self._v = np.full(self.p, 1.0 / math.sqrt(self.p))
