@@ -32,7 +32,7 @@ from .controllers.feedback import PDController
 from .controllers.sample import (APPLIED, COMPOSITE, COMPOSITE_EULER, DEFINITENESS, DIVERGED, DONE, HAS_PREV, K_AT,
                                  LAM, MEASUREMENT, NO_NET, PENDING, PINV, STATUS, STUCK_HELD, T_PREV, WINDOW, WINDOWS,
                                  controller_sample, model_tapes, network_f, tape_fg, tape_reference, work)
-from .jit import borrowed, kernel
+from .jit import borrowed, entry_point, kernel
 from . import tape_native
 from .tape import Untranslatable, derived_tape, evaluate, traced_tape
 
@@ -360,6 +360,7 @@ def run(plant, controller, reference, opt, X, noise, lost, t, log, progress, che
 
     k = 0
     next_progress = 200
+    call = None                # closed_loop's compiled code: the run's arguments keep their types from chunk to chunk
     while k < steps:
         k1 = steps
         if test_every:
@@ -367,14 +368,15 @@ def run(plant, controller, reference, opt, X, noise, lost, t, log, progress, che
                      ((k // test_every) + 1) * test_every + 1)
         if progress is not None:
             k1 = min(k1, next_progress)
+        args = (k, k1, dt, t, Xc, noise_view, lost, float(opt.divergence_bound),
+                pg["plant_fg"], ws["plant_fg"], pg["advance"], ws["advance"], float(dt / opt.substeps),
+                int(tp["advance_calls"]), pg["drift_fg"], ws["drift_fg"], pg["drift_advance"], ws["drift_advance"],
+                p_row, p_tab, pg["log_ref"], ws["log_ref"], log.xs, log.us, log.f_true, f_est, d_theta, d_gamma,
+                d_lmin, d_beta, d_frozen, d_windows, *faults, Z, ctl)
         try:
-            code, kk = closed_loop(k, k1, dt, t, Xc, noise_view, lost, float(opt.divergence_bound),
-                                   pg["plant_fg"], ws["plant_fg"], pg["advance"], ws["advance"],
-                                   float(dt / opt.substeps), int(tp["advance_calls"]),
-                                   pg["drift_fg"], ws["drift_fg"], pg["drift_advance"],
-                                   ws["drift_advance"], p_row, p_tab, pg["log_ref"], ws["log_ref"],
-                                   log.xs, log.us, log.f_true, f_est, d_theta, d_gamma, d_lmin, d_beta, d_frozen,
-                                   d_windows, *faults, Z, ctl)
+            if call is None:   # past the dispatcher, which types its ~100 arrays anew at every chunk: 56 → 28 µs a call
+                call = entry_point(closed_loop, *args)
+            code, kk = call(*args)
         except LbdnnError:
             raise
         except (ArithmeticError, ValueError, TypeError, IndexError, MemoryError, np.linalg.LinAlgError) as exc:
