@@ -88,6 +88,34 @@ def test_gamma_follows_the_exact_inverse_form_across_a_renormalized_scale(seed, 
         assert 1.0 <= gain.state[0]["scale"] < 4.0 * np.exp(beta0 * dt * (k + 1))   # renormalized at the first
 
 
+@given(seed=st.integers(0, 2**31 - 1), exponent=st.sampled_from([0, 40, 63]))
+def test_an_accepted_exact_check_with_a_scale_follows_the_exact_inverse_form(seed, exponent):
+    """Certificates made inconclusive (ρ̄ so large that 1/ρ̄ < λ_Γ,min): the step computes the candidate's
+    eigenvalues exactly and, inside the bounds, applies it — Γ, Γ⁺Hᵀ and Γ⁺y against the oracle
+    Γ⁺ = (a Γ⁻¹ + c HᵀH)⁻¹, with Γ stored under a scale σ ≠ 1."""
+    from lbdnn.adaptation.least_squares import gain_step
+
+    rng = np.random.default_rng(seed)
+    p, dt = 8, 0.01
+    gain = LeastSquaresGain(p, 1.0, beta0=1.0, kappa0=2.0, lambda_min=1e-6, lambda_max=4.0)
+    sigma = 1.37 * 2.0 ** exponent
+    gain._G /= sigma                                 # Γ = σ·G = I
+    gain.state[0]["scale"] = sigma
+    G = np.eye(p)
+    for k in range(4):
+        H, y = rng.normal(size=(2, p)), rng.normal(size=p)
+        gain.ub_inv = 1e12
+        beta = gain.forgetting(gain.ub_max)
+        a = np.exp(-beta * dt)
+        c = -np.expm1(-beta * dt) / beta
+        assert gain_step(gain._G, H, y, dt, *gain.kernel_args(2))
+        assert gain.exact_checks == k + 1 and not gain.frozen
+        G = np.linalg.inv(a * np.linalg.inv(G) + c * H.T @ H)
+        np.testing.assert_allclose(gain.Gamma, G, rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(gain.last_gain_Ht, G @ H.T, rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(gain._Gy, G @ y, rtol=1e-10, atol=1e-12)
+
+
 @given(seed=st.integers(0, 2**31 - 1), exponent=st.integers(0, 300), deferred=st.booleans())
 def test_renormalizing_the_scale_leaves_gamma_bit_for_bit(seed, exponent, deferred):
     """Moving σ's exponent into the storage (powers of two: exact) changes no bit of Γ."""
@@ -326,6 +354,7 @@ def test_non_finite_matrices_give_nan_extremes_not_a_hang():
     G = np.eye(5)
     G[2, 3] = G[3, 2] = np.nan
     st_ = np.zeros(1, dtype=GAIN_STATE)
+    st_[0]["scale"] = 1.0
     lo, hi = gamma_extremes(G, np.zeros((2, 5)), st_, np.ones(5), 40, np.zeros((0, 5)))
     assert np.isnan(lo)
 

@@ -44,11 +44,12 @@ update ``Γ⁺ = (Γ − WWᵀ)/a`` accepted at step k is ``σ⁺ = σ/a`` and `
 step k needs only ``Γ⁺y``, ``Γ⁺v`` and ``Γ⁺Hᵀ``, which follow in O(np) from ``Γy``, ``Γv``, ``ΓHᵀ`` and
 ``W``, and step k+1's single pass over G (:func:`gamma_pass`) writes it into each row and, while the row
 is in cache, accumulates that step's ``GHᵀ``, ``Gy`` (``y``: the θ̂ step's vector) and ``Gv``, which σ
-turns into Γ's products. Between exact checks σ = ū/ū(0) < κ0/λ_max(Γ(0)); where exact checks keep
-re-tightening ū it can grow without bound, and past 2⁶⁴ its binary exponent moves into G
-(:func:`renormalize`, exact). Whatever reads Γ itself (:attr:`LeastSquaresGain.Gamma`, the exact
-eigenvalue check) first writes the deferred update (:func:`materialize`) and multiplies by σ; the
-diagnostics' products apply both to each vector instead (:func:`storage_to_gamma`).
+turns into Γ's products. σ/ū is constant between exact checks, σ = ū/ū(0) < κ0/λ_max(Γ(0)) until the first
+one; where exact checks keep re-tightening ū, σ can grow without bound, and past 2⁶⁴ its binary exponent moves into G
+(:func:`renormalize`, exact). What reads Γ itself (:attr:`LeastSquaresGain.Gamma`) writes the deferred
+update into a copy (:func:`materialize`) and multiplies by σ; the exact eigenvalue check builds its
+candidate ``G − W̃W̃ᵀ`` on a copy and scales its eigenvalues by σ⁺; the diagnostics' products apply the
+deferred update and σ to each vector instead (:func:`storage_to_gamma`).
 """
 from __future__ import annotations
 
@@ -556,9 +557,9 @@ def sweep_rows(G, Wt, H, y, pv, Kt, Gy, Gv, j0, j1, qn):
 
 @kernel
 def tail_columns(G, H, y, pv, Kt, Gy, Gv, m):
-    """Columns ``q ≥ m`` of rows ``j < m``, from their mirror: rows ``q ≥ m`` are updated already, so
-    ``Γ_jq = Γ_qj`` is copied and its terms added to ``K``, ``Γy``, ``Γv`` — vectors along the row ``Γ_q·``
-    instead of a scalar tail in every row's sweep."""
+    """Columns ``q ≥ m`` of rows ``j < m`` of the storage G, from their mirror: rows ``q ≥ m`` are updated
+    already, so ``G_jq = G_qj`` is copied and its terms added to ``GHᵀ``, ``Gy``, ``Gv`` — vectors along the
+    row ``G_q·`` instead of a scalar tail in every row's sweep."""
     n, p = H.shape
     for q in range(m, p):
         gq = G[q]
@@ -672,7 +673,7 @@ def gain_step(G, H, y, dt, beta0, kappa0, lam_min, lam_max, st, v, Kt, Wt, S, L,
 
     Afterwards ``Kt = (Γ⁺Hᵀ)ᵀ`` (n×p), ``Gy = Γ⁺y`` (``y``: any p-vector the caller needs multiplied by
     Γ⁺, e.g. the θ̂ step's), and ``v`` is the power iteration's next vector; ``Γ⁺`` itself is deferred
-    (module docstring).  ``Wt`` (n×p) holds ``W`` (scaled by 1/√σ once the step is done); ``S``, ``L``
+    (module docstring).  ``Wt`` (n×p) holds ``W`` (scaled by 1/√σ when the step is deferred); ``S``, ``L``
     (n×n) and ``Gv`` (p) are work buffers; ``st`` the :data:`GAIN_STATE` record array.
     """
     s0 = st[0]
@@ -812,6 +813,8 @@ def renormalize(G, Wt, st):
     s0 = st[0]
     e = 0
     scale = s0["scale"]
+    if not math.isfinite(scale):     # only reachable by hand: a finite λ_Γ,max rejects Γ long before
+        raise ValueError("Γ update: the scale σ of Γ = σ·G overflowed")
     while scale >= 4.0:
         scale *= 0.25
         e += 2
