@@ -80,6 +80,16 @@ def test_plant_includes_urdf_damping_explicitly(arm):
         assert np.linalg.norm(damped.f(q, v) - arm.f(q, v)) > 1e-3
 
 
+def test_accel_in_one_pass_is_f_plus_g_u(arm):
+    """The integrator's ``ẍ`` from one articulated-body pass equals ``f + g u`` from ``fg``, damping included."""
+    damped = URDFArm(arm.urdf_path, lock=arm.lock, damping=np.linspace(0.5, 2.0, arm.n))
+    for q, v, u in _states(arm, 6, seed=3):
+        u = 20.0 * u
+        f, g = damped.fg(q, v)
+        want = f + g @ u
+        np.testing.assert_allclose(damped.accel(q, v, u), want, rtol=1e-10, atol=1e-10 * np.abs(want).max())
+
+
 def test_pinocchio_and_mujoco_agree_on_mass_matrix_and_bias(arm):
     eng = MujocoIntegrator(arm.urdf_text, joint_names=arm.joint_names)
     for q, v, _ in _states(arm, 6, seed=1):

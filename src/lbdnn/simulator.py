@@ -116,13 +116,13 @@ class SimulationOptions:
 
 
 def _rk4(plant: Plant, X: np.ndarray, u: np.ndarray, h: float, steps: int, fg0=None) -> np.ndarray:
-    """``steps`` RK4 steps of ``[ẋ, f + g u]`` with ``u`` held, eagerly; ``fg0`` is ``(f, g)`` at ``X`` when the
-    caller already has it (the simulator logs ``f`` there), which saves one evaluation."""
+    """``steps`` RK4 steps of ``[ẋ, f + g u]`` with ``u`` held, eagerly (``f + g u`` from the plant's
+    :meth:`~lbdnn.plants.base.Plant.accel`); ``fg0`` is ``(f, g)`` at ``X`` when the caller already has it
+    (the simulator logs ``f`` there), which saves one evaluation."""
     n = plant.n
 
     def deriv(Z):
-        f, g = plant.fg(Z[:n], Z[n:])
-        return np.concatenate((Z[n:], f + g @ u))
+        return np.concatenate((Z[n:], plant.accel(Z[:n], Z[n:], u)))
 
     k1 = None if fg0 is None else np.concatenate((X[n:], fg0[0] + fg0[1] @ u))
     return rk4(deriv, X, h, steps, k1=k1)

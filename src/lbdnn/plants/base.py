@@ -75,7 +75,9 @@ class Plant(Traceable, ABC):
         return np.asarray(f, dtype=float).reshape(self.n), np.asarray(g, dtype=float).reshape(self.n, self.m)
 
     def accel(self, x, xdot, u) -> np.ndarray:
-        """``ẍ = f + g u`` at the state ``x``, its derivative ``xdot`` and the input ``u``."""
+        """``ẍ = f + g u`` at the state ``x``, its derivative ``xdot`` and the input ``u`` — what the eager
+        integrator evaluates at each stage.  A plant that has ``ẍ`` cheaper than ``f`` and ``g`` may override it
+        (:class:`~lbdnn.plants.urdf.URDFArm`: one articulated-body pass)."""
         f, g = self.fg(x, xdot)
         return f + g @ u
 

@@ -151,6 +151,14 @@ class URDFArm(Plant):
         g[self._lower] = g.T[self._lower]       # computeMinverse fills the upper triangle only
         return f, g
 
+    def accel(self, x, xdot, u):
+        """``ẍ = f + g u = M⁻¹(u − nle − B q̇)`` in one articulated-body pass (``aba`` with τ = u − B q̇),
+        where ``fg`` needs that pass and ``M⁻¹``: what each stage of the simulator's RK4 asks for."""
+        q = np.asarray(x, dtype=float).reshape(self.n)
+        v = np.asarray(xdot, dtype=float).reshape(self.n)
+        tau = np.asarray(u, dtype=float).reshape(self.n) - self.damping * v
+        return self._pin.aba(self.model, self.data, q, v, tau).copy()
+
     # ------------------------------------------------------------------ both
     def dynamics(self, x, xdot, ops=NUMPY):
         if ops is NUMPY or getattr(ops, "name", "") == "numpy":
