@@ -152,8 +152,9 @@ class URDFArm(Plant):
         return f, g
 
     def accel(self, x, xdot, u):
-        """``ẍ = f + g u = M⁻¹(u − nle − B q̇)`` in one articulated-body pass (``aba`` with τ = u − B q̇),
-        where ``fg`` needs that pass and ``M⁻¹``: what each stage of the simulator's RK4 asks for."""
+        """``ẍ = f + g u = M⁻¹(u − nle − B q̇)`` at the joint angles ``x``, velocities ``xdot`` and torques
+        ``u``, in one articulated-body pass (``aba`` with τ = u − B q̇), where ``fg`` needs that pass and
+        ``M⁻¹``: what each stage of the simulator's RK4 asks for."""
         q = np.asarray(x, dtype=float).reshape(self.n)
         v = np.asarray(xdot, dtype=float).reshape(self.n)
         tau = np.asarray(u, dtype=float).reshape(self.n) - self.damping * v
