@@ -360,7 +360,7 @@ def run(plant, controller, reference, opt, X, noise, lost, t, log, progress, che
 
     k = 0
     next_progress = 200
-    call = None                # closed_loop's compiled code: the run's arguments keep their types from chunk to chunk
+    call = None     # closed_loop's compiled code: the run's arguments keep their types from chunk to chunk
     while k < steps:
         k1 = steps
         if test_every:
@@ -374,7 +374,7 @@ def run(plant, controller, reference, opt, X, noise, lost, t, log, progress, che
                 p_row, p_tab, pg["log_ref"], ws["log_ref"], log.xs, log.us, log.f_true, f_est, d_theta, d_gamma,
                 d_lmin, d_beta, d_frozen, d_windows, *faults, Z, ctl)
         try:
-            if call is None:   # past the dispatcher, which types its ~100 arrays anew at every chunk: 56 → 28 µs a call
+            if call is None:   # past the dispatcher, which types ~100 arrays anew at each chunk: 56 → 28 µs
                 call = entry_point(closed_loop, *args)
             code, kk = call(*args)
         except LbdnnError:

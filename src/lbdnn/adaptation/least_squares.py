@@ -36,16 +36,16 @@ needs (‖Γ‖ ≤ κ0 for all t): with ``ū₀ < κ0`` and ``β0 Δt < 1``, ``
 exactly ``1/a`` per step, as ``ū`` does.  The warm-started power-iteration step per update is kept as
 a diagnostic (``norm_est``, logged as ``gamma_norm``; within 0.3 % of the exact norm).
 
-One implementation (:func:`gain_step`, a numba kernel; ``fast=False`` runs it eagerly). Γ is stored full
-and symmetric, as a scale and a matrix, ``Γ = σ·G``, and G is streamed through once per step: the rank-n
-update ``Γ⁺ = (Γ − WWᵀ)/a`` accepted at step k is ``σ⁺ = σ/a`` and ``G⁺ = G − W̃W̃ᵀ`` with ``W̃ = W/√σ``
-— the factor 1/a never touches G, which saves one of the pass's eight vector operations per element of Γ
-(:func:`gain_step` 6–11 % faster at p = 157–1062, interleaved in one process) — and it is *deferred*:
-step k needs only ``Γ⁺y``, ``Γ⁺v`` and ``Γ⁺Hᵀ``, which follow in O(np) from ``Γy``, ``Γv``, ``ΓHᵀ`` and
-``W``, and step k+1's single pass over G (:func:`gamma_pass`) writes it into each row and, while the row
-is in cache, accumulates that step's ``GHᵀ``, ``Gy`` (``y``: the θ̂ step's vector) and ``Gv``, which σ
-turns into Γ's products. σ/ū is constant between exact checks, σ = ū/ū(0) < κ0/λ_max(Γ(0)) until the first
-one; where exact checks keep re-tightening ū, σ can grow without bound, and past 2⁶⁴ its binary exponent moves into G
+One implementation (:func:`gain_step`, a numba kernel; ``fast=False`` runs it eagerly). Γ is stored full and
+symmetric, as a scale and a matrix, ``Γ = σ·G``, and G is streamed through once per step: the rank-n update
+``Γ⁺ = (Γ − WWᵀ)/a`` accepted at step k is ``σ⁺ = σ/a`` and ``G⁺ = G − W̃W̃ᵀ`` with ``W̃ = W/√σ`` — the
+factor 1/a never touches G, which saves one of the pass's eight vector operations per element of Γ
+(:func:`gain_step` 6–11 % faster at p = 157–1062, interleaved in one process) — and it is *deferred*: step k
+needs only ``Γ⁺y``, ``Γ⁺v`` and ``Γ⁺Hᵀ``, which follow in O(np) from ``Γy``, ``Γv``, ``ΓHᵀ`` and ``W``, and
+step k+1's single pass over G (:func:`gamma_pass`) writes it into each row and, while the row is in cache,
+accumulates that step's ``GHᵀ``, ``Gy`` (``y``: the θ̂ step's vector) and ``Gv``, which σ turns into Γ's
+products. σ/ū is constant between exact checks, σ = ū/ū(0) < κ0/λ_max(Γ(0)) until the first one; where exact
+checks keep re-tightening ū, σ can grow without bound, and past 2⁶⁴ its binary exponent moves into G
 (:func:`renormalize`, exact). What reads Γ itself (:attr:`LeastSquaresGain.Gamma`) writes the deferred
 update into a copy (:func:`materialize`) and multiplies by σ; the exact eigenvalue check builds its
 candidate ``G − W̃W̃ᵀ`` on a copy and scales its eigenvalues by σ⁺; the diagnostics' products apply the
