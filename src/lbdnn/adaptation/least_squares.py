@@ -75,6 +75,9 @@ GAIN_STATE = np.dtype([
     ("deferred", "i8"),      # 1 while Γ = σ·(G − WWᵀ): the last update not yet written into G
 ])
 
+#: a W for a record with nothing deferred (never read)
+_NO_W = np.zeros((0, 1))
+
 #: position of each field of :data:`GAIN_STATE` in ``state.item(0)``
 _FIELD = {name: i for i, name in enumerate(GAIN_STATE.names)}
 
@@ -1097,13 +1100,10 @@ class LeastSquaresGain:
         mirrored: the stored rows may differ from their transposes in the last bit, where the compiler
         contracted a product differently).  Reading Γ never changes the stored state, so observing leaves
         the run unchanged."""
-        G, st = self._G.copy(), self.state.copy()
-        if st[0]["deferred"]:
-            materialize(G, self._Wt, st)
-        lower = np.tril_indices(self.p, -1)
-        G[lower] = G.T[lower]
-        scale = float(st[0]["scale"])
-        return G if scale == 1.0 else G * scale
+        G = self._G.copy()
+        # before the first reset has made its buffers nothing is deferred: W is not read
+        materialize_symmetric(G, self.__dict__.get("_Wt", _NO_W), self.state.copy())
+        return G
 
     @Gamma.setter
     def Gamma(self, value) -> None:
