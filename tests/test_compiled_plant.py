@@ -136,10 +136,12 @@ def test_an_unknown_engine_is_a_settings_error():
 def test_references_trace_and_sample_as_written():
     from duffing_vdp import TwoToneReference
 
-    from lbdnn.references import MultiSineReference, TwoLinkReference
+    from lbdnn.references import MultiSineReference, Reference, TwoLinkReference
 
     times = np.linspace(0.0, 20.0, 301)
-    for ref in (TwoLinkReference(), TwoToneReference()):
+    multi = MultiSineReference([0.1, 0.2], [[0.1, 0.2, 0.05], [0.3, 0.1, 0.02]], [[1, 2, 0.7], [3, 4, 1.1]],
+                               [[0, 1, 2], [2, 3, 4]])
+    for ref in (TwoLinkReference(), TwoToneReference(), multi):
         ref.compile()
         assert ref.compiled is not None, ref.compile_note
         plain = copy.copy(ref)
@@ -150,10 +152,44 @@ def test_references_trace_and_sample_as_written():
         for a, b in zip(ref.sample(times), plain.sample(times)):
             assert a.shape == (times.size, ref.n)
             np.testing.assert_allclose(a, b, rtol=1e-13, atol=1e-15)
-    multi = MultiSineReference([0.1, 0.2], [[0.1, 0.2], [0.3, 0.1]], [[1, 2], [3, 4]], [[0, 1], [2, 3]]).compile()
-    # numpy reductions over symbols do not trace: it stays as written, and says so
-    assert multi.compiled is None and "could not be traced" in multi.compile_note
-    np.testing.assert_allclose(multi.at(0.3)[0], multi(0.3)[0])
+
+    class Summed(Reference):      # numpy's reductions over a CasADi matrix do not trace
+        n = 2
+
+        def __call__(self, t):
+            arg = np.array([[1.0, 2.0], [3.0, 4.0]]) * t
+            return np.sin(arg).sum(1), np.cos(arg).sum(1), np.zeros(2)
+
+    summed = Summed().compile()
+    # it stays as written, and says so
+    assert summed.compiled is None and "could not be traced" in summed.compile_note
+    np.testing.assert_allclose(summed.at(0.3)[0], summed(0.3)[0])
+
+
+def test_a_multisine_reference_runs_in_the_compiled_loop(monkeypatch):
+    """The multi-sine reference traces, so a traced plant tracking it takes the compiled loop, with the
+    numbers of the Python loop."""
+    from lbdnn import loop
+    from lbdnn.controllers import PDController
+    from lbdnn.references import MultiSineReference
+
+    plant = TwoLink()
+    ref = MultiSineReference([0.1, -0.2], [[0.2, 0.05], [0.1, 0.03]], [[0.9, 2.3], [1.4, 3.1]], [[0, 1], [2, 3]])
+    runs = {}
+    for engine in ("compiled", "reference"):
+        opt = SimulationOptions(duration=2.0, engine=engine)
+        ctrl = PDController(plant, ref, 5.0, 5.0)
+        if engine == "compiled":
+            plant.compile()
+            ref.compile()
+            assert loop.unsupported(plant, ctrl, ref, opt, None, None) == ""
+        calls = []
+        real_run = loop.run
+        monkeypatch.setattr(loop, "run", lambda *a, **k: calls.append(1) or real_run(*a, **k))
+        runs[engine] = simulate(plant, ctrl, ref, [0.1, -0.2], [0.0, 0.0], opt)
+        assert len(calls) == (engine == "compiled")
+    np.testing.assert_allclose(runs["compiled"].x, runs["reference"].x, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(runs["compiled"].u, runs["reference"].u, rtol=0, atol=1e-10)
 
 
 def test_a_reference_changed_after_tracing_is_traced_again():

@@ -179,7 +179,8 @@ class MultiSineReference(Reference):
         a, w = self.amplitudes, self.frequencies
         arg = w * t + self.phases
         s, c = np.sin(arg), np.cos(arg)
-        return self.center + (a * s).sum(1), (a * w * c).sum(1), -(a * w * w * s).sum(1)
+        ones = np.ones(a.shape[1])   # row sums as a product: a CasADi matrix (the trace) has no ``sum``
+        return self.center + (a * s) @ ones, (a * w * c) @ ones, -(a * w * w * s) @ ones
 
     def sample(self, times):
         arg = self.frequencies[None] * np.asarray(times, dtype=float)[:, None, None] + self.phases[None]
