@@ -20,7 +20,7 @@ def check_gamma(gain):
 
 
 @given(seed=st.integers(0, 2**31 - 1), scale=st.sampled_from([1e-3, 1.0, 10.0, 1e3, 1e6]),
-       p=st.integers(3, 25), n=st.integers(1, 3), dt=st.sampled_from([1e-3, 0.01, 0.1]))
+       p=st.integers(3, 25), n=st.integers(1, 3), dt=st.sampled_from([1e-3, 0.01, 0.09]))   # β0Δt < 1
 def test_gamma_stays_spd_within_bounds(seed, scale, p, n, dt):
     rng = np.random.default_rng(seed)
     gain = LeastSquaresGain(p, 1.0, beta0=10.0, kappa0=2.0, lambda_min=1e-4, lambda_max=4.0)

@@ -228,3 +228,27 @@ def test_steps_short_path_is_controller_step_bit_for_bit_and_refuses_the_same(me
     lost = np.array([np.nan, np.nan, np.nan, np.nan])
     np.testing.assert_array_equal(a.step(1.2, lost), Controller.step(b, 1.2, lost.copy()))
     np.testing.assert_array_equal(a.step(1.21, X), Controller.step(b, 1.21, X.copy()))
+
+
+def test_a_composite_controller_stepped_with_beta0_dt_at_least_one_is_refused_naming_beta0():
+    """Settings with β0 · sim.dt ≥ 1 are refused when read; a controller's period is whatever step() is called
+    at, so one stepped past the bound is refused at its Γ step, through step() and the compiled loop alike."""
+    import dataclasses as dc
+
+    from lbdnn.errors import ControllerError, LbdnnError
+    from lbdnn.experiments import registry
+
+    cfg = short_cfg(dt=0.001)                             # valid as read: 150 · 0.001 < 1
+    cfg = dc.replace(cfg, gains=dc.replace(cfg.gains, beta0=150.0))
+    plant, ref = registry.build_plant(cfg), registry.build_reference(cfg)
+    ctrl = common.build_controller(cfg, "composite", plant, ref)
+    X = np.array([0.2, -0.1, 0.0, 0.1])
+    ctrl.step(0.0, X)                                     # the first sample has no Γ step
+    with pytest.raises(ControllerError, match=r"β0 · Δt must be < 1.*beta0"):
+        ctrl.step(0.01, X)                                # stepped at 0.01 s: 150 · 0.01 = 1.5
+    ctrl.reset()
+    ctrl.step(0.0, X)
+    ctrl.step(0.005, X)                                   # 150 · 0.005 < 1: stepped
+    with pytest.raises(LbdnnError, match=r"β0 · Δt must be < 1.*beta0"):
+        simulate(plant, common.build_controller(cfg, "composite", plant, ref), ref, X[:2], X[2:],
+                 SimulationOptions(duration=0.1, dt=0.01))

@@ -679,6 +679,12 @@ def gain_step(G, H, y, dt, beta0, kappa0, lam_min, lam_max, st, v, Kt, Wt, S, L,
     (module docstring).  ``Wt`` (n×p) holds ``W`` (scaled by 1/√σ when the step is deferred); ``S``, ``L``
     (n×n) and ``Gv`` (p) are work buffers; ``st`` the :data:`GAIN_STATE` record array.
     """
+    if not beta0 * dt < 1.0:
+        # ū⁺ = ū e^{βΔt} approaches κ0 without reaching it only for β0Δt < 1 (module docstring); past it one
+        # step can carry ‖Γ‖ beyond κ0.  Settings files are refused earlier (naming gains.beta0); this is
+        # the check for controllers built and stepped from Python, with a period of their own.
+        raise ValueError("Γ update: β0 · Δt must be < 1 (the bound ‖Γ‖ < κ0 needs it): lower beta0 or the "
+                         "control period")
     s0 = st[0]
     s0["has_gain_ht"] = 0
     n, p = H.shape

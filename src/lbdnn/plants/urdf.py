@@ -147,9 +147,14 @@ class URDFArm(Plant):
         v = np.asarray(xdot, dtype=float).reshape(self.n)
         # aba(q, v, τ) = M⁻¹(τ − nle): with τ = −B v it is the drift, damping included.
         f = pin.aba(model, data, q, v, -self.damping * v).copy()
-        g = np.array(pin.computeMinverse(model, data, q))
+        return f, self.g(q, v)
+
+    def g(self, x, xdot):
+        """``g = M(q)⁻¹`` at the joint angles ``x`` (``xdot`` unused), without the articulated-body pass
+        that ``fg`` makes for ``f``: the controllers ask for ``g`` alone at every sample."""
+        g = np.array(self._pin.computeMinverse(self.model, self.data, np.asarray(x, dtype=float).reshape(self.n)))
         g[self._lower] = g.T[self._lower]       # computeMinverse fills the upper triangle only
-        return f, g
+        return g
 
     def accel(self, x, xdot, u):
         """``ẍ = f + g u = M⁻¹(u − nle − B q̇)`` at the joint angles ``x``, velocities ``xdot`` and torques
