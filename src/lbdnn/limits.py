@@ -83,13 +83,14 @@ def check_file_size(path, what: str) -> None:
         return
     cap = maximum("file_mb")
     if size > cap * 2 ** 20:
-        raise SettingsError(str(path), f"the {what} is {_fmt(size)}, more than the {cap} MiB an input file may have; "
+        raise SettingsError(str(path), f"the {what} is {format_bytes(size)}, more than the {cap} MiB an input file may have; "
                             f"raise the cap with {MAXIMA['file_mb'].env('file_mb')}=N if you mean it")
 
 
 # ----------------------------------------------------------------------------- memory
 
-def _fmt(nbytes: float) -> str:
+def format_bytes(nbytes: float) -> str:
+    """``nbytes`` in KiB, MiB, GiB or TiB, three significant digits (for the messages)."""
     for unit, scale in (("TiB", 2 ** 40), ("GiB", 2 ** 30), ("MiB", 2 ** 20)):
         if nbytes >= scale:
             return f"{nbytes / scale:.3g} {unit}"
@@ -237,8 +238,8 @@ def check_memory(settings: dict, concurrent: int = 1) -> None:
         return
     field, _, what = max(parts, key=lambda part: part[1])
     times = f" × {concurrent} runs at once" if concurrent > 1 else ""
-    raise SettingsError(field, f"the run needs about {_fmt(total)}{times} of memory (mostly {what}), more than the "
-                        f"{_fmt(avail)} {source}; make it smaller{', use fewer workers' if concurrent > 1 else ''}, "
+    raise SettingsError(field, f"the run needs about {format_bytes(total)}{times} of memory (mostly {what}), more than the "
+                        f"{format_bytes(avail)} {source}; make it smaller{', use fewer workers' if concurrent > 1 else ''}, "
                         f"or set {MEMORY_ENV} if you know it fits (docs/settings.md, resource limits)")
 
 

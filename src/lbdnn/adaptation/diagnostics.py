@@ -47,6 +47,7 @@ import time
 import numpy as np
 
 from ..jit import borrowed, kernel
+from ..limits import available_memory, format_bytes
 from ..watch import slot
 from .least_squares import WINDOW_DIRECTIONS, dots_4x2, matvec
 from .pivoted_cholesky import gram_pivoted_cholesky
@@ -477,11 +478,31 @@ class ExcitationMonitor:
         """The row buffer of the open window, with room for one more sample of ``n`` rows at ``dt``."""
         Z, rows = self._Z, self._counts.item(0)    # called at every compiled step: the count read directly
         if Z is None or rows + n > Z.shape[0]:
-            cap = n * max(16, int(1.25 * self.window / dt) + 2) if Z is None else 2 * Z.shape[0]
+            # sized for a window at the first period, at most FIRST_SAMPLES of them (one much shorter first
+            # period must not size it), then doubled as rows come
+            first = n * max(16, min(self.FIRST_SAMPLES, int(1.25 * self.window / dt) + 2))
+            cap = first if Z is None else 2 * Z.shape[0]
+            self._check_room(cap, n, dt)
             self._Z = np.empty((cap, self.p))
             if Z is not None:
                 self._Z[:rows] = Z[:rows]
         return self._Z
+
+    #: samples a window's first row buffer holds at most (a 1 s window at 4 kHz; it grows by doubling)
+    FIRST_SAMPLES = 4096
+
+    def _check_room(self, cap: int, n: int, dt: float) -> None:
+        """Refuse a row buffer of ``cap`` rows that would not fit in memory (with its spare, the window being
+        decomposed), naming the window, the period and the sizes — not a ``MemoryError`` deep in numpy."""
+        need = 2 * cap * self.p * 8
+        if need > 2 ** 28:                              # checked only where it could matter (> 256 MiB)
+            avail, source = available_memory()
+            if need > avail:
+                raise MemoryError(
+                    f"excitation diagnostics: a {self.window:g} s window at periods of {dt:g} s holds "
+                    f"{cap // n:,}+ samples of {n} × {self.p} rows, {format_bytes(need)} with its spare buffer, more "
+                    f"than the {format_bytes(avail)} {source}; lengthen the period, shorten excitation_window, or "
+                    f"turn the diagnostics off (excitation_window = None)")
 
     def window_matrix(self) -> np.ndarray:
         """The open window's ``∫ Φ'ᵀΦ' dt = ZᵀZ`` as a full ``(p, p)`` matrix (a new array)."""
