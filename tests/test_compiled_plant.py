@@ -133,6 +133,32 @@ def test_an_unknown_engine_is_a_settings_error():
                  SimulationOptions(duration=0.02, engine="fast"))
 
 
+@pytest.mark.parametrize("options, field, message", [
+    (dict(dt=0.0), "dt", "must be > 0 and finite, got 0.0"),
+    (dict(dt=-0.01), "dt", "must be > 0 and finite"),
+    (dict(dt=float("nan")), "dt", "must be > 0 and finite, got nan"),
+    (dict(duration=float("inf")), "duration", "must be > 0 and finite, got inf"),
+    (dict(duration="10"), "duration", "must be a number, got str '10'"),
+    (dict(dt=0.3, duration=0.1), "dt", "must not exceed duration = 0.1"),
+    (dict(substeps=0), "substeps", "must be ≥ 1, got 0"),
+    (dict(substeps=2.5), "substeps", "must be an integer ≥ 1, got float 2.5"),
+    (dict(duration=1e9), "duration", r"100,000,000,000 control periods of one run .* exceed the maximum"),
+    (dict(divergence_bound=float("nan")), "divergence_bound", "must be > 0 and finite"),
+    (dict(test_every=0.0), "test_every", "must be > 0 and finite"),
+])
+def test_simulation_options_from_python_are_refused_naming_the_field(options, field, message):
+    """SimulationOptions built in Python meet the rules of the settings' [sim] table (one function for
+    both): a zero period was a ZeroDivisionError, a negative one numpy's "negative dimensions", 1e9 s a
+    745 GiB allocation."""
+    from lbdnn.controllers import PDController
+    from lbdnn.references import TwoLinkReference
+
+    plant = TwoLink()
+    with pytest.raises(SettingsError, match=rf"^SimulationOptions\.{field}: {message}"):
+        simulate(plant, PDController(plant, TwoLinkReference(), 5.0, 5.0), TwoLinkReference(), [0, 0], [0, 0],
+                 SimulationOptions(**options))
+
+
 def test_references_trace_and_sample_as_written():
     from duffing_vdp import TwoToneReference
 

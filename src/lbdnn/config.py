@@ -166,27 +166,16 @@ class SimConfig:
     """Period (s) of the test-set function error history."""
 
     def validate(self, prefix="sim.") -> None:
-        _positive(prefix, "duration", self.duration)
-        _positive(prefix, "dt", self.dt)
-        if self.dt > self.duration:
-            raise SettingsError(f"{prefix}dt", f"must not exceed duration = {self.duration}, got {self.dt}")
         if self.integrator not in ("rk4", "euler"):
             raise SettingsError(f"{prefix}integrator", f"must be 'rk4' or 'euler', got {self.integrator!r}")
         if self.engine not in ("compiled", "reference"):
             raise SettingsError(f"{prefix}engine", f"must be 'compiled' or 'reference', got {self.engine!r}")
-        if self.substeps < 1:
-            raise SettingsError(f"{prefix}substeps", f"must be ≥ 1, got {self.substeps}")
-        from .limits import check_count
+        from .simulator import check_timing   # the simulator's own rules (SimulationOptions has the same)
 
-        check_count(f"{prefix}substeps", self.substeps, "substeps", "RK4 steps per control period")
-        steps = self.duration / self.dt
-        check_count(f"{prefix}duration" if self.dt >= 0.01 else f"{prefix}dt", math.ceil(steps), "steps",
-                    f"control periods of one run (duration / dt = {self.duration:g} / {self.dt:g})")
+        check_timing(prefix, self.duration, self.dt, self.substeps, self.divergence_bound, self.test_every)
         if not (math.isfinite(self.snr_db) or self.snr_db == math.inf):
             raise SettingsError(f"{prefix}snr_db", f"must be a finite number of dB, or inf for no noise "
                                 f"(noise = false does the same), got {self.snr_db!r}")
-        _positive(prefix, "divergence_bound", self.divergence_bound)
-        _positive(prefix, "test_every", self.test_every)
         last = -math.inf
         for i, iv in enumerate(self.feedback_loss):
             if len(iv) != 2:

@@ -115,6 +115,42 @@ class SimulationOptions:
     """Provenance copied into the result (the experiments put the settings here; saved with ``to_npz``)."""
 
 
+    def validate(self, prefix: str = "SimulationOptions.") -> int:
+        """Refuse timing a run cannot have, naming the field as ``prefix`` + its name; returns the number of
+        control periods.  :func:`simulate` calls it before any work (``engine`` and ``integrator`` are checked
+        where they are chosen)."""
+        return check_timing(prefix, self.duration, self.dt, self.substeps, self.divergence_bound, self.test_every)
+
+
+def check_timing(prefix: str, duration, dt, substeps, divergence_bound, test_every) -> int:
+    """The timing rules of a run, for :class:`SimulationOptions` and the settings' ``[sim]`` table alike: each
+    value a finite number > 0 (``substeps`` an integer ≥ 1), ``dt ≤ duration``, the counts within their caps
+    (:mod:`lbdnn.limits`); the field named as ``prefix + name``.  Returns ``round(duration / dt)``."""
+    from .limits import check_count
+
+    def positive(name, value):
+        if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+            raise SettingsError(f"{prefix}{name}", f"must be a number, got {type(value).__name__} {value!r}")
+        if not (value > 0 and math.isfinite(value)):
+            raise SettingsError(f"{prefix}{name}", f"must be > 0 and finite, got {value!r}")
+
+    positive("duration", duration)
+    positive("dt", dt)
+    if dt > duration:
+        raise SettingsError(f"{prefix}dt", f"must not exceed duration = {duration}, got {dt}")
+    if isinstance(substeps, bool) or not isinstance(substeps, (int, np.integer)):
+        raise SettingsError(f"{prefix}substeps", f"must be an integer ≥ 1, got {type(substeps).__name__} {substeps!r}")
+    if substeps < 1:
+        raise SettingsError(f"{prefix}substeps", f"must be ≥ 1, got {substeps}")
+    check_count(f"{prefix}substeps", substeps, "substeps", "RK4 steps per control period")
+    steps = duration / dt
+    check_count(f"{prefix}duration" if dt >= 0.01 else f"{prefix}dt", math.ceil(steps), "steps",
+                f"control periods of one run (duration / dt = {duration:g} / {dt:g})")
+    positive("divergence_bound", divergence_bound)
+    positive("test_every", test_every)
+    return int(round(steps))
+
+
 def _rk4(plant: Plant, X: np.ndarray, u: np.ndarray, h: float, steps: int, fg0=None) -> np.ndarray:
     """``steps`` RK4 steps of ``[ẋ, f + g u]`` with ``u`` held, eagerly (``f + g u`` from the plant's
     :meth:`~lbdnn.plants.base.Plant.accel`); ``fg0`` is ``(f, g)`` at ``X`` when the caller already has it
@@ -154,7 +190,7 @@ def simulate(plant: Plant, controller: Controller, reference: Reference, x0, xd0
     """
     opt = options or SimulationOptions()
     n, m = plant.n, plant.m
-    steps = int(round(opt.duration / opt.dt))
+    steps = opt.validate()
     dt = opt.dt
     X = np.concatenate((np.asarray(x0, dtype=float).ravel(), np.asarray(xd0, dtype=float).ravel()))
     if X.shape != (2 * n,):
