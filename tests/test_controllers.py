@@ -252,3 +252,55 @@ def test_a_composite_controller_stepped_with_beta0_dt_at_least_one_is_refused_na
     with pytest.raises(LbdnnError, match=r"β0 · Δt must be < 1.*beta0"):
         simulate(plant, common.build_controller(cfg, "composite", plant, ref), ref, X[:2], X[2:],
                  SimulationOptions(duration=0.1, dt=0.01))
+
+
+def _factory_args(cfg, **over):
+    g = cfg.gains
+    args = dict(alpha1=g.alpha1, alpha2=g.alpha2, alpha3=g.alpha3, k_r=g.k_r, k_f=g.k_f, k_theta=g.k_theta,
+                gamma0=g.gamma0, beta0=g.beta0, kappa0=g.kappa0, gamma_min=g.gamma_min,
+                gamma_max=g.gamma_max_value, theta_bar=g.theta_bar, proj_eps=g.proj_eps)
+    args.update(over)
+    return args
+
+
+@pytest.mark.parametrize("theta0, over, field, message", [
+    (np.zeros(3), {}, "theta0", r"must have the network's p = 67 parameters, shape \(67,\), got shape \(3,\)"),
+    (np.full(67, np.nan), {}, "theta0", "must be finite, got 67 non-finite entries"),
+    (np.full(67, 100.0), {}, "theta_bar", r"must exceed ‖θ̂\(0\)‖ = 818.5, got 100.0"),
+    (None, dict(alpha1=-1.0), "alpha1", "must be > 0 and finite, got -1.0"),
+    (None, dict(k_f=float("nan")), "k_f", "must be > 0 and finite, got nan"),
+    (None, dict(k_theta=-1e-4), "k_theta", "must be ≥ 0 and finite"),
+    (None, dict(beta0="10"), "beta0", "must be a number, got str '10'"),
+    (None, dict(kappa0=0.5), "kappa0", "must be > ‖Γ\\(0\\)‖ = gamma0 = 1, got 0.5"),
+    (None, dict(gamma_min=2.0), "gamma_min", "must be < ‖Γ\\(0\\)‖ = gamma0 = 1, got 2.0"),
+    (None, dict(gamma_max=1.5), "gamma_max", "must be ≥ kappa0 = 2.0, got 1.5"),
+    (None, dict(gamma0=-np.eye(67)), "gamma0", "Γ\\(0\\) must be positive definite, its least eigenvalue is -1"),
+    (None, dict(gamma0=np.diag(np.linspace(0.5, 3.0, 67))), "kappa0", "must be > ‖Γ\\(0\\)‖ = gamma0 = 3"),
+])
+def test_controller_factories_refuse_what_the_settings_refuse_naming_the_field(theta0, over, field, message):
+    """composite_controller / tracking_controller from Python check the gains with the settings' rules (one
+    function) and θ̂(0) against the network — a θ̂(0) of 3 entries for p = 67 was accepted and the compiled
+    step wrote past it (the process aborted: "free(): invalid next size")."""
+    from lbdnn.controllers.feedback import composite_controller, tracking_controller
+    from lbdnn.errors import SettingsError
+    from lbdnn.network import MLP
+
+    cfg = preset("two-link", "paper")
+    plant, ref, net = TwoLink(), TwoLinkReference(), MLP(4, 2, 2, 5)
+    th = np.zeros(net.num_params) if theta0 is None else theta0
+    with pytest.raises(SettingsError, match=rf"^{field}: {message}"):
+        composite_controller(plant, ref, net, th, **_factory_args(cfg, **over))
+    tracking_keys = ("alpha1", "k_r", "k_theta", "gamma0", "theta_bar", "proj_eps")
+    if all(k in tracking_keys for k in over) and field in tracking_keys + ("theta0",):
+        args = {k: v for k, v in _factory_args(cfg, **over).items() if k in tracking_keys}
+        with pytest.raises(SettingsError, match=rf"^{field}: "):
+            tracking_controller(plant, ref, net, th, **args)
+
+
+def test_pd_and_observer_controllers_refuse_bad_gains_naming_them():
+    from lbdnn.errors import SettingsError
+
+    with pytest.raises(SettingsError, match=r"^k_r: must be > 0 and finite, got 0.0"):
+        PDController(TwoLink(), TwoLinkReference(), 5.0, 0.0)
+    with pytest.raises(SettingsError, match=r"^alpha2: must be > 0 and finite, got inf"):
+        ObserverBasedController(TwoLink(), TwoLinkReference(), 5.0, 5.0, float("inf"), 10.0)

@@ -85,25 +85,20 @@ class Gains:
 
     def validate(self, prefix="gains.") -> None:
         from .adaptation.observer import TIMINGS
-        from .controllers.feedback import ADAPTATION_STEPS
+        from .controllers.feedback import ADAPTATION_STEPS, check_gains
 
         choices = {"adaptation_step": tuple(ADAPTATION_STEPS), "observer_timing": TIMINGS}
+        numbers = {}
         for f in fields(self):
             v = getattr(self, f.name)
             if f.name in choices:
                 if v not in choices[f.name]:
                     raise SettingsError(f"{prefix}{f.name}", f"must be one of {list(choices[f.name])}, got {v!r}"
                                         + did_you_mean(v, choices[f.name]))
-                continue
-            if v is None:
-                continue
-            _positive(prefix, f.name, v, allow_zero=f.name in ("k_theta",))
-        if not self.gamma_min < self.gamma0:
-            raise SettingsError(f"{prefix}gamma_min", f"must be < ‖Γ(0)‖ = gamma0 = {self.gamma0}, got {self.gamma_min}")
-        if not self.gamma0 < self.kappa0:
-            raise SettingsError(f"{prefix}kappa0", f"must be > ‖Γ(0)‖ = gamma0 = {self.gamma0}, got {self.kappa0}")
-        if not self.kappa0 <= self.gamma_max_value:
-            raise SettingsError(f"{prefix}gamma_max", f"must be ≥ kappa0 = {self.kappa0}, got {self.gamma_max}")
+            elif v is not None:
+                numbers[f.name] = v
+        numbers["gamma_max"] = self.gamma_max_value
+        check_gains(prefix, **numbers)      # the rules the controllers' factories apply too
 
 
 @dataclass(frozen=True)

@@ -7,6 +7,7 @@ disturbance rejection and ``w = 0`` for nonlinear PD.
 """
 from __future__ import annotations
 
+import math
 import operator
 from dataclasses import dataclass
 
@@ -17,7 +18,7 @@ from ..adaptation import (BallProjection, CompositeAdaptation, LeastSquaresGain,
 from ..adaptation.composite import EulerCompositeAdaptation
 from ..adaptation.diagnostics import ExcitationMonitor
 from ..adaptation.least_squares import GAIN_STATE, EulerGain, matvec
-from ..errors import ControllerError, DivergenceError, LbdnnError
+from ..errors import ControllerError, DivergenceError, LbdnnError, SettingsError
 from ..jit import entry_point
 from ..network import MLP, Network
 from ..plants.base import Plant
@@ -33,6 +34,62 @@ from .sample import closed_sample, control_input, open_loop_input, tracking_erro
 
 #: The discretizations of the composite law (``gains.adaptation_step``): the Γ gain and θ̂ law of each.
 ADAPTATION_STEPS = {"exact": (LeastSquaresGain, CompositeAdaptation), "euler": (EulerGain, EulerCompositeAdaptation)}
+
+
+#: gains that may be 0 (the others must be > 0); every gain must be finite
+_MAY_BE_ZERO = ("k_theta",)
+
+
+def check_gains(prefix: str = "", **gains) -> None:
+    """Refuse gains the laws cannot run with, naming the field (``prefix`` + its name): each a finite number
+    > 0 (``k_theta`` ≥ 0); where given, ``gamma_min < Γ(0) < kappa0 ≤ gamma_max`` — Γ(0) as ``gamma0``, a
+    number (Γ(0) = γ0 I) or a symmetric matrix, whose eigenvalues must lie between ``gamma_min`` and
+    ``kappa0``.  The one set of rules for the settings' ``[gains]`` table and the factories below."""
+    for name, v in gains.items():
+        if name == "gamma0" and np.ndim(v) == 2:
+            continue
+        if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
+            raise SettingsError(f"{prefix}{name}", f"must be a number, got {type(v).__name__} {v!r}")
+        ok = v >= 0 if name in _MAY_BE_ZERO else v > 0
+        if not (ok and math.isfinite(v)):
+            raise SettingsError(f"{prefix}{name}", f"must be {'≥ 0' if name in _MAY_BE_ZERO else '> 0'} and finite, "
+                                f"got {v!r}")
+    g0 = gains.get("gamma0")
+    if g0 is None:
+        return
+    lo = hi = g0
+    if np.ndim(g0) == 2:
+        G0 = np.asarray(g0, dtype=float)
+        if G0.shape[0] != G0.shape[1] or not np.all(np.isfinite(G0)) or not np.array_equal(G0, G0.T):
+            raise SettingsError(f"{prefix}gamma0", f"a matrix Γ(0) must be square, finite and symmetric, got shape "
+                                f"{G0.shape}")
+        ev = np.linalg.eigvalsh(G0)
+        lo, hi = ev[0], ev[-1]
+        if not lo > 0:
+            raise SettingsError(f"{prefix}gamma0", f"Γ(0) must be positive definite, its least eigenvalue is {lo:g}")
+    if "gamma_min" in gains and not gains["gamma_min"] < lo:
+        raise SettingsError(f"{prefix}gamma_min", f"must be < ‖Γ(0)‖ = gamma0 = {lo:g}, got {gains['gamma_min']}"
+                            if lo == hi else f"must be < λ_min(Γ(0)) = {lo:g}, got {gains['gamma_min']}")
+    if "kappa0" in gains:
+        if not hi < gains["kappa0"]:
+            raise SettingsError(f"{prefix}kappa0", f"must be > ‖Γ(0)‖ = gamma0 = {hi:g}, got {gains['kappa0']}")
+        if "gamma_max" in gains and not gains["kappa0"] <= gains["gamma_max"]:
+            raise SettingsError(f"{prefix}gamma_max", f"must be ≥ kappa0 = {gains['kappa0']}, got {gains['gamma_max']}")
+
+
+def check_theta0(theta0, p: int, theta_bar: float, prefix: str = "") -> np.ndarray:
+    """θ̂(0) as a float vector of the network's ``p`` parameters, finite and strictly inside the projection
+    ball (‖θ̂‖ ≤ θ̄ + ε is kept from there on) — or a :class:`SettingsError` naming ``theta0`` (the compiled
+    kernels do not check their indices: a short θ̂ must stop here) or ``prefix + "theta_bar"``."""
+    th = np.asarray(theta0, dtype=float)
+    if th.shape != (p,):
+        raise SettingsError("theta0", f"must have the network's p = {p} parameters, shape ({p},), got shape {th.shape}")
+    if not np.all(np.isfinite(th)):
+        raise SettingsError("theta0", f"must be finite, got {int(np.sum(~np.isfinite(th)))} non-finite entries")
+    nrm = float(np.linalg.norm(th))
+    if not nrm < theta_bar:
+        raise SettingsError(f"{prefix}theta_bar", f"must exceed ‖θ̂(0)‖ = {nrm:.4g}, got {theta_bar}")
+    return th
 
 
 def _shaped(t, what: str, value, shape: tuple) -> np.ndarray:
@@ -104,6 +161,7 @@ class PDController(Controller):
     compiled_step: bool = True
 
     def __init__(self, plant: Plant, reference: Reference, alpha1: float, k_r: float):
+        check_gains(alpha1=alpha1, k_r=k_r)
         super().__init__(plant, reference)
         self.alpha1 = float(alpha1)
         self.k_r = float(k_r)
@@ -380,6 +438,7 @@ class ObserverBasedController(PDController):
     has_model = True
 
     def __init__(self, plant, reference, alpha1, k_r, alpha2, k_f, observer_timing: str = "same-sample"):
+        check_gains(alpha2=alpha2, k_f=k_f)
         super().__init__(plant, reference, alpha1, k_r)
         self.observer = StateDerivativeObserver(plant.n, alpha1, alpha2, k_f, observer_timing)
 
@@ -585,6 +644,10 @@ def composite_controller(plant, reference, network, theta0, *, alpha1, alpha2, a
     """
     if adaptation_step not in ADAPTATION_STEPS:
         raise ValueError(f"adaptation_step must be one of {list(ADAPTATION_STEPS)}, got {adaptation_step!r}")
+    check_gains(alpha1=alpha1, alpha2=alpha2, alpha3=alpha3, k_r=k_r, k_f=k_f, k_theta=k_theta, gamma0=gamma0,
+                beta0=beta0, kappa0=kappa0, gamma_min=gamma_min, gamma_max=gamma_max, theta_bar=theta_bar,
+                proj_eps=proj_eps)
+    theta0 = check_theta0(theta0, network.num_params, theta_bar)
     gain_cls, law_cls = ADAPTATION_STEPS[adaptation_step]
     gain = gain_cls(network.num_params, gamma0, beta0, kappa0, gamma_min, gamma_max)
     adapt = law_cls(theta0, gain, alpha3, k_theta, BallProjection(theta_bar, proj_eps))
@@ -607,7 +670,9 @@ def tracking_controller(plant, reference, network, theta0, *, alpha1, k_r, k_the
     ``excitation_window`` / ``excitation_threshold`` / ``excitation_background``: its regressor's
     excitation diagnostics, as for :func:`composite_controller` (no Γ extremes: Γ = γ0 I is constant).
     """
-    adapt = TrackingAdaptation(theta0, gamma0, k_theta, BallProjection(theta_bar, proj_eps))
+    check_gains(alpha1=alpha1, k_r=k_r, k_theta=k_theta, gamma0=gamma0, theta_bar=theta_bar, proj_eps=proj_eps)
+    adapt = TrackingAdaptation(check_theta0(theta0, network.num_params, theta_bar), gamma0, k_theta,
+                               BallProjection(theta_bar, proj_eps))
     mon = None if excitation_window is None else ExcitationMonitor(network.num_params, excitation_window,
                                                                    excitation_threshold,
                                                                    background=excitation_background)

@@ -6,6 +6,7 @@ from pathlib import Path
 import numpy as np
 
 from ..config import ExperimentConfig
+from ..controllers.feedback import check_theta0
 from ..errors import SettingsError
 from ..methods import get_method
 from ..metrics import test_points as make_test_points
@@ -82,10 +83,7 @@ def initial_weights(cfg: ExperimentConfig, network) -> np.ndarray:
     else:
         r = cfg.network.init_range
         theta0 = network.init_params(rng, -r, r)
-    nrm = float(np.linalg.norm(theta0))
-    if not nrm < cfg.gains.theta_bar:
-        raise SettingsError("gains.theta_bar", f"must exceed ‖θ̂(0)‖ = {nrm:.4g}, got {cfg.gains.theta_bar}")
-    return theta0
+    return check_theta0(theta0, network.num_params, cfg.gains.theta_bar, "gains.")
 
 
 def test_set(cfg: ExperimentConfig, reference) -> np.ndarray:
