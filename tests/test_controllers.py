@@ -304,3 +304,42 @@ def test_pd_and_observer_controllers_refuse_bad_gains_naming_them():
         PDController(TwoLink(), TwoLinkReference(), 5.0, 0.0)
     with pytest.raises(SettingsError, match=r"^alpha2: must be > 0 and finite, got inf"):
         ObserverBasedController(TwoLink(), TwoLinkReference(), 5.0, 5.0, float("inf"), 10.0)
+
+
+def test_a_controller_built_from_parts_that_do_not_fit_is_refused_naming_the_part():
+    """Built by hand (do-mpc style), a law, gain, monitor or observer of another size than the network or the
+    plant was read out of bounds by the compiled step ("S is not positive definite", or nothing said);
+    each is named at construction, and a part swapped in later when the step is next prepared."""
+    from lbdnn.adaptation import BallProjection, CompositeAdaptation, LeastSquaresGain, StateDerivativeObserver
+    from lbdnn.adaptation.diagnostics import ExcitationMonitor
+    from lbdnn.controllers.feedback import LbDNNController
+    from lbdnn.errors import SettingsError
+    from lbdnn.network import MLP
+
+    net = MLP(4, 2, 2, 5)
+    p = net.num_params
+
+    def law(theta_p, gain_p):
+        return CompositeAdaptation(np.zeros(theta_p), LeastSquaresGain(gain_p, 1.0, 10, 2, 1e-5, 4), 20, 1e-4,
+                                   BallProjection(100, 1))
+
+    def build(ad, obs_n=2, monitor=None):
+        return LbDNNController(TwoLink(), TwoLinkReference(), net, ad, 5, 5, method="composite",
+                               observer=StateDerivativeObserver(obs_n, 5, 10, 10), excitation=monitor)
+
+    with pytest.raises(SettingsError, match=rf"^adaptation.gain: Γ is 10 × 10; the network has p = {p}"):
+        build(law(p, 10))
+    with pytest.raises(SettingsError, match=rf"^adaptation: θ̂\(0\) has 5 entries; the network has p = {p}"):
+        build(law(5, 5))
+    with pytest.raises(SettingsError, match=rf"^excitation: the monitor is made for p = 7; the network has p = {p}"):
+        build(law(p, p), monitor=ExcitationMonitor(7, 1.0, 1e-6))
+    with pytest.raises(SettingsError, match=r"^observer: the observer has n = 6; the plant has n = 2"):
+        build(law(p, p), obs_n=6)
+    ctrl = build(law(p, p), monitor=ExcitationMonitor(p, 1.0, 1e-6))
+    X = np.array([0.2, -0.1, 0.0, 0.1])
+    ctrl.step(0.0, X)
+    ctrl.excitation = ExcitationMonitor(7, 1.0, 1e-6)
+    with pytest.raises(SettingsError, match=r"^excitation: the monitor is made for p = 7"):
+        ctrl.step(0.01, X)
+    with pytest.raises(SettingsError, match=r"^excitation: "):
+        ctrl.reset()

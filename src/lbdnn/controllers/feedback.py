@@ -92,6 +92,23 @@ def check_theta0(theta0, p: int, theta_bar: float, prefix: str = "") -> np.ndarr
     return th
 
 
+def _check_parts(n: int, p: int, adaptation, observer, excitation) -> None:
+    """The parts of a controller built by hand must fit each other: the compiled step does not check its
+    indices, so a law, gain, monitor or observer of another size must stop here, named."""
+    net = f"the network has p = {p} parameters"
+    checks = [("adaptation", np.size(getattr(adaptation, "theta0", np.zeros(p))), p, "θ̂(0) has {} entries; " + net)]
+    gain = getattr(adaptation, "gain", None)
+    if gain is not None and hasattr(gain, "p"):
+        checks.append(("adaptation.gain", gain.p, p, "Γ is {0} × {0}; " + net))
+    if excitation is not None:
+        checks.append(("excitation", excitation.p, p, "the monitor is made for p = {}; " + net))
+    if observer is not None:
+        checks.append(("observer", observer.n, n, f"the observer has n = {{}}; the plant has n = {n}"))
+    for field, got, want, message in checks:
+        if got != want:
+            raise SettingsError(field, message.format(got))
+
+
 def _shaped(t, what: str, value, shape: tuple) -> np.ndarray:
     """``value`` as a contiguous float array of ``shape`` — the kernels below do not check their indices,
     so a reference or a ``g`` of another shape must stop here, named, not be read out of bounds."""
@@ -267,6 +284,7 @@ class PDController(Controller):
             return c[1]
         if c is None or not all(map(operator.is_, c[0], self._kernel_key())):
             args = None
+            self._check_fit()
             if not self.kernel_reason():
                 fg, ref = ks.model_tapes(self.plant, self.reference)
                 law, net, net_args, law_args = self._network_args()
@@ -298,6 +316,9 @@ class PDController(Controller):
 
     def _window(self) -> float:
         return 1.0
+
+    def _check_fit(self) -> None:
+        """Refuse parts that do not fit each other before the compiled sample's arguments are made."""
 
     def _bind_state(self) -> None:
         """Have the objects whose counters the compiled sample writes (the projection's, the excitation
@@ -478,6 +499,7 @@ class LbDNNController(PDController):
         if network.input_size != 2 * plant.n or network.output_size != plant.n:
             raise ValueError(f"network maps {network.input_size} → {network.output_size}, "
                              f"the plant needs {2 * plant.n} → {plant.n}")
+        _check_parts(plant.n, network.num_params, adaptation, observer, excitation)
         self.network = network
         super().__init__(plant, reference, alpha1, k_r)
         self.adaptation = adaptation
@@ -487,6 +509,9 @@ class LbDNNController(PDController):
 
     def _num_params(self) -> int:
         return self.network.num_params
+
+    def _check_fit(self) -> None:
+        _check_parts(self.n, self.network.num_params, self.adaptation, self.observer, self.excitation)
 
     # ---- the compiled sample: the network's and the law's part
     def _kernel_parts(self):
@@ -564,6 +589,8 @@ class LbDNNController(PDController):
         return self.adaptation.theta
 
     def reset(self):
+        # parts can be replaced after construction (a new adaptation, a monitor): they must still fit
+        _check_parts(self.n, self.network.num_params, self.adaptation, self.observer, self.excitation)
         super().reset()
         self.adaptation.reset()
         if self.observer is not None:
