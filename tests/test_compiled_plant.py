@@ -275,3 +275,39 @@ def test_reference_sampling_runs_the_tape_or_else_casadi_bit_for_bit():
     x, v, a = erf.sample(times)
     np.testing.assert_allclose(x[:, 0], [__import__("math").erf(t) for t in times], rtol=1e-14, atol=1e-16)
     np.testing.assert_allclose(a[:, 0], -2.0 * times * v[:, 0], rtol=1e-14, atol=1e-300)
+
+
+@pytest.mark.parametrize("kw, message", [
+    (dict(test_points=np.zeros((5, 3))), r"^test_points: must have shape \(N, 4\), got \(5, 3\)"),
+    (dict(test_points=np.zeros(4)), r"^test_points: must have shape \(N, 4\), got \(4,\)"),
+    (dict(test_points=np.full((5, 4), np.nan)), r"^test_points: must be finite, got nan at index \(0, 0\)"),
+    (dict(noise=np.zeros((10, 3))), r"^noise: must have shape \(10, 4\), got \(10, 3\)"),
+    (dict(noise=[[0.0, 0.0, 0.0, 0.0]] * 9 + [[0.0]]), r"^noise: must be an array of shape \(10, 4\) of numbers"),
+])
+def test_simulate_refuses_test_points_and_noise_that_do_not_fit(kw, message):
+    """A test set of the wrong width was an MLP ValueError, a 1-d or NaN one accepted; a ragged noise list an
+    AttributeError.  (Noise may hold NaN or inf: a sensor reading them, which the controller refuses or drops.)"""
+    from lbdnn.experiments import common, preset, registry
+
+    cfg = preset("two-link", "paper")
+    plant, ref = registry.build_plant(cfg), registry.build_reference(cfg)
+    with pytest.raises(SettingsError, match=message):
+        simulate(plant, common.build_controller(cfg, "composite", plant, ref), ref, [0.1, 0.0], [0.0, 0.0],
+                 SimulationOptions(duration=0.1), **kw)
+
+
+def test_a_plant_whose_dynamics_return_the_wrong_shapes_is_named():
+    from lbdnn.controllers import PDController
+    from lbdnn.errors import ControllerError
+    from lbdnn.references import TwoLinkReference
+
+    class Three(Plant):
+        n = m = 2
+
+        def dynamics(self, x, xdot, ops=NUMPY):
+            return np.array([x[0], x[1], x[0]]), np.eye(2)
+
+    p, ref = Three(), TwoLinkReference()
+    with pytest.raises(ControllerError, match=r"Three.dynamics returned f of shape \(3,\) and g of shape \(2, 2\); "
+                                              r"the plant has n = 2, m = 2"):
+        simulate(p, PDController(p, ref, 5.0, 5.0), ref, [0.1, 0.0], [0.0, 0.0], SimulationOptions(duration=0.1))

@@ -151,6 +151,24 @@ def check_timing(prefix: str, duration, dt, substeps, divergence_bound, test_eve
     return int(round(steps))
 
 
+def _checked_array(field: str, value, shape: tuple, finite: bool = True) -> np.ndarray | None:
+    """``value`` (``None`` passes) as a float array of ``shape`` (``None``: any length ≥ 1), finite where
+    ``finite`` — or a :class:`SettingsError` naming ``field``."""
+    if value is None:
+        return None
+    want = "(" + ", ".join("N" if d is None else str(d) for d in shape) + ")"
+    try:
+        a = np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise SettingsError(field, f"must be an array of shape {want} of numbers: {exc}") from None
+    if a.ndim != len(shape) or any(d is not None and d != e for d, e in zip(shape, a.shape)) or a.size == 0:
+        raise SettingsError(field, f"must have shape {want}, got {a.shape}")
+    if finite and not np.all(np.isfinite(a)):
+        bad = np.argwhere(~np.isfinite(a))[0]
+        raise SettingsError(field, f"must be finite, got {a[tuple(bad)]} at index {tuple(int(i) for i in bad)}")
+    return a
+
+
 def _rk4(plant: Plant, X: np.ndarray, u: np.ndarray, h: float, steps: int, fg0=None) -> np.ndarray:
     """``steps`` RK4 steps of ``[ẋ, f + g u]`` with ``u`` held, eagerly (``f + g u`` from the plant's
     :meth:`~lbdnn.plants.base.Plant.accel`); ``fg0`` is ``(f, g)`` at ``X`` when the caller already has it
@@ -182,9 +200,13 @@ def simulate(plant: Plant, controller: Controller, reference: Reference, x0, xd0
     options : SimulationOptions, optional
         Timing, integrator, feedback loss, faults and provenance (default: ``SimulationOptions()``).
     noise : (steps, 2n) array, optional
-        Additive measurement noise per sample (see :mod:`lbdnn.noise`).
+        Additive measurement noise per sample (see :mod:`lbdnn.noise`); NaN or inf entries stand for a sensor
+        that reads them (refused by the controller, or lost feedback with ``nan_is_lost``).
     test_points : (N, 2n) array, optional
-        Fixed points at which the test-set function error ``mean ‖f − Φ‖`` is logged.
+        Fixed points at which the test-set function error ``mean ‖f − Φ‖`` is logged (finite).
+
+    Options, noise and test points of the wrong shape or kind are refused with a :class:`SettingsError`
+    naming the argument, before any work.
     progress : callable, optional
         Called with the number of steps done since the last call.
     """
@@ -197,8 +219,9 @@ def simulate(plant: Plant, controller: Controller, reference: Reference, x0, xd0
         raise SettingsError("x0", f"initial state [x0, xd0] must have 2n = {2 * n} entries, got {X.shape}")
     if not np.all(np.isfinite(X)):
         raise SettingsError("x0", f"initial state must be finite, got {X.tolist()}")
-    if noise is not None and noise.shape != (steps, 2 * n):
-        raise SettingsError("noise", f"must have shape ({steps}, {2 * n}), got {noise.shape}")
+    # noise may hold NaN or inf: a sensor that reads them (the controller refuses or, nan_is_lost, drops them)
+    noise = _checked_array("noise", noise, (steps, 2 * n), finite=False)
+    test_points = _checked_array("test_points", test_points, (None, 2 * n))
     faults = opt.faults
     inj = FaultInjector(faults, plant, steps, dt, seed=opt.fault_seed, scale=opt.fault_scale) if faults.active else None
     t = np.arange(steps) * dt

@@ -72,7 +72,11 @@ class Plant(Traceable, ABC):
         if c is not None:
             return c.fg(x, xdot)
         f, g = self.dynamics(np.asarray(x, dtype=float), np.asarray(xdot, dtype=float), NUMPY)
-        return np.asarray(f, dtype=float).reshape(self.n), np.asarray(g, dtype=float).reshape(self.n, self.m)
+        f, g = np.asarray(f, dtype=float), np.asarray(g, dtype=float)
+        if f.size != self.n or g.size != self.n * self.m:
+            raise ValueError(f"{type(self).__name__}.dynamics returned f of shape {f.shape} and g of shape {g.shape}; "
+                             f"the plant has n = {self.n}, m = {self.m}: f must be ({self.n},), g ({self.n}, {self.m})")
+        return f.reshape(self.n), g.reshape(self.n, self.m)
 
     def accel(self, x, xdot, u) -> np.ndarray:
         """``ẍ = f + g u`` at the state ``x``, its derivative ``xdot`` and the input ``u`` — what the eager
