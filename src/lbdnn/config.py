@@ -22,7 +22,7 @@ from pathlib import Path
 
 from .architectures import NETWORKS, unknown_network
 from .controllers.nmpc_settings import NMPCSettings
-from .errors import SettingsError
+from .errors import SettingsError, check_number
 from .registries import did_you_mean
 from .faults import FaultConfig
 from .plants.mujoco_engine import MujocoOptions
@@ -34,9 +34,7 @@ TRUTHS = ("pinocchio", "mujoco")
 
 
 def _positive(prefix, name, value, allow_zero=False):
-    ok = value >= 0 if allow_zero else value > 0
-    if not (ok and math.isfinite(value)):
-        raise SettingsError(f"{prefix}{name}", f"must be {'≥ 0' if allow_zero else '> 0'} and finite, got {value!r}")
+    check_number(f"{prefix}{name}", value, allow_zero)
 
 
 @dataclass(frozen=True)

@@ -1,6 +1,9 @@
 """Errors lbdnn raises for a user's mistake or a runtime fault, each with a precise message."""
 from __future__ import annotations
 
+import math
+import numbers
+
 
 class LbdnnError(Exception):
     """Base class of every lbdnn error."""
@@ -46,3 +49,22 @@ class DivergenceError(LbdnnError, ArithmeticError):
         self.bound = bound
         self.rule = rule
         super().__init__(f"simulation diverged at t = {t:g} s: {quantity} = {value:.3g} {rule} {bound:.3g}")
+
+
+def check_number(field: str, value, allow_zero: bool = False) -> float:
+    """``value`` as a float if it is a finite number > 0 (≥ 0 with ``allow_zero``), else a
+    :class:`SettingsError` naming ``field`` — the one rule behind every positive setting and argument."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise SettingsError(field, f"must be a number, got {type(value).__name__} {value!r}")
+    if not ((value >= 0 if allow_zero else value > 0) and math.isfinite(value)):
+        raise SettingsError(field, f"must be {'≥ 0' if allow_zero else '> 0'} and finite, got {value!r}")
+    return float(value)
+
+
+def check_integer(field: str, value, minimum: int) -> int:
+    """``value`` as an int if it is an integer ≥ ``minimum``, else a :class:`SettingsError` naming ``field``."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+        raise SettingsError(field, f"must be an integer ≥ {minimum}, got {type(value).__name__} {value!r}")
+    if value < minimum:
+        raise SettingsError(field, f"must be ≥ {minimum}, got {value}")
+    return int(value)

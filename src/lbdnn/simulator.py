@@ -39,7 +39,7 @@ from threadpoolctl import threadpool_limits
 
 from . import loop
 from .controllers.base import Controller
-from .errors import DivergenceError, LbdnnError, SettingsError
+from .errors import DivergenceError, LbdnnError, SettingsError, check_integer, check_number
 from .faults import FaultConfig, FaultInjector
 from .integrate import rk4
 from .plants.base import Plant
@@ -128,26 +128,17 @@ def check_timing(prefix: str, duration, dt, substeps, divergence_bound, test_eve
     (:mod:`lbdnn.limits`); the field named as ``prefix + name``.  Returns ``round(duration / dt)``."""
     from .limits import check_count
 
-    def positive(name, value):
-        if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-            raise SettingsError(f"{prefix}{name}", f"must be a number, got {type(value).__name__} {value!r}")
-        if not (value > 0 and math.isfinite(value)):
-            raise SettingsError(f"{prefix}{name}", f"must be > 0 and finite, got {value!r}")
-
-    positive("duration", duration)
-    positive("dt", dt)
+    check_number(f"{prefix}duration", duration)
+    check_number(f"{prefix}dt", dt)
     if dt > duration:
         raise SettingsError(f"{prefix}dt", f"must not exceed duration = {duration}, got {dt}")
-    if isinstance(substeps, bool) or not isinstance(substeps, (int, np.integer)):
-        raise SettingsError(f"{prefix}substeps", f"must be an integer ≥ 1, got {type(substeps).__name__} {substeps!r}")
-    if substeps < 1:
-        raise SettingsError(f"{prefix}substeps", f"must be ≥ 1, got {substeps}")
+    check_integer(f"{prefix}substeps", substeps, 1)
     check_count(f"{prefix}substeps", substeps, "substeps", "RK4 steps per control period")
     steps = duration / dt
     check_count(f"{prefix}duration" if dt >= 0.01 else f"{prefix}dt", math.ceil(steps), "steps",
                 f"control periods of one run (duration / dt = {duration:g} / {dt:g})")
-    positive("divergence_bound", divergence_bound)
-    positive("test_every", test_every)
+    check_number(f"{prefix}divergence_bound", divergence_bound)
+    check_number(f"{prefix}test_every", test_every)
     return int(round(steps))
 
 

@@ -7,7 +7,6 @@ disturbance rejection and ``w = 0`` for nonlinear PD.
 """
 from __future__ import annotations
 
-import math
 import operator
 from dataclasses import dataclass
 
@@ -18,7 +17,7 @@ from ..adaptation import (BallProjection, CompositeAdaptation, LeastSquaresGain,
 from ..adaptation.composite import EulerCompositeAdaptation
 from ..adaptation.diagnostics import ExcitationMonitor
 from ..adaptation.least_squares import GAIN_STATE, EulerGain, matvec
-from ..errors import ControllerError, DivergenceError, LbdnnError, SettingsError
+from ..errors import ControllerError, DivergenceError, LbdnnError, SettingsError, check_number
 from ..jit import entry_point
 from ..network import MLP, Network
 from ..plants.base import Plant
@@ -46,14 +45,8 @@ def check_gains(prefix: str = "", **gains) -> None:
     number (Γ(0) = γ0 I) or a symmetric matrix, whose eigenvalues must lie between ``gamma_min`` and
     ``kappa0``.  The one set of rules for the settings' ``[gains]`` table and the factories below."""
     for name, v in gains.items():
-        if name == "gamma0" and np.ndim(v) == 2:
-            continue
-        if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
-            raise SettingsError(f"{prefix}{name}", f"must be a number, got {type(v).__name__} {v!r}")
-        ok = v >= 0 if name in _MAY_BE_ZERO else v > 0
-        if not (ok and math.isfinite(v)):
-            raise SettingsError(f"{prefix}{name}", f"must be {'≥ 0' if name in _MAY_BE_ZERO else '> 0'} and finite, "
-                                f"got {v!r}")
+        if not (name == "gamma0" and np.ndim(v) == 2):
+            check_number(f"{prefix}{name}", v, name in _MAY_BE_ZERO)
     g0 = gains.get("gamma0")
     if g0 is None:
         return

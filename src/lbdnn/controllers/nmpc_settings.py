@@ -1,12 +1,11 @@
 """Settings of the NMPC baseline (importable without CasADi; used by :mod:`lbdnn.config`)."""
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import SettingsError
+from ..errors import SettingsError, check_integer, check_number
 
 _SOLVERS = ("sqp", "ipopt")
 _QPSOLS = ("qrqp", "osqp", "qpoases", "daqp", "hpipm")
@@ -14,11 +13,7 @@ _HESSIANS = ("gauss-newton", "exact")
 
 
 def _finite_positive(name, value, allow_zero=False):
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise SettingsError(name, f"must be a real number, got {value!r}")
-    v = float(value)
-    if not math.isfinite(v) or v < 0 or (v == 0 and not allow_zero):
-        raise SettingsError(name, f"must be finite and {'≥' if allow_zero else '>'} 0, got {value!r}")
+    check_number(name, value, allow_zero)
 
 
 @dataclass(frozen=True)
@@ -65,8 +60,7 @@ class NMPCSettings:
     """Warm start the bound multipliers too (IPOPT: ``warm_start_init_point``)."""
 
     def __post_init__(self):
-        if isinstance(self.horizon, bool) or not isinstance(self.horizon, (int, np.integer)) or self.horizon < 1:
-            raise SettingsError("horizon", f"must be an integer ≥ 1, got {self.horizon!r}")
+        check_integer("horizon", self.horizon, 1)
         from ..limits import check_count
 
         check_count("horizon", int(self.horizon), "horizon", "NMPC prediction stages")
@@ -88,8 +82,7 @@ class NMPCSettings:
             raise SettingsError("qpsol", f"must be one of {_QPSOLS}, got {self.qpsol!r}")
         if self.hessian not in _HESSIANS:
             raise SettingsError("hessian", f"must be one of {_HESSIANS}, got {self.hessian!r}")
-        if isinstance(self.max_iter, bool) or not isinstance(self.max_iter, (int, np.integer)) or self.max_iter < 0:
-            raise SettingsError("max_iter", f"must be an integer ≥ 0, got {self.max_iter!r}")
+        check_integer("max_iter", self.max_iter, 0)
         _finite_positive("tol", self.tol)
         for name in ("expand", "jit", "warm_start_dual"):
             if not isinstance(getattr(self, name), bool):
