@@ -311,3 +311,15 @@ def test_a_plant_whose_dynamics_return_the_wrong_shapes_is_named():
     with pytest.raises(ControllerError, match=r"Three.dynamics returned f of shape \(3,\) and g of shape \(2, 2\); "
                                               r"the plant has n = 2, m = 2"):
         simulate(p, PDController(p, ref, 5.0, 5.0), ref, [0.1, 0.0], [0.0, 0.0], SimulationOptions(duration=0.1))
+
+
+def test_simulate_refuses_a_log_that_would_not_fit_in_memory(monkeypatch):
+    from lbdnn.controllers import PDController
+    from lbdnn.references import TwoLinkReference
+
+    monkeypatch.setenv("LBDNN_MEMORY_LIMIT", "100M")
+    plant, ref = TwoLink(), TwoLinkReference()
+    with pytest.raises(SettingsError, match=r"^SimulationOptions.duration: the run needs about 1.34 GiB of memory "
+                                            r"\(mostly the log: 5,000,000 steps × 36 values\), more than the 100 MiB"):
+        simulate(plant, PDController(plant, ref, 5.0, 5.0), ref, [0.1, 0.0], [0.0, 0.0],
+                 SimulationOptions(duration=50_000.0))

@@ -165,6 +165,12 @@ def param_count(network: dict, n: int) -> int:
     return cls.count_params(2 * n, n, int(network["hidden_layers"]), int(network["neurons"]))
 
 
+def log_width(n: int) -> int:
+    """Doubles a run logs per step for a plant of ``n`` coordinates (an upper estimate): x, ẋ, the references,
+    u, u_cmd, y, f, f̂, lost and the diagnostics."""
+    return 10 * n + 16
+
+
 def estimate_memory(settings: dict) -> list[tuple[str, int, str]]:
     """What one run of ``settings`` (``cfg.to_dict()``) holds at its peak: ``[(field, bytes, what), …]``.
 
@@ -188,10 +194,10 @@ def estimate_memory(settings: dict) -> list[tuple[str, int, str]]:
         field = "network.neurons" if net["neurons"] >= net["hidden_layers"] else "network.hidden_layers"
         parts.append((field, mats * p * p * dbl + (8 * n + rows) * p * dbl,
                       f"Γ and the matrices beside it: {mats} × p² doubles with p = {p:,} network parameters"))
-    log_width = 10 * n + 16   # x, ẋ, references, u, u_cmd, y, f, f̂, lost and the diagnostics
+    lw = log_width(n)
     field = "sim.duration" if float(sim["dt"]) >= 0.01 else "sim.dt"
-    parts.append((field, len(methods) * steps * log_width * dbl + steps * 2 * n * dbl,
-                  f"logs: {len(methods)} method(s) × {steps:,} steps × {log_width} values, and the noise"))
+    parts.append((field, len(methods) * steps * lw * dbl + steps * 2 * n * dbl,
+                  f"logs: {len(methods)} method(s) × {steps:,} steps × {lw} values, and the noise"))
     count = int(met["test_count"])
     if met.get("test_points_file"):
         try:   # a file's rows: bounded by its size (≥ 2 bytes a number in text, 8 in .npy)
@@ -230,8 +236,13 @@ def estimate_work(settings: dict) -> float:
 
 def check_memory(settings: dict, concurrent: int = 1) -> None:
     """Refuse ``settings`` (× ``concurrent`` runs at once) if its estimate exceeds :func:`available_memory`."""
-    parts = estimate_memory(settings)
-    total = _BASELINE + sum(b for _, b, _ in parts)
+    check_allocation(estimate_memory(settings), concurrent, _BASELINE)
+
+
+def check_allocation(parts: list[tuple[str, int, str]], concurrent: int = 1, baseline: int = 0) -> None:
+    """Refuse allocating ``parts`` (``[(field, bytes, what), …]``, × ``concurrent``, plus ``baseline`` bytes
+    each) where it exceeds :func:`available_memory`, naming the field of the largest part."""
+    total = baseline + sum(b for _, b, _ in parts)
     need = total * concurrent
     avail, source = available_memory()
     if need <= avail:

@@ -37,7 +37,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from . import loop
+from . import limits, loop
 from .controllers.base import Controller
 from .errors import DivergenceError, LbdnnError, SettingsError, check_integer, check_number
 from .faults import FaultConfig, FaultInjector
@@ -142,6 +142,7 @@ def check_timing(prefix: str, duration, dt, substeps, divergence_bound, test_eve
     return int(round(steps))
 
 
+
 def _checked_array(field: str, value, shape: tuple, finite: bool = True) -> np.ndarray | None:
     """``value`` (``None`` passes) as a float array of ``shape`` (``None``: any length ≥ 1), finite where
     ``finite`` — or a :class:`SettingsError` naming ``field``."""
@@ -204,6 +205,9 @@ def simulate(plant: Plant, controller: Controller, reference: Reference, x0, xd0
     opt = options or SimulationOptions()
     n, m = plant.n, plant.m
     steps = opt.validate()
+    width = limits.log_width(n)
+    limits.check_allocation([("SimulationOptions.duration" if opt.dt >= 0.01 else "SimulationOptions.dt",
+                              steps * width * 8, f"the log: {steps:,} steps × {width} values")])
     dt = opt.dt
     X = np.concatenate((np.asarray(x0, dtype=float).ravel(), np.asarray(xd0, dtype=float).ravel()))
     if X.shape != (2 * n,):
