@@ -114,7 +114,6 @@ class SimulationOptions:
     metadata: dict = field(default_factory=dict)
     """Provenance copied into the result (the experiments put the settings here; saved with ``to_npz``)."""
 
-
     def validate(self, prefix: str = "SimulationOptions.") -> int:
         """Refuse timing a run cannot have, naming the field as ``prefix`` + its name; returns the number of
         control periods.  :func:`simulate` calls it before any work (``engine`` and ``integrator`` are checked
@@ -126,21 +125,18 @@ def check_timing(prefix: str, duration, dt, substeps, divergence_bound, test_eve
     """The timing rules of a run, for :class:`SimulationOptions` and the settings' ``[sim]`` table alike: each
     value a finite number > 0 (``substeps`` an integer ≥ 1), ``dt ≤ duration``, the counts within their caps
     (:mod:`lbdnn.limits`); the field named as ``prefix + name``.  Returns ``round(duration / dt)``."""
-    from .limits import check_count
-
     check_number(f"{prefix}duration", duration)
     check_number(f"{prefix}dt", dt)
     if dt > duration:
         raise SettingsError(f"{prefix}dt", f"must not exceed duration = {duration}, got {dt}")
     check_integer(f"{prefix}substeps", substeps, 1)
-    check_count(f"{prefix}substeps", substeps, "substeps", "RK4 steps per control period")
+    limits.check_count(f"{prefix}substeps", substeps, "substeps", "RK4 steps per control period")
     steps = duration / dt
-    check_count(f"{prefix}duration" if dt >= 0.01 else f"{prefix}dt", math.ceil(steps), "steps",
-                f"control periods of one run (duration / dt = {duration:g} / {dt:g})")
+    limits.check_count(f"{prefix}duration" if dt >= 0.01 else f"{prefix}dt", math.ceil(steps), "steps",
+                       f"control periods of one run (duration / dt = {duration:g} / {dt:g})")
     check_number(f"{prefix}divergence_bound", divergence_bound)
     check_number(f"{prefix}test_every", test_every)
     return int(round(steps))
-
 
 
 def _checked_array(field: str, value, shape: tuple, finite: bool = True) -> np.ndarray | None:
@@ -196,11 +192,11 @@ def simulate(plant: Plant, controller: Controller, reference: Reference, x0, xd0
         that reads them (refused by the controller, or lost feedback with ``nan_is_lost``).
     test_points : (N, 2n) array, optional
         Fixed points at which the test-set function error ``mean ‖f − Φ‖`` is logged (finite).
+    progress : callable, optional
+        Called with the number of steps done since the last call.
 
     Options, noise and test points of the wrong shape or kind are refused with a :class:`SettingsError`
     naming the argument, before any work.
-    progress : callable, optional
-        Called with the number of steps done since the last call.
     """
     opt = options or SimulationOptions()
     n, m = plant.n, plant.m

@@ -582,8 +582,7 @@ class LbDNNController(PDController):
         return self.adaptation.theta
 
     def reset(self):
-        # parts can be replaced after construction (a new adaptation, a monitor): they must still fit
-        _check_parts(self.n, self.network.num_params, self.adaptation, self.observer, self.excitation)
+        self._check_fit()       # parts can be replaced after construction (a new law, a monitor)
         super().reset()
         self.adaptation.reset()
         if self.observer is not None:
