@@ -20,7 +20,7 @@ def check_gamma(gain):
 
 
 @given(seed=st.integers(0, 2**31 - 1), scale=st.sampled_from([1e-3, 1.0, 10.0, 1e3, 1e6]),
-       p=st.integers(3, 25), n=st.integers(1, 3), dt=st.sampled_from([1e-3, 0.01, 0.09]))   # β0Δt < 1
+       p=st.integers(3, 25), n=st.integers(1, 3), dt=st.sampled_from([1e-3, 0.01, 0.1]))   # β0Δt ≤ 1
 def test_gamma_stays_spd_within_bounds(seed, scale, p, n, dt):
     rng = np.random.default_rng(seed)
     gain = LeastSquaresGain(p, 1.0, beta0=10.0, kappa0=2.0, lambda_min=1e-4, lambda_max=4.0)
@@ -615,3 +615,22 @@ def test_lanczos_extremes_lie_in_the_spectrum_and_are_exact_with_p_steps(seed, p
     if steps >= p:
         assert abs(lo - ev[0]) <= 1e-8 * ev[-1] and abs(hi - ev[-1]) <= 1e-8 * ev[-1]
     assert np.linalg.norm(x) == pytest.approx(1.0, rel=1e-8)
+
+
+@given(seed=st.integers(0, 2**31 - 1), n=st.integers(1, 3), k=st.integers(2, 5))
+def test_a_period_past_the_forgetting_bound_is_k_steps_of_a_kth_of_it(seed, n, k):
+    """β0Δt > 1 (a late sample): the Γ step over Δt is ⌈β0Δt⌉ steps of Δt/⌈β0Δt⌉ with H held — Γ, Γ⁺Hᵀ and
+    the certificates those of a gain stepped k times — and λ_max(Γ) stays below κ0."""
+    rng = np.random.default_rng(seed)
+    p, beta0, dt = 12, 10.0, 0.1 * k - 0.03               # β0Δt = k − 0.3: ⌈·⌉ = k
+    one, twin = (LeastSquaresGain(p, 1.0, beta0=beta0, kappa0=2.0, lambda_min=1e-6, lambda_max=4.0)
+                 for _ in range(2))
+    for _ in range(4):
+        H = rng.normal(size=(n, p))
+        one.update(H, dt)
+        for _ in range(k):
+            twin.update(H, dt / k)
+        np.testing.assert_allclose(one.Gamma, twin.Gamma, rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(one.last_gain_Ht, twin.last_gain_Ht, rtol=1e-12, atol=1e-14)
+        assert one.ub_max == twin.ub_max and one.updates == twin.updates
+        assert np.linalg.eigvalsh(one.Gamma)[-1] <= one.ub_max * (1 + 1e-12) and one.ub_max <= 2.0   # κ0 at rounding

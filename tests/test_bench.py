@@ -131,7 +131,7 @@ def test_fast_gain_matches_reference_on_adversarial_data(seed):
              for f in (False, True)]
     for _ in range(120):
         H = rng.normal(size=(n, p)) * rng.choice([0.0, 1e-2, 1.0, 10.0, 40.0])
-        dt = rng.choice([1e-3, 0.01, 0.09])   # β0Δt < 1
+        dt = rng.choice([1e-3, 0.01, 0.1])   # β0Δt ≤ 1
         applied = [g.update(H, dt) for g in gains]
         assert applied[0] == applied[1]
         ref, fast = gains

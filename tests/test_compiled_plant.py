@@ -140,10 +140,10 @@ def test_an_unknown_engine_is_a_settings_error():
     (dict(duration=float("inf")), "duration", "must be > 0 and finite, got inf"),
     (dict(duration="10"), "duration", "must be a number, got str '10'"),
     (dict(dt=0.3, duration=0.1), "dt", "must not exceed duration = 0.1"),
-    (dict(substeps=0), "substeps", "must be ≥ 1, got 0"),
+    (dict(substeps=0), "substeps", "must be an integer ≥ 1, got int 0"),
     (dict(substeps=2.5), "substeps", "must be an integer ≥ 1, got float 2.5"),
     (dict(duration=1e9), "duration", r"100,000,000,000 control periods of one run .* exceed the maximum"),
-    (dict(divergence_bound=float("nan")), "divergence_bound", "must be > 0 and finite"),
+    (dict(divergence_bound=float("nan")), "divergence_bound", "must be > 0 and not NaN, got nan"),
     (dict(test_every=0.0), "test_every", "must be > 0 and finite"),
 ])
 def test_simulation_options_from_python_are_refused_naming_the_field(options, field, message):

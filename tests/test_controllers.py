@@ -230,28 +230,37 @@ def test_steps_short_path_is_controller_step_bit_for_bit_and_refuses_the_same(me
     np.testing.assert_array_equal(a.step(1.21, X), Controller.step(b, 1.21, X.copy()))
 
 
-def test_a_composite_controller_stepped_with_beta0_dt_at_least_one_is_refused_naming_beta0():
-    """Settings with β0 · sim.dt ≥ 1 are refused when read; a controller's period is whatever step() is called
-    at, so one stepped past the bound is refused at its Γ step, through step() and the compiled loop alike."""
+def test_a_late_sample_is_split_into_forgetting_steps_and_an_absurd_gap_refused():
+    """Settings with β0 · sim.dt > 1 are refused when read; a controller's period is whatever step() is called
+    at, so a late sample (β0Δt = 1.5) takes the Γ step as ⌈β0Δt⌉ = 2 steps (the gain's own test holds them to
+    two steps of Δt/2) and ‖Γ‖ stays below κ0; a gap of more than 1000 forgetting time constants is refused,
+    through step() and the compiled loop alike."""
     import dataclasses as dc
 
     from lbdnn.errors import ControllerError, LbdnnError
     from lbdnn.experiments import registry
 
-    cfg = short_cfg(dt=0.001)                             # valid as read: 150 · 0.001 < 1
+    cfg = short_cfg(dt=0.001)                             # valid as read: 150 · 0.001 ≤ 1
     cfg = dc.replace(cfg, gains=dc.replace(cfg.gains, beta0=150.0))
     plant, ref = registry.build_plant(cfg), registry.build_reference(cfg)
     ctrl = common.build_controller(cfg, "composite", plant, ref)
     X = np.array([0.2, -0.1, 0.0, 0.1])
-    ctrl.step(0.0, X)                                     # the first sample has no Γ step
-    with pytest.raises(ControllerError, match=r"β0 · Δt must be < 1.*beta0"):
-        ctrl.step(0.01, X)                                # stepped at 0.01 s: 150 · 0.01 = 1.5
+    ctrl.step(0.0, X)
+    ctrl.step(0.01, X)                                    # 150 · 0.01 = 1.5: two steps of 0.005
+    gain = ctrl.adaptation.gain
+    assert gain.updates == 2
+    assert np.linalg.eigvalsh(gain.Gamma)[-1] <= gain.ub_max * (1 + 1e-12) and gain.ub_max < cfg.gains.kappa0
     ctrl.reset()
     ctrl.step(0.0, X)
-    ctrl.step(0.005, X)                                   # 150 · 0.005 < 1: stepped
-    with pytest.raises(LbdnnError, match=r"β0 · Δt must be < 1.*beta0"):
-        simulate(plant, common.build_controller(cfg, "composite", plant, ref), ref, X[:2], X[2:],
-                 SimulationOptions(duration=0.1, dt=0.01))
+    with pytest.raises(ControllerError, match=r"more than 1000 forgetting time constants \(β0 · Δt > 1000\)"):
+        ctrl.step(7.0, X)                                 # 150 · 7 = 1050
+    from lbdnn.controllers.feedback import composite_controller
+    from lbdnn.network import MLP
+
+    net = MLP(4, 2, 2, 5)                                  # β0 = 2e5 at the simulation's 0.01 s: 2000
+    fast = composite_controller(plant, ref, net, np.zeros(net.num_params), **_factory_args(cfg, beta0=2e5))
+    with pytest.raises(LbdnnError, match=r"β0 · Δt > 1000"):
+        simulate(plant, fast, ref, X[:2], X[2:], SimulationOptions(duration=0.1, dt=0.01))
 
 
 def _factory_args(cfg, **over):
@@ -271,11 +280,14 @@ def _factory_args(cfg, **over):
     (None, dict(k_f=float("nan")), "k_f", "must be > 0 and finite, got nan"),
     (None, dict(k_theta=-1e-4), "k_theta", "must be ≥ 0 and finite"),
     (None, dict(beta0="10"), "beta0", "must be a number, got str '10'"),
-    (None, dict(kappa0=0.5), "kappa0", "must be > ‖Γ\\(0\\)‖ = gamma0 = 1, got 0.5"),
-    (None, dict(gamma_min=2.0), "gamma_min", "must be < ‖Γ\\(0\\)‖ = gamma0 = 1, got 2.0"),
+    (None, dict(kappa0=0.5), "kappa0", "must be > ‖Γ\\(0\\)‖ = gamma0 = 1.0, got 0.5"),
+    (None, dict(gamma_min=2.0), "gamma_min", "must be < ‖Γ\\(0\\)‖ = gamma0 = 1.0, got 2.0"),
     (None, dict(gamma_max=1.5), "gamma_max", "must be ≥ kappa0 = 2.0, got 1.5"),
     (None, dict(gamma0=-np.eye(67)), "gamma0", "Γ\\(0\\) must be positive definite, its least eigenvalue is -1"),
-    (None, dict(gamma0=np.diag(np.linspace(0.5, 3.0, 67))), "kappa0", "must be > ‖Γ\\(0\\)‖ = gamma0 = 3"),
+    (None, dict(gamma0=np.diag(np.linspace(0.5, 3.0, 67))), "kappa0", "must be > λ_max\\(Γ\\(0\\)\\) = 3, got 2.0"),
+    (None, dict(gamma0=np.diag(np.linspace(0.5, 1.5, 67)) + np.triu(np.full((67, 67), 1e-3), 1)), "gamma0",
+     "a matrix Γ\\(0\\) must be symmetric, got max \\|Γ − Γᵀ\\| = 0.001"),
+    (None, dict(gamma0=np.full((67, 67), np.nan)), "gamma0", "a matrix Γ\\(0\\) must be square and finite"),
 ])
 def test_controller_factories_refuse_what_the_settings_refuse_naming_the_field(theta0, over, field, message):
     """composite_controller / tracking_controller from Python check the gains with the settings' rules (one
@@ -343,3 +355,26 @@ def test_a_controller_built_from_parts_that_do_not_fit_is_refused_naming_the_par
         ctrl.step(0.01, X)
     with pytest.raises(SettingsError, match=r"^excitation: "):
         ctrl.reset()
+
+
+def test_controller_factories_take_what_is_valid_in_every_form():
+    """0-d arrays and numpy scalars are numbers; a Γ(0) = Q D Qᵀ symmetric to rounding is symmetric; α3 = 0
+    (no prediction error: an ablation) and γ_min = 0 (no lower bound) are gains."""
+    from lbdnn.controllers.feedback import composite_controller
+    from lbdnn.network import MLP
+
+    cfg = preset("two-link", "paper")
+    plant, ref, net = TwoLink(), TwoLinkReference(), MLP(4, 2, 2, 5)
+    p = net.num_params
+    Q, _ = np.linalg.qr(np.random.default_rng(0).normal(size=(p, p)))
+    G0 = Q @ np.diag(np.linspace(0.5, 1.5, p)) @ Q.T
+    assert 0 < np.max(np.abs(G0 - G0.T)) < 1e-14
+    X = np.array([0.2, -0.1, 0.0, 0.1])
+    for over in (dict(gamma0=G0), dict(alpha1=np.array(5.0), k_r=np.float32(5.0), beta0=np.int64(10)),
+                 dict(alpha3=0.0, gamma_min=0.0)):
+        ctrl = composite_controller(plant, ref, net, np.zeros(p), **_factory_args(cfg, **over))
+        ctrl.step(0.0, X)
+        assert np.all(np.isfinite(ctrl.step(0.01, X)))
+    res = simulate(plant, PDController(plant, ref, 5.0, 5.0), ref, [0.1, 0.0], [0.0, 0.0],
+                   SimulationOptions(duration=0.1, dt=np.array(0.01), divergence_bound=float("inf")))
+    assert res.x.shape[0] == 10

@@ -300,13 +300,16 @@ def test_the_window_gram_is_the_smaller_product_exactly_symmetric(rows, p, seed)
     np.testing.assert_allclose(A, want, rtol=1e-12, atol=1e-12 * np.abs(want).max())
 
 
-def test_the_window_buffer_is_not_sized_by_a_tiny_first_period_and_refuses_what_would_not_fit(monkeypatch):
-    """A controller's period is whatever step() is called at: a first period of 1e-300 s sizes the window's
-    row buffer at FIRST_SAMPLES samples (it grows by doubling), not at 1e300 ("Maximum allowed dimension
-    exceeded" before); a buffer that would not fit in memory is refused with the window, the period and the
-    sizes named."""
+def test_the_window_buffer_holds_a_window_and_refuses_what_would_not_fit(monkeypatch):
+    """A window's row buffer is sized for the whole window at the opening period (growing inside a window
+    copies it within one step); one that would not fit in memory — a 1 s window at periods of 1e-3 s for
+    p = 20,000 under a 100 MiB limit, or a first period of 1e-300 s (1e300 samples: "Maximum allowed dimension
+    exceeded" before; 1e-310, an OverflowError) — is refused with the window, the period and the sizes named."""
     mon = ExcitationMonitor(50, 1.0, 1e-6)
-    assert mon.room(2, 1e-300).shape == (2 * ExcitationMonitor.FIRST_SAMPLES, 50)
+    assert mon.room(2, 1e-3).shape == (2 * 1252, 50)
+    for dt in (1e-300, 1e-310):
+        with pytest.raises(MemoryError, match=r"excitation diagnostics: a 1 s window at periods of 1e-3[01]0 s"):
+            ExcitationMonitor(50, 1.0, 1e-6).room(2, dt)
     monkeypatch.setenv("LBDNN_MEMORY_LIMIT", "100M")
     big = ExcitationMonitor(20000, 1.0, 1e-6)
     with pytest.raises(MemoryError, match=r"1 s window at periods of 0.001 s holds 1,252\+ samples of 2 × 20000 "

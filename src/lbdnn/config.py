@@ -56,7 +56,7 @@ class Gains:
     gamma0: float = 1.0
     """Γ(0) = gamma0 · I (also the tracking-error law's constant Γ)."""
     beta0: float = 10.0
-    """β0: maximum forgetting rate; β0 · ``sim.dt`` must be < 1, which the bound ‖Γ‖ < κ0 needs at every step."""
+    """β0: maximum forgetting rate; β0 · ``sim.dt`` must be ≤ 1, which the bound ‖Γ‖ < κ0 needs at every step."""
     kappa0: float = 2.0
     """κ0: bound on ‖Γ‖ in the forgetting factor β = β0 (1 − ‖Γ‖/κ0)."""
     gamma_min: float = 1e-5
@@ -300,10 +300,10 @@ class ExperimentConfig:
         self.gains.validate()
         self.network.validate()
         self.sim.validate()
-        if not self.gains.beta0 * self.sim.dt < 1.0:
-            # the bound the stability proof needs, ‖Γ‖ < κ0 at every step, holds for β0 Δt < 1; past it one
-            # step's forgetting can carry Γ beyond κ0 (and for large β0 Δt e^(−β0 Δt) underflows: Γ freezes at once)
-            raise SettingsError("gains.beta0", f"β0 · sim.dt must be < 1 (the forgetting factor's bound ‖Γ‖ < κ0 "
+        if not self.gains.beta0 * self.sim.dt <= 1.0:
+            # the bound the stability proof needs, ‖Γ‖ < κ0 at every step, holds for β0 Δt ≤ 1; the Γ step would
+            # split every period into ⌈β0 Δt⌉ steps (its remedy for a late sample): a setting says so instead
+            raise SettingsError("gains.beta0", f"β0 · sim.dt must be ≤ 1 (the forgetting factor's bound ‖Γ‖ < κ0 "
                                 f"needs it), got β0 = {self.gains.beta0:g} with dt = {self.sim.dt:g}")
         self.metrics.validate()
         self.mpc.validate()

@@ -4,6 +4,8 @@ from __future__ import annotations
 import math
 import numbers
 
+import numpy as np
+
 
 class LbdnnError(Exception):
     """Base class of every lbdnn error."""
@@ -51,20 +53,28 @@ class DivergenceError(LbdnnError, ArithmeticError):
         super().__init__(f"simulation diverged at t = {t:g} s: {quantity} = {value:.3g} {rule} {bound:.3g}")
 
 
-def check_number(field: str, value, allow_zero: bool = False) -> float:
-    """``value`` as a float if it is a finite number > 0 (≥ 0 with ``allow_zero``), else a
-    :class:`SettingsError` naming ``field`` — the one rule behind every positive setting and argument."""
+def check_number(field: str, value, allow_zero: bool = False, allow_inf: bool = False) -> float:
+    """``value`` as a float if it is a number > 0 (≥ 0 with ``allow_zero``), finite (or +inf with
+    ``allow_inf``), else a :class:`SettingsError` naming ``field`` — the one rule behind every positive setting
+    and argument.  Python and numpy numbers and 0-d arrays are numbers; ``bool`` is not."""
+    if isinstance(value, np.ndarray) and value.shape == ():
+        value = value[()]
     if isinstance(value, bool) or not isinstance(value, numbers.Real):
         raise SettingsError(field, f"must be a number, got {type(value).__name__} {value!r}")
-    if not ((value >= 0 if allow_zero else value > 0) and math.isfinite(value)):
-        raise SettingsError(field, f"must be {'≥ 0' if allow_zero else '> 0'} and finite, got {value!r}")
+    try:
+        finite = math.isfinite(value) or (allow_inf and value == math.inf)
+    except OverflowError:       # an int too large for a float
+        finite = False
+    if not ((value >= 0 if allow_zero else value > 0) and finite):
+        raise SettingsError(field, f"must be {'≥ 0' if allow_zero else '> 0'} and {'not NaN' if allow_inf else 'finite'}, "
+                            f"got {value!r}")
     return float(value)
 
 
 def check_integer(field: str, value, minimum: int) -> int:
     """``value`` as an int if it is an integer ≥ ``minimum``, else a :class:`SettingsError` naming ``field``."""
-    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+    if isinstance(value, np.ndarray) and value.shape == ():
+        value = value[()]
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < minimum:
         raise SettingsError(field, f"must be an integer ≥ {minimum}, got {type(value).__name__} {value!r}")
-    if value < minimum:
-        raise SettingsError(field, f"must be ≥ {minimum}, got {value}")
     return int(value)

@@ -186,7 +186,8 @@ class MultiSineReference(Reference):
         arg = self.frequencies[None] * np.asarray(times, dtype=float)[:, None, None] + self.phases[None]
         a, w = self.amplitudes[None], self.frequencies[None]
         s, c = np.sin(arg), np.cos(arg)
-        return self.center + (a * s).sum(2), (a * w * c).sum(2), -(a * w * w * s).sum(2)
+        ones = np.ones(a.shape[2])   # the row sums of __call__, the same numbers
+        return self.center + (a * s) @ ones, (a * w * c) @ ones, -(a * w * w * s) @ ones
 
 
 class HelixReference(Reference):

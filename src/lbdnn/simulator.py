@@ -123,7 +123,7 @@ class SimulationOptions:
 
 def check_timing(prefix: str, duration, dt, substeps, divergence_bound, test_every) -> int:
     """The timing rules of a run, for :class:`SimulationOptions` and the settings' ``[sim]`` table alike: each
-    value a finite number > 0 (``substeps`` an integer ≥ 1), ``dt ≤ duration``, the counts within their caps
+    value a finite number > 0 (``substeps`` an integer ≥ 1; ``divergence_bound`` may be inf), ``dt ≤ duration``, the counts within their caps
     (:mod:`lbdnn.limits`); the field named as ``prefix + name``.  Returns ``round(duration / dt)``."""
     check_number(f"{prefix}duration", duration)
     check_number(f"{prefix}dt", dt)
@@ -134,7 +134,7 @@ def check_timing(prefix: str, duration, dt, substeps, divergence_bound, test_eve
     steps = duration / dt
     limits.check_count(f"{prefix}duration" if dt >= 0.01 else f"{prefix}dt", math.ceil(steps), "steps",
                        f"control periods of one run (duration / dt = {duration:g} / {dt:g})")
-    check_number(f"{prefix}divergence_bound", divergence_bound)
+    check_number(f"{prefix}divergence_bound", divergence_bound, allow_inf=True)    # inf: never stopped
     check_number(f"{prefix}test_every", test_every)
     return int(round(steps))
 

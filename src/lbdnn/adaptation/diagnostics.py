@@ -478,18 +478,15 @@ class ExcitationMonitor:
         """The row buffer of the open window, with room for one more sample of ``n`` rows at ``dt``."""
         Z, rows = self._Z, self._counts.item(0)    # called at every compiled step: the count read directly
         if Z is None or rows + n > Z.shape[0]:
-            # sized for a window at the first period, at most FIRST_SAMPLES of them (one much shorter first
-            # period must not size it), then doubled as rows come
-            first = n * max(16, min(self.FIRST_SAMPLES, int(1.25 * self.window / dt) + 2))
-            cap = first if Z is None else 2 * Z.shape[0]
+            # a whole window at this period (a buffer that grows inside a window costs a copy of it within one
+            # step), doubled if the periods shorten; a count that is no integer (Δt = 1e-310) is refused below
+            samples = min(1.25 * self.window / dt + 2.0, 2.0 ** 62 / (n * self.p))
+            cap = n * max(16, int(samples)) if Z is None else max(2 * Z.shape[0], rows + n)
             self._check_room(cap, n, dt)
             self._Z = np.empty((cap, self.p))
             if Z is not None:
                 self._Z[:rows] = Z[:rows]
         return self._Z
-
-    #: samples a window's first row buffer holds at most (a 1 s window at 4 kHz; it grows by doubling)
-    FIRST_SAMPLES = 4096
 
     def _check_room(self, cap: int, n: int, dt: float) -> None:
         """Refuse a row buffer of ``cap`` rows that would not fit in memory (with its spare, the window being

@@ -29,7 +29,7 @@ applied, and from then on Γ is frozen — the "otherwise 0" branch of the law: 
 trajectory has reached the boundary of the admissible set.
 
 β uses the certificate: ``β = β0 (1 − ū/κ0)``.  An upper bound of ‖Γ‖ is what the paper's proof
-needs (‖Γ‖ ≤ κ0 for all t): with ``ū₀ < κ0`` and ``β0 Δt < 1``, ``ū⁺ = ū e^{β Δt}`` increases towards
+needs (‖Γ‖ ≤ κ0 for all t): with ``ū₀ < κ0`` and ``β0 Δt ≤ 1``, ``ū⁺ = ū e^{β Δt}`` increases towards
 κ0 but never reaches it, so ``λ_max(Γ) ≤ ū < κ0`` at every step.  A power-iteration estimate (a
 *lower* bound) let ‖Γ‖ pass κ0 (by up to 0.16 % on the paper's two-link runs).  ``ū`` is tight where
 Γ's top direction is one the regressor does not excite (most of them, ``p ≫ n``): there ‖Γ‖ grows by
@@ -670,6 +670,10 @@ def gamma_pass(G, Wt, deferred, H, y, pv, Kt, Gy, Gv):
             i += 1
 
 
+#: the most steps one period is split into where β0Δt > 1 (:func:`gain_step`); a longer period is refused
+MAX_FORGETTING_SUBSTEPS = 1000
+
+
 @kernel
 def gain_step(G, H, y, dt, beta0, kappa0, lam_min, lam_max, st, v, Kt, Wt, S, L, Gy, Gv):
     """One exact rank-n step of Γ (eq. (13)) with its certificates; returns True when applied.
@@ -678,13 +682,27 @@ def gain_step(G, H, y, dt, beta0, kappa0, lam_min, lam_max, st, v, Kt, Wt, S, L,
     Γ⁺, e.g. the θ̂ step's), and ``v`` is the power iteration's next vector; ``Γ⁺`` itself is deferred
     (module docstring).  ``Wt`` (n×p) holds ``W`` (scaled by 1/√σ when the step is deferred); ``S``, ``L``
     (n×n) and ``Gv`` (p) are work buffers; ``st`` the :data:`GAIN_STATE` record array.
+
+    ``ū⁺ = ū e^{βΔt}`` stays below κ0 for β0Δt ≤ 1 (module docstring).  A longer period — a sample later than
+    the rest, for a controller stepped from Python at a period of its own — is taken as ``k = ⌈β0Δt⌉`` steps
+    of ``Δt/k`` with ``H`` held (the same law, β re-evaluated k times; ``updates`` counts each), at most
+    :data:`MAX_FORGETTING_SUBSTEPS`: a period past that is refused.
     """
-    if not beta0 * dt < 1.0:
-        # ū⁺ = ū e^{βΔt} approaches κ0 without reaching it only for β0Δt < 1 (module docstring); past it one
-        # step can carry ‖Γ‖ beyond κ0.  Settings files are refused earlier (naming gains.beta0); this is
-        # the check for controllers built and stepped from Python, with a period of their own.
-        raise ValueError("Γ update: β0 · Δt must be < 1 (the bound ‖Γ‖ < κ0 needs it): lower beta0 or the "
-                         "control period")
+    k = 1
+    if beta0 * dt > 1.0:
+        if not beta0 * dt <= MAX_FORGETTING_SUBSTEPS:
+            raise ValueError("Γ update: the period holds more than 1000 forgetting time constants "
+                             "(β0 · Δt > 1000): lower beta0 or step the controller more often")
+        k = int(math.ceil(beta0 * dt))
+    h = dt / k
+    for _ in range(k - 1):
+        gain_step_once(G, H, y, h, beta0, kappa0, lam_min, lam_max, st, v, Kt, Wt, S, L, Gy, Gv)
+    return gain_step_once(G, H, y, h, beta0, kappa0, lam_min, lam_max, st, v, Kt, Wt, S, L, Gy, Gv)
+
+
+@kernel
+def gain_step_once(G, H, y, dt, beta0, kappa0, lam_min, lam_max, st, v, Kt, Wt, S, L, Gy, Gv):
+    """:func:`gain_step` over one period with β0Δt ≤ 1 (the same arguments and results)."""
     s0 = st[0]
     s0["has_gain_ht"] = 0
     n, p = H.shape

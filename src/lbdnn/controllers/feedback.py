@@ -35,37 +35,43 @@ from .sample import closed_sample, control_input, open_loop_input, tracking_erro
 ADAPTATION_STEPS = {"exact": (LeastSquaresGain, CompositeAdaptation), "euler": (EulerGain, EulerCompositeAdaptation)}
 
 
-#: gains that may be 0 (the others must be > 0); every gain must be finite
-_MAY_BE_ZERO = ("k_theta",)
+#: gains that may be 0 (the others must be > 0; every gain must be finite): no leakage, no prediction error
+#: (an ablation), no lower eigenvalue bound on Γ
+_MAY_BE_ZERO = ("k_theta", "alpha3", "gamma_min")
 
 
 def check_gains(prefix: str = "", **gains) -> None:
     """Refuse gains the laws cannot run with, naming the field (``prefix`` + its name): each a finite number
-    > 0 (``k_theta`` ≥ 0); where given, ``gamma_min < Γ(0) < kappa0 ≤ gamma_max`` — Γ(0) as ``gamma0``, a
-    number (Γ(0) = γ0 I) or a symmetric matrix, whose eigenvalues must lie between ``gamma_min`` and
-    ``kappa0``.  The one set of rules for the settings' ``[gains]`` table and the factories below."""
+    > 0 (``k_theta``, ``alpha3``, ``gamma_min`` ≥ 0); where given, ``gamma_min < Γ(0) < kappa0 ≤ gamma_max`` —
+    Γ(0) as ``gamma0``, a number (Γ(0) = γ0 I) or a symmetric matrix, whose eigenvalues must lie between
+    ``gamma_min`` and ``kappa0``.  The one set of rules for the settings' ``[gains]`` table and the
+    factories below."""
     for name, v in gains.items():
         if not (name == "gamma0" and np.ndim(v) == 2):
             check_number(f"{prefix}{name}", v, name in _MAY_BE_ZERO)
     g0 = gains.get("gamma0")
     if g0 is None:
         return
-    lo = hi = g0
     if np.ndim(g0) == 2:
         G0 = np.asarray(g0, dtype=float)
-        if G0.shape[0] != G0.shape[1] or not np.all(np.isfinite(G0)) or not np.array_equal(G0, G0.T):
-            raise SettingsError(f"{prefix}gamma0", f"a matrix Γ(0) must be square, finite and symmetric, got shape "
-                                f"{G0.shape}")
+        if G0.shape[0] != G0.shape[1] or not np.all(np.isfinite(G0)):
+            raise SettingsError(f"{prefix}gamma0", f"a matrix Γ(0) must be square and finite, got shape {G0.shape}")
+        asym = float(np.max(np.abs(G0 - G0.T)))
+        if asym > 1e-10 * float(np.max(np.abs(G0))):       # rounding, as of Q D Qᵀ, is not asymmetry
+            raise SettingsError(f"{prefix}gamma0", f"a matrix Γ(0) must be symmetric, got max |Γ − Γᵀ| = {asym:.3g}")
         ev = np.linalg.eigvalsh(G0)
-        lo, hi = ev[0], ev[-1]
+        lo, hi = float(ev[0]), float(ev[-1])
         if not lo > 0:
             raise SettingsError(f"{prefix}gamma0", f"Γ(0) must be positive definite, its least eigenvalue is {lo:g}")
+        low, high = f"λ_min(Γ(0)) = {lo:g}", f"λ_max(Γ(0)) = {hi:g}"
+    else:
+        lo = hi = float(np.asarray(g0))
+        low = high = f"‖Γ(0)‖ = gamma0 = {lo}"
     if "gamma_min" in gains and not gains["gamma_min"] < lo:
-        raise SettingsError(f"{prefix}gamma_min", f"must be < ‖Γ(0)‖ = gamma0 = {lo:g}, got {gains['gamma_min']}"
-                            if lo == hi else f"must be < λ_min(Γ(0)) = {lo:g}, got {gains['gamma_min']}")
+        raise SettingsError(f"{prefix}gamma_min", f"must be < {low}, got {gains['gamma_min']}")
     if "kappa0" in gains:
         if not hi < gains["kappa0"]:
-            raise SettingsError(f"{prefix}kappa0", f"must be > ‖Γ(0)‖ = gamma0 = {hi:g}, got {gains['kappa0']}")
+            raise SettingsError(f"{prefix}kappa0", f"must be > {high}, got {gains['kappa0']}")
         if "gamma_max" in gains and not gains["kappa0"] <= gains["gamma_max"]:
             raise SettingsError(f"{prefix}gamma_max", f"must be ≥ kappa0 = {gains['kappa0']}, got {gains['gamma_max']}")
 
@@ -87,15 +93,19 @@ def check_theta0(theta0, p: int, theta_bar: float, prefix: str = "") -> np.ndarr
 
 def _check_parts(n: int, p: int, adaptation, observer, excitation) -> None:
     """The parts of a controller built by hand must fit each other: the compiled step does not check its
-    indices, so a law, gain, monitor or observer of another size must stop here, named."""
+    indices, so a law, gain, monitor or observer of another size must stop here, named.  A part of a user's
+    own kind that does not say its size (no ``theta0``, ``p`` or ``n``) is taken as it is."""
     net = f"the network has p = {p} parameters"
-    checks = [("adaptation", np.size(getattr(adaptation, "theta0", np.zeros(p))), p, "θ̂(0) has {} entries; " + net)]
+    checks = []
+    theta0 = getattr(adaptation, "theta0", None)
+    if theta0 is not None:
+        checks.append(("adaptation", np.size(theta0), p, "θ̂(0) has {} entries; " + net))
     gain = getattr(adaptation, "gain", None)
-    if gain is not None and hasattr(gain, "p"):
+    if getattr(gain, "p", None) is not None:
         checks.append(("adaptation.gain", gain.p, p, "Γ is {0} × {0}; " + net))
-    if excitation is not None:
+    if getattr(excitation, "p", None) is not None:
         checks.append(("excitation", excitation.p, p, "the monitor is made for p = {}; " + net))
-    if observer is not None:
+    if getattr(observer, "n", None) is not None:
         checks.append(("observer", observer.n, n, f"the observer has n = {{}}; the plant has n = {n}"))
     for field, got, want, message in checks:
         if got != want:
@@ -689,6 +699,9 @@ def tracking_controller(plant, reference, network, theta0, *, alpha1, k_r, k_the
     ``excitation_window`` / ``excitation_threshold`` / ``excitation_background``: its regressor's
     excitation diagnostics, as for :func:`composite_controller` (no Γ extremes: Γ = γ0 I is constant).
     """
+    if np.ndim(gamma0) != 0:
+        raise SettingsError("gamma0", f"the tracking law's Γ is γ0 I: gamma0 must be a number, got an array of "
+                            f"shape {np.shape(gamma0)}")
     check_gains(alpha1=alpha1, k_r=k_r, k_theta=k_theta, gamma0=gamma0, theta_bar=theta_bar, proj_eps=proj_eps)
     adapt = TrackingAdaptation(check_theta0(theta0, network.num_params, theta_bar), gamma0, k_theta,
                                BallProjection(theta_bar, proj_eps))
