@@ -378,3 +378,25 @@ def test_controller_factories_take_what_is_valid_in_every_form():
     res = simulate(plant, PDController(plant, ref, 5.0, 5.0), ref, [0.1, 0.0], [0.0, 0.0],
                    SimulationOptions(duration=0.1, dt=np.array(0.01), divergence_bound=float("inf")))
     assert res.x.shape[0] == 10
+
+
+def test_finish_past_the_forgetting_bound_names_the_failure_as_step_does():
+    """finish(t) applies the last sample's update over t − t_last: a gap past 1000 forgetting time constants
+    is a ControllerError (a bare ValueError escaped before), a shorter one is split as step() splits it."""
+    import dataclasses as dc
+
+    from lbdnn.errors import ControllerError
+    from lbdnn.experiments import registry
+
+    cfg = short_cfg(dt=0.001)
+    cfg = dc.replace(cfg, gains=dc.replace(cfg.gains, beta0=150.0))
+    plant, ref = registry.build_plant(cfg), registry.build_reference(cfg)
+    X = np.array([0.2, -0.1, 0.0, 0.1])
+    ctrl = common.build_controller(cfg, "composite", plant, ref)
+    ctrl.step(0.0, X)
+    with pytest.raises(ControllerError, match=r"β0 · Δt > 1000"):
+        ctrl.finish(10.0)
+    ctrl = common.build_controller(cfg, "composite", plant, ref)
+    ctrl.step(0.0, X)
+    ctrl.finish(0.05)                                     # 150 · 0.05 = 7.5: eight steps
+    assert ctrl.adaptation.gain.updates == 8

@@ -292,7 +292,13 @@ class Controller(ABC):
             return
         if not (np.isfinite(t) and t > self._t_prev):
             raise MeasurementError(f"finish: t = {t!r} must come after the last step, t = {self._t_prev!r}")
-        self._catch_up(t - self._t_prev)
+        dt = t - self._t_prev
+        try:
+            self._catch_up(dt)
+        except LbdnnError:
+            raise
+        except STEP_FAILURES as exc:      # the contract of step(): only lbdnn errors escape
+            raise self._failure(t, dt, exc) from exc
 
     def model_estimate(self, X: np.ndarray) -> np.ndarray | None:
         """The controller's current estimate of ``f`` at ``X = [x, ẋ]`` (``None`` if it has no model)."""
