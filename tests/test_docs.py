@@ -64,3 +64,18 @@ def test_readme_python_examples_run():
     # the step goes on from its own state, and its plant and reference run traced (the fast path)
     assert ns["ctrl"].plant.compiled is not None and ns["ctrl"].reference.compiled is not None
     assert ns["ctrl"].step(0.01, np.array([0.99, -0.98, 0.1, 0.2])).shape == (2,)
+
+
+def test_the_settings_reference_is_generated_from_the_current_dataclasses(tmp_path):
+    """docs/settings.md is written by scripts/settings_doc.py from the settings' field docstrings: a docstring
+    changed without regenerating it (β0's rule, once) leaves the reference stale — this fails then."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    (tmp_path / "docs").mkdir()
+    subprocess.run([sys.executable, str(root / "scripts" / "settings_doc.py")], cwd=tmp_path, check=True,
+                   capture_output=True, timeout=120)
+    assert (tmp_path / "docs" / "settings.md").read_text() == (root / "docs" / "settings.md").read_text(), \
+        "docs/settings.md is stale: run `python scripts/settings_doc.py`"
