@@ -57,6 +57,7 @@ import math
 
 import numpy as np
 
+from ..errors import SettingsError
 from ..jit import borrowed, compile_features, eager, kernel, scratch
 from ..watch import watched
 from .tridiagonal import reflect_back, tridiagonal_eigenvector, tridiagonal_extremes, tridiagonalize
@@ -771,11 +772,8 @@ def gain_step_once(G, H, y, dt, beta0, kappa0, lam_min, lam_max, st, v, Kt, Wt, 
             for q in range(p):
                 G[j, q] = cand[j, q]
         s0["scale"] = new_scale
-        symv(G, y, Gy)
-        symv(G, v, Gv)
-        for q in range(p):
-            Gy[q] *= new_scale
-            Gv[q] *= new_scale
+        gamma_times(G, Wt, st, y, Gy)                    # σ⁺ G y: nothing is deferred now
+        gamma_times(G, Wt, st, v, Gv)
     else:
         # Γ⁺ is deferred to the next pass; Γ⁺x = (Γx − W(Wᵀx))/a meanwhile (O(np)).
         s0["deferred"] = 1
@@ -1084,6 +1082,38 @@ def _lanczos(G, Wt, st, Q, alpha, beta, c, w, upper):
     return k
 
 
+def gamma0_extremes(gamma0, gamma_min=None, kappa0=None, gamma_max=None, prefix: str = "") -> tuple[float, float]:
+    """``(λ_min, λ_max)`` of Γ(0) — ``gamma0`` a number (Γ(0) = γ0 I) or a symmetric positive definite
+    matrix, read as the gain reads it (its upper triangle) — checked against ``gamma_min < λ_min`` and
+    ``λ_max < kappa0 ≤ gamma_max`` (the bounds given); else a :class:`SettingsError` naming the field
+    (``prefix`` + ``gamma0``, ``gamma_min``, ``kappa0`` or ``gamma_max``).  The one rule for the settings'
+    ``[gains]``, the controllers' factories and :class:`LeastSquaresGain` itself."""
+    if np.ndim(gamma0) == 2:
+        G0 = np.asarray(gamma0, dtype=float)
+        if G0.shape[0] != G0.shape[1] or not np.all(np.isfinite(G0)):
+            raise SettingsError(f"{prefix}gamma0", f"a matrix Γ(0) must be square and finite, got shape {G0.shape}")
+        asym = float(np.max(np.abs(G0 - G0.T)))
+        if asym > 1e-10 * float(np.max(np.abs(G0))):       # rounding, as of Q D Qᵀ, is not asymmetry
+            raise SettingsError(f"{prefix}gamma0", f"a matrix Γ(0) must be symmetric, got max |Γ − Γᵀ| = {asym:.3g}")
+        ev = np.linalg.eigvalsh(np.triu(G0) + np.triu(G0, 1).T)
+        lo, hi = float(ev[0]), float(ev[-1])
+        if not lo > 0:
+            raise SettingsError(f"{prefix}gamma0", f"Γ(0) must be positive definite, its least eigenvalue is {lo:g}")
+        low, high = f"λ_min(Γ(0)) = {lo:g}", f"λ_max(Γ(0)) = {hi:g}"
+    else:
+        lo = hi = float(np.asarray(gamma0))
+        low = high = f"‖Γ(0)‖ = gamma0 = {lo}"
+    if gamma_min is not None and not gamma_min < lo:
+        raise SettingsError(f"{prefix}gamma_min", f"must be < {low}, got {gamma_min} (λ_Γ,min: Γ's lower bound)")
+    if kappa0 is not None:
+        if not hi < kappa0:
+            raise SettingsError(f"{prefix}kappa0", f"must be > {high}, got {kappa0} (κ0: the bound on ‖Γ‖ in β)")
+        if gamma_max is not None and not kappa0 <= gamma_max:
+            raise SettingsError(f"{prefix}gamma_max", f"must be ≥ kappa0 = {kappa0}, got {gamma_max} (λ_Γ,max: Γ's "
+                                "upper bound)")
+    return lo, hi
+
+
 class LeastSquaresGain:
     """Γ(t) for the composite law.
 
@@ -1152,11 +1182,8 @@ class LeastSquaresGain:
 
     def reset(self) -> None:
         self.Gamma = self.Gamma0
-        ev = (self._scalar0, self._scalar0) if self._scalar0 is not None else np.linalg.eigvalsh(self.Gamma)
-        if not (self.lambda_min < ev[0] and ev[-1] < self.kappa0 <= self.lambda_max):
-            raise ValueError(
-                f"Γ(0) eigenvalues [{ev[0]:.4g}, {ev[-1]:.4g}] must satisfy "
-                f"λ_Γ,min={self.lambda_min:g} < λ_min, λ_max < κ0={self.kappa0:g} ≤ λ_Γ,max={self.lambda_max:g}")
+        ev = gamma0_extremes(self.Gamma0 if self._scalar0 is None else self._scalar0, self.lambda_min, self.kappa0,
+                             self.lambda_max)
         st = self.state[0]
         st["ub_max"] = float(ev[-1])
         st["ub_inv"] = float(1.0 / ev[0])

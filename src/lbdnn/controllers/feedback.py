@@ -16,7 +16,7 @@ from ..adaptation import (BallProjection, CompositeAdaptation, LeastSquaresGain,
                           TrackingAdaptation)
 from ..adaptation.composite import EulerCompositeAdaptation
 from ..adaptation.diagnostics import ExcitationMonitor
-from ..adaptation.least_squares import GAIN_STATE, EulerGain, matvec
+from ..adaptation.least_squares import GAIN_STATE, EulerGain, gamma0_extremes, matvec
 from ..errors import ControllerError, DivergenceError, LbdnnError, SettingsError, check_number
 from ..jit import entry_point
 from ..network import MLP, Network
@@ -42,38 +42,15 @@ _MAY_BE_ZERO = ("k_theta", "alpha3", "gamma_min")
 
 def check_gains(prefix: str = "", **gains) -> None:
     """Refuse gains the laws cannot run with, naming the field (``prefix`` + its name): each a finite number
-    > 0 (``k_theta``, ``alpha3``, ``gamma_min`` ≥ 0); where given, ``gamma_min < Γ(0) < kappa0 ≤ gamma_max`` —
-    Γ(0) as ``gamma0``, a number (Γ(0) = γ0 I) or a symmetric matrix, whose eigenvalues must lie between
-    ``gamma_min`` and ``kappa0``.  The one set of rules for the settings' ``[gains]`` table and the
-    factories below."""
+    > 0 (``k_theta``, ``alpha3``, ``gamma_min`` ≥ 0); where given, ``gamma_min < Γ(0) < kappa0 ≤ gamma_max``
+    (:func:`~lbdnn.adaptation.least_squares.gamma0_extremes`; a matrix Γ(0) is checked there when the gain
+    is built).  The one set of rules for the settings' ``[gains]`` table and the factories below."""
     for name, v in gains.items():
         if not (name == "gamma0" and np.ndim(v) == 2):
             check_number(f"{prefix}{name}", v, name in _MAY_BE_ZERO)
     g0 = gains.get("gamma0")
-    if g0 is None:
-        return
-    if np.ndim(g0) == 2:
-        G0 = np.asarray(g0, dtype=float)
-        if G0.shape[0] != G0.shape[1] or not np.all(np.isfinite(G0)):
-            raise SettingsError(f"{prefix}gamma0", f"a matrix Γ(0) must be square and finite, got shape {G0.shape}")
-        asym = float(np.max(np.abs(G0 - G0.T)))
-        if asym > 1e-10 * float(np.max(np.abs(G0))):       # rounding, as of Q D Qᵀ, is not asymmetry
-            raise SettingsError(f"{prefix}gamma0", f"a matrix Γ(0) must be symmetric, got max |Γ − Γᵀ| = {asym:.3g}")
-        ev = np.linalg.eigvalsh(G0)
-        lo, hi = float(ev[0]), float(ev[-1])
-        if not lo > 0:
-            raise SettingsError(f"{prefix}gamma0", f"Γ(0) must be positive definite, its least eigenvalue is {lo:g}")
-        low, high = f"λ_min(Γ(0)) = {lo:g}", f"λ_max(Γ(0)) = {hi:g}"
-    else:
-        lo = hi = float(np.asarray(g0))
-        low = high = f"‖Γ(0)‖ = gamma0 = {lo}"
-    if "gamma_min" in gains and not gains["gamma_min"] < lo:
-        raise SettingsError(f"{prefix}gamma_min", f"must be < {low}, got {gains['gamma_min']}")
-    if "kappa0" in gains:
-        if not hi < gains["kappa0"]:
-            raise SettingsError(f"{prefix}kappa0", f"must be > {high}, got {gains['kappa0']}")
-        if "gamma_max" in gains and not gains["kappa0"] <= gains["gamma_max"]:
-            raise SettingsError(f"{prefix}gamma_max", f"must be ≥ kappa0 = {gains['kappa0']}, got {gains['gamma_max']}")
+    if g0 is not None and np.ndim(g0) != 2:
+        gamma0_extremes(g0, gains.get("gamma_min"), gains.get("kappa0"), gains.get("gamma_max"), prefix)
 
 
 def check_theta0(theta0, p: int, theta_bar: float, prefix: str = "") -> np.ndarray:
