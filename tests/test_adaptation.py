@@ -142,7 +142,9 @@ def test_gamma_norm_stays_below_kappa_without_excitation():
         gain.update(np.zeros((2, 10)), 0.01)
     ev = np.linalg.eigvalsh(gain.Gamma)
     assert 1.99 < ev[-1] < 2.0 + 1e-9
-    assert abs(gain.norm_est - ev[-1]) < 1e-6
+    # the certificate ū ≥ λ_max(Γ) (to the rounding of Γ's storage), tight here, below κ0
+    assert ev[-1] <= gain.ub_max * (1 + 1e-12) and gain.ub_max < 2.0 and abs(gain.ub_max - ev[-1]) < 1e-9
+    assert gain.diagnostics()["lambda_max_gamma_ub"] == gain.ub_max
 
 
 @given(seed=st.integers(0, 2**31 - 1), p=st.integers(3, 25), n=st.integers(1, 3),
@@ -206,14 +208,14 @@ def test_invalid_gamma0_rejected():
 
 
 def _pass_inputs(n, p, seed):
-    """``(G, Wt, H, y, v)`` of one Γ pass: Γ exactly symmetric positive definite (as Γ is kept), an n-row W
-    and H, the two vectors."""
+    """``(G, Wt, H, y)`` of one Γ pass: Γ exactly symmetric positive definite (as Γ is kept), an n-row W
+    and H, the vector."""
     rng = np.random.default_rng(seed)
     A = rng.standard_normal((p, p))
     G = A @ A.T / p + np.eye(p)
     G = 0.5 * (G + G.T)
     Wt, H = rng.standard_normal((n, p)) * 0.1, rng.standard_normal((n, p))
-    return G, Wt, H, rng.standard_normal(p), rng.standard_normal(p)
+    return G, Wt, H, rng.standard_normal(p)
 
 
 @pytest.mark.parametrize("n,p", [(2, 157), (2, 10), (2, 3), (2, 12), (2, 1), (2, 2), (2, 5), (2, 7), (1, 9), (3, 14), (4, 11), (4, 2), (5, 8),
@@ -221,17 +223,16 @@ def _pass_inputs(n, p, seed):
                                  (9, 40), (12, 50), (13, 17), (14, 1), (20, 33)])
 @pytest.mark.parametrize("deferred", [True, False])
 def test_gamma_pass_kernel_against_numpy(n, p, deferred):
-    """The single pass over Γ's storage: deferred update written, then GHᵀ, Gy, Gv of the updated G (any n, any
+    """The single pass over Γ's storage: deferred update written, then GHᵀ and Gy of the updated G (any n, any
     p mod 4)."""
     from lbdnn.adaptation.least_squares import gamma_pass
 
-    G, Wt, H, y, v = _pass_inputs(n, p, p + 10 * n)
+    G, Wt, H, y = _pass_inputs(n, p, p + 10 * n)
     G_ref = G - Wt.T @ Wt if deferred else G.copy()
-    Kt, Gy, Gv = np.empty((n, p)), np.empty(p), np.empty(p)
+    Kt, Gy = np.empty((n, p)), np.empty(p)
     Gk, Wk = G.copy(), Wt.copy()
-    gamma_pass(Gk, Wk, deferred, H, y, v, Kt, Gy, Gv)
-    for what, got, want in (("Γ after the pass", Gk, G_ref), ("K", Kt, (G_ref @ H.T).T), ("Γy", Gy, G_ref @ y),
-                            ("Γv", Gv, G_ref @ v)):
+    gamma_pass(Gk, Wk, deferred, H, y, Kt, Gy)
+    for what, got, want in (("Γ after the pass", Gk, G_ref), ("K", Kt, (G_ref @ H.T).T), ("Γy", Gy, G_ref @ y)):
         np.testing.assert_allclose(got, want, rtol=0, atol=1e-13 * max(1.0, float(np.abs(want).max())), err_msg=what)
     # the pass keeps Γ exactly symmetric, and writes the same Γ as materialize (the order both share)
     assert np.array_equal(Gk, Gk.T)
@@ -252,12 +253,12 @@ def test_both_n6_sweeps_write_the_same_gamma(p):
     included."""
     from lbdnn.adaptation.least_squares import gamma_pass6_one_row, gamma_pass6_two_rows
 
-    G, Wt, H, y, v = _pass_inputs(6, p, p)
+    G, Wt, H, y = _pass_inputs(6, p, p)
     outs = []
     for sweep in (gamma_pass6_one_row, gamma_pass6_two_rows):
-        Gk, Kt, Gy, Gv = G.copy(), np.empty((6, p)), np.empty(p), np.empty(p)
-        sweep(Gk, Wt, H, y, v, Kt, Gy, Gv, 0, p, p)
-        outs.append((Gk, Kt, Gy, Gv))
+        Gk, Kt, Gy = G.copy(), np.empty((6, p)), np.empty(p)
+        sweep(Gk, Wt, H, y, Kt, Gy, 0, p, p)
+        outs.append((Gk, Kt, Gy))
     G_ref = G - Wt.T @ Wt
     np.testing.assert_allclose(outs[0][1], (G_ref @ H.T).T, rtol=0, atol=1e-12 * np.abs(G_ref @ H.T).max())
     for a, b in zip(*outs):
@@ -272,13 +273,13 @@ def test_both_n2_sweeps_write_the_same_gamma(p):
     rounding, for every p mod 4 (the last rows repeated)."""
     from lbdnn.adaptation.least_squares import gamma_pass2_four_rows, gamma_pass2_two_rows
 
-    G, Wt, H, y, v = _pass_inputs(2, p, p)
+    G, Wt, H, y = _pass_inputs(2, p, p)
     G_ref = G - Wt.T @ Wt
     outs = []
     for sweep in (gamma_pass2_two_rows, gamma_pass2_four_rows):
-        Gk, Kt, Gy, Gv = G.copy(), np.empty((2, p)), np.empty(p), np.empty(p)
-        sweep(Gk, Wt, H, y, v, Kt, Gy, Gv, 0, p, p)
-        for got, want in ((Kt, (G_ref @ H.T).T), (Gy, G_ref @ y), (Gv, G_ref @ v)):
+        Gk, Kt, Gy = G.copy(), np.empty((2, p)), np.empty(p)
+        sweep(Gk, Wt, H, y, Kt, Gy, 0, p, p)
+        for got, want in ((Kt, (G_ref @ H.T).T), (Gy, G_ref @ y)):
             np.testing.assert_allclose(got, want, rtol=0, atol=1e-13 * max(1.0, float(np.abs(want).max())))
         outs.append(Gk)
     assert np.array_equal(outs[0], outs[1]) and np.array_equal(outs[0], outs[0].T)
@@ -292,18 +293,18 @@ def test_blocked_pass_writes_the_same_gamma_as_whole_rows(n, p):
     products to rounding — for each sweep variant, whichever the machine picks."""
     from lbdnn.adaptation import least_squares as ls
 
-    G, Wt, H, y, v = _pass_inputs(n, p, 3 * p + n)
+    G, Wt, H, y = _pass_inputs(n, p, 3 * p + n)
     sweeps = {1: (ls.gamma_pass1_two_rows,), 2: (ls.gamma_pass2_two_rows, ls.gamma_pass2_four_rows),
               3: (ls.gamma_pass3_two_rows,), 6: (ls.gamma_pass6_one_row, ls.gamma_pass6_two_rows),
               7: (ls.gamma_pass7_one_row,)}[n]
     m = p - p % ls.VECTOR_BLOCK
     for sweep in sweeps:
-        whole = [G.copy(), np.empty((n, p)), np.empty(p), np.empty(p)]
-        sweep(whole[0], Wt, H, y, v, *whole[1:], 0, p, p)
-        blocked = [G.copy(), np.empty((n, p)), np.empty(p), np.empty(p)]
-        sweep(blocked[0], Wt, H, y, v, *blocked[1:], m, p, p)
-        sweep(blocked[0], Wt, H, y, v, *blocked[1:], 0, m, m)
-        ls.tail_columns(blocked[0], H, y, v, *blocked[1:], m)
+        whole = [G.copy(), np.empty((n, p)), np.empty(p)]
+        sweep(whole[0], Wt, H, y, *whole[1:], 0, p, p)
+        blocked = [G.copy(), np.empty((n, p)), np.empty(p)]
+        sweep(blocked[0], Wt, H, y, *blocked[1:], m, p, p)
+        sweep(blocked[0], Wt, H, y, *blocked[1:], 0, m, m)
+        ls.tail_columns(blocked[0], H, y, *blocked[1:], m)
         assert np.array_equal(whole[0], blocked[0]), sweep.__name__
         for a, b in zip(whole[1:], blocked[1:]):
             np.testing.assert_allclose(b, a, rtol=0, atol=1e-13 * max(1.0, float(np.abs(a).max())))
@@ -355,7 +356,7 @@ def test_non_finite_matrices_give_nan_extremes_not_a_hang():
     G[2, 3] = G[3, 2] = np.nan
     st_ = np.zeros(1, dtype=GAIN_STATE)
     st_[0]["scale"] = 1.0
-    lo, hi = gamma_extremes(G, np.zeros((2, 5)), st_, np.ones(5), 40, np.zeros((0, 5)))
+    lo, hi = gamma_extremes(G, np.zeros((2, 5)), st_, np.ones(5), np.ones(5), 40, np.zeros((0, 5)))
     assert np.isnan(lo)
 
 
@@ -513,12 +514,13 @@ def test_symv_upper_reads_the_upper_triangle_only(seed, p):
 
 @given(seed=st.integers(0, 2**31 - 1), p=st.one_of(st.integers(1, 40), st.integers(445, 455)),
        steps=st.integers(1, 20), r=st.integers(1, 20), spread=st.sampled_from([1.0, 1e3, 1e6]),
-       kind=st.sampled_from(["random", "bottom", "dependent", "zero"]), deferred=st.booleans())
-def test_lanczos_extremes_with_more_directions_lie_in_the_spectrum(seed, p, steps, r, spread, kind, deferred):
+       kind=st.sampled_from(["random", "bottom", "dependent", "zero"]), deferred=st.booleans(), top=st.booleans())
+def test_lanczos_extremes_with_more_directions_lie_in_the_spectrum(seed, p, steps, r, spread, kind, deferred, top):
     """:func:`gamma_extremes` with directions ``B`` beside the Krylov vectors (the excitation window's): the
     Rayleigh–Ritz values still lie inside Γ's spectrum, whatever ``B`` holds — random rows, rows that
     contain Γ's lowest eigenvector (then λ_min is found to rounding), rows dependent on each other or
-    zero — and the vector for the next start comes back unit-norm."""
+    zero — and, given Γ's top eigenvector as the top vector ``xt``, λ_max is found to rounding; both
+    vectors for the next call come back unit-norm."""
     from lbdnn.adaptation.least_squares import GAIN_STATE, gamma_extremes
 
     rng = np.random.default_rng(seed)
@@ -538,12 +540,16 @@ def test_lanczos_extremes_with_more_directions_lie_in_the_spectrum(seed, p, step
     elif kind == "zero":
         B[:] = 0.0
     x = rng.standard_normal(p)
-    lo, hi = gamma_extremes(G.copy(), Wt.copy(), st_.copy(), x, steps, B)
+    xt = V[:, -1] * 2.0 if top else rng.standard_normal(p)
+    lo, hi = gamma_extremes(G.copy(), Wt.copy(), st_.copy(), x, xt, steps, B)
     tol = 1e-10 * ev[-1]
     assert ev[0] - tol <= lo <= hi <= ev[-1] + tol
     if kind == "bottom":
         assert abs(lo - ev[0]) <= 1e-9 * ev[-1]
+    if top:                       # the top vector given: λ_max found to rounding
+        assert abs(hi - ev[-1]) <= 1e-9 * ev[-1]
     assert np.linalg.norm(x) == pytest.approx(1.0, rel=1e-8)
+    assert np.linalg.norm(xt) == pytest.approx(1.0, rel=1e-8)
 
 
 @given(seed=st.integers(0, 2**31 - 1), m=st.integers(1, 40), kind=st.sampled_from(["dense", "banded", "tiny tail"]))
@@ -576,7 +582,7 @@ def test_reflect_back_gives_the_reduction_s_orthogonal_q(seed, m, kind):
 
 
 def test_dense_extremes_match_lapack():
-    """:func:`_dense_extremes` (the Ritz matrix's λ_min, λ_max and λ_min's vector), against ``eigh``."""
+    """:func:`_dense_extremes` (the Ritz matrix's λ_min, λ_max and their vectors), against ``eigh``."""
     from lbdnn.adaptation.least_squares import _dense_extremes
 
     rng = np.random.default_rng(2)
@@ -584,9 +590,10 @@ def test_dense_extremes_match_lapack():
         A = rng.standard_normal((d, d))
         H = A @ A.T * 1e-3 + np.diag(np.exp(rng.uniform(-12, 0, d)))
         ev = np.linalg.eigvalsh(H)
-        lo, hi, s = _dense_extremes(H)
+        lo, hi, s, t = _dense_extremes(H)
         assert abs(lo - ev[0]) <= 1e-13 * ev[-1] and abs(hi - ev[-1]) <= 1e-13 * ev[-1]
         assert np.linalg.norm(s) == pytest.approx(1.0) and np.linalg.norm(H @ s - lo * s) <= 1e-10 * ev[-1]
+        assert np.linalg.norm(t) == pytest.approx(1.0) and np.linalg.norm(H @ t - hi * t) <= 1e-10 * ev[-1]
 
 
 @given(seed=st.integers(0, 2**31 - 1), p=st.one_of(st.integers(1, 60), st.integers(445, 455)),
@@ -608,8 +615,8 @@ def test_lanczos_extremes_lie_in_the_spectrum_and_are_exact_with_p_steps(seed, p
     st_[0]["deferred"], st_[0]["scale"] = int(deferred), 1.0 / 0.99        # Γ = σ·(G − W̃W̃ᵀ), σ = 1/0.99
     Gamma = ((G - Wt.T @ Wt) if deferred else G) / 0.99
     ev = np.linalg.eigvalsh(0.5 * (Gamma + Gamma.T))
-    x = rng.standard_normal(p)
-    lo, hi = gamma_extremes(G.copy(), Wt.copy(), st_.copy(), x, steps, np.zeros((0, p)))
+    x, xt = rng.standard_normal(p), rng.standard_normal(p)
+    lo, hi = gamma_extremes(G.copy(), Wt.copy(), st_.copy(), x, xt, steps, np.zeros((0, p)))
     tol = 1e-10 * ev[-1]
     assert ev[0] - tol <= lo <= hi <= ev[-1] + tol
     if steps >= p:

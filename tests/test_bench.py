@@ -118,7 +118,7 @@ def test_fast_path_matches_reference_closed_loop(experiment, steps, layers, neur
                  (fast[0].f_est, ref[0].f_est), (fast[1], ref[1]), (fast[2], ref[2])):
         _close(a, b)
     assert fast[3].updates == ref[3].updates == steps   # the last sample's update is applied at t = T
-    assert abs(fast[3].norm_est - ref[3].norm_est) <= 1e-10 * ref[3].norm_est
+    assert abs(fast[3].ub_max - ref[3].ub_max) <= 1e-10 * ref[3].ub_max
 
 
 @pytest.mark.parametrize("seed", range(6))
@@ -137,7 +137,7 @@ def test_fast_gain_matches_reference_on_adversarial_data(seed):
         ref, fast = gains
         assert ref.frozen == fast.frozen and ref.exact_checks == fast.exact_checks
         _close(fast.Gamma, ref.Gamma)
-        _close([fast.ub_max, fast.ub_inv, fast.norm_est], [ref.ub_max, ref.ub_inv, ref.norm_est])
+        _close([fast.ub_max, fast.ub_inv], [ref.ub_max, ref.ub_inv])
         np.testing.assert_array_equal(fast.Gamma, fast.Gamma.T)
     assert gains[1].exact_checks > 0 or seed % 2 == 0
 

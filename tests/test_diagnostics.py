@@ -191,13 +191,13 @@ def test_composite_without_exact_gamma_spectrum_keeps_the_window_and_the_certifi
         calls = []
         gain = ctrl.adaptation.gain
         job = gain.extremes_job
-        gain.extremes_job = lambda x: calls.append(1) or job(x)
+        gain.extremes_job = lambda x, xt: calls.append(1) or job(x, xt)
         res = simulate(plant, ctrl, ref, cfg.x0, cfg.xd0, common.sim_options(cfg, ref), noise=common.noise_for(cfg, ref))
         runs.append((res, len(calls)))
     (with_g, n_with), (without, n_without) = runs
     assert n_with == 2 and n_without == 0                     # two 1 s windows in 2 s (200 advances, the last at T)
     assert "lambda_min_gamma" in with_g.diagnostics and "lambda_min_gamma" not in without.diagnostics
-    for key in EXCITATION_KEYS + ("gamma_norm", "lambda_min_gamma_lb"):
+    for key in EXCITATION_KEYS + ("lambda_max_gamma_ub", "lambda_min_gamma_lb"):
         np.testing.assert_array_equal(without.diagnostics[key], with_g.diagnostics[key])
     assert np.array_equal(without.u, with_g.u)
 

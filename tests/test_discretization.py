@@ -225,7 +225,7 @@ def test_euler_kernels_compiled_equal_eager():
     np.testing.assert_allclose(laws[0].gain.Gamma, laws[1].gain.Gamma, rtol=0, atol=1e-13)
     ev = np.linalg.eigvalsh(laws[0].gain.Gamma)
     np.testing.assert_allclose(laws[0].gain.exact_eigenvalues(), ev, rtol=0, atol=1e-13)
-    assert laws[0].gain.norm_est == pytest.approx(np.linalg.norm(laws[0].gain.Gamma, 2), rel=1e-14)
+    assert laws[0].gain.ub_max == pytest.approx(np.linalg.norm(laws[0].gain.Gamma, 2), rel=1e-14)
 
 
 def test_previous_sample_timing_through_feedback_loss():

@@ -14,14 +14,21 @@ PAIRS = [(name, method) for name, (_, methods) in CASES.items() for method in me
 #: the diagnostics' measured λ(Γ) have names of their own, apart from the bounds gains.gamma_min/max.
 RENAMED = {"diag_lambda_min_gamma": "diag_gamma_min", "diag_lambda_max_gamma": "diag_gamma_max",
            "diag_lambda_min_gamma_lb": "diag_gamma_min_lb"}
+#: logged quantities replaced since (new name → the file's): the per-step power-iteration estimate of ‖Γ‖, a
+#: lower bound of λ_max(Γ) that cost a sixth of the Γ pass, gave way to the certificate ū ≥ λ_max(Γ) the step
+#: keeps anyway (docs/diagnostics.md): the new value must lie above the old and close to it.
+REPLACED = {"diag_lambda_max_gamma_ub": "diag_gamma_norm"}
 
 
 @pytest.mark.parametrize(("name", "method"), PAIRS, ids=[f"{n}-{m}" for n, m in PAIRS])
 def test_matches_golden_log(name, method):
     golden = _golden(name, method)
-    new = {RENAMED.get(k, k): v for k, v in run_case(name, method).items()}
+    new = {RENAMED.get(k, REPLACED.get(k, k)): v for k, v in run_case(name, method).items()}
     assert sorted(new) == sorted(golden), f"logged quantities changed: {sorted(set(new) ^ set(golden))}"
     for key, old in golden.items():
+        if key in REPLACED.values():
+            _check_bound(new[key], old, f"{name}/{method}: {key}")
+            continue
         if key in ESTIMATED:
             _check_estimate(key, new[key], old, f"{name}/{method}: {key}")
             continue
@@ -40,6 +47,19 @@ def _check_estimate(key, new, exact, msg):
     assert np.array_equal(ok, np.isfinite(new)), msg
     dev = side * (new[ok] - exact[ok]) / exact[ok]          # ≥ 0: on the spectrum's inside
     assert dev.min() >= -1e-9 and dev.max() <= rel, f"{msg}: relative deviation in [{dev.min():.2e}, {dev.max():.2e}]"
+
+
+def _check_bound(bound, estimate, msg):
+    """``bound`` (ū) above ``estimate`` (a lower bound of the same λ_max(Γ)) at every logged step, and within
+    :data:`BOUND_SLACK` of it (relative)."""
+    ok = np.isfinite(estimate)
+    assert np.array_equal(ok, np.isfinite(bound)), msg
+    gap = (bound[ok] - estimate[ok]) / estimate[ok]
+    assert gap.min() >= -1e-12 and gap.max() <= BOUND_SLACK, f"{msg}: ū/estimate − 1 in [{gap.min():.2e}, {gap.max():.2e}]"
+
+
+#: how far above the old per-step estimate the certificate ū may lie (relative)
+BOUND_SLACK = 1e-2
 
 
 def _golden(name, method):

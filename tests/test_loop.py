@@ -302,7 +302,7 @@ def test_a_write_of_a_watched_attribute_is_counted_and_a_read_is_not():
               (obs, ("alpha1", "alpha2", "k_f", "r_hat")),
               (ad, ("alpha3", "k_theta", "projection", "theta", "gain")),
               (ad.projection, ("theta_bar", "radius", "_den")),
-              (ad.gain, ("beta0", "kappa0", "lambda_min", "lambda_max", "_G", "_Kt", "_v"))]
+              (ad.gain, ("beta0", "kappa0", "lambda_min", "lambda_max", "_G", "_Kt"))]
     for obj, names in owners:
         for name in names:
             before = watch.writes[0]

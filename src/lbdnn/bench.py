@@ -13,8 +13,8 @@ only) and the 7-DOF Franka Panda 5×5 (p = 237, Pinocchio plant, ``lbdnn run pan
   in ``autodiff_step_us_median``;
 * the machine's floor for the step: the memory traffic of reading and writing
   Γ once (16 p² bytes) at the measured copy bandwidth, and the step's
-  O(p²) flops (``(4n + 4) p²``: ``K = ΓΦ'ᵀ``, the rank-n update, ``Γ⁺y`` and
-  the power-iteration product) at the measured matmul rate; the floor is the
+  O(p²) flops (``(4n + 2) p²``: ``K = ΓΦ'ᵀ``, the rank-n update and ``Γ⁺y``)
+  at the measured matmul rate; the floor is the
   larger of the two (a roofline).  Both rates are the best of several tries in thread CPU time, so
   the floor is a lower bound even on a shared machine: a ratio below 1 is printed as a measurement
   fault, not a result.  ``floor_packed_us`` is the same floor with Γ stored as its upper triangle;
@@ -269,8 +269,8 @@ def _time_window(ctrl, T, Y, dt, reps):
     seen = []
     close = mon._close
 
-    def grab():                      # the window's rows and the Lanczos start, as the monitor closes it
-        seen.append((mon._Z[: mon._rows].copy(), mon._ritz.copy()))
+    def grab():                      # the window's rows and the Lanczos vectors, as the monitor closes it
+        seen.append((mon._Z[: mon._rows].copy(), mon._ritz.copy(), mon._ritz_top.copy()))
         close()
 
     mon._close = grab
@@ -282,14 +282,16 @@ def _time_window(ctrl, T, Y, dt, reps):
         del mon._close
     mon._publish(wait=True)          # no job of the replay may still move the Lanczos start
     if seen:
-        Z, x0 = seen[-1]
+        Z, x0, xt0 = seen[-1]
     else:
         samples = max(1, int(round(mon.window / dt)))
-        Z, x0 = np.random.default_rng(0).standard_normal((ctrl.n * samples, mon.p)), mon._ritz.copy()
+        Z = np.random.default_rng(0).standard_normal((ctrl.n * samples, mon.p))
+        x0, xt0 = mon._ritz.copy(), mon._ritz_top.copy()
     rows = Z.shape[0]
 
     def window():
-        mon._ritz[:] = x0            # the job's start (it leaves its Ritz vector there)
+        mon._ritz[:] = x0            # the job's start (it leaves its Ritz vectors there)
+        mon._ritz_top[:] = xt0
         _window_values(Z, rows, mon.p, mon.rel_threshold, mon._gamma_job() if mon.gain is not None else None)
 
     return _best_cpu_time(window, reps) * 1e3, rows // ctrl.n
@@ -340,7 +342,7 @@ def floor_us(p: int, n: int, machine: dict, packed: bool = False) -> tuple[float
     its upper triangle (``p (p + 1) / 2`` entries read and written once), the same flops."""
     nbytes = 8.0 * p * (p + 1) if packed else 16.0 * p * p
     mem = nbytes / (machine["copy_bandwidth_GBps"][str(p)] * 1e9) * 1e6
-    flops = (4 * n + 4) * p * p
+    flops = (4 * n + 2) * p * p      # K = ΓΦ'ᵀ (2np²), the rank-n update (2np²), Γ⁺y (2p²)
     flop = flops / (machine["matmul_GFLOPs"] * 1e9) * 1e6
     return max(mem, flop), mem, flop
 

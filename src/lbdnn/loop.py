@@ -58,7 +58,7 @@ def closed_loop(k0, k1, dt, times, X, noise, lost, bound, plant_fg, plant_w, adv
                             log_ref_tape, log_ref_w))
     (si, sf, fp, model_fg, model_w, ref_tape, ref_w, law, net, has_obs, obs_keeps_r,
      theta, offs, rows, nk, nL, nout, nkind, Phi, D, nh, B, Bn,
-     G, st, lv, lKt, lWt, lS, lL, lGy, lGv, lev, w1, w2, w3, hv, z,
+     G, st, lKt, lWt, lS, lL, lGy, lev, w1, w2, w3, hv, z,
      obs_flags, r_f, r_hat, integral, r_tilde0, r_tilde, f_hat,
      e_s, r_s, gu_s, xdd_s, H_s, E_s, g_s, window, u, xr, vr, ar, phi, fk, g, Xd) = ctl
     n = xs.shape[1] // 2
@@ -178,7 +178,7 @@ def closed_loop(k0, k1, dt, times, X, noise, lost, bound, plant_fg, plant_w, adv
                 f_est[k, i] = f_hat[i]
         if law == COMPOSITE or law == COMPOSITE_EULER:
             s0 = st[0]
-            d_gamma[k] = s0["norm_est"]
+            d_gamma[k] = s0["ub_max"]
             d_lmin[k] = 1.0 / s0["ub_inv"]
             d_beta[k] = s0["beta"]
             d_frozen[k] = 1.0 if s0["frozen"] != 0 else 0.0
@@ -427,7 +427,7 @@ def run(plant, controller, reference, opt, X, noise, lost, t, log, progress, che
         for key, value in (("dropout", inj.drop), ("spike", faults[3]), ("stuck", faults[4])):
             if key in inj.flags:
                 inj.flags[key][:] = value
-    columns = {"theta_norm": d_theta, "gamma_norm": d_gamma, "lambda_min_gamma_lb": d_lmin, "beta": d_beta,
+    columns = {"theta_norm": d_theta, "lambda_max_gamma_ub": d_gamma, "lambda_min_gamma_lb": d_lmin, "beta": d_beta,
                "gamma_frozen": d_frozen, "excitation_windows": d_windows}
     for key in keys:
         log.diag[key] = columns[key] if key in columns else np.full(steps, math.nan)   # arrays: no list round trip

@@ -38,7 +38,7 @@ class SimulationResult:
     test_err: np.ndarray | None = None
     """Test-set function error ``mean_i ‖f(X_i) − Φ(X_i, θ̂)‖`` at ``test_t``."""
     diagnostics: dict = field(default_factory=dict)
-    """Per-sample controller diagnostics (e.g. ``theta_norm``, ``gamma_norm``)."""
+    """Per-sample controller diagnostics (e.g. ``theta_norm``, ``lambda_max_gamma_ub``)."""
     final_state: np.ndarray | None = None
     """True ``[x, ẋ]`` at the end of the run (after the last sample's hold)."""
     theta: np.ndarray | None = None

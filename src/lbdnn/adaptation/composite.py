@@ -75,7 +75,7 @@ def adaptation_target(theta, H, r, E, alpha3, k_theta, y):
 
 @kernel
 def composite_step(theta, G, H, r, E, dt, alpha3, k_theta, theta_bar, proj_den, radius,
-                   beta0, kappa0, lam_min, lam_max, st, v, Kt, Wt, S, L, Gy, Gv, y, direction, Gg, hv, z):
+                   beta0, kappa0, lam_min, lam_max, st, Kt, Wt, S, L, Gy, y, direction, Gg, hv, z):
     """Steps 1–3 of the module docstring (Γ first, then the semi-implicit θ̂ step, projection, clip).
 
     Returns True when the projection was active.  ``y``, ``direction``, ``Gg`` (p) and ``hv``, ``z`` (n)
@@ -83,7 +83,7 @@ def composite_step(theta, G, H, r, E, dt, alpha3, k_theta, theta_bar, proj_den, 
     """
     n, p = H.shape
     adaptation_target(theta, H, r, E, alpha3, k_theta, y)
-    gain_step(G, H, y, dt, beta0, kappa0, lam_min, lam_max, st, v, Kt, Wt, S, L, Gy, Gv)   # 1. Γ first
+    gain_step(G, H, y, dt, beta0, kappa0, lam_min, lam_max, st, Kt, Wt, S, L, Gy)   # 1. Γ first
     for i in range(n):                                  # S = I/(Δt α3) + H K,  K = Γ⁺Hᵀ
         for m in range(n):
             acc = 0.0

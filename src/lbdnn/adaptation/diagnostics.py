@@ -428,8 +428,10 @@ class ExcitationMonitor:
         nan = float("nan")
         self._values = {"excitation_min": nan, "excitation_max": nan, "excitation_rank": nan,
                         "excitation_windows": 0.0}
-        # the Lanczos start of the first window: fixed, so that a run repeats bit for bit
+        # the Lanczos start of the first window and its vector for Γ's top: fixed, so that a run repeats bit
+        # for bit
         self._ritz = np.random.default_rng(0).standard_normal(self.p)
+        self._ritz_top = np.full(self.p, 1.0 / math.sqrt(self.p))
         if self.gain is not None:
             lo, hi = self._gamma_job()()
             self._values.update(lambda_min_gamma=float(lo), lambda_max_gamma=float(hi))
@@ -438,12 +440,12 @@ class ExcitationMonitor:
     def _gamma_job(self):
         """A function ``job(directions=None)`` giving Γ's extremes as Γ is now (a snapshot: Γ may move on before
         it runs; ``directions``: the window's, for the Lanczos estimate's subspace); the Lanczos estimate
-        leaves its vector in ``_ritz`` for the next window's (one window in flight)."""
+        leaves its vectors in ``_ritz`` and ``_ritz_top`` for the next window's (one window in flight)."""
         scalar = getattr(self.gain, "_scalar0", None)
         if self.gain.updates == 0 and scalar is not None:      # Γ(0) = γ0 I: known spectrum
             return lambda directions=None: (float(scalar), float(scalar))
         if not self.gamma_exact:
-            return self.gain.extremes_job(self._ritz)
+            return self.gain.extremes_job(self._ritz, self._ritz_top)
         spectrum = self.gain.spectrum_job()
         return lambda directions=None: (lambda ev: (ev[0], ev[-1]))(spectrum())
 

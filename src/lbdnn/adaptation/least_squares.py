@@ -33,19 +33,21 @@ needs (‖Γ‖ ≤ κ0 for all t): with ``ū₀ < κ0`` and ``β0 Δt ≤ 1``, 
 κ0 but never reaches it, so ``λ_max(Γ) ≤ ū < κ0`` at every step.  A power-iteration estimate (a
 *lower* bound) let ‖Γ‖ pass κ0 (by up to 0.16 % on the paper's two-link runs).  ``ū`` is tight where
 Γ's top direction is one the regressor does not excite (most of them, ``p ≫ n``): there ‖Γ‖ grows by
-exactly ``1/a`` per step, as ``ū`` does.  The warm-started power-iteration step per update is kept as
-a diagnostic (``norm_est``, logged as ``gamma_norm``; within 0.3 % of the exact norm).
+exactly ``1/a`` per step, as ``ū`` does; it is logged at every step (``lambda_max_gamma_ub``).  (A
+warm-started power step per update stayed a while as a diagnostic, an estimate of ‖Γ‖ from below; it cost a
+sixth of the pass over Γ — 19 % of the pass at p = 152, 16 % at p = 1056 — for a number the excitation
+windows' Lanczos estimate gives as well, and was removed.)
 
 One implementation (:func:`gain_step`, a numba kernel; ``fast=False`` runs it eagerly). Γ is stored full and
 symmetric, as a scale and a matrix, ``Γ = σ·G``, and G is streamed through once per step: the rank-n update
 ``Γ⁺ = (Γ − WWᵀ)/a`` accepted at step k is ``σ⁺ = σ/a`` and ``G⁺ = G − W̃W̃ᵀ`` with ``W̃ = W/√σ`` — the
-factor 1/a never touches G, which saves one of the pass's eight vector operations per element of Γ
+factor 1/a never touches G, which saves one vector operation per element of Γ in the pass
 (:func:`gain_step` 6–11 % faster at p = 157–1062, interleaved in one process) — and it is *deferred*: step k
-needs only ``Γ⁺y``, ``Γ⁺v`` and ``Γ⁺Hᵀ``, which follow in O(np) from ``Γy``, ``Γv``, ``ΓHᵀ`` and ``W``, and
-step k+1's single pass over G (:func:`gamma_pass`) writes it into each row and, while the row is in cache,
-accumulates that step's ``GHᵀ``, ``Gy`` (``y``: the θ̂ step's vector) and ``Gv``, which σ turns into Γ's
-products. σ/ū is constant between exact checks, σ = ū/ū(0) < κ0/λ_max(Γ(0)) until the first one; where exact
-checks keep re-tightening ū, σ can grow without bound, and past 2⁶⁴ its binary exponent moves into G
+needs only ``Γ⁺y`` and ``Γ⁺Hᵀ``, which follow in O(np) from ``Γy``, ``ΓHᵀ`` and ``W``, and step k+1's single
+pass over G (:func:`gamma_pass`) writes it into each row and, while the row is in cache, accumulates that
+step's ``GHᵀ`` and ``Gy`` (``y``: the θ̂ step's vector), which σ turns into Γ's products. σ/ū is constant
+between exact checks, σ = ū/ū(0) < κ0/λ_max(Γ(0)) until the first one; where exact checks keep
+re-tightening ū, σ can grow without bound, and past 2⁶⁴ its binary exponent moves into G
 (:func:`renormalize`, exact). What reads Γ itself (:attr:`LeastSquaresGain.Gamma`) writes the deferred
 update into a copy (:func:`materialize`) and multiplies by σ; the exact eigenvalue check builds its
 candidate ``G − W̃W̃ᵀ`` on a copy and scales its eigenvalues by σ⁺; the diagnostics' products apply the
@@ -66,7 +68,6 @@ from .tridiagonal import reflect_back, tridiagonal_eigenvector, tridiagonal_extr
 GAIN_STATE = np.dtype([
     ("ub_max", "f8"),        # certificate ū ≥ λ_max(Γ)
     ("ub_inv", "f8"),        # certificate ρ̄ ≥ λ_max(Γ⁻¹)
-    ("norm_est", "f8"),      # warm-started power-iteration estimate of ‖Γ‖ (capped by ū; a diagnostic)
     ("beta", "f8"),          # β used by the last step
     ("scale", "f8"),         # σ: Γ = σ·G — the factor 1/a of every step kept here, not multiplied into G
     ("frozen", "i8"),        # 1 once a candidate left the bounds: Γ is held ("otherwise 0")
@@ -283,7 +284,8 @@ def storage_to_gamma(Wt, st, v, out):
 
 #: whether the kernels are compiled for AVX-512's 32 vector registers, which hold 16 reductions: the n = 6
 #: pass then sweeps two rows of Γ at a time, and the n = 2 pass four once Γ outgrows a core's L2
-#: (p ≥ :data:`FOUR_ROWS_FROM`), each loaded element of W, H, y, v serving all of them — 15 % faster at
+#: (p ≥ :data:`FOUR_ROWS_FROM`), each loaded element of W, H, y serving all of them (measured while the
+#: pass also formed a power step's product, since removed: one reduction more per row) — 15 % faster at
 #: p = 1062 on Emerald Rapids (interleaved A/B), while at p ≤ 300 the two n = 2 sweeps were within the
 #: machine's noise of each other.  With AVX2's 16 registers such sweeps spill (four rows of the n = 2 pass:
 #: 30–60 % slower on Zen 3): fewer rows there.
@@ -292,16 +294,16 @@ FOUR_ROWS_FROM = 512
 
 
 @kernel
-def gamma_pass6_one_row(G, Wt, H, y, pv, Kt, Gy, Gv, j0, j1, qn):
+def gamma_pass6_one_row(G, Wt, H, y, Kt, Gy, j0, j1, qn):
     """The pass for six rows of ``W`` and ``H`` over rows ``j0 ≤ j < j1`` of Γ and their first ``qn`` columns,
-    one row per sweep (8 reductions): each row updated and its eight products accumulated while it is in
+    one row per sweep (7 reductions): each row updated and its seven products accumulated while it is in
     cache, so that it is read and written once."""
     W0, W1, W2, W3, W4, W5 = Wt[0], Wt[1], Wt[2], Wt[3], Wt[4], Wt[5]
     H0, H1, H2, H3, H4, H5 = H[0], H[1], H[2], H[3], H[4], H[5]
     for j in range(j0, j1):
         a0, a1, a2, a3, a4, a5 = W0[j], W1[j], W2[j], W3[j], W4[j], W5[j]
         row = G[j]
-        s0 = s1 = s2 = s3 = s4 = s5 = s6 = s7 = 0.0
+        s0 = s1 = s2 = s3 = s4 = s5 = s6 = 0.0
         for q in range(qn):
             g = (((row[q] - (a0 * W0[q] + a1 * W1[q])) - (a2 * W2[q] + a3 * W3[q]))
                  - (a4 * W4[q] + a5 * W5[q]))
@@ -313,15 +315,14 @@ def gamma_pass6_one_row(G, Wt, H, y, pv, Kt, Gy, Gv, j0, j1, qn):
             s4 += g * H4[q]
             s5 += g * H5[q]
             s6 += g * y[q]
-            s7 += g * pv[q]
         Kt[0, j], Kt[1, j], Kt[2, j], Kt[3, j], Kt[4, j], Kt[5, j] = s0, s1, s2, s3, s4, s5
-        Gy[j], Gv[j] = s6, s7
+        Gy[j] = s6
 
 
 @kernel
-def gamma_pass6_two_rows(G, Wt, H, y, pv, Kt, Gy, Gv, j0, j1, qn):
-    """:func:`gamma_pass6_one_row`, two rows of Γ per sweep (16 reductions: for 32 vector registers; each
-    loaded element of ``W``, ``H``, ``y``, ``v`` serves both); an odd last row is paired with itself (read
+def gamma_pass6_two_rows(G, Wt, H, y, Kt, Gy, j0, j1, qn):
+    """:func:`gamma_pass6_one_row`, two rows of Γ per sweep (14 reductions: for 32 vector registers; each
+    loaded element of ``W``, ``H``, ``y`` serves both); an odd last row is paired with itself (read
     twice before it is written: the same numbers)."""
     W0, W1, W2, W3, W4, W5 = Wt[0], Wt[1], Wt[2], Wt[3], Wt[4], Wt[5]
     H0, H1, H2, H3, H4, H5 = H[0], H[1], H[2], H[3], H[4], H[5]
@@ -330,15 +331,15 @@ def gamma_pass6_two_rows(G, Wt, H, y, pv, Kt, Gy, Gv, j0, j1, qn):
         a0, a1, a2, a3, a4, a5 = W0[j], W1[j], W2[j], W3[j], W4[j], W5[j]
         b0, b1, b2, b3, b4, b5 = W0[k], W1[k], W2[k], W3[k], W4[k], W5[k]
         ra, rb = G[j], G[k]
-        s0 = s1 = s2 = s3 = s4 = s5 = s6 = s7 = 0.0
-        t0 = t1 = t2 = t3 = t4 = t5 = t6 = t7 = 0.0
+        s0 = s1 = s2 = s3 = s4 = s5 = s6 = 0.0
+        t0 = t1 = t2 = t3 = t4 = t5 = t6 = 0.0
         for q in range(qn):
             x0, x1, x2, x3, x4, x5 = W0[q], W1[q], W2[q], W3[q], W4[q], W5[q]
             g = ((ra[q] - (a0 * x0 + a1 * x1)) - (a2 * x2 + a3 * x3)) - (a4 * x4 + a5 * x5)
             h = ((rb[q] - (b0 * x0 + b1 * x1)) - (b2 * x2 + b3 * x3)) - (b4 * x4 + b5 * x5)
             ra[q] = g
             rb[q] = h
-            h0, h1, h2, h3, h4, h5, yy, vv = H0[q], H1[q], H2[q], H3[q], H4[q], H5[q], y[q], pv[q]
+            h0, h1, h2, h3, h4, h5, yy = H0[q], H1[q], H2[q], H3[q], H4[q], H5[q], y[q]
             s0 += g * h0
             s1 += g * h1
             s2 += g * h2
@@ -346,7 +347,6 @@ def gamma_pass6_two_rows(G, Wt, H, y, pv, Kt, Gy, Gv, j0, j1, qn):
             s4 += g * h4
             s5 += g * h5
             s6 += g * yy
-            s7 += g * vv
             t0 += h * h0
             t1 += h * h1
             t2 += h * h2
@@ -354,18 +354,17 @@ def gamma_pass6_two_rows(G, Wt, H, y, pv, Kt, Gy, Gv, j0, j1, qn):
             t4 += h * h4
             t5 += h * h5
             t6 += h * yy
-            t7 += h * vv
         Kt[0, j], Kt[1, j], Kt[2, j], Kt[3, j], Kt[4, j], Kt[5, j] = s0, s1, s2, s3, s4, s5
-        Gy[j], Gv[j] = s6, s7
+        Gy[j] = s6
         Kt[0, k], Kt[1, k], Kt[2, k], Kt[3, k], Kt[4, k], Kt[5, k] = t0, t1, t2, t3, t4, t5
-        Gy[k], Gv[k] = t6, t7
+        Gy[k] = t6
 
 
 
 @kernel
-def gamma_pass7_one_row(G, Wt, H, y, pv, Kt, Gy, Gv, j0, j1, qn):
+def gamma_pass7_one_row(G, Wt, H, y, Kt, Gy, j0, j1, qn):
     """The pass for seven rows of ``W`` and ``H`` (a 7-joint arm's; n = 5 arrives padded with a zero pair
-    before its last row), one row of Γ per sweep (9 reductions; two rows at a time spilled AVX-512's
+    before its last row), one row of Γ per sweep (8 reductions; two rows at a time spilled AVX-512's
     registers: 62–66 against 60–62 µs at p = 237, whole rows).  The update subtracts three pairs, then the
     last row alone — :func:`update_row`'s order for an odd n, so Γ is bit for bit the same."""
     W0, W1, W2, W3, W4, W5, W6 = Wt[0], Wt[1], Wt[2], Wt[3], Wt[4], Wt[5], Wt[6]
@@ -373,7 +372,7 @@ def gamma_pass7_one_row(G, Wt, H, y, pv, Kt, Gy, Gv, j0, j1, qn):
     for j in range(j0, j1):
         a0, a1, a2, a3, a4, a5, a6 = W0[j], W1[j], W2[j], W3[j], W4[j], W5[j], W6[j]
         row = G[j]
-        s0 = s1 = s2 = s3 = s4 = s5 = s6 = s7 = s8 = 0.0
+        s0 = s1 = s2 = s3 = s4 = s5 = s6 = s7 = 0.0
         for q in range(qn):
             g = ((((row[q] - (a0 * W0[q] + a1 * W1[q])) - (a2 * W2[q] + a3 * W3[q]))
                   - (a4 * W4[q] + a5 * W5[q])) - a6 * W6[q])
@@ -386,103 +385,96 @@ def gamma_pass7_one_row(G, Wt, H, y, pv, Kt, Gy, Gv, j0, j1, qn):
             s5 += g * H5[q]
             s6 += g * H6[q]
             s7 += g * y[q]
-            s8 += g * pv[q]
         Kt[0, j], Kt[1, j], Kt[2, j], Kt[3, j], Kt[4, j], Kt[5, j], Kt[6, j] = s0, s1, s2, s3, s4, s5, s6
-        Gy[j], Gv[j] = s7, s8
+        Gy[j] = s7
 
 
 @kernel
-def gamma_pass3_two_rows(G, Wt, H, y, pv, Kt, Gy, Gv, j0, j1, qn):
+def gamma_pass3_two_rows(G, Wt, H, y, Kt, Gy, j0, j1, qn):
     """The pass for n = 3 (a pair of rows of ``W``, then the last alone: :func:`update_row`'s order), two rows
-    of Γ per sweep (10 reductions), an odd last row paired with itself."""
+    of Γ per sweep (8 reductions), an odd last row paired with itself."""
     W0, W1, W2, H0, H1, H2 = Wt[0], Wt[1], Wt[2], H[0], H[1], H[2]
     for j in range(j0, j1, 2):
         k = min(j + 1, j1 - 1)
         a0, a1, a2, b0, b1, b2 = W0[j], W1[j], W2[j], W0[k], W1[k], W2[k]
         ra, rb = G[j], G[k]
-        sa0 = sa1 = sa2 = sa3 = sa4 = 0.0
-        sb0 = sb1 = sb2 = sb3 = sb4 = 0.0
+        sa0 = sa1 = sa2 = sa3 = 0.0
+        sb0 = sb1 = sb2 = sb3 = 0.0
         for q in range(qn):
             x0, x1, x2 = W0[q], W1[q], W2[q]
             ga = (ra[q] - (a0 * x0 + a1 * x1)) - a2 * x2
             gb = (rb[q] - (b0 * x0 + b1 * x1)) - b2 * x2
             ra[q] = ga
             rb[q] = gb
-            h0, h1, h2, yy, vv = H0[q], H1[q], H2[q], y[q], pv[q]
+            h0, h1, h2, yy = H0[q], H1[q], H2[q], y[q]
             sa0 += ga * h0
             sa1 += ga * h1
             sa2 += ga * h2
             sa3 += ga * yy
-            sa4 += ga * vv
             sb0 += gb * h0
             sb1 += gb * h1
             sb2 += gb * h2
             sb3 += gb * yy
-            sb4 += gb * vv
-        Kt[0, j], Kt[1, j], Kt[2, j], Gy[j], Gv[j] = sa0, sa1, sa2, sa3, sa4
-        Kt[0, k], Kt[1, k], Kt[2, k], Gy[k], Gv[k] = sb0, sb1, sb2, sb3, sb4
+        Kt[0, j], Kt[1, j], Kt[2, j], Gy[j] = sa0, sa1, sa2, sa3
+        Kt[0, k], Kt[1, k], Kt[2, k], Gy[k] = sb0, sb1, sb2, sb3
 
 
 @kernel
-def gamma_pass1_two_rows(G, Wt, H, y, pv, Kt, Gy, Gv, j0, j1, qn):
-    """The pass for n = 1 (one joint), two rows of Γ per sweep (6 reductions), an odd last row paired with
+def gamma_pass1_two_rows(G, Wt, H, y, Kt, Gy, j0, j1, qn):
+    """The pass for n = 1 (one joint), two rows of Γ per sweep (4 reductions), an odd last row paired with
     itself."""
     W0, H0 = Wt[0], H[0]
     for j in range(j0, j1, 2):
         k = min(j + 1, j1 - 1)
         a0, b0 = W0[j], W0[k]
         ra, rb = G[j], G[k]
-        sa0 = sa1 = sa2 = sb0 = sb1 = sb2 = 0.0
+        sa0 = sa1 = sb0 = sb1 = 0.0
         for q in range(qn):
             x0 = W0[q]
             ga = ra[q] - a0 * x0
             gb = rb[q] - b0 * x0
             ra[q] = ga
             rb[q] = gb
-            h0, yy, vv = H0[q], y[q], pv[q]
+            h0, yy = H0[q], y[q]
             sa0 += ga * h0
             sa1 += ga * yy
-            sa2 += ga * vv
             sb0 += gb * h0
             sb1 += gb * yy
-            sb2 += gb * vv
-        Kt[0, j], Gy[j], Gv[j] = sa0, sa1, sa2
-        Kt[0, k], Gy[k], Gv[k] = sb0, sb1, sb2
+        Kt[0, j], Gy[j] = sa0, sa1
+        Kt[0, k], Gy[k] = sb0, sb1
 
 
 @kernel
-def gamma_pass2_two_rows(G, Wt, H, y, pv, Kt, Gy, Gv, j0, j1, qn):
+def gamma_pass2_two_rows(G, Wt, H, y, Kt, Gy, j0, j1, qn):
     """The pass for n = 2 over rows ``j0 ≤ j < j1`` of Γ and their first ``qn`` columns, two rows per sweep
-    (8 reductions), an odd last row paired with itself (read twice before it is written: the same numbers)."""
+    (6 reductions), an odd last row paired with itself (read twice before it is written: the same numbers)."""
     W0, W1, H0, H1 = Wt[0], Wt[1], H[0], H[1]
     for j in range(j0, j1, 2):
         k = min(j + 1, j1 - 1)
         a0, a1, b0, b1 = W0[j], W1[j], W0[k], W1[k]
         ra, rb = G[j], G[k]
-        sa0 = sa1 = sa2 = sa3 = 0.0
-        sb0 = sb1 = sb2 = sb3 = 0.0
+        sa0 = sa1 = sa2 = 0.0
+        sb0 = sb1 = sb2 = 0.0
         for q in range(qn):
             x0, x1 = W0[q], W1[q]
             ga = ra[q] - (a0 * x0 + a1 * x1)      # symmetric in (j, q): see update_row
             gb = rb[q] - (b0 * x0 + b1 * x1)
             ra[q] = ga
             rb[q] = gb
-            h0, h1, yy, vv = H0[q], H1[q], y[q], pv[q]
+            h0, h1, yy = H0[q], H1[q], y[q]
             sa0 += ga * h0
             sa1 += ga * h1
             sa2 += ga * yy
-            sa3 += ga * vv
             sb0 += gb * h0
             sb1 += gb * h1
             sb2 += gb * yy
-            sb3 += gb * vv
-        Kt[0, j], Kt[1, j], Gy[j], Gv[j] = sa0, sa1, sa2, sa3
-        Kt[0, k], Kt[1, k], Gy[k], Gv[k] = sb0, sb1, sb2, sb3
+        Kt[0, j], Kt[1, j], Gy[j] = sa0, sa1, sa2
+        Kt[0, k], Kt[1, k], Gy[k] = sb0, sb1, sb2
 
 
 @kernel
-def gamma_pass2_four_rows(G, Wt, H, y, pv, Kt, Gy, Gv, j0, j1, qn):
-    """:func:`gamma_pass2_two_rows`, four rows of Γ per sweep (16 reductions: for 32 vector registers); the
+def gamma_pass2_four_rows(G, Wt, H, y, Kt, Gy, j0, j1, qn):
+    """:func:`gamma_pass2_two_rows`, four rows of Γ per sweep (12 reductions: for 32 vector registers); the
     last rows of a range not divisible by 4 repeat its last one (read before written: the same numbers)."""
     W0, W1, H0, H1 = Wt[0], Wt[1], H[0], H[1]
     last = j1 - 1
@@ -491,8 +483,8 @@ def gamma_pass2_four_rows(G, Wt, H, y, pv, Kt, Gy, Gv, j0, j1, qn):
         a0, a1, b0, b1 = W0[j], W1[j], W0[k1], W1[k1]
         c0, c1, d0, d1 = W0[k2], W1[k2], W0[k3], W1[k3]
         ra, rb, rc, rd = G[j], G[k1], G[k2], G[k3]
-        sa0 = sa1 = sa2 = sa3 = sb0 = sb1 = sb2 = sb3 = 0.0
-        sc0 = sc1 = sc2 = sc3 = sd0 = sd1 = sd2 = sd3 = 0.0
+        sa0 = sa1 = sa2 = sb0 = sb1 = sb2 = 0.0
+        sc0 = sc1 = sc2 = sd0 = sd1 = sd2 = 0.0
         for q in range(qn):
             x0, x1 = W0[q], W1[q]
             ga = ra[q] - (a0 * x0 + a1 * x1)
@@ -503,27 +495,23 @@ def gamma_pass2_four_rows(G, Wt, H, y, pv, Kt, Gy, Gv, j0, j1, qn):
             rb[q] = gb
             rc[q] = gc
             rd[q] = gd
-            h0, h1, yy, vv = H0[q], H1[q], y[q], pv[q]
+            h0, h1, yy = H0[q], H1[q], y[q]
             sa0 += ga * h0
             sa1 += ga * h1
             sa2 += ga * yy
-            sa3 += ga * vv
             sb0 += gb * h0
             sb1 += gb * h1
             sb2 += gb * yy
-            sb3 += gb * vv
             sc0 += gc * h0
             sc1 += gc * h1
             sc2 += gc * yy
-            sc3 += gc * vv
             sd0 += gd * h0
             sd1 += gd * h1
             sd2 += gd * yy
-            sd3 += gd * vv
-        Kt[0, j], Kt[1, j], Gy[j], Gv[j] = sa0, sa1, sa2, sa3
-        Kt[0, k1], Kt[1, k1], Gy[k1], Gv[k1] = sb0, sb1, sb2, sb3
-        Kt[0, k2], Kt[1, k2], Gy[k2], Gv[k2] = sc0, sc1, sc2, sc3
-        Kt[0, k3], Kt[1, k3], Gy[k3], Gv[k3] = sd0, sd1, sd2, sd3
+        Kt[0, j], Kt[1, j], Gy[j] = sa0, sa1, sa2
+        Kt[0, k1], Kt[1, k1], Gy[k1] = sb0, sb1, sb2
+        Kt[0, k2], Kt[1, k2], Gy[k2] = sc0, sc1, sc2
+        Kt[0, k3], Kt[1, k3], Gy[k3] = sd0, sd1, sd2
 
 
 #: the width, in doubles, of the whole vectors the pass's main block is swept in: a multiple of every vector
@@ -532,37 +520,38 @@ VECTOR_BLOCK = 8
 
 
 @kernel
-def sweep_rows(G, Wt, H, y, pv, Kt, Gy, Gv, j0, j1, qn):
+def sweep_rows(G, Wt, H, y, Kt, Gy, j0, j1, qn):
     """The pass over rows ``j0 ≤ j < j1`` of Γ and their first ``qn`` columns, for n = 1, 2, 3, 6 or 7: the
     sweep the compile target suits — for n = 2 four rows together for a large Γ with AVX-512's registers,
-    else two; for n = 6 two rows with AVX-512's registers (their 16 reductions fit; 78–84 against 90–95 µs
-    at p = 221), else one (16 reductions would spill AVX2's 16 registers) — :data:`WIDE_REGISTERS`; n = 1
+    else two; for n = 6 two rows with AVX-512's registers (their 14 reductions fit; 78–84 against 90–95 µs
+    at p = 221, measured with one more per row), else one (14 reductions spill AVX2's 16 registers: 47–52
+    against 58–62 µs at p = 221 on Zen 3) — :data:`WIDE_REGISTERS`; n = 1
     and 3 two rows, n = 7 one.  Γ comes out bit for bit the same from each, the products equal to rounding:
     the update subtracts the pairs in :func:`update_row`'s order (n = 4 and 5, padded, subtract a zero pair:
     an exact 0; an odd n's last row is subtracted alone, as there — paired with a zero row it would round
     twice where the compiler fuses one)."""
     n, p = H.shape
     if n == 1:
-        gamma_pass1_two_rows(G, Wt, H, y, pv, Kt, Gy, Gv, j0, j1, qn)
+        gamma_pass1_two_rows(G, Wt, H, y, Kt, Gy, j0, j1, qn)
     elif n == 3:
-        gamma_pass3_two_rows(G, Wt, H, y, pv, Kt, Gy, Gv, j0, j1, qn)
+        gamma_pass3_two_rows(G, Wt, H, y, Kt, Gy, j0, j1, qn)
     elif n == 7:
-        gamma_pass7_one_row(G, Wt, H, y, pv, Kt, Gy, Gv, j0, j1, qn)
+        gamma_pass7_one_row(G, Wt, H, y, Kt, Gy, j0, j1, qn)
     elif n == 6:
         if WIDE_REGISTERS:
-            gamma_pass6_two_rows(G, Wt, H, y, pv, Kt, Gy, Gv, j0, j1, qn)
+            gamma_pass6_two_rows(G, Wt, H, y, Kt, Gy, j0, j1, qn)
         else:
-            gamma_pass6_one_row(G, Wt, H, y, pv, Kt, Gy, Gv, j0, j1, qn)
+            gamma_pass6_one_row(G, Wt, H, y, Kt, Gy, j0, j1, qn)
     elif WIDE_REGISTERS and p >= FOUR_ROWS_FROM:
-        gamma_pass2_four_rows(G, Wt, H, y, pv, Kt, Gy, Gv, j0, j1, qn)
+        gamma_pass2_four_rows(G, Wt, H, y, Kt, Gy, j0, j1, qn)
     else:
-        gamma_pass2_two_rows(G, Wt, H, y, pv, Kt, Gy, Gv, j0, j1, qn)
+        gamma_pass2_two_rows(G, Wt, H, y, Kt, Gy, j0, j1, qn)
 
 
 @kernel
-def tail_columns(G, H, y, pv, Kt, Gy, Gv, m):
+def tail_columns(G, H, y, Kt, Gy, m):
     """Columns ``q ≥ m`` of rows ``j < m`` of the storage G, from their mirror: rows ``q ≥ m`` are updated
-    already, so ``G_jq = G_qj`` is copied and its terms added to ``GHᵀ``, ``Gy``, ``Gv`` — vectors along the
+    already, so ``G_jq = G_qj`` is copied and its terms added to ``GHᵀ`` and ``Gy`` — vectors along the
     row ``G_q·`` instead of a scalar tail in every row's sweep."""
     n, p = H.shape
     for q in range(m, p):
@@ -573,14 +562,13 @@ def tail_columns(G, H, y, pv, Kt, Gy, Gv, m):
             c, ki = H[i, q], Kt[i]
             for j in range(m):
                 ki[j] += gq[j] * c
-        cy, cv = y[q], pv[q]
+        cy = y[q]
         for j in range(m):
             Gy[j] += gq[j] * cy
-            Gv[j] += gq[j] * cv
 
 
 @kernel
-def blocked_pass(G, Wt, H, y, pv, Kt, Gy, Gv):
+def blocked_pass(G, Wt, H, y, Kt, Gy):
     """:func:`gamma_pass` for n = 1, 2, 3, 6 or 7 without a scalar tail in each row.
 
     A row's sweep over p columns is vectorized over the first ``m = p − p mod 8`` only; the ``p mod 8`` left
@@ -591,21 +579,21 @@ def blocked_pass(G, Wt, H, y, pv, Kt, Gy, Gv):
     (j, q) (:func:`update_row`)."""
     p = G.shape[0]
     m = p - p % VECTOR_BLOCK
-    sweep_rows(G, Wt, H, y, pv, Kt, Gy, Gv, m, p, p)
-    sweep_rows(G, Wt, H, y, pv, Kt, Gy, Gv, 0, m, m)
-    tail_columns(G, H, y, pv, Kt, Gy, Gv, m)
+    sweep_rows(G, Wt, H, y, Kt, Gy, m, p, p)
+    sweep_rows(G, Wt, H, y, Kt, Gy, 0, m, m)
+    tail_columns(G, H, y, Kt, Gy, m)
 
 
 @kernel
-def gamma_pass(G, Wt, deferred, H, y, pv, Kt, Gy, Gv):
+def gamma_pass(G, Wt, deferred, H, y, Kt, Gy):
     """The step's one pass over Γ's storage G (Γ = σ·G).
 
     Each row first receives the deferred update of the previous step, ``G ← G − WWᵀ`` (``W`` in ``Wt``,
-    scaled by 1/√σ), and is written back; ``GHᵀ`` (into ``Kt``), ``Gy`` and ``Gv`` are then accumulated
+    scaled by 1/√σ), and is written back; ``GHᵀ`` (into ``Kt``) and ``Gy`` are then accumulated
     from the row while it is in cache — products with the storage, which the caller multiplies by σ
     (O(np)).  Without a deferred update ``W = 0`` (one code path).  For
     n = 1, 2, 3, 6 and 7 one sweep per row (or two rows) does it all, each loaded element of ``Wt``, ``H``,
-    ``y``, ``v`` serving every row of it (:func:`sweep_rows`), and the block of whole vectors is swept apart
+    ``y`` serving every row of it (:func:`sweep_rows`), and the block of whole vectors is swept apart
     from the last columns (:func:`blocked_pass`); n = 4 and 5 go through the n = 6 and 7 sweeps, W and H
     padded with a zero pair of rows.  Other n (8 and more) take the general path, which updates the row in
     n/2 + 1 sweeps and then forms its products three at a time (at n = 6, p = 221, one row at a time: 98 µs
@@ -618,7 +606,7 @@ def gamma_pass(G, Wt, deferred, H, y, pv, Kt, Gy, Gv):
             for q in range(p):
                 Wt[i, q] = 0.0
     if n <= 3 or n == 6 or n == 7:
-        blocked_pass(G, Wt, H, y, pv, Kt, Gy, Gv)
+        blocked_pass(G, Wt, H, y, Kt, Gy)
         return
     if n == 4 or n == 5:
         # through the n = 6 or 7 sweep: a zero pair of rows z, z + 1 after n = 4's rows, before n = 5's last
@@ -634,7 +622,7 @@ def gamma_pass(G, Wt, deferred, H, y, pv, Kt, Gy, Gv):
             for q in range(p):
                 Wp[r, q] = Wt[i, q]
                 Hp[r, q] = H[i, q]
-        blocked_pass(G, Wp, Hp, y, pv, Kp, Gy, Gv)
+        blocked_pass(G, Wp, Hp, y, Kp, Gy)
         for i in range(n):
             r = i if i < z else i + 2
             for q in range(p):
@@ -643,12 +631,9 @@ def gamma_pass(G, Wt, deferred, H, y, pv, Kt, Gy, Gv):
     for j in range(p):
         row = update_row(G, Wt, j)   # in cache for the products that follow
         s0 = 0.0
-        s1 = 0.0
         for q in range(p):
             s0 += row[q] * y[q]
-            s1 += row[q] * pv[q]
         Gy[j] = s0
-        Gv[j] = s1
         i = 0
         while i + 2 < n:                    # three rows of H per pass over the row
             ha, hb, hc = H[i], H[i + 1], H[i + 2]
@@ -676,13 +661,13 @@ MAX_FORGETTING_SUBSTEPS = 1000
 
 
 @kernel
-def gain_step(G, H, y, dt, beta0, kappa0, lam_min, lam_max, st, v, Kt, Wt, S, L, Gy, Gv):
+def gain_step(G, H, y, dt, beta0, kappa0, lam_min, lam_max, st, Kt, Wt, S, L, Gy):
     """One exact rank-n step of Γ (eq. (13)) with its certificates; returns True when applied.
 
     Afterwards ``Kt = (Γ⁺Hᵀ)ᵀ`` (n×p), ``Gy = Γ⁺y`` (``y``: any p-vector the caller needs multiplied by
-    Γ⁺, e.g. the θ̂ step's), and ``v`` is the power iteration's next vector; ``Γ⁺`` itself is deferred
-    (module docstring).  ``Wt`` (n×p) holds ``W`` (scaled by 1/√σ when the step is deferred); ``S``, ``L``
-    (n×n) and ``Gv`` (p) are work buffers; ``st`` the :data:`GAIN_STATE` record array.
+    Γ⁺, e.g. the θ̂ step's); ``Γ⁺`` itself is deferred (module docstring).  ``Wt`` (n×p) holds ``W`` (scaled
+    by 1/√σ when the step is deferred); ``S``, ``L`` (n×n) are work buffers; ``st`` the :data:`GAIN_STATE`
+    record array.
 
     ``ū⁺ = ū e^{βΔt}`` stays below κ0 for β0Δt ≤ 1 (module docstring).  A longer period — a sample later than
     the rest, for a controller stepped from Python at a period of its own — is taken as ``k = ⌈β0Δt⌉`` steps
@@ -697,24 +682,23 @@ def gain_step(G, H, y, dt, beta0, kappa0, lam_min, lam_max, st, v, Kt, Wt, S, L,
         k = int(math.ceil(beta0 * dt))
     h = dt / k
     for _ in range(k - 1):
-        gain_step_once(G, H, y, h, beta0, kappa0, lam_min, lam_max, st, v, Kt, Wt, S, L, Gy, Gv)
-    return gain_step_once(G, H, y, h, beta0, kappa0, lam_min, lam_max, st, v, Kt, Wt, S, L, Gy, Gv)
+        gain_step_once(G, H, y, h, beta0, kappa0, lam_min, lam_max, st, Kt, Wt, S, L, Gy)
+    return gain_step_once(G, H, y, h, beta0, kappa0, lam_min, lam_max, st, Kt, Wt, S, L, Gy)
 
 
 @kernel
-def gain_step_once(G, H, y, dt, beta0, kappa0, lam_min, lam_max, st, v, Kt, Wt, S, L, Gy, Gv):
+def gain_step_once(G, H, y, dt, beta0, kappa0, lam_min, lam_max, st, Kt, Wt, S, L, Gy):
     """:func:`gain_step` over one period with β0Δt ≤ 1 (the same arguments and results)."""
     s0 = st[0]
     s0["has_gain_ht"] = 0
     n, p = H.shape
-    # One pass over Γ's storage: writes the previous step's deferred update, forms GHᵀ, Gy, Gv; σ times
-    # them is K = ΓHᵀ, Γy, Γv.
-    gamma_pass(G, Wt, s0["deferred"] == 1, H, y, v, Kt, Gy, Gv)
+    # One pass over Γ's storage: writes the previous step's deferred update, forms GHᵀ and Gy; σ times
+    # them is K = ΓHᵀ and Γy.
+    gamma_pass(G, Wt, s0["deferred"] == 1, H, y, Kt, Gy)
     s0["deferred"] = 0
     scale = s0["scale"]
     for q in range(p):
         Gy[q] *= scale
-        Gv[q] *= scale
     for i in range(n):
         for q in range(p):
             Kt[i, q] *= scale
@@ -773,22 +757,17 @@ def gain_step_once(G, H, y, dt, beta0, kappa0, lam_min, lam_max, st, v, Kt, Wt, 
                 G[j, q] = cand[j, q]
         s0["scale"] = new_scale
         gamma_times(G, Wt, st, y, Gy)                    # σ⁺ G y: nothing is deferred now
-        gamma_times(G, Wt, st, v, Gv)
     else:
         # Γ⁺ is deferred to the next pass; Γ⁺x = (Γx − W(Wᵀx))/a meanwhile (O(np)).
         s0["deferred"] = 1
         for i in range(n):
             cy = 0.0
-            cv = 0.0
             for q in range(p):
                 cy += Wt[i, q] * y[q]
-                cv += Wt[i, q] * v[q]
             for q in range(p):
                 Gy[q] -= cy * Wt[i, q]
-                Gv[q] -= cv * Wt[i, q]
         for q in range(p):
             Gy[q] *= inv_a
-            Gv[q] *= inv_a
     s0["ub_max"] = ub_max
     s0["ub_inv"] = ub_inv
     for i in range(n):                                   # Γ⁺Hᵀ = (K − W (HW)ᵀ)/a, in place in Kt
@@ -813,14 +792,6 @@ def gain_step_once(G, H, y, dt, beta0, kappa0, lam_min, lam_max, st, v, Kt, Wt, 
         s0["scale"] = new_scale
     if s0["scale"] > RENORMALIZE_ABOVE:
         renormalize(G, Wt, st)
-    nw = 0.0                                             # one warm-started power step for ‖Γ‖, capped by ū
-    for q in range(p):
-        nw += Gv[q] * Gv[q]
-    nw = math.sqrt(nw)
-    if nw > 0.0:
-        for q in range(p):
-            v[q] = Gv[q] / nw
-    s0["norm_est"] = min(nw, ub_max)
     s0["updates"] += 1
     return True
 
@@ -896,20 +867,22 @@ WINDOW_DIRECTIONS = 8
 
 
 @kernel
-def gamma_extremes(G, Wt, st, x, steps, B):
+def gamma_extremes(G, Wt, st, x, xt, steps, B):
     """Ritz estimates ``(θ_min, θ_max)`` of Γ's extreme eigenvalues from its storage (read only: a deferred
     update is applied to each product, :func:`storage_to_gamma`, not written): the Rayleigh–Ritz values of Γ
     on ``steps`` Lanczos vectors from ``x`` (full reorthogonalization: the three-term recurrence, then one
     pass of classical Gram–Schmidt against every vector; ‖QᵀQ − I‖ ≈ 1e-15 after 150 steps) together with
-    the rows of ``B`` (r × p, r ≥ 0: more directions, e.g. those an excitation window excited; their
-    products with Γ in one pass over it).
+    ``xt`` and the rows of ``B`` (r × p, r ≥ 0: more directions, e.g. those an excitation window excited;
+    their products with Γ in one pass over it).
 
     A Ritz value lies inside the spectrum, whatever the subspace: ``θ_min ≥ λ_min(Γ)`` and ``θ_max ≤
-    λ_max(Γ)`` (``θ_max`` is the larger of the top Ritz value and the step's power estimate ``norm_est``,
-    both lower bounds; with ``steps ≥ p``, or an invariant subspace reached, they are the exact extremes up
-    to rounding).  ``x`` receives the Ritz vector of ``θ_min``: passed to the next call (Γ moves little
-    between windows), it makes that call start near Γ's lowest eigenvector, which a cold start resolves
-    slowly (λ_min(Γ) sits close to 0 against a spread of κ0)."""
+    λ_max(Γ)`` (with ``steps ≥ p``, or an invariant subspace reached, they are the exact extremes up to
+    rounding).  ``x`` receives the Ritz vector of ``θ_min``, ``xt`` that of ``θ_max``: passed to the next call
+    (Γ moves little between windows), they make its subspace hold close approximations of both ends — the
+    Krylov vectors from ``x`` resolve the lowest eigenvector, which a cold start resolves slowly (λ_min(Γ)
+    sits close to 0 against a spread of κ0), and ``xt`` carries the top one, which they barely reach from
+    there (without it θ_max was 0.84 % low on a two-link run; with it each window refines the last one's
+    vector, as a power iteration would)."""
     p = G.shape[0]
     r = B.shape[0]
     # Γ's storage is symmetric but for the last bit of some entries (:attr:`LeastSquaresGain.Gamma`), below
@@ -919,32 +892,51 @@ def gamma_extremes(G, Wt, st, x, steps, B):
     Q = np.zeros((k, p))
     alpha = np.zeros(k)
     beta = np.zeros(k)
-    c = np.zeros(max(k, r))
+    c = np.zeros(max(k, r + 1))
     w = np.empty(p)
     nrm = math.sqrt(np.dot(x, x))
     if not (nrm > 0.0 and math.isfinite(nrm)):
         x[:] = 1.0
         nrm = math.sqrt(float(p))
+    nt = math.sqrt(np.dot(xt, xt))
+    if not (nt > 0.0 and math.isfinite(nt)):
+        xt[:] = 1.0
+        nt = math.sqrt(float(p))
+    for q in range(p):                  # the start: both ends' vectors of the last call
+        Q[0, q] = x[q] / nrm + xt[q] / nt
+    n0 = math.sqrt(np.dot(Q[0], Q[0]))
+    if not n0 > 1e-8:                   # (x ≈ −xt: the lowest end's alone)
+        for q in range(p):
+            Q[0, q] = x[q] / nrm
+        n0 = 1.0
     for q in range(p):
-        Q[0, q] = x[q] / nrm
+        Q[0, q] /= n0
     m = _lanczos(G, Wt, st, Q, alpha, beta, c, w, upper)
-    D = np.empty((r, p))
-    nd = _orthonormal_rest(Q[:m], B, D, c)
+    Bt = np.empty((r + 1, p))
+    Bt[:r] = B
+    Bt[r] = xt
+    D = np.empty((r + 1, p))
+    nd = _orthonormal_rest(Q[:m], Bt, D, c)
     if nd == 0:
         lo, hi = tridiagonal_extremes(alpha, beta, m)
-        s = np.empty(m)
+        s, st_ = np.empty(m), np.empty(m)
         tridiagonal_eigenvector(alpha, beta, m, lo, s)
+        tridiagonal_eigenvector(alpha, beta, m, hi, st_)
     else:
         H = _ritz_matrix(G, Wt, st, Q[:m], alpha, beta, D[:nd])
-        lo, hi, s = _dense_extremes(H)
+        lo, hi, s, st_ = _dense_extremes(H)
     for q in range(p):
         acc = 0.0
+        acc_t = 0.0
         for j in range(m):
             acc += Q[j, q] * s[j]
+            acc_t += Q[j, q] * st_[j]
         for j in range(nd):
             acc += D[j, q] * s[m + j]
+            acc_t += D[j, q] * st_[m + j]
         x[q] = acc
-    return lo, max(hi, st[0]["norm_est"])   # the step's power estimate: another lower bound of λ_max
+        xt[q] = acc_t
+    return lo, hi
 
 
 @kernel
@@ -1029,19 +1021,22 @@ def _ritz_matrix(G, Wt, st, Q, alpha, beta, D):
 
 @kernel
 def _dense_extremes(H):
-    """``(λ_min, λ_max, s)`` of the small symmetric ``H``: its tridiagonal form's extremes by Sturm bisection,
-    and ``s`` a unit eigenvector of λ_min — the tridiagonal matrix's (inverse iteration), carried back
-    through the reduction's reflections (:func:`~lbdnn.adaptation.tridiagonal.reflect_back`)."""
+    """``(λ_min, λ_max, s, t)`` of the small symmetric ``H``: its tridiagonal form's extremes by Sturm
+    bisection, and ``s``, ``t`` unit eigenvectors of λ_min and λ_max — the tridiagonal matrix's (inverse
+    iteration), carried back through the reduction's reflections
+    (:func:`~lbdnn.adaptation.tridiagonal.reflect_back`)."""
     d = H.shape[0]
     A = H.copy()
     dd = np.empty(d)
     ee = np.zeros(d)
     tridiagonalize(A, dd, ee, np.zeros(d), np.zeros(d), np.empty(d))
     lo, hi = tridiagonal_extremes(dd, ee, d)
-    s = np.empty(d)
+    s, t = np.empty(d), np.empty(d)
     tridiagonal_eigenvector(dd, ee, d, lo, s)
+    tridiagonal_eigenvector(dd, ee, d, hi, t)
     reflect_back(A, s)
-    return lo, hi, s
+    reflect_back(A, t)
+    return lo, hi, s, t
 
 
 @kernel
@@ -1130,8 +1125,8 @@ class LeastSquaresGain:
     """
 
     # what the compiled step caches or reads at every sample (lbdnn.watch)
-    beta0, kappa0, lambda_min, lambda_max, _G, _Kt, _v = (
-        watched(a) for a in ("beta0", "kappa0", "lambda_min", "lambda_max", "_G", "_Kt", "_v"))
+    beta0, kappa0, lambda_min, lambda_max, _G, _Kt = (
+        watched(a) for a in ("beta0", "kappa0", "lambda_min", "lambda_max", "_G", "_Kt"))
 
     def __init__(self, p: int, gamma0, beta0: float, kappa0: float, lambda_min: float, lambda_max: float,
                  fast: bool = True):
@@ -1173,7 +1168,6 @@ class LeastSquaresGain:
 
     ub_max = _field("ub_max", float)
     ub_inv = _field("ub_inv", float)
-    norm_est = _field("norm_est", float)
     beta = _field("beta", float)
     exact_checks = _field("exact_checks", int)
     updates = _field("updates", int)
@@ -1187,12 +1181,10 @@ class LeastSquaresGain:
         st = self.state[0]
         st["ub_max"] = float(ev[-1])
         st["ub_inv"] = float(1.0 / ev[0])
-        st["norm_est"] = float(ev[-1])
         st["beta"] = self.forgetting(float(ev[-1]))
         for key in ("frozen", "exact_checks", "updates", "has_gain_ht", "deferred"):
             st[key] = 0
-        self._v = np.full(self.p, 1.0 / math.sqrt(self.p))
-        self._Gy, self._Gv, self._y0 = np.empty(self.p), np.empty(self.p), np.zeros(self.p)
+        self._Gy, self._y0 = np.empty(self.p), np.zeros(self.p)
         self._n = None
         self._buffers(1)
 
@@ -1227,8 +1219,7 @@ class LeastSquaresGain:
 
     def kernel_args(self, n: int) -> tuple:
         """What follows ``(G, H, y, dt)`` in :func:`gain_step` for an n-row regressor."""
-        return (self.beta0, self.kappa0, self.lambda_min, self.lambda_max, self.state, self._v,
-                *self._buffers(n), self._Gy, self._Gv)
+        return (self.beta0, self.kappa0, self.lambda_min, self.lambda_max, self.state, *self._buffers(n), self._Gy)
 
     def update(self, H: np.ndarray, dt: float) -> bool:
         """Advance Γ over ``dt`` with regressor ``H = Φ'`` (n×p). Returns True if applied."""
@@ -1251,25 +1242,25 @@ class LeastSquaresGain:
         G, Wt, st = self._G.copy(), self._Wt.copy(), self.state.copy()
         return lambda: gamma_spectrum(G, Wt, st)
 
-    def extremes_job(self, x: np.ndarray, steps: int = LANCZOS_STEPS):
+    def extremes_job(self, x: np.ndarray, xt: np.ndarray, steps: int = LANCZOS_STEPS):
         """A function ``job(directions=None)`` returning estimates ``(θ_min, θ_max)`` of Γ's extreme
-        eigenvalues as Γ is now (:func:`gamma_extremes`: ``steps`` Lanczos steps from ``x``, which receives
-        the next start; given ``directions`` (r × p, r ≥ 1), :data:`LANCZOS_STEPS_WITH_DIRECTIONS` steps
-        and those rows): Γ's storage is copied here (O(p²)), the O(steps · p²) work runs when the
-        function does."""
+        eigenvalues as Γ is now (:func:`gamma_extremes`: ``steps`` Lanczos steps from ``x`` and the vector
+        ``xt``, which receive the next call's; given ``directions`` (r × p, r ≥ 1),
+        :data:`LANCZOS_STEPS_WITH_DIRECTIONS` steps and those rows too): Γ's storage is copied here (O(p²)),
+        the O(steps · p²) work runs when the function does."""
         G, Wt, st = self._G.copy(), self._Wt.copy(), self.state.copy()
 
         def job(directions=None):
             if directions is None or len(directions) == 0:
-                return gamma_extremes(G, Wt, st, x, steps, np.zeros((0, G.shape[0])))
-            return gamma_extremes(G, Wt, st, x, min(steps, LANCZOS_STEPS_WITH_DIRECTIONS),
+                return gamma_extremes(G, Wt, st, x, xt, steps, np.zeros((0, G.shape[0])))
+            return gamma_extremes(G, Wt, st, x, xt, min(steps, LANCZOS_STEPS_WITH_DIRECTIONS),
                                   np.ascontiguousarray(directions, dtype=float))
 
         return job
 
     def diagnostics(self) -> dict:
         st = self.state.item(0)   # one read of the record (logged every step)
-        return {"gamma_norm": st[_FIELD["norm_est"]], "lambda_min_gamma_lb": 1.0 / st[_FIELD["ub_inv"]],
+        return {"lambda_max_gamma_ub": st[_FIELD["ub_max"]], "lambda_min_gamma_lb": 1.0 / st[_FIELD["ub_inv"]],
                 "beta": st[_FIELD["beta"]], "gamma_frozen": float(st[_FIELD["frozen"]] != 0)}
 
 
@@ -1279,7 +1270,7 @@ def euler_gain_step(G, H, dt, beta0, kappa0, st, Kt, ev):
 
         β = β0 (1 − ‖Γ‖₂/κ0),      Γ ← Γ + Δt (βΓ − K Kᵀ),      K = ΓHᵀ
 
-    with the exact spectral norm of the Γ before the step (``st["norm_est"]``, kept exact here).  After the
+    with the exact spectral norm of the Γ before the step (``st["ub_max"]``, exact here).  After the
     step the new Γ's eigenvalues are computed (``ev``, ascending; O(p³), which the exact ‖Γ‖₂ of the next
     step needs anyway), so its definiteness is known for free.  No eigenvalue bounds are applied (the
     authors' code has none); returns λ_min(Γ⁺), which the caller must check: the step is not positive
@@ -1291,7 +1282,7 @@ def euler_gain_step(G, H, dt, beta0, kappa0, st, Kt, ev):
     """
     s0 = st[0]
     n, p = H.shape
-    beta = forgetting(beta0, kappa0, s0["norm_est"])
+    beta = forgetting(beta0, kappa0, s0["ub_max"])
     s0["beta"] = beta
     for i in range(n):                                   # K = ΓHᵀ (rows of Kt)
         matvec(G, H[i], Kt[i])
@@ -1304,8 +1295,7 @@ def euler_gain_step(G, H, dt, beta0, kappa0, st, Kt, ev):
     w = np.linalg.eigvalsh(G)
     for q in range(p):
         ev[q] = w[q]
-    s0["norm_est"] = max(abs(w[0]), w[p - 1])            # ‖Γ⁺‖₂, exact, for the next step's β
-    s0["ub_max"] = w[p - 1]
+    s0["ub_max"] = max(abs(w[0]), w[p - 1])              # ‖Γ⁺‖₂, exact, for the next step's β
     s0["ub_inv"] = 1.0 / w[0] if w[0] > 0.0 else math.inf
     s0["updates"] += 1
     return w[0]
@@ -1345,8 +1335,8 @@ class EulerGain(LeastSquaresGain):
         ev = self._ev.copy()
         return lambda: ev
 
-    def extremes_job(self, x: np.ndarray, steps: int = LANCZOS_STEPS):
-        """Γ's exact extremes, which this gain's step computed (``x``, ``steps`` and the job's ``directions``
-        are not needed)."""
+    def extremes_job(self, x: np.ndarray, xt: np.ndarray, steps: int = LANCZOS_STEPS):
+        """Γ's exact extremes, which this gain's step computed (``x``, ``xt``, ``steps`` and the job's
+        ``directions`` are not needed)."""
         ev = self._ev.copy()
         return lambda directions=None: (ev[0], ev[-1])

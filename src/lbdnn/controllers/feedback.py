@@ -244,7 +244,7 @@ class PDController(Controller):
         """``(law code, network code, θ̂, the network's and the law's arrays)`` of controller_sample."""
         i1, d1, d2 = np.zeros(1, dtype=np.int64), np.zeros(1), np.zeros((1, 1))
         net = (np.zeros(1), i1, i1, 0, 0, 0, 0, d2, d2, d1, d2, d2)
-        law = (d2, np.zeros(1, dtype=GAIN_STATE), d1, d2, d2, d2, d2, d1, d1, d1, d1, d1, d1, d1, d1)
+        law = (d2, np.zeros(1, dtype=GAIN_STATE), d2, d2, d2, d2, d1, d1, d1, d1, d1, d1, d1)
         return ks.NO_LAW, ks.NO_NET, net, law
 
     def _gains(self) -> tuple:
@@ -514,7 +514,7 @@ class LbDNNController(PDController):
         ad = self.adaptation
         g = ad.gain if type(ad) is not TrackingAdaptation else None
         return super()._kernel_key() + (ad.theta, getattr(g, "_G", None), getattr(g, "_Kt", None),
-                                        getattr(g, "_v", None), self.network, self.excitation, ad.projection)
+                                        self.network, self.excitation, ad.projection)
 
     def _network_args(self):
         nw, ad, n = self.network, self.adaptation, self.n
@@ -527,11 +527,11 @@ class LbDNNController(PDController):
         net = (ad.theta, offs, rows, k, L, nout, kind, Phi, D, h, nw._B, nw._Bn)
         law = super()._network_args()[3]                    # placeholders, as for PD
         if isinstance(ad, TrackingAdaptation):
-            return ks.TRACKING, code, net, law[:10] + tuple(ad._work) + law[12:]
+            return ks.TRACKING, code, net, law[:8] + tuple(ad._work) + law[10:]
         gn = ad.gain
         Kt, Wt, S, L = gn._buffers(n)
         euler = isinstance(gn, EulerGain)
-        law = (gn._G, gn.state, gn._v, Kt, Wt, S, L, gn._Gy, gn._Gv, gn._ev if euler else law[9], *ad._work,
+        law = (gn._G, gn.state, Kt, Wt, S, L, gn._Gy, gn._ev if euler else law[7], *ad._work,
                np.empty(n), np.empty(n))
         return (ks.COMPOSITE_EULER if euler else ks.COMPOSITE), code, net, law
 
@@ -639,7 +639,7 @@ def composite_controller(plant, reference, network, theta0, *, alpha1, alpha2, a
     λ_min/λ_max(Γ), once per window; docs/diagnostics.md).  λ(Γ) are Lanczos estimates (40 products
     with Γ per window, warm-started; ``excitation_gamma_exact=True`` computes them exactly, an O(p³)
     ``eigvalsh`` per window, ≈ 150 ms at p = 1062); ``excitation_gamma=False`` leaves them out, keeping
-    the per-step certified bounds ``gamma_norm`` and ``lambda_min_gamma_lb``.
+    the per-step certified bounds ``lambda_max_gamma_ub`` and ``lambda_min_gamma_lb``.
     ``excitation_background`` (default True) runs each window's decompositions on the diagnostics
     thread instead of in the step that closes the window (the logged values are the same).
 

@@ -159,7 +159,7 @@ def ill_conditioned(g):
 
 
 @kernel
-def advance(dt, si, sf, fp, law, has_obs, obs_keeps_r, theta, G, st, lv, lKt, lWt, lS, lL, lGy, lGv, lev, w1, w2,
+def advance(dt, si, sf, fp, law, has_obs, obs_keeps_r, theta, G, st, lKt, lWt, lS, lL, lGy, lev, w1, w2,
             w3, hv, z, obs_flags, r_f, r_hat, integral, r_tilde, f_hat, e_s, r_s, gu_s, xdd_s, H_s, E_s, Z, window):
     """The stored sample's advance over ``dt``: the observer, the law, the excitation window (what the
     controllers' ``_advance`` methods do).  Returns DONE, WINDOW (the window is full) or DEFINITENESS."""
@@ -172,8 +172,8 @@ def advance(dt, si, sf, fp, law, has_obs, obs_keeps_r, theta, G, st, lv, lKt, lW
             si[PROJ_ACTIVE] += 1
     elif law == COMPOSITE:
         if composite_step(theta, G, H_s, r_s, E_s, dt, fp[ALPHA3], fp[K_THETA], fp[THETA_BAR], fp[PROJ_DEN],
-                          fp[RADIUS], fp[BETA0], fp[KAPPA0], fp[LAM_MIN], fp[LAM_MAX], st, lv, lKt, lWt, lS, lL, lGy,
-                          lGv, w1, w2, w3, hv, z):
+                          fp[RADIUS], fp[BETA0], fp[KAPPA0], fp[LAM_MIN], fp[LAM_MAX], st, lKt, lWt, lS, lL, lGy,
+                          w1, w2, w3, hv, z):
             si[PROJ_ACTIVE] += 1
     elif law == COMPOSITE_EULER:
         active, lam = composite_euler_step(theta, G, H_s, r_s, E_s, dt, fp[ALPHA3], fp[K_THETA], fp[THETA_BAR],
@@ -196,7 +196,7 @@ def advance(dt, si, sf, fp, law, has_obs, obs_keeps_r, theta, G, st, lv, lKt, lW
 @kernel
 def controller_sample(t, y, lost, Z, si, sf, fp, model_fg, model_w, ref_tape, ref_w, law, net, has_obs, obs_keeps_r,
                       theta, offs, rows, nk, nL, nout, nkind, Phi, D, nh, B, Bn,
-                      G, st, lv, lKt, lWt, lS, lL, lGy, lGv, lev, w1, w2, w3, hv, z,
+                      G, st, lKt, lWt, lS, lL, lGy, lev, w1, w2, w3, hv, z,
                       obs_flags, r_f, r_hat, integral, r_tilde0, r_tilde, f_hat,
                       e_s, r_s, gu_s, xdd_s, H_s, E_s, g_s, window, u, xr, vr, ar, phi, fk, g, Xd):
     """One sample at ``t`` (module docstring): ``y`` the measured ``[x, ẋ]`` (checked finite by the caller),
@@ -204,18 +204,18 @@ def controller_sample(t, y, lost, Z, si, sf, fp, model_fg, model_w, ref_tape, re
     input into ``u``.  Returns DONE, WINDOW (an excitation window closed: the
     caller decomposes it), DEFINITENESS (``sf[LAM]``) or PINV (``si[STATUS]``, ``g_s`` the ``g``)."""
     # the caller owns every array for the whole call: the calls below pass them without counting references
-    (y, Z, si, sf, fp, model_fg, model_w, ref_tape, ref_w, theta, offs, rows, Phi, D, nh, B, Bn, G, st, lv, lKt, lWt,
-     lS, lL, lGy, lGv, lev, w1, w2, w3, hv, z, obs_flags, r_f, r_hat, integral, r_tilde0, r_tilde, f_hat, e_s, r_s,
+    (y, Z, si, sf, fp, model_fg, model_w, ref_tape, ref_w, theta, offs, rows, Phi, D, nh, B, Bn, G, st, lKt, lWt,
+     lS, lL, lGy, lev, w1, w2, w3, hv, z, obs_flags, r_f, r_hat, integral, r_tilde0, r_tilde, f_hat, e_s, r_s,
      gu_s, xdd_s, H_s, E_s, g_s, u, xr, vr, ar, phi, fk, g, Xd) = borrowed(
-        (y, Z, si, sf, fp, model_fg, model_w, ref_tape, ref_w, theta, offs, rows, Phi, D, nh, B, Bn, G, st, lv, lKt,
-         lWt, lS, lL, lGy, lGv, lev, w1, w2, w3, hv, z, obs_flags, r_f, r_hat, integral, r_tilde0, r_tilde, f_hat, e_s,
+        (y, Z, si, sf, fp, model_fg, model_w, ref_tape, ref_w, theta, offs, rows, Phi, D, nh, B, Bn, G, st, lKt,
+         lWt, lS, lL, lGy, lev, w1, w2, w3, hv, z, obs_flags, r_f, r_hat, integral, r_tilde0, r_tilde, f_hat, e_s,
          r_s, gu_s, xdd_s, H_s, E_s, g_s, u, xr, vr, ar, phi, fk, g, Xd))
     n = xr.shape[0]
     has_net = net != NO_NET
     code = DONE
     if si[PENDING] == 1 and si[HAS_PREV] == 1:      # the stored sample's period (or, lost, its catch-up)
-        code = advance(t - sf[T_PREV], si, sf, fp, law, has_obs, obs_keeps_r, theta, G, st, lv, lKt, lWt, lS, lL,
-                       lGy, lGv, lev, w1, w2, w3, hv, z, obs_flags, r_f, r_hat, integral, r_tilde, f_hat, e_s, r_s,
+        code = advance(t - sf[T_PREV], si, sf, fp, law, has_obs, obs_keeps_r, theta, G, st, lKt, lWt, lS, lL,
+                       lGy, lev, w1, w2, w3, hv, z, obs_flags, r_f, r_hat, integral, r_tilde, f_hat, e_s, r_s,
                        gu_s, xdd_s, H_s, E_s, Z, window)
         if code == DEFINITENESS:
             return code
