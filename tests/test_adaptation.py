@@ -288,17 +288,18 @@ def test_both_n2_sweeps_write_the_same_gamma(p):
 @pytest.mark.parametrize("p", [1, 7, 8, 9, 15, 16, 17, 157, 221, 224])
 @pytest.mark.parametrize("n", [1, 2, 3, 6, 7])
 def test_blocked_pass_writes_the_same_gamma_as_whole_rows(n, p):
-    """The pass in blocks (the last ``p mod 8`` rows whole, the rest over whole vectors of columns, their last
+    """The pass in blocks (the last ``p mod b`` rows whole, the rest over whole vectors of columns, their last
     columns copied from the symmetric rows) writes Γ bit for bit as sweeping every row whole, and the same
-    products to rounding — for each sweep variant, whichever the machine picks."""
+    products to rounding — for each sweep variant and both blocks b (AVX2's 4, AVX-512's 8), whichever the
+    machine picks."""
     from lbdnn.adaptation import least_squares as ls
 
     G, Wt, H, y = _pass_inputs(n, p, 3 * p + n)
     sweeps = {1: (ls.gamma_pass1_two_rows,), 2: (ls.gamma_pass2_two_rows, ls.gamma_pass2_four_rows),
               3: (ls.gamma_pass3_two_rows,), 6: (ls.gamma_pass6_one_row, ls.gamma_pass6_two_rows),
               7: (ls.gamma_pass7_one_row,)}[n]
-    m = p - p % ls.VECTOR_BLOCK
-    for sweep in sweeps:
+    assert ls.VECTOR_BLOCK in (4, 8)
+    for sweep, m in ((sw, p - p % b) for sw in sweeps for b in (4, 8)):
         whole = [G.copy(), np.empty((n, p)), np.empty(p)]
         sweep(whole[0], Wt, H, y, *whole[1:], 0, p, p)
         blocked = [G.copy(), np.empty((n, p)), np.empty(p)]

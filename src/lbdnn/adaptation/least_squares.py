@@ -514,9 +514,10 @@ def gamma_pass2_four_rows(G, Wt, H, y, Kt, Gy, j0, j1, qn):
         Kt[0, k3], Kt[1, k3], Gy[k3] = sd0, sd1, sd2
 
 
-#: the width, in doubles, of the whole vectors the pass's main block is swept in: a multiple of every vector
-#: width (8 doubles at most, AVX-512)
-VECTOR_BLOCK = 8
+#: the width, in doubles, of the whole vectors the pass's main block is swept in: a multiple of the compile
+#: target's vector width — 8 doubles with AVX-512, else 4 (AVX2): fewer columns left to :func:`tail_columns`
+#: (p = 157: 1 instead of 5; the pass 10.2–10.3 against 10.5–10.9 µs on Zen 3, 1 % or less at p = 182–1062)
+VECTOR_BLOCK = 8 if WIDE_REGISTERS else 4
 
 
 @kernel
@@ -571,9 +572,10 @@ def tail_columns(G, H, y, Kt, Gy, m):
 def blocked_pass(G, Wt, H, y, Kt, Gy):
     """:func:`gamma_pass` for n = 1, 2, 3, 6 or 7 without a scalar tail in each row.
 
-    A row's sweep over p columns is vectorized over the first ``m = p − p mod 8`` only; the ``p mod 8`` left
-    ran one element at a time and cost as much as the vectors (at n = 6 the pass took 47–49 µs at p = 221,
-    37–39 µs at p = 224).  So the last ``p mod 8`` rows are swept whole, then rows ``j < m`` over columns
+    A row's sweep over p columns is vectorized over the first ``m = p − p mod b`` only (``b`` =
+    :data:`VECTOR_BLOCK`); the ``p mod b`` left ran one element at a time and cost as much as the vectors (at
+    n = 6 the pass took 47–49 µs at p = 221, 37–39 µs at p = 224).  So the last ``p mod b`` rows are swept
+    whole, then rows ``j < m`` over columns
     ``q < m`` (whole vectors), and their columns ``q ≥ m`` come from the symmetric rows just written
     (:func:`tail_columns`).  Each entry of Γ is the same number either way: the update is symmetric in
     (j, q) (:func:`update_row`)."""
