@@ -269,3 +269,23 @@ def test_seeds_metrics_groups_are_in_the_order_of_their_values(monkeypatch):
 
     mixed = [{"x": "tanh"}, {"x": True}, {"x": 2.5}]       # text and booleans after numbers, without an error
     assert [g["x"] for g in sorted(mixed, key=lambda g: _facet_order(g, ["x"]))] == [2.5, "tanh", True]
+
+
+@pytest.mark.parametrize("key,label", [("lambda_max_gamma_ub", "ū ≥ λ_max(Γ), certified, per step"),
+                                       ("gamma_norm", "‖Γ‖ estimate, per step")])
+def test_diagnostics_figure_draws_the_per_step_bound_or_an_old_log_s_estimate(monkeypatch, tmp_path, key, label):
+    """Γ's panel draws the per-step certificate ū of today's logs, and the per-step power estimate of logs
+    written before it replaced that (``gamma_norm``), each under its own name."""
+    from types import SimpleNamespace
+
+    from lbdnn import io, plotting
+
+    figures = []
+    monkeypatch.setattr(io, "save_figure", lambda fig, out, stem, **kw: figures.append(fig) or [])
+    t = np.arange(200) * 0.01
+    diag = {"theta_norm": np.ones(200), "beta": np.ones(200), key: np.linspace(1.0, 1.9, 200),
+            "lambda_min_gamma": np.full(200, 0.1), "lambda_max_gamma": np.full(200, 1.9)}
+    plotting.diagnostics_figure({"composite": SimpleNamespace(t=t, diagnostics=diag, theta=np.zeros(5))}, tmp_path)
+    (fig,) = figures
+    labels = [line.get_label() for line in fig.axes[0].get_lines()]
+    assert f"composite: {label}" in labels

@@ -31,7 +31,8 @@ def diagnostics_figure(results: dict, out, title: str = "", intervals=(), stem: 
     """``<stem>.png``/``.pdf``: the identification diagnostics of the Lb-DNN methods against time.
 
     Panels: λ_min(Γ), λ_max(Γ) (once per window, held: Lanczos estimates, or exact where the monitor
-    computed them exactly) with the per-step ‖Γ‖ estimate; the
+    computed them exactly) with the per-step certified bound ū ≥ λ_max(Γ) (older logs: their per-step ‖Γ‖
+    estimate); the
     forgetting factor β(t); ‖θ̂‖; the windowed excitation ``∫_window Φ'ᵀΦ' dt`` — its λ_max and
     λ_min/λ_max (log, left) and the number of excited directions (right, with the rank the PE verdict
     requires).  Drawn from the logged ``result.diagnostics``, so ``lbdnn plot DIR`` redraws it.
