@@ -72,7 +72,8 @@ def diagnostics_figure(results: dict, out, title: str = "", intervals=(), stem: 
             a_g.step(*held(t, hi_g), where="post", color=c, lw=1.2, label=f"{m}: λ_max(Γ), per window")
             a_g.step(*held(t, lo_g), where="post", color=c, lw=1.2, ls="--", label=f"{m}: λ_min(Γ), per window")
         if "lambda_max_gamma_ub" in d:
-            a_g.plot(t, d["lambda_max_gamma_ub"], color=c, lw=0.8, alpha=0.8, ls=":",
+            # on top, in black: where ū is tight it lies on the window's λ_max line
+            a_g.plot(t, d["lambda_max_gamma_ub"], color="k", lw=1.0, ls=":", zorder=3,
                      label=f"{m}: ū ≥ λ_max(Γ), certified, per step")
         elif "gamma_norm" in d:           # (logs written before: a per-step power estimate of ‖Γ‖)
             a_g.plot(t, d["gamma_norm"], color="k", lw=0.6, alpha=0.6, ls=":", label=f"{m}: ‖Γ‖ estimate, per step")
