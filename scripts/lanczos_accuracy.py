@@ -32,7 +32,8 @@ def case(label, cfg, noise):
     (ra, _), (rb, mb) = run(cfg, True, noise), run(cfg, False, noise)
     assert np.array_equal(ra.u, rb.u), "the diagnostics changed the trajectory"
     d0, d1 = ra.diagnostics, rb.diagnostics
-    w = np.r_[True, np.diff(d0["excitation_windows"]) != 0] & np.isfinite(d0["lambda_min_gamma"])
+    # the samples where a window's values first appear (sample 0 holds Γ(0)'s known spectrum: not a window)
+    w = np.r_[False, np.diff(d0["excitation_windows"]) != 0] & np.isfinite(d0["lambda_min_gamma"])
     lo0, lo1 = d0["lambda_min_gamma"][w], d1["lambda_min_gamma"][w]
     hi0, hi1 = d0["lambda_max_gamma"][w], d1["lambda_max_gamma"][w]
     elo, ehi, eub = lo1 / lo0 - 1, 1 - hi1 / hi0, d1["lambda_max_gamma_ub"][w] / hi0 - 1

@@ -625,6 +625,31 @@ def test_lanczos_extremes_lie_in_the_spectrum_and_are_exact_with_p_steps(seed, p
     assert np.linalg.norm(x) == pytest.approx(1.0, rel=1e-8)
 
 
+@pytest.mark.parametrize("top", ["opposite", "nearly opposite", "zero", "nan", "same"])
+def test_lanczos_start_from_both_vectors_survives_degenerate_top_vectors(top):
+    """The Lanczos start ``x + xt``: with ``xt`` opposite ``x`` (the sum cancels: ``x`` alone), zero or NaN (a
+    vector of ones instead) or equal to ``x``, the estimates still lie inside Γ's spectrum and both vectors
+    come back unit-norm and finite."""
+    from lbdnn.adaptation.least_squares import GAIN_STATE, gamma_extremes
+
+    rng = np.random.default_rng(7)
+    p = 30
+    Q, _ = np.linalg.qr(rng.standard_normal((p, p)))
+    lam = np.sort(np.exp(rng.uniform(-6.0, 0.7, p)))
+    G = 0.5 * ((Q * lam) @ Q.T + ((Q * lam) @ Q.T).T)
+    st_ = np.zeros(1, dtype=GAIN_STATE)
+    st_[0]["scale"] = 1.0
+    ev = np.linalg.eigvalsh(G)
+    x = rng.standard_normal(p)
+    xt = {"opposite": -x, "nearly opposite": -x * (1 + 1e-12), "zero": np.zeros(p), "nan": np.full(p, np.nan),
+          "same": x.copy()}[top]
+    lo, hi = gamma_extremes(G, np.zeros((2, p)), st_, x, xt, 10, np.zeros((0, p)))
+    tol = 1e-10 * ev[-1]
+    assert ev[0] - tol <= lo <= hi <= ev[-1] + tol
+    for v in (x, xt):
+        assert np.all(np.isfinite(v)) and np.linalg.norm(v) == pytest.approx(1.0, rel=1e-8)
+
+
 @given(seed=st.integers(0, 2**31 - 1), n=st.integers(1, 3), k=st.integers(2, 5))
 def test_a_period_past_the_forgetting_bound_is_k_steps_of_a_kth_of_it(seed, n, k):
     """β0Δt > 1 (a late sample): the Γ step over Δt is ⌈β0Δt⌉ steps of Δt/⌈β0Δt⌉ with H held — Γ, Γ⁺Hᵀ and

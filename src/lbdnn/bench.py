@@ -270,6 +270,8 @@ def _time_window(ctrl, T, Y, dt, reps):
     close = mon._close
 
     def grab():                      # the window's rows and the Lanczos vectors, as the monitor closes it
+        if mon._history:
+            mon._history[-1].result()  # the previous window's job has left its vectors (it may still run)
         seen.append((mon._Z[: mon._rows].copy(), mon._ritz.copy(), mon._ritz_top.copy()))
         close()
 

@@ -514,10 +514,12 @@ def gamma_pass2_four_rows(G, Wt, H, y, Kt, Gy, j0, j1, qn):
         Kt[0, k3], Kt[1, k3], Gy[k3] = sd0, sd1, sd2
 
 
-#: the width, in doubles, of the whole vectors the pass's main block is swept in: a multiple of the compile
-#: target's vector width — 8 doubles with AVX-512, else 4 (AVX2): fewer columns left to :func:`tail_columns`
-#: (p = 157: 1 instead of 5; the pass 10.2–10.3 against 10.5–10.9 µs on Zen 3, 1 % or less at p = 182–1062)
-VECTOR_BLOCK = 8 if WIDE_REGISTERS else 4
+#: the width, in doubles, of the whole vectors the pass's main block is swept in: a multiple of the width
+#: the compiler vectorizes at — 8 doubles where the kernels are compiled for 512-bit vectors
+#: (:func:`lbdnn.jit.compile_features` then turns LLVM's ``prefer-256-bit`` off), else 4 (AVX2, and AVX-512
+#: CPUs left at LLVM's 256-bit default): fewer columns left to :func:`tail_columns` (p = 157: 1 instead of
+#: 5; the pass 10.2–10.3 against 10.5–10.9 µs on Zen 3, 1 % or less at p = 182–1062)
+VECTOR_BLOCK = 8 if "-prefer-256-bit" in compile_features().split(",") else 4
 
 
 @kernel
@@ -852,10 +854,11 @@ def gamma_spectrum(G, Wt, st):
     return np.linalg.eigvalsh(G)
 
 
-#: Lanczos steps of :func:`gamma_extremes` (at most p) from the previous window's vector alone: the estimates
-#: were within 0.4 % (p = 157), 5e-9 (UUV, p = 221) and 2.8 % (p = 1062) of the exact λ_min(Γ) and 1e-3 of
-#: λ_max(Γ) in every window of 100 s composite runs (docs/diagnostics.md), for 40 O(p²) products per
-#: window instead of an O(p³) eigvalsh.
+#: Lanczos steps of :func:`gamma_extremes` (at most p) when no window directions join (a window on the exact
+#: route): measured while the start was the previous window's λ_min vector alone, the estimates were within
+#: 0.4 % (p = 157), 5e-9 (UUV, p = 221) and 2.8 % (p = 1062) of the exact λ_min(Γ) and 1e-3 of λ_max(Γ) in
+#: every window of 100 s composite runs (docs/diagnostics.md), for 40 O(p²) products per window instead of
+#: an O(p³) eigvalsh.
 LANCZOS_STEPS = 40
 #: Lanczos steps when the excitation window's directions join the subspace (``B`` of :func:`gamma_extremes`):
 #: Γ's lowest eigenvectors are the directions the regressor excited most, which a window's leading
@@ -878,13 +881,15 @@ def gamma_extremes(G, Wt, st, x, xt, steps, B):
     their products with Γ in one pass over it).
 
     A Ritz value lies inside the spectrum, whatever the subspace: ``θ_min ≥ λ_min(Γ)`` and ``θ_max ≤
-    λ_max(Γ)`` (with ``steps ≥ p``, or an invariant subspace reached, they are the exact extremes up to
-    rounding).  ``x`` receives the Ritz vector of ``θ_min``, ``xt`` that of ``θ_max``: passed to the next call
-    (Γ moves little between windows), they make its subspace hold close approximations of both ends — the
-    Krylov vectors from ``x`` resolve the lowest eigenvector, which a cold start resolves slowly (λ_min(Γ)
-    sits close to 0 against a spread of κ0), and ``xt`` carries the top one, which they barely reach from
-    there (without it θ_max was 0.84 % low on a two-link run; with it each window refines the last one's
-    vector, as a power iteration would)."""
+    λ_max(Γ)`` (with ``steps ≥ p`` they are the exact extremes up to rounding; at an invariant subspace they
+    are eigenvalues of Γ, its extremes only if the subspace holds their eigenvectors).  ``x`` receives the
+    Ritz vector of ``θ_min``, ``xt`` that of ``θ_max``: passed to the next call (Γ moves little between
+    windows), they make its subspace hold close approximations of both ends.  The Lanczos vectors start from
+    ``x + xt`` (normalized each; ``x`` alone where they nearly cancel): from ``x`` alone they resolved the
+    lowest eigenvector, which a cold start resolves slowly (λ_min(Γ) sits close to 0 against a spread of
+    κ0), but barely reached the top one (θ_max 0.84 % low on a two-link run; with ``xt`` only as a further
+    direction, 6.3e-3); from the sum each window refines the last one's top vector, as a power iteration
+    would."""
     p = G.shape[0]
     r = B.shape[0]
     # Γ's storage is symmetric but for the last bit of some entries (:attr:`LeastSquaresGain.Gamma`), below
