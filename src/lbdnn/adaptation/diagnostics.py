@@ -18,8 +18,9 @@ online, cheaply:
   by Sturm counts (:mod:`lbdnn.adaptation.tridiagonal`; λ_max to rounding, the count exact, λ_min given
   as 0 when below the resolution) and, when it watches a least-squares gain, Γ's extreme eigenvalues,
   estimated by Rayleigh–Ritz on 15 Lanczos vectors warm-started from the previous window's vectors (its
-  λ_min's and λ_max's), that λ_max vector and the window's leading directions (:meth:`LeastSquaresGain.extremes_job`; O(p²) per vector, no O(p³)
-  decomposition — ``gamma_exact=True`` computes them exactly with ``eigvalsh``); it then
+  λ_min's and λ_max's), that λ_max vector and the window's leading directions
+  (:meth:`LeastSquaresGain.extremes_job`; O(p²) per vector, no O(p³) decomposition — ``gamma_exact=True``
+  computes them exactly with ``eigvalsh``); it then
   starts a new window (on a diagnostics thread, off the control step: ``background``).
   Between windows the last values are held, so every logged sample has a value
   (NaN before the first window closes).
