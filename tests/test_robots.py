@@ -161,6 +161,47 @@ def test_mujoco_in_the_simulators_integrator_slot():
         run(object())
 
 
+def test_a_urdf_arm_is_traced_for_the_compiled_loop_and_integrates_with_pinocchio_in_python(monkeypatch):
+    """The arm's trace is its RNEA graph (checked against Pinocchio when made), so the compiled loop and the
+    compiled controller step run it: a PD and a composite closed loop on the Panda give the Python loop's
+    numbers to rounding.  The simulator's Python loop still integrates with Pinocchio: with the arm traced,
+    its period's RK4 is the eager one through ``accel``, bit for bit."""
+    from lbdnn import loop, simulator
+    from lbdnn.controllers import PDController, composite_controller
+    from lbdnn.network import MLP
+    from lbdnn.references import ConstantReference
+    from lbdnn.simulator import SimulationOptions, simulate
+
+    arm = URDFArm.from_robot("panda")
+    arm.compile()
+    assert arm.compiled is not None and arm.compile_note == "" and not arm.compiled.eager
+    q0 = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])
+    X, u = np.r_[q0, np.linspace(-0.3, 0.3, 7)], np.linspace(-2.0, 2.0, 7)
+    opt = SimulationOptions(duration=0.5, dt=0.01)
+    f, g = arm.fg(X[:7], X[7:])
+    h = opt.dt / opt.substeps
+    np.testing.assert_array_equal(simulator._integrator(opt, None, opt.dt)(arm, X, u, f, g),
+                                  simulator._rk4(arm, X, u, h, opt.substeps, fg0=(f, g)))
+    ref = ConstantReference(q0 + 0.1)
+    net = MLP(2 * 7, 7, hidden_layers=2, neurons=5)
+    theta0 = np.random.default_rng(0).uniform(-0.1, 0.1, net.num_params)
+    makers = {"pd": lambda: PDController(arm, ref, alpha1=10.0, k_r=10.0),
+              "composite": lambda: composite_controller(arm, ref, net, theta0, alpha1=10.0, alpha2=10.0, alpha3=20.0,
+                                                        k_r=10.0, k_f=10.0, k_theta=1e-4, gamma0=1.0, beta0=10.0,
+                                                        kappa0=2.0, gamma_min=1e-6, gamma_max=4.0, theta_bar=100.0,
+                                                        proj_eps=1.0)}
+    runs = {}
+    for name, make in makers.items():
+        assert loop.unsupported(arm, make(), ref, opt, None, None) == "", name
+        runs[name] = [simulate(arm, make(), ref, q0, np.zeros(7), opt)]
+    monkeypatch.setattr(loop, "ENABLED", False)
+    for name, make in makers.items():
+        runs[name].append(simulate(arm, make(), ref, q0, np.zeros(7), opt))
+        fast, slow = runs[name]
+        for a, b in ((fast.x, slow.x), (fast.xd, slow.xd), (fast.u, slow.u)):
+            np.testing.assert_allclose(a, b, rtol=0, atol=1e-11 * np.abs(b).max(), err_msg=name)
+
+
 def test_urdf_arm_pickles():
     import pickle
 

@@ -2,7 +2,7 @@
 
 For six cases — two-link 5×5 (p = 157), UUV 5×5 (p = 221), two-link 10×10 (p = 1062), the two-link with
 a 5-block ResNet, the Duffing–van der Pol user plant of ``examples/`` (2×10; from a repository checkout
-only) and the 7-DOF Franka Panda 5×5 (p = 237, Pinocchio plant, ``lbdnn run panda``; needs the
+only) and the 7-DOF Franka Panda 5×5 (p = 237, a URDF arm: Pinocchio, traced; ``lbdnn run panda``; needs the
 ``robots`` extra) — this measures, on one BLAS thread (as the simulator runs):
 
 * the median and p95 wall time of one full composite ``step()`` (network Φ and

@@ -396,7 +396,7 @@ def _integrator(opt: SimulationOptions, inj, dt: float):
 
         def advance(P, X, u, f, g):
             c = P.compiled
-            if c is not None:
+            if c is not None and c.eager:
                 return c.advance(X, u, h, substeps)
             return _rk4(P, X, u, h, substeps, fg0=(f, g))   # k1 from the f, g just logged
     return advance

@@ -72,6 +72,10 @@ class CompiledPlant:
     #: up to this many RK4 steps are traced as one function; more (``sim.substeps`` allows 1000) repeat
     #: the one-step function, so that a large count cannot blow up the graph or the time to build it
     UNROLL = 8
+    #: whether the eager engine (the simulator's Python loop) integrates through this trace, on CasADi's
+    #: virtual machine; False for a plant whose own Python evaluation is the faster one there (a URDF arm's
+    #: Pinocchio), whose trace then serves the compiled loop's machine code alone
+    eager = True
 
     def advance(self, X, u, h: float, steps: int) -> np.ndarray:
         """``[x, ẋ]`` after ``steps`` RK4 steps of size ``h`` from ``X`` with ``u`` held (a fresh array)."""
@@ -157,10 +161,11 @@ def drift_trace(plant, names) -> tuple[ParametricTrace | None, str]:
     return cache[key]
 
 
-def compile_plant(plant) -> tuple[CompiledPlant | None, str]:
-    """Compile ``plant`` (or explain why not): ``(compiled, "")`` or ``(None, reason)``."""
+def compile_plant(plant, kind=CompiledPlant) -> tuple[CompiledPlant | None, str]:
+    """Compile ``plant`` (or explain why not): ``(compiled, "")`` or ``(None, reason)``; ``kind``: the
+    :class:`CompiledPlant` class to trace it with."""
     try:
-        cp = CompiledPlant(plant)
+        cp = kind(plant)
     except Exception as exc:  # noqa: BLE001 — a plant that cannot be traced runs eagerly; the reason is kept
         return None, f"its dynamics could not be traced with CasADi: {type(exc).__name__}: {exc}"
     reason = _check(plant, cp)
