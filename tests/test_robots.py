@@ -202,6 +202,35 @@ def test_a_urdf_arm_is_traced_for_the_compiled_loop_and_integrates_with_pinocchi
             np.testing.assert_allclose(a, b, rtol=0, atol=1e-11 * np.abs(b).max(), err_msg=name)
 
 
+def test_a_traced_arm_is_traced_again_after_its_damping_changes_and_a_subclass_s_accel_is_kept():
+    """A change of damping after the first trace re-traces from a graph with the new damping (the symbolic
+    model had kept the old one: the check then refused it and the run fell to the Python loop); an arm
+    subclass with its own ``accel`` is not traced (the graph would not be its model)."""
+    from lbdnn.plants.ops import casadi_ops
+
+    arm = URDFArm.from_robot("panda")
+    arm.compile()
+    assert arm.compiled is not None
+    arm.damping = arm.damping + 0.5
+    arm.compile()
+    assert arm.compile_note == "" and arm.compiled is not None
+    q, v = np.linspace(-1, 1, 7), np.linspace(0.5, -0.5, 7)
+    f1, g1 = arm.compiled.fg(q, v)
+    f0, g0 = arm.fg(q, v)
+    np.testing.assert_allclose(f1, f0, rtol=0, atol=1e-9 * np.abs(f0).max())
+    import casadi as ca
+    fs, _ = arm.dynamics(ca.DM(q), ca.DM(v), casadi_ops())       # the NMPC's model follows too
+    np.testing.assert_allclose(np.asarray(fs, dtype=float).ravel(), f0, rtol=0, atol=1e-9 * np.abs(f0).max())
+
+    class Custom(URDFArm):
+        def accel(self, x, xdot, u):
+            return super().accel(x, xdot, u)
+
+    other = Custom(arm.urdf_path, lock=arm.lock)
+    other.compile()
+    assert other.compiled is None and "accel" in other.compile_note
+
+
 def test_urdf_arm_pickles():
     import pickle
 

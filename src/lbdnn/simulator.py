@@ -381,7 +381,8 @@ class _Log:
 
 def _integrator(opt: SimulationOptions, inj, dt: float):
     """``advance(P, X, u, f, g) -> X(t + dt)``: the engine in the integrator slot, one Euler step, or
-    ``substeps`` RK4 steps (the plant's compiled advance where it has one)."""
+    ``substeps`` RK4 steps (the plant's compiled advance where it has one meant for the Python paths:
+    ``CompiledPlant.eager``)."""
     engine = _engine(opt, inj)
     if engine is not None:
         def advance(P, X, u, f, g):

@@ -51,8 +51,10 @@ class Plant(Traceable, ABC):
 
     def compile(self) -> "Plant":
         """Evaluate ``fg`` and the simulator's RK4 steps through CasADi functions traced from :meth:`dynamics`
-        (:mod:`lbdnn.plants.compiled_model`), ≈ 10× faster than walking the equations in Python; returns
-        ``self``.  A plant whose equations cannot be traced stays eager (:attr:`compile_note` says why).
+        (:mod:`lbdnn.plants.compiled_model`), ≈ 10× faster than walking the equations in Python, and give the
+        compiled loop its tapes; returns ``self``.  A plant whose equations cannot be traced stays eager
+        (:attr:`compile_note` says why); a URDF arm's trace serves the compiled loop alone (its Python paths
+        keep Pinocchio: ``CompiledPlant.eager``).
 
         Idempotent; compiling again after an attribute changed rebuilds.  The simulator and the
         controllers call it; ``engine = "reference"`` runs without it.
@@ -69,7 +71,7 @@ class Plant(Traceable, ABC):
     def fg(self, x, xdot) -> tuple[np.ndarray, np.ndarray]:
         """Both ``f`` and ``g`` at ``x`` and ``xdot`` in one evaluation (what the simulator uses)."""
         c = self.__dict__.get("_compiled")
-        if c is not None:
+        if c is not None and c.eager:
             return c.fg(x, xdot)
         f, g = self.dynamics(np.asarray(x, dtype=float), np.asarray(xdot, dtype=float), NUMPY)
         f, g = np.asarray(f, dtype=float), np.asarray(g, dtype=float)

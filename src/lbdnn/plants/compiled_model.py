@@ -10,6 +10,9 @@ Nothing here is a second model: the graph *is* the plant's ``dynamics``.  Each c
 checked against its numpy evaluation at a few random states before it is used; a plant whose equations
 cannot be traced (a branch on the state, a numpy call CasADi cannot stand in for; a plant with its own
 ``fg``) or whose two evaluations disagree stays on the eager path, and :func:`compile_plant` says why.
+(A URDF arm is the one plant with two models: its numeric ``fg`` is Pinocchio's, its symbolic
+``dynamics`` a recursive Newton–Euler graph, held to Pinocchio by that check and by tests; the graph is
+its trace for the compiled loop, while its Python paths keep Pinocchio — ``CompiledPlant.eager``.)
 
 The arrays handed to CasADi are buffers owned by the compiled plant (:class:`lbdnn.traced.Buffered`), so one
 compiled plant must not be called from two threads at once (the simulator and each sweep worker hold their
@@ -72,9 +75,9 @@ class CompiledPlant:
     #: up to this many RK4 steps are traced as one function; more (``sim.substeps`` allows 1000) repeat
     #: the one-step function, so that a large count cannot blow up the graph or the time to build it
     UNROLL = 8
-    #: whether the eager engine (the simulator's Python loop) integrates through this trace, on CasADi's
-    #: virtual machine; False for a plant whose own Python evaluation is the faster one there (a URDF arm's
-    #: Pinocchio), whose trace then serves the compiled loop's machine code alone
+    #: whether the Python paths — ``Plant.fg`` and the simulator's Python loop's RK4 — evaluate through this
+    #: trace, on CasADi's virtual machine; False for a plant whose own Python evaluation is the faster one
+    #: there (a URDF arm's Pinocchio), whose trace then serves the compiled loop's machine code alone
     eager = True
 
     def advance(self, X, u, h: float, steps: int) -> np.ndarray:

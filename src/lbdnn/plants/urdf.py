@@ -7,9 +7,10 @@ visual and collision geometry is stripped before parsing (MuJoCo cannot resolve 
 mesh paths).  Joints named in ``lock`` (a gripper's fingers) are turned into fixed joints at
 ``q = 0``, in the text both engines read, so Pinocchio and MuJoCo see the same arm.
 
-The numeric model is Pinocchio's; the symbolic one the NMPC needs
-(``dynamics(x, ẋ, casadi_ops())``) is a recursive Newton–Euler in CasADi built from the same
-parsed joint placements and inertias (:mod:`lbdnn.plants.rnea_casadi`), tested against Pinocchio.
+The numeric model is Pinocchio's; the symbolic one (``dynamics(x, ẋ, casadi_ops())``) is a recursive
+Newton–Euler in CasADi built from the same parsed joint placements and inertias
+(:mod:`lbdnn.plants.rnea_casadi`), tested against Pinocchio: the NMPC's model, and the arm's trace, which
+the compiled loop and the compiled controller step run (:meth:`URDFArm._trace`).
 
 Needs the ``robots`` extra: ``pip install 'lbdnn[robots]'`` (Pinocchio, MuJoCo, the URDFs of
 ``example-robot-data``).
@@ -122,7 +123,7 @@ class URDFArm(Plant):
         self.damping = B
         self._lower = np.tril_indices(self.n, -1)
         self._pin = pin
-        self._casadi_fg = None
+        self._casadi_fg = self._casadi_key = None
 
     @classmethod
     def from_robot(cls, name: str, lock=None) -> "URDFArm":
@@ -173,15 +174,19 @@ class URDFArm(Plant):
         as machine code (a Panda period 3–4× faster than the eager loop through Pinocchio).  The Python paths
         keep Pinocchio, faster there than CasADi's virtual machine (``fg`` 11.8 against 31 µs; a period's RK4
         149 against 427 µs): ``fg`` is this class's own, and the trace is not the eager engine's (:class:`_ArmTrace`)."""
+        if type(self).fg is not URDFArm.fg or type(self).accel is not URDFArm.accel:
+            # the RNEA graph would not be its model: the Python loop runs its own fg / accel
+            return None, f"{type(self).__name__} evaluates fg or accel itself"
         return compile_plant(self, _ArmTrace)
 
     def dynamics(self, x, xdot, ops=NUMPY):
         if ops is NUMPY or getattr(ops, "name", "") == "numpy":
             return self.fg(x, xdot)
-        if self._casadi_fg is None:   # built once: the RNEA from the parsed placements and inertias
-            from .rnea_casadi import casadi_fg
+        key = np.asarray(self.damping, dtype=float).tobytes()
+        if self._casadi_fg is None or self._casadi_key != key:   # the RNEA from the parsed placements and
+            from .rnea_casadi import casadi_fg                    # inertias, again after a change of damping
 
-            self._casadi_fg = casadi_fg(self.model, self.damping)
+            self._casadi_fg, self._casadi_key = casadi_fg(self.model, self.damping), key
         return self._casadi_fg(x, xdot)
 
     def to_dict(self) -> dict:
