@@ -340,3 +340,18 @@ def test_the_step_record_holds_the_compiled_samples_arguments_in_order():
 
     for name, a, b in zip(ks.SAMPLE_ARGS, args, back):
         same(a, b, name)
+
+
+def test_the_loop_s_window_buffer_is_bounded_by_the_run_not_by_a_window_at_a_tiny_period():
+    """At Δt = 1e-7 s a 1 s excitation window would hold 12.5 million samples: the compiled loop's row buffer
+    (the monitor's ``room``, asked for what the run has left) holds the run's 1,000 instead — it asked numpy
+    for 29 GiB before — and the loop runs."""
+    cfg = _setup(duration=1e-4, sim={"dt": 1e-7}, gains={"beta0": 1.0})
+    ref, plant = registry.build_reference(cfg), registry.build_plant(cfg)
+    ctrl = common.build_controller(cfg, "composite", plant, ref)
+    assert loop.unsupported(plant, ctrl, ref, common.sim_options(cfg, ref), None, None) == ""
+    res = simulate(plant, ctrl, ref, cfg.x0, cfg.xd0, common.sim_options(cfg, ref))
+    steps = res.t.size
+    assert steps == 1000 and np.all(np.isfinite(res.x))
+    mon = ctrl.excitation
+    assert mon._Z.shape[0] <= plant.n * max(16, steps)

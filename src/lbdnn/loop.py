@@ -342,18 +342,10 @@ def run(plant, controller, reference, opt, X, noise, lost, t, log, progress, che
     pg = {k: tape_native.program(tp[k]) for k in ws}   # machine code where it compiles (same numbers)
     test_every = log.every if log.f_test is not None else 0
 
-    def z_buffer():                                  # room for a whole window: a chunk ends where one closes
-        if mon is None:
-            return np.zeros((0, 1))
-        need = n * (int(1.25 * mon.window / dt) + 2)
-        if mon._Z is None or mon._Z.shape[0] < max(need, mon._rows + n) or mon._Z.shape[1] != mon.p:
-            Z = np.empty((max(need, 2 * (mon._rows + n)), mon.p))
-            if mon._Z is not None and mon._rows:
-                Z[: mon._rows] = mon._Z[: mon._rows]
-            mon._Z = Z
-        return mon._Z
+    def z_buffer(left):           # room for the rest of a window (or of the run): a chunk ends where one closes
+        return np.zeros((0, 1)) if mon is None else mon.room(n, dt, left)
 
-    Z = z_buffer()
+    Z = z_buffer(steps)
 
     def write_back(k_end):
         ctrl._k = k_end
@@ -392,7 +384,7 @@ def run(plant, controller, reference, opt, X, noise, lost, t, log, progress, che
         elif code == WINDOW:
             k = kk + 1
             ctrl._window_closed()
-            Z = z_buffer()
+            Z = z_buffer(steps - k)
         else:
             write_back(kk)
             tk = float(t[kk])

@@ -477,14 +477,21 @@ class ExcitationMonitor:
             return True
         return False
 
-    def room(self, n: int, dt: float) -> np.ndarray:
-        """The row buffer of the open window, with room for one more sample of ``n`` rows at ``dt``."""
+    def room(self, n: int, dt: float, left: int | None = None) -> np.ndarray:
+        """The row buffer of the open window, with room for one more sample of ``n`` rows at ``dt`` — or, given
+        ``left`` (the samples its run has still to take: the compiled loop fills a window without returning),
+        for the rest of a window at ``dt`` or of the run, whichever is shorter."""
         Z, rows = self._Z, self._counts.item(0)    # called at every compiled step: the count read directly
-        if Z is None or rows + n > Z.shape[0]:
-            # a whole window at this period (a buffer that grows inside a window costs a copy of it within one
-            # step), doubled if the periods shorten; a count that is no integer (Δt = 1e-310) is refused below
-            samples = min(1.25 * self.window / dt + 2.0, 2.0 ** 62 / (n * self.p))
-            cap = n * max(16, int(samples)) if Z is None else max(2 * Z.shape[0], rows + n)
+        if left is None and Z is not None and rows + n <= Z.shape[0]:
+            return Z
+        # the samples a window takes at this period (a count that is no integer, Δt = 1e-310, is refused below)
+        window = min(1.25 * self.window / dt + 2.0, 2.0 ** 62 / (n * self.p))
+        more = 1 if left is None else int(min(window, max(left, 1)))
+        if Z is None or rows + n * more > Z.shape[0]:
+            # a whole window (a buffer that grows inside a window costs a copy of it within one step; the
+            # loop's, no more than its run has left), doubled if the periods shorten
+            first = int(window) if left is None else more
+            cap = n * max(16, first) if Z is None else max(2 * Z.shape[0], rows + n * more)
             self._check_room(cap, n, dt)
             self._Z = np.empty((cap, self.p))
             if Z is not None:
