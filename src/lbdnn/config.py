@@ -33,10 +33,6 @@ DEFAULT_METHODS = ("composite", "tracking", "observer", "pd", "mpc")
 TRUTHS = ("pinocchio", "mujoco")
 
 
-def _positive(prefix, name, value, allow_zero=False):
-    check_number(f"{prefix}{name}", value, allow_zero)
-
-
 @dataclass(frozen=True)
 class Gains:
     """Controller, observer and adaptation gains."""
@@ -126,7 +122,7 @@ class NetworkConfig:
 
         if self.activation not in ACTIVATIONS:
             raise SettingsError(f"{prefix}activation", f"must be one of {sorted(ACTIVATIONS)}, got {self.activation!r}")
-        _positive(prefix, "init_range", self.init_range)
+        check_number(f"{prefix}init_range", self.init_range)
         if self.theta0_file is not None and not Path(self.theta0_file).is_file():
             raise SettingsError(f"{prefix}theta0_file", f"no such file: {self.theta0_file}")
 
@@ -204,13 +200,13 @@ class MetricsConfig:
 
     def validate(self, prefix="metrics.") -> None:
         if self.steady_start is not None:
-            _positive(prefix, "steady_start", self.steady_start, allow_zero=True)
+            check_number(f"{prefix}steady_start", self.steady_start, allow_zero=True)
         if self.test_count < 1:
             raise SettingsError(f"{prefix}test_count", f"must be ≥ 1, got {self.test_count}")
         from .limits import check_count
 
         check_count(f"{prefix}test_count", self.test_count, "test_count", "test points")
-        _positive(prefix, "test_half_width", self.test_half_width)
+        check_number(f"{prefix}test_half_width", self.test_half_width)
         if self.test_points_file is not None and not Path(self.test_points_file).is_file():
             raise SettingsError(f"{prefix}test_points_file", f"no such file: {self.test_points_file}")
 

@@ -46,12 +46,12 @@ import threading
 import time
 import numpy as np
 
-from ..errors import SettingsError
+from ..errors import SettingsError, check_number
 from ..plants.base import Plant
 from ..plants.ops import casadi_ops
 from ..references import Reference
 from .base import Controller
-from .nmpc_settings import NMPCSettings, _finite_positive
+from .nmpc_settings import NMPCSettings
 
 __all__ = ["NMPC", "NMPCSettings"]
 
@@ -93,7 +93,7 @@ class NMPC(Controller):
                  alpha1: float = 5.0):
         super().__init__(plant, reference)
         self.settings = settings = settings if settings is not None else NMPCSettings()
-        _finite_positive("alpha1", alpha1, allow_zero=True)
+        check_number("alpha1", alpha1, allow_zero=True)
         self.alpha1 = float(alpha1)
         self.m = m = plant.m
         self.N = settings.horizon

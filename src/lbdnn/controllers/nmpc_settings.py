@@ -12,10 +12,6 @@ _QPSOLS = ("qrqp", "osqp", "qpoases", "daqp", "hpipm")
 _HESSIANS = ("gauss-newton", "exact")
 
 
-def _finite_positive(name, value, allow_zero=False):
-    check_number(name, value, allow_zero)
-
-
 @dataclass(frozen=True)
 class NMPCSettings:
     """Settings of :class:`NMPC`; defaults are the paper's two-link MPC."""
@@ -64,18 +60,18 @@ class NMPCSettings:
         from ..limits import check_count
 
         check_count("horizon", int(self.horizon), "horizon", "NMPC prediction stages")
-        _finite_positive("dt_model", self.dt_model)
-        _finite_positive("q_e", self.q_e, allow_zero=True)
-        _finite_positive("q_r", self.q_r, allow_zero=True)
-        _finite_positive("r_u", self.r_u)
+        check_number("dt_model", self.dt_model)
+        check_number("q_e", self.q_e, allow_zero=True)
+        check_number("q_r", self.q_r, allow_zero=True)
+        check_number("r_u", self.r_u)
         if isinstance(self.u_max, (tuple, list, np.ndarray)):
             if len(self.u_max) == 0:
                 raise SettingsError("u_max", "must not be empty")
             for v in self.u_max:
-                _finite_positive("u_max", v)
+                check_number("u_max", v)
             object.__setattr__(self, "u_max", tuple(float(v) for v in self.u_max))
         else:
-            _finite_positive("u_max", self.u_max)
+            check_number("u_max", self.u_max)
         if self.solver not in _SOLVERS:
             raise SettingsError("solver", f"must be one of {_SOLVERS}, got {self.solver!r}")
         if self.qpsol not in _QPSOLS:
@@ -83,7 +79,7 @@ class NMPCSettings:
         if self.hessian not in _HESSIANS:
             raise SettingsError("hessian", f"must be one of {_HESSIANS}, got {self.hessian!r}")
         check_integer("max_iter", self.max_iter, 0)
-        _finite_positive("tol", self.tol)
+        check_number("tol", self.tol)
         for name in ("expand", "jit", "warm_start_dual"):
             if not isinstance(getattr(self, name), bool):
                 raise SettingsError(name, f"must be True or False, got {getattr(self, name)!r}")
