@@ -190,10 +190,13 @@ def estimate_memory(settings: dict) -> list[tuple[str, int, str]]:
     width = net["neurons"]
     if any(m in ("composite", "tracking") for m in methods):
         mats = 5 if "composite" in methods else 1
-        rows = 2 * n * (math.ceil(1.25 / float(sim["dt"])) + 2)   # two 1 s windows of √Δt·Φ' rows
         field = "network.neurons" if net["neurons"] >= net["hidden_layers"] else "network.hidden_layers"
-        parts.append((field, mats * p * p * dbl + (8 * n + rows) * p * dbl,
+        parts.append((field, mats * p * p * dbl + 8 * n * p * dbl,
                       f"Γ and the matrices beside it: {mats} × p² doubles with p = {p:,} network parameters"))
+        # the monitor's two buffers of √Δt·Φ' rows: a 1 s window's samples, or the run's if fewer (its room)
+        samples = max(16, min(math.ceil(1.25 / float(sim["dt"])) + 2, steps))
+        parts.append(("sim.dt", 2 * n * samples * p * dbl,
+                      f"the excitation window's two row buffers: {samples:,} samples × {n} × {p:,} doubles"))
     lw = log_width(n)
     field = "sim.duration" if float(sim["dt"]) >= 0.01 else "sim.dt"
     parts.append((field, len(methods) * steps * lw * dbl + steps * 2 * n * dbl,
