@@ -224,21 +224,34 @@ def symv_upper(A, v, out):
 SYMV_UPPER_FROM = 450
 
 
+#: from this n the rank-n update's terms are subtracted in pairs (:func:`update_row`).  One at a time is a
+#: vector operation fewer per pair: the n = 2 pass 2–5 % faster at p = 157–1062 (Zen 3), n = 3 and 6 about
+#: the same; but its chain of n dependent multiply-adds per element made the n = 7 pass 15–25 % slower
+#: (66–73 against 76–91 µs at p = 237), where the pairs' products run side by side
+PAIRED_FROM = 4
+
+
 @kernel
 def update_row(G, Wt, j):
     """Row j of the deferred rank-n update of the storage, ``G ← G − WWᵀ`` (``W`` as stored: scaled by 1/√σ,
     module docstring), in place; returns the row.
 
-    The terms ``W_ij W_iq`` are subtracted two rows of ``W`` at a time, ``G_jq − (W_0j W_0q + W_1j W_1q)
-    − …`` — the order :func:`gamma_pass` takes, and symmetric in (j, q): G stays exactly symmetric.
+    For n < :data:`PAIRED_FROM` the terms ``W_ij W_iq`` are subtracted one at a time, in the order of ``i``
+    (``(G_jq − W_0j W_0q) − W_1j W_1q``: a fused multiply-add each), else two rows of ``W`` at a time,
+    ``G_jq − (W_0j W_0q + W_1j W_1q) − …``, an odd n's last alone — the order every sweep of
+    :func:`gamma_pass` takes, and symmetric in (j, q), since each product is: G stays exactly symmetric.
     """
     n, p = Wt.shape
     row = G[j]
     i = 0
     while i + 1 < n:
         a, b, wa, wb = Wt[i, j], Wt[i + 1, j], Wt[i], Wt[i + 1]
-        for q in range(p):
-            row[q] -= a * wa[q] + b * wb[q]
+        if n < PAIRED_FROM:
+            for q in range(p):
+                row[q] = (row[q] - a * wa[q]) - b * wb[q]
+        else:
+            for q in range(p):
+                row[q] -= a * wa[q] + b * wb[q]
         i += 2
     if i < n:
         a, wa = Wt[i, j], Wt[i]
@@ -391,8 +404,8 @@ def gamma_pass7_one_row(G, Wt, H, y, Kt, Gy, j0, j1, qn):
 
 @kernel
 def gamma_pass3_two_rows(G, Wt, H, y, Kt, Gy, j0, j1, qn):
-    """The pass for n = 3 (a pair of rows of ``W``, then the last alone: :func:`update_row`'s order), two rows
-    of Γ per sweep (8 reductions), an odd last row paired with itself."""
+    """The pass for n = 3 (its terms one at a time: :func:`update_row`'s order), two rows of Γ per sweep (8
+    reductions), an odd last row paired with itself."""
     W0, W1, W2, H0, H1, H2 = Wt[0], Wt[1], Wt[2], H[0], H[1], H[2]
     for j in range(j0, j1, 2):
         k = min(j + 1, j1 - 1)
@@ -402,8 +415,8 @@ def gamma_pass3_two_rows(G, Wt, H, y, Kt, Gy, j0, j1, qn):
         sb0 = sb1 = sb2 = sb3 = 0.0
         for q in range(qn):
             x0, x1, x2 = W0[q], W1[q], W2[q]
-            ga = (ra[q] - (a0 * x0 + a1 * x1)) - a2 * x2
-            gb = (rb[q] - (b0 * x0 + b1 * x1)) - b2 * x2
+            ga = ((ra[q] - a0 * x0) - a1 * x1) - a2 * x2
+            gb = ((rb[q] - b0 * x0) - b1 * x1) - b2 * x2
             ra[q] = ga
             rb[q] = gb
             h0, h1, h2, yy = H0[q], H1[q], H2[q], y[q]
@@ -457,8 +470,8 @@ def gamma_pass2_two_rows(G, Wt, H, y, Kt, Gy, j0, j1, qn):
         sb0 = sb1 = sb2 = 0.0
         for q in range(qn):
             x0, x1 = W0[q], W1[q]
-            ga = ra[q] - (a0 * x0 + a1 * x1)      # symmetric in (j, q): see update_row
-            gb = rb[q] - (b0 * x0 + b1 * x1)
+            ga = (ra[q] - a0 * x0) - a1 * x1      # symmetric in (j, q): see update_row
+            gb = (rb[q] - b0 * x0) - b1 * x1
             ra[q] = ga
             rb[q] = gb
             h0, h1, yy = H0[q], H1[q], y[q]
@@ -487,10 +500,10 @@ def gamma_pass2_four_rows(G, Wt, H, y, Kt, Gy, j0, j1, qn):
         sc0 = sc1 = sc2 = sd0 = sd1 = sd2 = 0.0
         for q in range(qn):
             x0, x1 = W0[q], W1[q]
-            ga = ra[q] - (a0 * x0 + a1 * x1)
-            gb = rb[q] - (b0 * x0 + b1 * x1)
-            gc = rc[q] - (c0 * x0 + c1 * x1)
-            gd = rd[q] - (d0 * x0 + d1 * x1)
+            ga = (ra[q] - a0 * x0) - a1 * x1
+            gb = (rb[q] - b0 * x0) - b1 * x1
+            gc = (rc[q] - c0 * x0) - c1 * x1
+            gd = (rd[q] - d0 * x0) - d1 * x1
             ra[q] = ga
             rb[q] = gb
             rc[q] = gc
@@ -530,7 +543,7 @@ def sweep_rows(G, Wt, H, y, Kt, Gy, j0, j1, qn):
     at p = 221, measured with one more per row), else one (14 reductions spill AVX2's 16 registers: 47–52
     against 58–62 µs at p = 221 on Zen 3) — :data:`WIDE_REGISTERS`; n = 1
     and 3 two rows, n = 7 one.  Γ comes out bit for bit the same from each, the products equal to rounding:
-    the update subtracts the pairs in :func:`update_row`'s order (n = 4 and 5, padded, subtract a zero pair:
+    the update subtracts its terms in :func:`update_row`'s order (n = 4 and 5, padded, subtract a zero pair:
     an exact 0; an odd n's last row is subtracted alone, as there — paired with a zero row it would round
     twice where the compiler fuses one)."""
     n, p = H.shape
