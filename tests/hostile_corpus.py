@@ -266,6 +266,20 @@ CASES = [
          expect=(2,), culprit=["metrics.json"]),
     dict(id="plot-metrics-not-a-run", argv=["plot", "{d}/run", "--out", "{d}/out"], files={"run/metrics.json": "[1, 2]"},
          expect=(2,), culprit=["metrics.json"]),
+    # ---------------------------------------------------------------- the test points and their seed
+    dict(id="metrics-test-seed-negative", argv=RUN + ["{d}/c.toml", "--out", "{d}/out"],
+         files={"c.toml": 'methods = ["pd"]\n[sim]\nduration = 0.2\n[metrics]\ntest_seed = -5\n'}, expect=(2,),
+         culprit=["metrics.test_seed"]),
+    dict(id="metrics-test-half-width-1e308", argv=RUN + ["{d}/c.toml", "--out", "{d}/out"],
+         files={"c.toml": 'methods = ["pd"]\n[sim]\nduration = 0.2\n[metrics]\ntest_half_width = 1e308\n'},
+         expect=(2,), culprit=["metrics.test_half_width"]),
+    dict(id="metrics-test-half-width-1e200", argv=RUN + ["{d}/c.toml", "--out", "{d}/out", "--no-progress"],
+         files={"c.toml": 'methods = ["composite"]\n[sim]\nduration = 0.2\n[metrics]\ntest_half_width = 1e200\n'},
+         expect=(2,), culprit=["test_points", "not finite", "metrics.test_half_width"]),
+    # ---------------------------------------------------------------- a run shorter than its figure's zoom
+    dict(id="run-shorter-than-the-zoom", argv=RUN + ["{d}/c.toml", "--out", "{d}/out", "--no-progress"],
+         files={"c.toml": 'methods = ["pd"]\n[sim]\nduration = 0.02\n'}, expect=(0,), culprit=[],
+         outputs=["metrics.json", "table.md", "figure1.png"]),
     # ---------------------------------------------------------------- runs that fail
     dict(id="divergence-no-warnings", argv=RUN + ["{d}/c.toml", "--out", "{d}/out", "--no-progress"],
          files={"c.toml": 'methods = ["composite", "pd"]\n[sim]\nduration = 0.2\ndivergence_bound = 1e-3\n'},

@@ -667,3 +667,26 @@ def test_a_period_past_the_forgetting_bound_is_k_steps_of_a_kth_of_it(seed, n, k
         np.testing.assert_allclose(one.last_gain_Ht, twin.last_gain_Ht, rtol=1e-12, atol=1e-14)
         assert one.ub_max == twin.ub_max and one.updates == twin.updates
         assert np.linalg.eigvalsh(one.Gamma)[-1] <= one.ub_max * (1 + 1e-12) and one.ub_max <= 2.0   # κ0 at rounding
+
+
+@pytest.mark.parametrize("call, field, message", [
+    (lambda g: setattr(g, "Gamma", np.eye(3)), "Gamma", r"must have shape \(10, 10\), got \(3, 3\)"),
+    (lambda g: setattr(g, "Gamma", np.full((10, 10), np.nan)), "Gamma", "must be finite"),
+    (lambda g: g.update(np.ones((2, 5)), 0.01), "H", r"must have shape \(N, 10\), got \(2, 5\)"),
+    (lambda g: g.update(np.ones((2, 60)), 0.01), "H", r"must have shape \(N, 10\), got \(2, 60\)"),
+    (lambda g: g.update(np.ones(10), 0.01), "H", r"must have shape \(N, 10\), got \(10,\)"),
+    (lambda g: g.update(np.full((2, 10), np.nan), 0.01), "H", "must be finite"),
+    (lambda g: g.update(np.ones((2, 10)), float("nan")), "dt", "must be > 0 and finite, got nan"),
+    (lambda g: g.update(np.ones((2, 10)), -1.0), "dt", "must be > 0 and finite, got -1.0"),
+])
+def test_the_gain_refuses_arrays_its_kernels_would_read_out_of_bounds(call, field, message):
+    """The gain's kernels index Γ and H by p unchecked: a Γ of 3×3 set on a p = 10 gain, then an update,
+    aborted the process (heap corruption); an H of 5 columns was read past its end; a NaN H or dt was
+    "S is not positive definite"."""
+    from lbdnn.adaptation.least_squares import EulerGain
+    from lbdnn.errors import SettingsError
+
+    for gain in (LeastSquaresGain(10, 1.0, 10.0, 2.0, 1e-5, 4.0), EulerGain(10, 1.0, 10.0, 2.0, 1e-5, 4.0)):
+        with pytest.raises(SettingsError, match=rf"^{field}: {message}"):
+            call(gain)
+        assert gain.update(np.full((2, 10), 0.1), 0.01) is not None     # the gain is still whole

@@ -145,6 +145,21 @@ def test_an_unknown_engine_is_a_settings_error():
     (dict(duration=1e9), "duration", r"100,000,000,000 control periods of one run .* exceed the maximum"),
     (dict(divergence_bound=float("nan")), "divergence_bound", "must be > 0 and not NaN, got nan"),
     (dict(test_every=0.0), "test_every", "must be > 0 and finite"),
+    # the feedback schedule, the faults and their seed as a settings file's (they ran silently wrong: a
+    # negative actuator limit flipped u's sign, a probability 1.5 dropped every sample, a NaN interval none)
+    (dict(feedback=[(0.1, 0.3)]), "feedback", "must be a FeedbackSchedule, got list"),
+    (dict(feedback="fb"), "feedback", "must be a FeedbackSchedule, got str"),
+    ("fb-nan", r"feedback\.intervals\[0\]", "must satisfy 0 ≤ start < end"),
+    ("fb-reversed", r"feedback\.intervals\[0\]", "must satisfy 0 ≤ start < end"),
+    ("fb-flat", r"feedback\.intervals\[0\]", r"must be \[start, end\] \(two numbers\), got 0.1"),
+    ("limit", r"faults\.actuator\.limit", "must be > 0"),
+    ("dropout", r"faults\.dropout\.probability", "must satisfy 0 ≤ p < 1, got 1.5"),
+    (dict(faults="none"), "faults", "must be a FaultConfig, got str"),
+    (dict(fault_seed="abc"), "fault_seed", "must be an integer ≥ 0, got str 'abc'"),
+    (dict(fault_seed=-1), "fault_seed", "must be an integer ≥ 0, got int -1"),
+    (dict(fault_scale=np.ones(3)), "fault_scale", r"must have shape \(4,\), got \(3,\)"),
+    (dict(fault_scale=np.full(4, np.nan)), "fault_scale", "must be finite"),
+    (dict(fault_scale=-np.ones(4)), "fault_scale", "must be ≥ 0"),
 ])
 def test_simulation_options_from_python_are_refused_naming_the_field(options, field, message):
     """SimulationOptions built in Python meet the rules of the settings' [sim] table (one function for
@@ -153,10 +168,29 @@ def test_simulation_options_from_python_are_refused_naming_the_field(options, fi
     from lbdnn.controllers import PDController
     from lbdnn.references import TwoLinkReference
 
+    from lbdnn import faults
+    from lbdnn.simulator import FeedbackSchedule
+
+    built = {"fb-nan": dict(feedback=FeedbackSchedule(((float("nan"), 0.3),))),
+             "fb-reversed": dict(feedback=FeedbackSchedule(((0.3, 0.1),))),
+             "fb-flat": dict(feedback=FeedbackSchedule((0.1, 0.3))),
+             "limit": dict(faults=faults.FaultConfig(actuator=faults.Actuator(limit=-1.0))),
+             "dropout": dict(faults=faults.FaultConfig(dropout=faults.Dropout(probability=1.5)))}
+    options = built[options] if isinstance(options, str) else options
     plant = TwoLink()
     with pytest.raises(SettingsError, match=rf"^SimulationOptions\.{field}: {message}"):
         simulate(plant, PDController(plant, TwoLinkReference(), 5.0, 5.0), TwoLinkReference(), [0, 0], [0, 0],
-                 SimulationOptions(**options))
+                 SimulationOptions(**{"duration": 0.5, **options}))
+
+
+def test_simulate_refuses_options_that_are_not_simulation_options():
+    from lbdnn.controllers import PDController
+    from lbdnn.references import TwoLinkReference
+
+    plant = TwoLink()
+    with pytest.raises(SettingsError, match="^options: must be a SimulationOptions, got dict"):
+        simulate(plant, PDController(plant, TwoLinkReference(), 5.0, 5.0), TwoLinkReference(), [0, 0], [0, 0],
+                 {"duration": 0.5})
 
 
 def test_references_trace_and_sample_as_written():

@@ -400,3 +400,21 @@ def test_finish_past_the_forgetting_bound_names_the_failure_as_step_does():
     ctrl.step(0.0, X)
     ctrl.finish(0.05)                                     # 150 · 0.05 = 7.5: eight steps
     assert ctrl.adaptation.gain.updates == 8
+
+
+def test_the_factories_name_their_own_keywords_for_the_monitor():
+    """The excitation monitor's arguments, refused by its constructor, are named as the factories' keywords."""
+    from lbdnn.controllers.feedback import composite_controller, tracking_controller
+    from lbdnn.errors import SettingsError
+    from lbdnn.network import MLP
+
+    cfg = preset("two-link", "paper")
+    plant, ref, net = TwoLink(), TwoLinkReference(), MLP(4, 2, 2, 5)
+    args = _factory_args(cfg)
+    tracking = {k: args[k] for k in ("alpha1", "k_r", "k_theta", "gamma0", "theta_bar", "proj_eps")}
+    for kw, field in ((dict(excitation_threshold="1e-6"), "excitation_threshold"),
+                      (dict(excitation_window=True), "excitation_window")):
+        for make in (lambda: composite_controller(plant, ref, net, np.zeros(net.num_params), **args, **kw),
+                     lambda: tracking_controller(plant, ref, net, np.zeros(net.num_params), **tracking, **kw)):
+            with pytest.raises(SettingsError, match=rf"^{field}: must be a number"):
+                make()

@@ -6,6 +6,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from lbdnn.adaptation import LeastSquaresGain
 from lbdnn.adaptation.diagnostics import EXCITATION_KEYS, ExcitationMonitor, excitation_summary
 from lbdnn.experiments import preset
 from lbdnn.experiments import common, registry, two_link
@@ -317,3 +318,29 @@ def test_the_window_buffer_holds_a_window_and_refuses_what_would_not_fit(monkeyp
         big.room(2, 1e-3)
     monkeypatch.setenv("LBDNN_MEMORY_LIMIT", "10G")
     assert big.room(2, 1e-3).shape == (2504, 20000)
+
+
+@pytest.mark.parametrize("make, field, message", [
+    (lambda: ExcitationMonitor(10, background=False).add(np.ones((2, 5000)), 0.01), "H",
+     r"must have shape \(N, 10\), got \(2, 5000\)"),
+    (lambda: ExcitationMonitor(10, background=False).add(np.ones((2, 3)), 0.01), "H", r"got \(2, 3\)"),
+    (lambda: ExcitationMonitor(10).add(np.ones(10), 0.01), "H", r"got \(10,\)"),
+    (lambda: ExcitationMonitor(10, window=0.05).add(np.ones((2, 10)), 0.0), "dt", "must be > 0 and finite, got 0.0"),
+    (lambda: ExcitationMonitor(10, window=0.05).add(np.ones((2, 10)), float("nan")), "dt", "got nan"),
+    (lambda: ExcitationMonitor(10, window=0.05).add(np.ones((2, 10)), -0.01), "dt", "got -0.01"),
+    (lambda: ExcitationMonitor(0), "p", "must be an integer ≥ 1"),
+    (lambda: ExcitationMonitor(10, window=True), "window", "must be a number, got bool"),
+    (lambda: ExcitationMonitor(10, rel_threshold="1e-6"), "rel_threshold", "must be a number, got str"),
+    (lambda: ExcitationMonitor(10, rel_threshold=2.0), "rel_threshold", r"must be in \(0, 1\)"),
+    (lambda: ExcitationMonitor(10, gain=LeastSquaresGain(5, 1.0, 10.0, 2.0, 1e-5, 4.0)), "gain",
+     "is a gain of p = 5 parameters; the monitor is for p = 10"),
+])
+def test_the_monitor_refuses_what_its_kernels_would_read_or_write_out_of_bounds(make, field, message):
+    """An H of 5,000 columns for p = 10 was written past the window's buffer (heap corruption, the process
+    aborted); a narrower one left garbage rows; dt = 0 was a ZeroDivisionError, NaN "cannot convert float
+    NaN to integer", a negative one NaN rows; a gain of another p gave NaN values silently."""
+    from lbdnn.errors import SettingsError
+
+    with pytest.raises(SettingsError, match=rf"^{field}: .*{message}"):
+        make()
+

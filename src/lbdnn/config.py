@@ -22,7 +22,7 @@ from pathlib import Path
 
 from .architectures import NETWORKS, unknown_network
 from .controllers.nmpc_settings import NMPCSettings
-from .errors import SettingsError, check_number
+from .errors import SettingsError, check_integer, check_number
 from .registries import did_you_mean
 from .faults import FaultConfig
 from .plants.mujoco_engine import MujocoOptions
@@ -207,6 +207,10 @@ class MetricsConfig:
 
         check_count(f"{prefix}test_count", self.test_count, "test_count", "test points")
         check_number(f"{prefix}test_half_width", self.test_half_width)
+        if not math.isfinite(2.0 * self.test_half_width):       # U(−w, w) draws from a range of 2w
+            raise SettingsError(f"{prefix}test_half_width", f"must be below 8.9e307 (the range 2w must be finite), got "
+                                f"{self.test_half_width!r}")
+        check_integer(f"{prefix}test_seed", self.test_seed, 0)
         if self.test_points_file is not None and not Path(self.test_points_file).is_file():
             raise SettingsError(f"{prefix}test_points_file", f"no such file: {self.test_points_file}")
 

@@ -78,3 +78,22 @@ def check_integer(field: str, value, minimum: int) -> int:
     if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < minimum:
         raise SettingsError(field, f"must be an integer ≥ {minimum}, got {type(value).__name__} {value!r}")
     return int(value)
+
+
+def check_array(field: str, value, shape: tuple, finite: bool = True) -> np.ndarray | None:
+    """``value`` (``None`` passes) as a C-contiguous float array of ``shape`` (``None``: any length ≥ 1), finite
+    where ``finite`` — or a :class:`SettingsError` naming ``field``: the rule for every array an API takes
+    (the compiled kernels do not check their indices)."""
+    if value is None:
+        return None
+    want = "(" + ", ".join("N" if d is None else str(d) for d in shape) + (",)" if len(shape) == 1 else ")")
+    try:
+        a = np.ascontiguousarray(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise SettingsError(field, f"must be an array of shape {want} of numbers: {exc}") from None
+    if a.ndim != len(shape) or any(d is not None and d != e for d, e in zip(shape, a.shape)) or a.size == 0:
+        raise SettingsError(field, f"must have shape {want}, got {a.shape}")
+    if finite and not np.all(np.isfinite(a)):
+        bad = np.argwhere(~np.isfinite(a))[0]
+        raise SettingsError(field, f"must be finite, got {a[tuple(bad)]} at index {tuple(int(i) for i in bad)}")
+    return a

@@ -31,6 +31,7 @@ does not change the noise realization, and every method of a run sees the same f
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass, field, fields
 
 import numpy as np
@@ -46,12 +47,19 @@ def _finite_nonneg(prefix: str, name: str, value: float, allow_inf: bool = False
         raise SettingsError(f"{prefix}{name}", f"must be ≥ 0{'' if allow_inf else ' and finite'}, got {value!r}")
 
 
-def _intervals(prefix: str, name: str, intervals) -> None:
+def check_intervals(prefix: str, name: str, intervals) -> None:
+    """Intervals ``[start, end)`` (s): pairs of finite numbers, ``0 ≤ start < end``, ordered and disjoint — or a
+    :class:`SettingsError` naming ``prefix + name`` and the interval."""
+    if not isinstance(intervals, (tuple, list)):
+        raise SettingsError(f"{prefix}{name}", f"must be a sequence of [start, end] pairs, got {intervals!r}")
     last = -math.inf
     for i, iv in enumerate(intervals):
-        if len(iv) != 2:
-            raise SettingsError(f"{prefix}{name}[{i}]", f"must be [start, end], got {list(iv)}")
-        a, b = iv
+        ok = isinstance(iv, (tuple, list, np.ndarray)) and len(iv) == 2
+        if ok:
+            a, b = iv
+            ok = all(isinstance(v, numbers.Real) and not isinstance(v, bool) for v in (a, b))
+        if not ok:
+            raise SettingsError(f"{prefix}{name}[{i}]", f"must be [start, end] (two numbers), got {iv!r}")
         if not (math.isfinite(a) and math.isfinite(b) and 0 <= a < b):
             raise SettingsError(f"{prefix}{name}[{i}]", f"must satisfy 0 ≤ start < end (finite), got [{a}, {b}]")
         if a < last:
@@ -74,7 +82,7 @@ class Dropout:
     def validate(self, prefix: str = "faults.dropout.") -> None:
         if not (0.0 <= self.probability < 1.0):
             raise SettingsError(f"{prefix}probability", f"must satisfy 0 ≤ p < 1, got {self.probability!r}")
-        _intervals(prefix, "intervals", self.intervals)
+        check_intervals(prefix, "intervals", self.intervals)
         if self.mode not in DROPOUT_MODES:
             raise SettingsError(f"{prefix}mode", f"must be one of {list(DROPOUT_MODES)}, got {self.mode!r}")
 

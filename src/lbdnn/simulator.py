@@ -39,8 +39,8 @@ from threadpoolctl import threadpool_limits
 
 from . import limits, loop
 from .controllers.base import Controller
-from .errors import DivergenceError, LbdnnError, SettingsError, check_integer, check_number
-from .faults import FaultConfig, FaultInjector
+from .errors import DivergenceError, LbdnnError, SettingsError, check_array, check_integer, check_number
+from .faults import FaultConfig, FaultInjector, check_intervals
 from .integrate import rk4
 from .plants.base import Plant
 from .plants.compiled_model import drift_trace
@@ -117,8 +117,18 @@ class SimulationOptions:
     def validate(self, prefix: str = "SimulationOptions.") -> int:
         """Refuse timing a run cannot have, naming the field as ``prefix`` + its name; returns the number of
         control periods.  :func:`simulate` calls it before any work (``engine`` and ``integrator`` are checked
-        where they are chosen)."""
-        return check_timing(prefix, self.duration, self.dt, self.substeps, self.divergence_bound, self.test_every)
+        where they are chosen), and the feedback schedule, the faults and their seed as a settings file's are."""
+        steps = check_timing(prefix, self.duration, self.dt, self.substeps, self.divergence_bound, self.test_every)
+        if not isinstance(self.feedback, FeedbackSchedule):
+            raise SettingsError(f"{prefix}feedback", f"must be a FeedbackSchedule, got {type(self.feedback).__name__}")
+        check_intervals(f"{prefix}feedback.", "intervals", self.feedback.intervals)
+        if not isinstance(self.faults, FaultConfig):
+            raise SettingsError(f"{prefix}faults", f"must be a FaultConfig, got {type(self.faults).__name__}")
+        self.faults.validate(f"{prefix}faults.")
+        seed = self.fault_seed
+        if not (seed is None or isinstance(seed, np.random.SeedSequence)):
+            check_integer(f"{prefix}fault_seed", seed, 0)
+        return steps
 
 
 def check_timing(prefix: str, duration, dt, substeps, divergence_bound, test_every) -> int:
@@ -137,24 +147,6 @@ def check_timing(prefix: str, duration, dt, substeps, divergence_bound, test_eve
     check_number(f"{prefix}divergence_bound", divergence_bound, allow_inf=True)    # inf: never stopped
     check_number(f"{prefix}test_every", test_every)
     return int(round(steps))
-
-
-def _checked_array(field: str, value, shape: tuple, finite: bool = True) -> np.ndarray | None:
-    """``value`` (``None`` passes) as a float array of ``shape`` (``None``: any length ≥ 1), finite where
-    ``finite`` — or a :class:`SettingsError` naming ``field``."""
-    if value is None:
-        return None
-    want = "(" + ", ".join("N" if d is None else str(d) for d in shape) + ")"
-    try:
-        a = np.asarray(value, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise SettingsError(field, f"must be an array of shape {want} of numbers: {exc}") from None
-    if a.ndim != len(shape) or any(d is not None and d != e for d, e in zip(shape, a.shape)) or a.size == 0:
-        raise SettingsError(field, f"must have shape {want}, got {a.shape}")
-    if finite and not np.all(np.isfinite(a)):
-        bad = np.argwhere(~np.isfinite(a))[0]
-        raise SettingsError(field, f"must be finite, got {a[tuple(bad)]} at index {tuple(int(i) for i in bad)}")
-    return a
 
 
 def _rk4(plant: Plant, X: np.ndarray, u: np.ndarray, h: float, steps: int, fg0=None) -> np.ndarray:
@@ -198,9 +190,15 @@ def simulate(plant: Plant, controller: Controller, reference: Reference, x0, xd0
     Options, noise and test points of the wrong shape or kind are refused with a :class:`SettingsError`
     naming the argument, before any work.
     """
-    opt = options or SimulationOptions()
+    opt = SimulationOptions() if options is None else options
+    if not isinstance(opt, SimulationOptions):
+        raise SettingsError("options", f"must be a SimulationOptions, got {type(opt).__name__}")
     n, m = plant.n, plant.m
     steps = opt.validate()
+    if opt.fault_scale is not None:       # each measurement entry's noise std: the unit of spikes in "std"
+        scale = check_array("SimulationOptions.fault_scale", opt.fault_scale, (2 * n,))
+        if np.any(scale < 0):
+            raise SettingsError("SimulationOptions.fault_scale", f"must be ≥ 0 (standard deviations), got {scale.tolist()}")
     width = limits.log_width(n)
     limits.check_allocation([("SimulationOptions.duration" if opt.dt >= 0.01 else "SimulationOptions.dt",
                               steps * width * 8, f"the log: {steps:,} steps × {width} values")])
@@ -211,8 +209,8 @@ def simulate(plant: Plant, controller: Controller, reference: Reference, x0, xd0
     if not np.all(np.isfinite(X)):
         raise SettingsError("x0", f"initial state must be finite, got {X.tolist()}")
     # noise may hold NaN or inf: a sensor that reads them (the controller refuses or, nan_is_lost, drops them)
-    noise = _checked_array("noise", noise, (steps, 2 * n), finite=False)
-    test_points = _checked_array("test_points", test_points, (None, 2 * n))
+    noise = check_array("noise", noise, (steps, 2 * n), finite=False)
+    test_points = check_array("test_points", test_points, (None, 2 * n))
     faults = opt.faults
     inj = FaultInjector(faults, plant, steps, dt, seed=opt.fault_seed, scale=opt.fault_scale) if faults.active else None
     t = np.arange(steps) * dt
@@ -353,6 +351,12 @@ class _Log:
         self.points = test_points
         self.has_net = controller.model_estimate(np.zeros(2 * n)) is not None
         self.f_test = plant.f_batch(test_points) if (test_points is not None and self.has_net) else None
+        if self.f_test is not None and not np.all(np.isfinite(self.f_test)):
+            i = int(np.argwhere(~np.all(np.isfinite(self.f_test), axis=1))[0, 0])
+            raise SettingsError("test_points", f"the plant's f is not finite at test point {i} "
+                                f"({np.array2string(test_points[i], precision=3)}): the test-set error would be "
+                                "inf or NaN; keep the points where the model is finite (settings: "
+                                "metrics.test_half_width or metrics.test_points_file)")
         self.f_test_plant = plant
 
     def record(self, k, tk, X, u, f, is_lost, P, reference):

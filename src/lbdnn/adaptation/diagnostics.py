@@ -47,6 +47,7 @@ import time
 
 import numpy as np
 
+from ..errors import SettingsError, check_array, check_integer, check_number
 from ..jit import borrowed, kernel
 from ..limits import available_memory, format_bytes
 from ..watch import slot
@@ -383,13 +384,13 @@ class ExcitationMonitor:
 
     def __init__(self, p: int, window: float = 1.0, rel_threshold: float = DEFAULT_REL_THRESHOLD, gain=None,
                  background: bool = True, gamma_exact: bool = False):
-        if not (isinstance(window, (int, float)) and math.isfinite(window) and window > 0):
-            raise ValueError(f"excitation window must be a positive number of seconds, got {window!r}")
-        if not (0 < rel_threshold < 1):
-            raise ValueError(f"rel_threshold must be in (0, 1), got {rel_threshold!r}")
-        self.p = int(p)
-        self.window = float(window)
-        self.rel_threshold = float(rel_threshold)
+        self.p = check_integer("p", p, 1)
+        self.window = check_number("window", window)          # seconds
+        self.rel_threshold = check_number("rel_threshold", rel_threshold)
+        if not self.rel_threshold < 1:
+            raise SettingsError("rel_threshold", f"must be in (0, 1), got {rel_threshold!r}")
+        if gain is not None and getattr(gain, "p", self.p) != self.p:
+            raise SettingsError("gain", f"is a gain of p = {gain.p} parameters; the monitor is for p = {self.p}")
         self.gain = gain
         self.background = bool(background)
         self.gamma_exact = bool(gamma_exact)
@@ -470,8 +471,10 @@ class ExcitationMonitor:
         ``W = Σ dt HᵀH = ZᵀZ`` with ``Z`` the stacked rows ``√dt · H``: the step only stores those
         ``n`` rows (O(n p)); the products are formed once per window (:func:`window_tridiagonal`).
         """
-        self._rows, self._elapsed, full = window_add(self.room(H.shape[0], dt), self._rows, self._elapsed,
-                                                     np.ascontiguousarray(H, dtype=float), float(dt), self.window)
+        H = check_array("H", H, (None, self.p), finite=False)   # non-finite rows give NaN values, never raise
+        dt = check_number("dt", dt)
+        self._rows, self._elapsed, full = window_add(self.room(H.shape[0], dt), self._rows, self._elapsed, H, dt,
+                                                     self.window)
         if full:
             self._close()
             return True

@@ -59,7 +59,7 @@ import math
 
 import numpy as np
 
-from ..errors import SettingsError
+from ..errors import SettingsError, check_array, check_number
 from ..jit import borrowed, compile_features, eager, kernel, scratch
 from ..watch import watched
 from .tridiagonal import reflect_back, tridiagonal_eigenvector, tridiagonal_extremes, tridiagonalize
@@ -1177,7 +1177,8 @@ class LeastSquaresGain:
 
     @Gamma.setter
     def Gamma(self, value) -> None:
-        self._G = np.array(value, dtype=float, order="C")
+        # a copy of (p, p) finite numbers: the kernels index Γ by p unchecked
+        self._G = check_array("Gamma", value, (self.p, self.p)).copy()
         self.state[0]["deferred"] = 0
         self.state[0]["scale"] = 1.0
 
@@ -1196,9 +1197,9 @@ class LeastSquaresGain:
     del _field
 
     def reset(self) -> None:
-        self.Gamma = self.Gamma0
         ev = gamma0_extremes(self.Gamma0 if self._scalar0 is None else self._scalar0, self.lambda_min, self.kappa0,
-                             self.lambda_max)
+                             self.lambda_max)             # Γ(0) checked first, named as the settings name it
+        self.Gamma = self.Gamma0
         st = self.state[0]
         st["ub_max"] = float(ev[-1])
         st["ub_inv"] = float(1.0 / ev[0])
@@ -1244,9 +1245,14 @@ class LeastSquaresGain:
 
     def update(self, H: np.ndarray, dt: float) -> bool:
         """Advance Γ over ``dt`` with regressor ``H = Φ'`` (n×p). Returns True if applied."""
-        H = np.ascontiguousarray(H, dtype=float)
+        H, dt = self._step_args(H, dt)
         step = gain_step if self.fast else eager(gain_step)
-        return bool(step(self._G, H, self._y0, float(dt), *self.kernel_args(H.shape[0])))
+        return bool(step(self._G, H, self._y0, dt, *self.kernel_args(H.shape[0])))
+
+    def _step_args(self, H, dt) -> tuple[np.ndarray, float]:
+        """``H`` and ``dt`` of :meth:`update` checked: the kernels index ``H`` by p unchecked."""
+        H = check_array("H", H, (None, self.p))
+        return H, check_number("dt", dt)
 
     def exact_eigenvalues(self) -> np.ndarray:
         """All eigenvalues of Γ, ascending, computed exactly (``eigvalsh``, O(p³)).
@@ -1343,9 +1349,9 @@ class EulerGain(LeastSquaresGain):
 
     def update(self, H: np.ndarray, dt: float) -> float:
         """One Euler step of Γ over ``dt`` with regressor ``H = Φ'`` (n×p); returns λ_min of the new Γ."""
-        H = np.ascontiguousarray(H, dtype=float)
+        H, dt = self._step_args(H, dt)
         step = euler_gain_step if self.fast else eager(euler_gain_step)
-        return float(step(self._G, H, float(dt), *self.kernel_args(H.shape[0])))
+        return float(step(self._G, H, dt, *self.kernel_args(H.shape[0])))
 
     def exact_eigenvalues(self) -> np.ndarray:
         """All eigenvalues of Γ, ascending: those the last step computed (no extra work)."""

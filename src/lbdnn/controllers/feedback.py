@@ -658,9 +658,8 @@ def composite_controller(plant, reference, network, theta0, *, alpha1, alpha2, a
     gain = gain_cls(network.num_params, gamma0, beta0, kappa0, gamma_min, gamma_max)
     adapt = law_cls(theta0, gain, alpha3, k_theta, BallProjection(theta_bar, proj_eps))
     obs = StateDerivativeObserver(plant.n, alpha1, alpha2, k_f, observer_timing)
-    mon = None if excitation_window is None else ExcitationMonitor(
-        network.num_params, excitation_window, excitation_threshold, gain=gain if excitation_gamma else None,
-        background=excitation_background, gamma_exact=excitation_gamma_exact)
+    mon = _monitor(network.num_params, excitation_window, excitation_threshold, gain=gain if excitation_gamma else None,
+                   background=excitation_background, gamma_exact=excitation_gamma_exact)
     return LbDNNController(plant, reference, network, adapt, alpha1, k_r, observer=obs, method="composite",
                            excitation=mon)
 
@@ -682,11 +681,23 @@ def tracking_controller(plant, reference, network, theta0, *, alpha1, k_r, k_the
     check_gains(alpha1=alpha1, k_r=k_r, k_theta=k_theta, gamma0=gamma0, theta_bar=theta_bar, proj_eps=proj_eps)
     adapt = TrackingAdaptation(check_theta0(theta0, network.num_params, theta_bar), gamma0, k_theta,
                                BallProjection(theta_bar, proj_eps))
-    mon = None if excitation_window is None else ExcitationMonitor(network.num_params, excitation_window,
-                                                                   excitation_threshold,
-                                                                   background=excitation_background)
+    mon = _monitor(network.num_params, excitation_window, excitation_threshold, background=excitation_background)
     return LbDNNController(plant, reference, network, adapt, alpha1, k_r, observer=None, method="tracking",
                            excitation=mon)
+
+
+def _monitor(p, window, threshold, **options) -> ExcitationMonitor | None:
+    """The factories' excitation monitor (``window = None``: none), its arguments' errors named as the factories'
+    keywords."""
+    if window is None:
+        return None
+    try:
+        return ExcitationMonitor(p, window, threshold, **options)
+    except SettingsError as exc:
+        name = {"window": "excitation_window", "rel_threshold": "excitation_threshold"}.get(exc.field)
+        if name is None:
+            raise
+        raise SettingsError(name, str(exc).split(": ", 1)[1]) from None
 
 
 #: The former name of :class:`PDController` (kept so that code written against it runs unchanged).

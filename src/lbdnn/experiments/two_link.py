@@ -166,7 +166,8 @@ def figures(cfg: ExperimentConfig, results: dict, out: Path, *, title: str | Non
     a_ez.grid(alpha=0.3, which="both", lw=0.4)
 
     # (e) ‖u‖ zoomed, one strip per method (same y axis), the chattering measured
-    top = max([norms[m][1][(ok[m].t >= zoom[0]) & (ok[m].t <= zoom[1])].max() for m in ok] or [1.0])
+    top = max([np.max(norms[m][1][(ok[m].t >= zoom[0]) & (ok[m].t <= zoom[1])], initial=0.0) for m in ok] or [1.0])
+    top = top if top > 0 else 1.0         # (a run shorter than the zoom's samples: an empty strip)
     for ax, m in zip(a_us, reversed(list(ok))):
         r = ok[m]
         w = (r.t >= zoom[0]) & (r.t <= zoom[1])
