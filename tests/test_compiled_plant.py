@@ -357,3 +357,37 @@ def test_simulate_refuses_a_log_that_would_not_fit_in_memory(monkeypatch):
                                             r"\(mostly the log: 5,000,000 steps × 36 values\), more than the 100 MiB"):
         simulate(plant, PDController(plant, ref, 5.0, 5.0), ref, [0.1, 0.0], [0.0, 0.0],
                  SimulationOptions(duration=50_000.0))
+
+
+def test_simulate_refuses_a_reference_of_another_n_strings_and_complex_noise():
+    """A six-dimensional reference against a two-link plant ran and logged x_ref of shape (N, 6); string
+    initial states and complex noise gave numpy's errors or a ComplexWarning."""
+    from lbdnn.controllers import PDController
+    from lbdnn.references import HelixReference, TwoLinkReference
+
+    plant, ref = TwoLink(), TwoLinkReference()
+    pd = PDController(plant, ref, 5.0, 5.0)
+    opt = SimulationOptions(duration=0.5)
+    for args, kw, field, message in (
+            ((HelixReference(), [1, -1], [0, 0]), {}, "reference", "has n = 6 but the plant has n = 2"),
+            ((ref, ["a", "b"], [0, 0]), {}, "x0", "must be numbers"),
+            ((ref, [1, -1], [0, 0]), dict(noise=np.zeros((50, 4), complex)), "noise", "must be real numbers")):
+        with pytest.raises(SettingsError, match=rf"^{field}: .*{message}"):
+            simulate(plant, pd, args[0], args[1], args[2], opt, **kw)
+
+
+def test_an_integrator_returning_another_shape_is_named():
+    from lbdnn.controllers import PDController
+    from lbdnn.references import TwoLinkReference
+
+    class Bad:
+        def advance(self, plant, X, u, dt, fg):
+            return np.zeros(3)
+
+        def reset(self):
+            pass
+
+    plant, ref = TwoLink(), TwoLinkReference()
+    with pytest.raises(SettingsError, match=r"^integrator: Bad\.advance returned \(3,\), not the state"):
+        simulate(plant, PDController(plant, ref, 5.0, 5.0), ref, [1, -1], [0, 0],
+                 SimulationOptions(duration=0.5, integrator=Bad()))

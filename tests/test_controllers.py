@@ -418,3 +418,40 @@ def test_the_factories_name_their_own_keywords_for_the_monitor():
                      lambda: tracking_controller(plant, ref, net, np.zeros(net.num_params), **tracking, **kw)):
             with pytest.raises(SettingsError, match=rf"^{field}: must be a number"):
                 make()
+
+
+def test_steps_and_finish_after_finish_are_refused_until_reset():
+    """finish(t) advances the states to t: a step at or before t went back in time silently, as did a second
+    finish at the same t; a later step, or a later finish, is fine, and reset() starts again."""
+    from lbdnn.errors import MeasurementError
+
+    cfg = preset("two-link", "paper")
+    plant, ref = TwoLink(), TwoLinkReference()
+    y = np.array([0.2, -0.1, 0.0, 0.1])
+    for method in ("composite", "pd"):
+        ctrl = common.build_controller(cfg, method, plant, ref)
+        ctrl.step(0.0, y)
+        ctrl.finish(0.01)
+        with pytest.raises(MeasurementError, match=r"finish: t = 0.01 must come after the last finish"):
+            ctrl.finish(0.01)
+        for t in (0.005, 0.01):
+            with pytest.raises(MeasurementError, match=r"does not come after finish\(t = 0.01\)"):
+                ctrl.step(t, y)
+        assert ctrl.step(0.02, y) is not None
+        ctrl.finish(0.03)
+        ctrl.reset()
+        assert ctrl.step(0.0, y) is not None
+
+
+def test_controllers_refuse_what_is_not_a_plant_or_a_reference_and_complex_theta0():
+    from lbdnn.controllers.feedback import check_theta0
+    from lbdnn.errors import SettingsError
+
+    with pytest.raises(SettingsError, match=r"^plant: must be a Plant \(with n, m, g\), got str"):
+        PDController("TwoLink", TwoLinkReference(), 5.0, 5.0)
+    with pytest.raises(SettingsError, match=r"^reference: must be a Reference \(with n, at\), got NoneType"):
+        PDController(TwoLink(), None, 5.0, 5.0)
+    with pytest.raises(SettingsError, match=r"^theta0: must be real numbers, got a complex array"):
+        check_theta0(np.zeros(5, complex), 5, 10.0)
+    with pytest.raises(SettingsError, match=r"^theta_bar: must exceed ‖θ̂\(0\)‖ = 2.236e\+300"):
+        check_theta0(np.full(5, 1e300), 5, 10.0)        # its norm without an overflow (warning)

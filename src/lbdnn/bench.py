@@ -470,12 +470,17 @@ def run_bench(json_path: str | None = None, quick: bool = False, cases: str | No
     ``json_path`` if given; ``quick`` runs a few iterations only (checks the command, not the timings)."""
     selected = CASES
     if cases:
-        want = {w.strip().replace("-", " ") for w in cases.split(",") if w.strip()}
-        selected = tuple(c for c in CASES if c.name.replace("-", " ") in want)
-        if not selected:
-            from .errors import SettingsError
+        from .errors import SettingsError
 
-            raise SettingsError("--cases", f"none of {sorted(want)} is a case")
+        want = {w.strip().replace("-", " ") for w in cases.split(",") if w.strip()}
+        names = {c.name.replace("-", " ") for c in CASES}
+        unknown = sorted(want - names)
+        if unknown or not want:       # a typo among good names ran the rest silently
+            what = (f"{', '.join(unknown)} {'is not a case' if len(unknown) == 1 else 'are not cases'}" if unknown
+                    else f"{cases!r} names no case")
+            raise SettingsError("--cases", f"{what}; the cases: "
+                                f"{', '.join(sorted(c.name.replace(' ', '-') for c in CASES))}")
+        selected = tuple(c for c in CASES if c.name.replace("-", " ") in want)
     quick = bool(quick)
     if json_path:   # before the benchmark, not after it: a bad path wastes no minute of timing
         from .io import check_output_file

@@ -88,8 +88,13 @@ def check_array(field: str, value, shape: tuple, finite: bool = True) -> np.ndar
         return None
     want = "(" + ", ".join("N" if d is None else str(d) for d in shape) + (",)" if len(shape) == 1 else ")")
     try:
-        a = np.ascontiguousarray(value, dtype=float)
+        a = np.asarray(value)
+        if np.iscomplexobj(a):        # (float() of a complex array drops the imaginary parts, with a warning)
+            raise SettingsError(field, f"must be real numbers, got a complex array of shape {a.shape}")
+        a = np.ascontiguousarray(a, dtype=float)
     except (TypeError, ValueError) as exc:
+        if isinstance(exc, SettingsError):
+            raise
         raise SettingsError(field, f"must be an array of shape {want} of numbers: {exc}") from None
     if a.ndim != len(shape) or any(d is not None and d != e for d, e in zip(shape, a.shape)) or a.size == 0:
         raise SettingsError(field, f"must have shape {want}, got {a.shape}")

@@ -82,6 +82,11 @@ def shade(ax, intervals, label: bool = False) -> None:
         ax.axvspan(a, b, color="0.87", zorder=0, lw=0, label="feedback denied" if (label and i == 0) else None)
 
 
+#: below this an axis' range is singular to matplotlib (``transforms.nonsingular``: ~2e-287), which warns and
+#: widens it: such a range is drawn as [0, 1] instead
+SMALLEST_RANGE = 1e-280
+
+
 def fit_ylim(ax, arrays, yscale: str, pad: float = 1.25) -> None:
     """y limits that hold the data and no empty decades: the 0.5th percentile to the maximum (log), or 0 to
     the maximum (linear), of every array in ``arrays``."""
@@ -93,13 +98,15 @@ def fit_ylim(ax, arrays, yscale: str, pad: float = 1.25) -> None:
         return
     top = float(vals.max())
     if yscale == "log":
-        pos = vals[vals > 0]
+        pos = vals[vals > SMALLEST_RANGE]
         if not pos.size:
             return
         ax.set_yscale("log")
         ax.set_ylim(float(np.percentile(pos, 0.5)) / pad, top * pad)
     else:
-        ax.set_ylim(min(0.0, float(vals.min())), top * (1 + (pad - 1) / 2) if top > 0 else 1.0)
+        low = min(0.0, float(vals.min()))
+        high = top * (1 + (pad - 1) / 2) if top > 0 else 1.0
+        ax.set_ylim(*((low, high) if high - low > SMALLEST_RANGE else (0.0, 1.0)))
 
 
 def plain_log_labels(ax) -> None:

@@ -203,7 +203,12 @@ def simulate(plant: Plant, controller: Controller, reference: Reference, x0, xd0
     limits.check_allocation([("SimulationOptions.duration" if opt.dt >= 0.01 else "SimulationOptions.dt",
                               steps * width * 8, f"the log: {steps:,} steps × {width} values")])
     dt = opt.dt
-    X = np.concatenate((np.asarray(x0, dtype=float).ravel(), np.asarray(xd0, dtype=float).ravel()))
+    if getattr(reference, "n", n) != n:
+        raise SettingsError("reference", f"has n = {reference.n} but the plant has n = {n}")
+    try:
+        X = np.concatenate((np.asarray(x0, dtype=float).ravel(), np.asarray(xd0, dtype=float).ravel()))
+    except (TypeError, ValueError) as exc:
+        raise SettingsError("x0", f"the initial state [x0, xd0] must be numbers: {exc}") from None
     if X.shape != (2 * n,):
         raise SettingsError("x0", f"initial state [x0, xd0] must have 2n = {2 * n} entries, got {X.shape}")
     if not np.all(np.isfinite(X)):
@@ -390,7 +395,11 @@ def _integrator(opt: SimulationOptions, inj, dt: float):
     engine = _engine(opt, inj)
     if engine is not None:
         def advance(P, X, u, f, g):
-            return np.asarray(engine.advance(P, X, u, dt, (f, g)), dtype=float).reshape(X.size)
+            out = np.asarray(engine.advance(P, X, u, dt, (f, g)), dtype=float)
+            if out.size != X.size:
+                raise SettingsError("integrator", f"{type(engine).__name__}.advance returned {out.shape}, not the "
+                                    f"state [x, ẋ] of {X.size} entries")
+            return out.reshape(X.size)
     elif opt.integrator == "euler":
         def advance(P, X, u, f, g):
             n = X.size // 2

@@ -14,7 +14,7 @@ from abc import ABC, abstractmethod
 
 import numpy as np
 
-from ..errors import ControllerError, LbdnnError, MeasurementError, SingularInputMatrixError  # noqa: F401
+from ..errors import ControllerError, LbdnnError, MeasurementError, SettingsError, SingularInputMatrixError  # noqa: F401
 from ..jit import entry_point, kernel, scratch
 from ..plants.base import Plant
 from ..references import Reference
@@ -151,6 +151,10 @@ class Controller(ABC):
     has_model: bool = False
 
     def __init__(self, plant: Plant, reference: Reference):
+        for what, obj, needs, kind in (("plant", plant, ("n", "m", "g"), "Plant"), ("reference", reference, ("n", "at"),
+                                                                                    "Reference")):
+            if not all(hasattr(obj, a) for a in needs):
+                raise SettingsError(what, f"must be a {kind} (with {', '.join(needs)}), got {type(obj).__name__} {obj!r:.60}")
         if reference.n != plant.n:
             raise ValueError(f"reference has n = {reference.n} but the plant has n = {plant.n}")
         # g and the reference are evaluated every step: through their traced functions where they trace
@@ -158,11 +162,13 @@ class Controller(ABC):
         self.reference = reference.compile() if isinstance(reference, Reference) else reference
         self.n = plant.n
         self._t_prev: float | None = None
+        self._t_end: float | None = None     # the time finish() brought the states to
         self._k = 0
 
     def reset(self) -> None:
         """Return to the initial internal state."""
         self._t_prev = None
+        self._t_end = None
         self._k = 0
 
     def _time(self, t) -> float:
@@ -208,11 +214,15 @@ class Controller(ABC):
 
     #: treat a measurement containing NaN as a lost-feedback sample instead of an error.
     nan_is_lost: bool = False
+    _t_end: float | None = None   # (class default: a controller pickled before finish() kept it)
 
     def step(self, t: float, measurement) -> np.ndarray:
         """Control input ``u(t)`` (shape ``(m,)``) at time ``t`` for the ``measurement`` ``[x, ẋ]`` (length ``2n``),
         or ``None`` when feedback is lost at this sample."""
         t = self._time(t)
+        if self._t_end is not None and not t > self._t_end:
+            raise MeasurementError(f"step {self._k}: t = {t!r} does not come after finish(t = {self._t_end!r}), which "
+                                   "advanced the states to that time (reset() starts a run again)")
         meas = self._validate(t, measurement)
         t_prev = self._t_prev
         dt = None if t_prev is None else t - t_prev
@@ -292,6 +302,8 @@ class Controller(ABC):
             return
         if not (np.isfinite(t) and t > self._t_prev):
             raise MeasurementError(f"finish: t = {t!r} must come after the last step, t = {self._t_prev!r}")
+        if self._t_end is not None and not t > self._t_end:
+            raise MeasurementError(f"finish: t = {t!r} must come after the last finish(t = {self._t_end!r})")
         dt = t - self._t_prev
         try:
             self._catch_up(dt)
@@ -299,6 +311,7 @@ class Controller(ABC):
             raise
         except STEP_FAILURES as exc:      # the contract of step(): only lbdnn errors escape
             raise self._failure(t, dt, exc) from exc
+        self._t_end = t
 
     def model_estimate(self, X: np.ndarray) -> np.ndarray | None:
         """The controller's current estimate of ``f`` at ``X = [x, ẋ]`` (``None`` if it has no model)."""

@@ -17,7 +17,7 @@ from ..adaptation import (BallProjection, CompositeAdaptation, LeastSquaresGain,
 from ..adaptation.composite import EulerCompositeAdaptation
 from ..adaptation.diagnostics import ExcitationMonitor
 from ..adaptation.least_squares import GAIN_STATE, EulerGain, gamma0_extremes, matvec
-from ..errors import ControllerError, DivergenceError, LbdnnError, SettingsError, check_number
+from ..errors import ControllerError, DivergenceError, LbdnnError, SettingsError, check_array, check_number
 from ..jit import entry_point
 from ..network import MLP, Network
 from ..plants.base import Plant
@@ -57,12 +57,13 @@ def check_theta0(theta0, p: int, theta_bar: float, prefix: str = "") -> np.ndarr
     """θ̂(0) as a float vector of the network's ``p`` parameters, finite and strictly inside the projection
     ball (‖θ̂‖ ≤ θ̄ + ε is kept from there on) — or a :class:`SettingsError` naming ``theta0`` (the compiled
     kernels do not check their indices: a short θ̂ must stop here) or ``prefix + "theta_bar"``."""
-    th = np.asarray(theta0, dtype=float)
+    th = check_array("theta0", theta0, (None,), finite=False) if np.ndim(theta0) == 1 else np.asarray(theta0)
     if th.shape != (p,):
         raise SettingsError("theta0", f"must have the network's p = {p} parameters, shape ({p},), got shape {th.shape}")
     if not np.all(np.isfinite(th)):
         raise SettingsError("theta0", f"must be finite, got {int(np.sum(~np.isfinite(th)))} non-finite entries")
-    nrm = float(np.linalg.norm(th))
+    big = float(np.max(np.abs(th))) if th.size else 0.0
+    nrm = big * float(np.linalg.norm(th / big)) if big > 0 else 0.0     # scaled: no overflow for huge entries
     if not nrm < theta_bar:
         raise SettingsError(f"{prefix}theta_bar", f"must exceed ‖θ̂(0)‖ = {nrm:.4g}, got {theta_bar}")
     return th
@@ -318,7 +319,7 @@ class PDController(Controller):
         ctl = self._ctl
         if (ctl is not None and ctl[1] is not None and type(measurement) is np.ndarray and type(t) in _FLOATS
                 and measurement.shape == self._y_shape and measurement.dtype == _F8
-                and measurement.flags.c_contiguous and self.compiled_step and t - t == 0.0):
+                and measurement.flags.c_contiguous and self.compiled_step and t - t == 0.0 and self._t_end is None):
             t = float(t)
             dt = t - self._sf.item(ks.T_PREV) if self._si.item(ks.HAS_PREV) else None
             if dt is None or (dt > 0.0 and dt - dt == 0.0):

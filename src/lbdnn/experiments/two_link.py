@@ -108,7 +108,7 @@ def figures(cfg: ExperimentConfig, results: dict, out: Path, *, title: str | Non
     import matplotlib.pyplot as plt
     from matplotlib.ticker import MaxNLocator
 
-    from ..figure_options import DEFAULT, fit_ylim, shade
+    from ..figure_options import DEFAULT, SMALLEST_RANGE, fit_ylim, shade
     from ..io import save_figure
 
     opts = opts or DEFAULT
@@ -167,7 +167,7 @@ def figures(cfg: ExperimentConfig, results: dict, out: Path, *, title: str | Non
 
     # (e) ‖u‖ zoomed, one strip per method (same y axis), the chattering measured
     top = max([np.max(norms[m][1][(ok[m].t >= zoom[0]) & (ok[m].t <= zoom[1])], initial=0.0) for m in ok] or [1.0])
-    top = top if top > 0 else 1.0         # (a run shorter than the zoom's samples: an empty strip)
+    top = top if top > SMALLEST_RANGE else 1.0     # (none: a run shorter than the zoom, or ‖u‖ ≈ 0)
     for ax, m in zip(a_us, reversed(list(ok))):
         r = ok[m]
         w = (r.t >= zoom[0]) & (r.t <= zoom[1])
