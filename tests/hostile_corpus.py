@@ -276,6 +276,17 @@ CASES = [
     dict(id="metrics-test-half-width-1e200", argv=RUN + ["{d}/c.toml", "--out", "{d}/out", "--no-progress"],
          files={"c.toml": 'methods = ["composite"]\n[sim]\nduration = 0.2\n[metrics]\ntest_half_width = 1e200\n'},
          expect=(2,), culprit=["test_points", "not finite", "metrics.test_half_width"]),
+    # ---------------------------------------------------------------- custom references that return the wrong thing
+    dict(id="reference-returns-two-values", argv=RUN + ["{d}/c.toml", "--out", "{d}/out"],
+         files=_custom(GOOD_F, ref=REFERENCE.replace(
+             "        return (np.array([np.sin(t), 0.0]), np.array([np.cos(t), 0.0]), np.array([-np.sin(t), 0.0]))",
+             "        return (np.zeros(2), np.zeros(2))")),
+         expect=(2,), culprit=["reference", "must return (x_d, ẋ_d, ẍ_d)"]),
+    dict(id="reference-nan-late-with-noise", argv=RUN + ["{d}/c.toml", "--out", "{d}/out", "--no-progress"],
+         files=_custom(GOOD_F, ref=REFERENCE.replace(
+             "        return (np.array([np.sin(t), 0.0]),",
+             "        v = np.nan if t > 0.1 else 0.0\n        return (np.array([np.sin(t), v]),")),
+         expect=(2,), culprit=["reference", "not finite at t = 0.1"]),
     # ---------------------------------------------------------------- a run shorter than its figure's zoom
     dict(id="run-shorter-than-the-zoom", argv=RUN + ["{d}/c.toml", "--out", "{d}/out", "--no-progress"],
          files={"c.toml": 'methods = ["pd"]\n[sim]\nduration = 0.02\n'}, expect=(0,), culprit=[],

@@ -33,7 +33,16 @@ class Reference(Traceable, ABC):
         if c is not None:
             return c.sample(np.asarray(times, dtype=float))
         out = [self(float(t)) for t in times]
-        return tuple(np.array([o[i] for o in out]) for i in range(3))
+        n = getattr(self, "n", None)
+        for t, o in zip(times, out):     # a custom trajectory's mistake, named here rather than by numpy
+            if not (isinstance(o, (tuple, list)) and len(o) == 3 and all(np.shape(v) == (n,) for v in o)):
+                from .errors import SettingsError
+
+                got = (f"{len(o)} values of shapes {[np.shape(v) for v in o]}" if isinstance(o, (tuple, list))
+                       else f"{type(o).__name__} {o!r:.40}")
+                raise SettingsError("reference", f"{type(self).__name__}({float(t):g}) must return (x_d, ẋ_d, ẍ_d), "
+                                    f"each of shape ({n},); got {got}")
+        return tuple(np.array([o[i] for o in out], dtype=float) for i in range(3))
 
     def compile(self) -> "Reference":
         """Trace :meth:`__call__` once with a CasADi symbol for ``t`` and use the trace in :meth:`at` and

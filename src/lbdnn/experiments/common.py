@@ -116,6 +116,10 @@ def noise_for(cfg: ExperimentConfig, reference) -> np.ndarray | None:
     steps = int(round(cfg.sim.duration / cfg.sim.dt))
     t = np.arange(steps) * cfg.sim.dt
     xr, vr, _ = reference.sample(t)
+    bad = ~(np.all(np.isfinite(xr), axis=1) & np.all(np.isfinite(vr), axis=1))
+    if bad.any():                   # the noise is scaled by the reference's RMS: NaN noise would be blamed on x
+        raise SettingsError("reference", f"x_d or ẋ_d is not finite at t = {t[np.argmax(bad)]:g} s (the "
+                            "measurement noise is scaled by the reference's RMS over the run)")
     sp, sv = noise_std(xr, vr, snr)
     _, rng = seeds(cfg)
     return measurement_noise(rng, steps, cfg.n, sp, sv)
