@@ -287,6 +287,11 @@ CASES = [
              "        return (np.array([np.sin(t), 0.0]),",
              "        v = np.nan if t > 0.1 else 0.0\n        return (np.array([np.sin(t), v]),")),
          expect=(2,), culprit=["reference", "not finite at t = 0.1"]),
+    # ---------------------------------------------------------------- the bench's arguments
+    dict(id="bench-json-empty-path", argv=["bench", "--quick", "--cases", "two-link-5x5", "--json", ""], files={},
+         expect=(2,), culprit=["--json", "empty"]),
+    dict(id="bench-cases-one-typo", argv=["bench", "--quick", "--cases", "two-link-5x5,nope"], files={},
+         expect=(2,), culprit=["--cases", "nope is not a case"]),
     # ---------------------------------------------------------------- a run shorter than its figure's zoom
     dict(id="run-shorter-than-the-zoom", argv=RUN + ["{d}/c.toml", "--out", "{d}/out", "--no-progress"],
          files={"c.toml": 'methods = ["pd"]\n[sim]\nduration = 0.02\n'}, expect=(0,), culprit=[],

@@ -289,3 +289,15 @@ def test_diagnostics_figure_draws_the_per_step_bound_or_an_old_log_s_estimate(mo
     (fig,) = figures
     labels = [line.get_label() for line in fig.axes[0].get_lines()]
     assert f"composite: {label}" in labels
+
+
+def test_a_time_window_outside_the_run_is_refused():
+    """``lbdnn plot --tmin 1e308`` drew an empty figure with matplotlib's overflow warnings."""
+    from lbdnn.errors import SettingsError
+    from lbdnn.figure_options import FigureOptions
+
+    FigureOptions(tmin=5.0, tmax=20.0).check_window(100.0)
+    with pytest.raises(SettingsError, match=r"^--tmin: must be before the run's last sample, t = 99.99 s, got 1e\+308"):
+        FigureOptions(tmin=1e308).check_window(99.99)
+    with pytest.raises(SettingsError, match=r"^--tmax: must be after the run's start, t = 0, got -5"):
+        FigureOptions(tmax=-5.0).check_window(99.99)

@@ -482,7 +482,7 @@ def run_bench(json_path: str | None = None, quick: bool = False, cases: str | No
                                 f"{', '.join(sorted(c.name.replace(' ', '-') for c in CASES))}")
         selected = tuple(c for c in CASES if c.name.replace("-", " ") in want)
     quick = bool(quick)
-    if json_path:   # before the benchmark, not after it: a bad path wastes no minute of timing
+    if json_path is not None:   # before the benchmark, not after it: a bad path wastes no minute of timing
         from .io import check_output_file
 
         check_output_file(json_path, "--json")
@@ -505,7 +505,7 @@ def run_bench(json_path: str | None = None, quick: bool = False, cases: str | No
           + ", ".join(f"p={p}: {v:.1f}" for p, v in machine["copy_bandwidth_GBps"].items())
           + f"; dgemm {machine['matmul_size']}³: {machine['matmul_GFLOPs']:.1f} GFLOP/s; one BLAS thread."
           + (" --quick: timings are not meaningful." if quick else ""))
-    if json_path:
+    if json_path is not None:
         from .io import atomic_write_bytes
 
         payload = {"cases": results, "machine": machine, "quick": quick, "run_two_link_s": run_s}

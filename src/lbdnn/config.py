@@ -132,7 +132,8 @@ class SimConfig:
     """Simulation: time, integrator, noise, feedback loss."""
 
     duration: float = 100.0
-    """Length of the run (s)."""
+    """Length of the run (s): ``round(duration / dt)`` control periods of ``dt`` (a duration that is not a whole
+    number of periods is rounded to the nearest one)."""
     dt: float = 0.01
     """Control period Δt (s)."""
     integrator: str = "rk4"

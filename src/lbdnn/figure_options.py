@@ -54,6 +54,13 @@ class FigureOptions:
             raise SettingsError("--methods", f"{', '.join(missing)} not in this run; it has {', '.join(results)}")
         return {m: results[m] for m in self.methods}
 
+    def check_window(self, t_end: float) -> None:
+        """Refuse a time window that holds none of a run sampled on ``[0, t_end]`` (an empty, meaningless figure)."""
+        if self.tmin is not None and not self.tmin < t_end:
+            raise SettingsError("--tmin", f"must be before the run's last sample, t = {t_end:g} s, got {self.tmin:g}")
+        if self.tmax is not None and not self.tmax > 0:
+            raise SettingsError("--tmax", f"must be after the run's start, t = 0, got {self.tmax:g}")
+
     def xlim(self, ax, t_end: float) -> None:
         """Apply the time window to ``ax`` (default: the whole run, ``[0, t_end]``)."""
         ax.set_xlim(0.0 if self.tmin is None else self.tmin, t_end if self.tmax is None else self.tmax)

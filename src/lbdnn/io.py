@@ -65,6 +65,8 @@ def _check_folder(folder: Path, field: str) -> None:
 def check_output_file(path, field: str) -> Path:
     """Check, before any work, that ``path`` can be written atomically; raise :class:`SettingsError` naming
     ``field`` if not (its folder cannot be made or written, or it exists and is not a regular file)."""
+    if not str(path):                 # (Path("") is the current folder)
+        raise SettingsError(field, "is empty; give a path for a regular file")
     path = Path(path)
     kind = _existing_kind(path)
     if kind is not None:

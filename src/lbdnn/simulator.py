@@ -87,7 +87,8 @@ class SimulationOptions:
     """How to simulate (the numerical side of :class:`lbdnn.config.SimConfig`)."""
 
     duration: float = 100.0
-    """Length of the run (s)."""
+    """Length of the run (s): ``round(duration / dt)`` control periods of ``dt`` (a duration that is not a whole
+    number of periods is rounded to the nearest one)."""
     dt: float = 0.01
     """Control period Δt (s); the controller is called once per period."""
     integrator: "str | Integrator" = "rk4"

@@ -94,6 +94,9 @@ def load_run(run_dir):
 
 def _single(run_dir, out, opts) -> list[Path]:
     cfg, results = load_run(run_dir)
+    ends = [float(r.t[-1]) for r in results.values() if r is not None and getattr(r, "t", None) is not None and len(r.t)]
+    if ends:
+        opts.check_window(max(ends))
     out.mkdir(parents=True, exist_ok=True)
     return list(get_experiment(cfg.experiment).figures(cfg, results, out, opts=opts) or [])
 
