@@ -690,3 +690,26 @@ def test_the_gain_refuses_arrays_its_kernels_would_read_out_of_bounds(call, fiel
         with pytest.raises(SettingsError, match=rf"^{field}: {message}"):
             call(gain)
         assert gain.update(np.full((2, 10), 0.1), 0.01) is not None     # the gain is still whole
+
+
+def test_the_laws_refuse_arrays_their_kernels_would_read_out_of_bounds():
+    """CompositeAdaptation / TrackingAdaptation used directly: a regressor of another width, or r, E shorter than
+    its rows, reached kernels that index by them unchecked (the gain's own checks came later)."""
+    from lbdnn.adaptation import TrackingAdaptation
+    from lbdnn.errors import SettingsError
+
+    comp = CompositeAdaptation(np.zeros(10), LeastSquaresGain(10, 1.0, 10.0, 2.0, 1e-5, 4.0), 20.0, 1e-4,
+                               BallProjection(100.0, 1.0))
+    track = TrackingAdaptation(np.zeros(10), 1.0, 1e-4, BallProjection(100.0, 1.0))
+    H, z = np.full((2, 10), 0.1), np.zeros(2)
+    for call, field, message in (
+            (lambda: comp.update(0.01, np.ones((2, 5)), z, z), "H", r"must have shape \(N, 10\), got \(2, 5\)"),
+            (lambda: comp.update(0.01, H, np.zeros(3), z), "r", r"must have shape \(2,\), got \(3,\)"),
+            (lambda: comp.update(0.01, H, z, np.zeros(1)), "E", r"must have shape \(2,\), got \(1,\)"),
+            (lambda: comp.update(0.0, H, z, z), "dt", "must be > 0"),
+            (lambda: track.update(0.01, np.ones((2, 50)), z), "H", r"must have shape \(N, 10\), got \(2, 50\)"),
+            (lambda: track.update(0.01, H, np.array([np.nan, 0.0])), "r", "must be finite")):
+        with pytest.raises(SettingsError, match=rf"^{field}: {message}"):
+            call()
+    comp.update(0.01, H, z, z)
+    track.update(0.01, H, z)

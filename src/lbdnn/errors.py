@@ -83,22 +83,31 @@ def check_integer(field: str, value, minimum: int) -> int:
 def check_array(field: str, value, shape: tuple, finite: bool = True) -> np.ndarray | None:
     """``value`` (``None`` passes) as a C-contiguous float array of ``shape`` (``None``: any length ≥ 1), finite
     where ``finite`` — or a :class:`SettingsError` naming ``field``: the rule for every array an API takes
-    (the compiled kernels do not check their indices)."""
+    (the compiled kernels do not check their indices).  A float64 C-contiguous array of the right shape is
+    returned as it is (the per-step paths pass those: a microsecond)."""
     if value is None:
         return None
-    want = "(" + ", ".join("N" if d is None else str(d) for d in shape) + (",)" if len(shape) == 1 else ")")
-    try:
-        a = np.asarray(value)
-        if np.iscomplexobj(a):        # (float() of a complex array drops the imaginary parts, with a warning)
-            raise SettingsError(field, f"must be real numbers, got a complex array of shape {a.shape}")
-        a = np.ascontiguousarray(a, dtype=float)
-    except (TypeError, ValueError) as exc:
-        if isinstance(exc, SettingsError):
-            raise
-        raise SettingsError(field, f"must be an array of shape {want} of numbers: {exc}") from None
-    if a.ndim != len(shape) or any(d is not None and d != e for d, e in zip(shape, a.shape)) or a.size == 0:
-        raise SettingsError(field, f"must have shape {want}, got {a.shape}")
-    if finite and not np.all(np.isfinite(a)):
+    if type(value) is np.ndarray and value.dtype == np.float64 and value.flags.c_contiguous:
+        a = value
+    else:
+        try:
+            a = np.asarray(value)
+            if np.iscomplexobj(a):        # (float() of a complex array drops the imaginary parts, with a warning)
+                raise SettingsError(field, f"must be real numbers, got a complex array of shape {a.shape}")
+            if a.dtype == np.bool_:
+                raise SettingsError(field, f"must be numbers, got booleans of shape {a.shape}")
+            a = np.ascontiguousarray(a, dtype=float) if a.ndim else a.astype(float)   # (a 0-d array stays 0-d)
+        except (TypeError, ValueError, OverflowError) as exc:
+            if isinstance(exc, SettingsError):
+                raise
+            raise SettingsError(field, f"must be an array of shape {_shape_text(shape)} of numbers: {exc}") from None
+    if a.ndim != len(shape) or a.size == 0 or any(d is not None and d != e for d, e in zip(shape, a.shape)):
+        raise SettingsError(field, f"must have shape {_shape_text(shape)}, got {a.shape}")
+    if finite and not np.isfinite(a).all():
         bad = np.argwhere(~np.isfinite(a))[0]
         raise SettingsError(field, f"must be finite, got {a[tuple(bad)]} at index {tuple(int(i) for i in bad)}")
     return a
+
+
+def _shape_text(shape: tuple) -> str:
+    return "(" + ", ".join("N" if d is None else str(d) for d in shape) + (",)" if len(shape) == 1 else ")")

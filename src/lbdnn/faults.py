@@ -50,13 +50,13 @@ def _finite_nonneg(prefix: str, name: str, value: float, allow_inf: bool = False
 def check_intervals(prefix: str, name: str, intervals) -> None:
     """Intervals ``[start, end)`` (s): pairs of finite numbers, ``0 ≤ start < end``, ordered and disjoint — or a
     :class:`SettingsError` naming ``prefix + name`` and the interval."""
-    if not isinstance(intervals, (tuple, list)):
+    if not (isinstance(intervals, (tuple, list)) or (isinstance(intervals, np.ndarray) and intervals.ndim == 2)):
         raise SettingsError(f"{prefix}{name}", f"must be a sequence of [start, end] pairs, got {intervals!r}")
     last = -math.inf
     for i, iv in enumerate(intervals):
         ok = isinstance(iv, (tuple, list, np.ndarray)) and len(iv) == 2
         if ok:
-            a, b = iv
+            a, b = (v[()] if isinstance(v, np.ndarray) and v.shape == () else v for v in iv)   # 0-d arrays: numbers
             ok = all(isinstance(v, numbers.Real) and not isinstance(v, bool) for v in (a, b))
         if not ok:
             raise SettingsError(f"{prefix}{name}[{i}]", f"must be [start, end] (two numbers), got {iv!r}")
@@ -169,6 +169,9 @@ class Actuator:
             v = getattr(self, name)
             if v is None:
                 continue
+            if isinstance(v, (list, np.ndarray)):
+                raise SettingsError(f"{prefix}{name}", f"must be a number or a tuple of numbers (one per input), got "
+                                    f"{type(v).__name__} {v!r:.60}")
             vals = v if isinstance(v, tuple) else (v,)
             if isinstance(v, tuple) and not v:
                 raise SettingsError(f"{prefix}{name}", "must be a number or a non-empty list (omit it for no limit)")
@@ -259,7 +262,12 @@ class FaultConfig:
 
     def validate(self, prefix: str = "faults.") -> None:
         for f in fields(self):
-            getattr(self, f.name).validate(f"{prefix}{f.name}.")
+            try:
+                getattr(self, f.name).validate(f"{prefix}{f.name}.")
+            except (TypeError, ValueError) as exc:      # a value of the wrong type, from Python (a file's are typed)
+                if isinstance(exc, SettingsError):
+                    raise
+                raise SettingsError(f"{prefix}{f.name}", f"holds a value of the wrong type: {exc}") from None
 
     @property
     def active(self) -> bool:

@@ -35,7 +35,7 @@ class Reference(Traceable, ABC):
         out = [self(float(t)) for t in times]
         n = getattr(self, "n", None)
         for t, o in zip(times, out):     # a custom trajectory's mistake, named here rather than by numpy
-            if not (isinstance(o, (tuple, list)) and len(o) == 3 and all(np.shape(v) == (n,) for v in o)):
+            if not (isinstance(o, (tuple, list, np.ndarray)) and len(o) == 3 and all(np.shape(v) == (n,) for v in o)):
                 from .errors import SettingsError
 
                 got = (f"{len(o)} values of shapes {[np.shape(v) for v in o]}" if isinstance(o, (tuple, list))

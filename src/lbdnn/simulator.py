@@ -128,7 +128,11 @@ class SimulationOptions:
         self.faults.validate(f"{prefix}faults.")
         seed = self.fault_seed
         if not (seed is None or isinstance(seed, np.random.SeedSequence)):
-            check_integer(f"{prefix}fault_seed", seed, 0)
+            try:                # what numpy's SeedSequence takes: an integer ≥ 0 or a sequence of them
+                np.random.SeedSequence(seed)
+            except (TypeError, ValueError) as exc:
+                raise SettingsError(f"{prefix}fault_seed", f"must be an integer ≥ 0 (or a SeedSequence), got "
+                                    f"{type(seed).__name__} {seed!r:.60}: {exc}") from None
         return steps
 
 

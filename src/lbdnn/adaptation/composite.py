@@ -39,6 +39,7 @@ import numpy as np
 from ..errors import DivergenceError
 from ..jit import eager, kernel
 from ..watch import watched
+from .inputs import law_inputs
 from .least_squares import (EulerGain, LeastSquaresGain, cholesky_small, cholesky_solve, euler_gain_step,
                             gain_step, gamma_times, matvec, symv)
 from .projection import BallProjection, euler_step_clipped, project_out, projection_weight
@@ -156,10 +157,9 @@ class CompositeAdaptation:
                 np.empty(n), np.empty(n))
 
     def update(self, dt: float, H: np.ndarray, r: np.ndarray, E: np.ndarray) -> None:
-        H = np.ascontiguousarray(H, dtype=float)
+        dt, H, r, E = law_inputs(self.theta.size, dt, H, r, E)
         step = composite_step if self.fast else eager(composite_step)
-        if step(self.theta, self.gain._G, H, np.ascontiguousarray(r, dtype=float),
-                np.ascontiguousarray(E, dtype=float), float(dt), *self.kernel_args(H.shape[0])):
+        if step(self.theta, self.gain._G, H, r, E, dt, *self.kernel_args(H.shape[0])):
             self.projection.active_steps += 1
 
     def diagnostics(self) -> dict:
@@ -190,10 +190,9 @@ class EulerCompositeAdaptation(CompositeAdaptation):
                 g._buffers(n)[0], g._ev, *self._work)
 
     def update(self, dt: float, H: np.ndarray, r: np.ndarray, E: np.ndarray) -> None:
-        H = np.ascontiguousarray(H, dtype=float)
+        dt, H, r, E = law_inputs(self.theta.size, dt, H, r, E)
         step = composite_euler_step if self.fast else eager(composite_euler_step)
-        active, lam_min = step(self.theta, self.gain._G, H, np.ascontiguousarray(r, dtype=float),
-                               np.ascontiguousarray(E, dtype=float), float(dt), *self.kernel_args(H.shape[0]))
+        active, lam_min = step(self.theta, self.gain._G, H, r, E, dt, *self.kernel_args(H.shape[0]))
         if active:
             self.projection.active_steps += 1
         if not lam_min > 0.0:

@@ -227,8 +227,9 @@ SYMV_UPPER_FROM = 450
 #: from this n the rank-n update's terms are subtracted in pairs (:func:`update_row`).  One at a time is a
 #: vector operation fewer per pair: the n = 2 pass 2–11 % faster at p = 157 and 3–7 % at p = 1062 (Zen 3,
 #: docs/performance.md), n = 3 and 6 about the same; but its chain of n dependent multiply-adds per element
-#: made the n = 7 pass 15–25 % slower (66–73 against 76–91 µs at p = 237), where the pairs' products run side
-#: by side
+#: made the n = 7 pass 10–30 % slower (66–73 against 76–91 µs at p = 237), where the pairs' products run side
+#: by side.  (The sweeps write the order out themselves, each for its n: changing this constant alone would
+#: part them from update_row — the tests of the pass against materialize would fail.)
 PAIRED_FROM = 4
 
 

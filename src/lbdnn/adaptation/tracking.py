@@ -12,6 +12,7 @@ import numpy as np
 
 from ..jit import kernel
 from ..watch import watched
+from .inputs import law_inputs
 from .projection import BallProjection, euler_step_clipped, project_out, projection_weight
 
 
@@ -60,8 +61,8 @@ class TrackingAdaptation:
         return (self.gamma0, self.k_theta, pr.theta_bar, pr._den, pr.radius, *self._work)
 
     def update(self, dt: float, H: np.ndarray, r: np.ndarray, E=None) -> None:
-        if tracking_step(self.theta, np.ascontiguousarray(H, dtype=float), np.ascontiguousarray(r, dtype=float),
-                         float(dt), *self.kernel_args()):
+        dt, H, r, _ = law_inputs(self.theta.size, dt, H, r)
+        if tracking_step(self.theta, H, r, dt, *self.kernel_args()):
             self.projection.active_steps += 1
 
     def diagnostics(self) -> dict:

@@ -162,7 +162,6 @@ class Controller(ABC):
         self.reference = reference.compile() if isinstance(reference, Reference) else reference
         self.n = plant.n
         self._t_prev: float | None = None
-        self._t_end: float | None = None     # the time finish() brought the states to
         self._k = 0
 
     def reset(self) -> None:
@@ -214,7 +213,8 @@ class Controller(ABC):
 
     #: treat a measurement containing NaN as a lost-feedback sample instead of an error.
     nan_is_lost: bool = False
-    _t_end: float | None = None   # (class default: a controller pickled before finish() kept it)
+    #: the time :meth:`finish` brought the states to (None: not finished since the last reset)
+    _t_end: float | None = None
 
     def step(self, t: float, measurement) -> np.ndarray:
         """Control input ``u(t)`` (shape ``(m,)``) at time ``t`` for the ``measurement`` ``[x, ẋ]`` (length ``2n``),

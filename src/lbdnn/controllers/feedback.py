@@ -57,7 +57,11 @@ def check_theta0(theta0, p: int, theta_bar: float, prefix: str = "") -> np.ndarr
     """θ̂(0) as a float vector of the network's ``p`` parameters, finite and strictly inside the projection
     ball (‖θ̂‖ ≤ θ̄ + ε is kept from there on) — or a :class:`SettingsError` naming ``theta0`` (the compiled
     kernels do not check their indices: a short θ̂ must stop here) or ``prefix + "theta_bar"``."""
-    th = check_array("theta0", theta0, (None,), finite=False) if np.ndim(theta0) == 1 else np.asarray(theta0)
+    try:
+        shape = np.shape(theta0)
+    except (TypeError, ValueError):      # a ragged list: check_array names it
+        shape = (None,)
+    th = check_array("theta0", theta0, (None,), finite=False) if len(shape) == 1 else np.asarray(theta0, dtype=object)
     if th.shape != (p,):
         raise SettingsError("theta0", f"must have the network's p = {p} parameters, shape ({p},), got shape {th.shape}")
     if not np.all(np.isfinite(th)):

@@ -1,0 +1,21 @@
+"""The arguments an adaptation law's ``update(dt, H, r, E)`` takes, checked where the laws meet Python.
+
+The laws' kernels take n and p from ``H`` and index θ̂, Γ, ``r`` and ``E`` by them unchecked: a regressor of
+another width, or an ``r`` shorter than H's rows, would be read or written out of bounds.  The controllers
+pass arrays that fit (their own); a law used directly gets them checked here (a microsecond or two for
+arrays that fit already, :func:`lbdnn.errors.check_array`).
+"""
+from __future__ import annotations
+
+from ..errors import check_array, check_number
+
+
+def law_inputs(p: int, dt, H, r, E=None) -> tuple:
+    """``(dt, H, r, E)`` as the kernels take them: ``dt`` > 0 and finite, ``H`` (n, p), ``r`` and ``E`` (n,)
+    (``E`` may be ``None``), all finite — or a :class:`~lbdnn.errors.SettingsError` naming the argument."""
+    dt = check_number("dt", dt)
+    H = check_array("H", H, (None, p))
+    n = H.shape[0]
+    r = check_array("r", r, (n,))
+    E = None if E is None else check_array("E", E, (n,))
+    return dt, H, r, E
