@@ -110,3 +110,14 @@ def test_theta_bar_must_exceed_initial_weights_norm():
     cfg = from_dict({"gains": {"theta_bar": 0.1}})
     with pytest.raises(SettingsError, match=r"gains.theta_bar: must exceed ‖θ̂\(0\)‖ = 3\.\d+"):
         prepare(cfg)
+
+
+def test_a_fault_table_lists_only_the_fields_it_changes_as_overrides(tmp_path):
+    """A run with one [faults.…] table listed every fault field as an override ("faults.drift.factor = 1.0",
+    …): the preset's settings leave the default, fault-free section out."""
+    from lbdnn.provenance import overrides
+
+    p = tmp_path / "c.toml"
+    p.write_text('experiment = "two-link"\n[sim]\nduration = 0.5\n[faults.actuator]\nrate = 5.0\n')
+    cfg = load_toml(p)
+    assert overrides(cfg.to_dict()) == ["faults.actuator.rate = 5.0", "sim.duration = 0.5"]

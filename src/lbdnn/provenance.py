@@ -8,10 +8,13 @@ a changed run with the paper's numbers.
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 
 from . import presets
+from .config import json_safe
 from .errors import SettingsError
+from .faults import FaultConfig
 
 #: changes that keep a run comparable with the paper (the paper reports single runs of every method).
 COMPARABLE = ("seed", "methods")
@@ -45,6 +48,8 @@ def overrides(settings: dict, base: dict | None = None) -> list[str] | None:
             base = make(settings.get("preset", "paper")).to_dict()
         except SettingsError:
             return None
+    if "faults" in settings and "faults" not in base:   # to_dict leaves the default (no faults) out
+        base = {**base, "faults": json_safe(dataclasses.asdict(FaultConfig()))}
     base = flatten(base)
     got = flatten(settings)
     out = []
