@@ -453,12 +453,14 @@ def _select_engine(engine: str, plant: Plant, controller: Controller, reference:
 
 
 def _check_divergence(t, X, u, controller, bound):
-    nx = math.sqrt(X.dot(X))   # (math on a float from .dot: a fraction of np.sqrt(X @ X) on tiny arrays)
-    if not math.isfinite(nx) or nx > bound:
-        raise DivergenceError(t, "‖[x, ẋ]‖", nx, bound)
-    nu = math.sqrt(u.dot(u))
+    # u first: an input past the bound is the cause when the state it drove is past it too (a NaN state
+    # named instead of the 1e16 input that made it)
+    nu = math.sqrt(u.dot(u))   # (math on a float from .dot: a fraction of np.sqrt(u @ u) on tiny arrays)
     if not math.isfinite(nu) or nu > bound:
         raise DivergenceError(t, "‖u‖", nu, bound)
+    nx = math.sqrt(X.dot(X))
+    if not math.isfinite(nx) or nx > bound:
+        raise DivergenceError(t, "‖[x, ẋ]‖", nx, bound)
     theta = getattr(controller, "theta", None)
     if theta is not None:
         nt = math.sqrt(theta.dot(theta))
