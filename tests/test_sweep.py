@@ -249,3 +249,17 @@ def test_pool_workers_tell_of_compiling_as_their_parent_does(told):
             "s._worker_init(os.getppid(), told); print(j.compile_notice is j.print_compile_notice)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=60)
     assert out.stdout.split() == [str(told)]
+
+
+def test_the_errors_come_back_from_a_worker_process_as_themselves():
+    """A process pool pickles a run's exception in the worker and unpickles it in the sweep's process: the
+    errors whose constructors take several arguments did not unpickle (a TypeError there breaks the pool,
+    reported as dead workers) — a SettingsError a run raises, e.g. test points where f overflows."""
+    import pickle
+
+    from lbdnn.errors import DivergenceError, SettingsError, SingularInputMatrixError
+
+    for exc in (SettingsError("test_points", "f is not finite"), DivergenceError(1.5, "‖u‖", 3e16, 1e6),
+                SingularInputMatrixError(0.25, 1e17)):
+        back = pickle.loads(pickle.dumps(exc))
+        assert type(back) is type(exc) and str(back) == str(exc) and vars(back) == vars(exc)

@@ -15,8 +15,11 @@ class SettingsError(LbdnnError, ValueError):
     """Invalid settings; the message names the field and the rule."""
 
     def __init__(self, field: str, message: str):
-        self.field = field
+        self.field, self.message = field, message
         super().__init__(f"{field}: {message}")
+
+    def __reduce__(self):   # back from a sweep's worker process as itself (the default passes one argument)
+        return type(self), (self.field, self.message)
 
 
 class InputError(LbdnnError, ValueError):
@@ -39,6 +42,9 @@ class SingularInputMatrixError(LbdnnError, ArithmeticError):
         self.cond = cond
         super().__init__(f"t = {t:g} s: input matrix g is singular or ill-conditioned (condition number {cond:.3g})")
 
+    def __reduce__(self):
+        return type(self), (self.t, self.cond)
+
 
 class DivergenceError(LbdnnError, ArithmeticError):
     """The simulation left its allowed region; names the time and the quantity (``rule`` says how it left:
@@ -51,6 +57,9 @@ class DivergenceError(LbdnnError, ArithmeticError):
         self.bound = bound
         self.rule = rule
         super().__init__(f"simulation diverged at t = {t:g} s: {quantity} = {value:.3g} {rule} {bound:.3g}")
+
+    def __reduce__(self):
+        return type(self), (self.t, self.quantity, self.value, self.bound, self.rule)
 
 
 def check_number(field: str, value, allow_zero: bool = False, allow_inf: bool = False) -> float:

@@ -702,7 +702,7 @@ def _monitor(p, window, threshold, **options) -> ExcitationMonitor | None:
         name = {"window": "excitation_window", "rel_threshold": "excitation_threshold"}.get(exc.field)
         if name is None:
             raise
-        raise SettingsError(name, str(exc).split(": ", 1)[1]) from None
+        raise SettingsError(name, exc.message) from None
 
 
 #: The former name of :class:`PDController` (kept so that code written against it runs unchanged).

@@ -83,7 +83,13 @@ def initial_weights(cfg: ExperimentConfig, network) -> np.ndarray:
     else:
         r = cfg.network.init_range
         theta0 = network.init_params(rng, -r, r)
-    return check_theta0(theta0, network.num_params, cfg.gains.theta_bar, "gains.")
+    try:
+        return check_theta0(theta0, network.num_params, cfg.gains.theta_bar, "gains.")
+    except SettingsError as exc:
+        if cfg.network.theta0_file or exc.field != "gains.theta_bar":
+            raise
+        raise SettingsError(exc.field, f"{exc.message} (θ̂(0) is drawn from U(−r, r)^p with "
+                            f"network.init_range = r = {r:g}: lower it, or raise gains.theta_bar)") from None
 
 
 def test_set(cfg: ExperimentConfig, reference) -> np.ndarray:
