@@ -236,3 +236,28 @@ def test_previous_sample_timing_through_feedback_loss():
         res, met = run_method(cfg, method)
         assert not met["diverged"] and res.lost.sum() == 50 and np.all(np.isfinite(res.u))
 
+
+
+def test_the_euler_gain_refuses_a_period_it_would_not_split():
+    """A sample 50 s after the last with adaptation_step = "euler": one Euler step over it left Γ's bounds
+    silently (λ_max 140–251, κ0 = 2); the exact step splits such a period, the authors' discretization
+    cannot — refused, naming the step, on both step paths."""
+    import dataclasses as dc
+
+    import numpy as np
+
+    from lbdnn.errors import ControllerError
+    from lbdnn.experiments import common, registry
+    from lbdnn.experiments.registry import preset
+
+    cfg = preset("two-link", "paper")
+    cfg = dc.replace(cfg, gains=dc.replace(cfg.gains, adaptation_step="euler"))
+    plant, ref = registry.build_plant(cfg), registry.build_reference(cfg)
+    y = np.array([0.2, -0.1, 0.0, 0.1])
+    for compiled in (True, False):
+        ctrl = common.build_controller(cfg, "composite", plant, ref)
+        ctrl.compiled_step = compiled
+        ctrl.step(0.0, y)
+        ctrl.step(0.01, y)                          # β0 Δt = 0.1: taken
+        with pytest.raises(ControllerError, match=r"step 2 .* β0 · Δt > 1, which this discretization does not split"):
+            ctrl.step(50.0, y)

@@ -1307,9 +1307,16 @@ def euler_gain_step(G, H, dt, beta0, kappa0, st, Kt, ev):
     ``forgetting`` floors β at 0, as the authors' formula does not; it never acts here while Δt β0 ≤ 1, as
     then ``λ_max(Γ⁺) ≤ (1 + Δtβ) λ_max(Γ) < κ0`` whenever ``λ_max(Γ) < κ0``.  ``Kt`` (n×p) is a work buffer
     (afterwards ``(Γ_old Hᵀ)ᵀ``); ``st`` the :data:`GAIN_STATE` record (no deferred update is ever made).
+
+    A period with ``β0 Δt > 1`` — a sample later than the rest — is refused: the exact step splits such a
+    period (:func:`gain_step`), but splitting would not be the authors' discretization, and one Euler step
+    over it left Γ's bounds silently (λ_max 140–251 with κ0 = 2 after a 50 s gap).
     """
     s0 = st[0]
     n, p = H.shape
+    if beta0 * dt > 1.0:
+        raise ValueError("Γ update (explicit Euler): a period with β0 · Δt > 1, which this discretization does not "
+                         "split: step the controller at its period, or use adaptation_step = 'exact'")
     beta = forgetting(beta0, kappa0, s0["ub_max"])
     s0["beta"] = beta
     for i in range(n):                                   # K = ΓHᵀ (rows of Kt)
