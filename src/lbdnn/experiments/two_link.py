@@ -176,8 +176,9 @@ def figures(cfg: ExperimentConfig, results: dict, out: Path, *, title: str | Non
         ax.plot(r.t[w], un, color=method_registry.color(m), lw=0.6)
         ax.set_xlim(*zoom)
         ax.set_ylim(0, 1.45 * top)             # room for the label above the curve
-        chatter = float(np.mean(np.abs(np.diff(un)))) if len(un) > 1 else float("nan")
-        ax.text(0.005, 0.93, f"{method_registry.label(m)}: mean |Δ{u_name}| per step {chatter:.3g} {u_unit.strip('()')}",
+        chatter = (f"{float(np.mean(np.abs(np.diff(un)))):.3g} {u_unit.strip('()')}" if len(un) > 1
+                   else "— (fewer than two samples in the zoom)")
+        ax.text(0.005, 0.93, f"{method_registry.label(m)}: mean |Δ{u_name}| per step {chatter}",
                 transform=ax.transAxes, fontsize=7, va="top", color=method_registry.color(m),
                 bbox={"fc": "white", "ec": "none", "alpha": 0.8, "pad": 1})
         ax.tick_params(labelsize=7)
