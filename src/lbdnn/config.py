@@ -24,7 +24,7 @@ from .architectures import NETWORKS, unknown_network
 from .controllers.nmpc_settings import NMPCSettings
 from .errors import SettingsError, check_integer, check_number
 from .registries import did_you_mean
-from .faults import FaultConfig
+from .faults import FaultConfig, check_intervals
 from .plants.mujoco_engine import MujocoOptions
 
 #: The methods a run compares unless told otherwise (the registry, :mod:`lbdnn.methods`, knows them all).
@@ -166,18 +166,11 @@ class SimConfig:
         if not (math.isfinite(self.snr_db) or self.snr_db == math.inf):
             raise SettingsError(f"{prefix}snr_db", f"must be a finite number of dB, or inf for no noise "
                                 f"(noise = false does the same), got {self.snr_db!r}")
-        last = -math.inf
-        for i, iv in enumerate(self.feedback_loss):
-            if len(iv) != 2:
-                raise SettingsError(f"{prefix}feedback_loss[{i}]", f"must be [start, end], got {list(iv)}")
-            a, b = iv
-            if not (0 <= a < b <= self.duration):
+        check_intervals(prefix, "feedback_loss", self.feedback_loss)     # the simulator's own rule, and:
+        for i, (a, b) in enumerate(self.feedback_loss):
+            if not b <= self.duration:
                 raise SettingsError(f"{prefix}feedback_loss[{i}]",
                                     f"must satisfy 0 ≤ start < end ≤ duration = {self.duration}, got [{a}, {b}]")
-            if a < last:
-                raise SettingsError(f"{prefix}feedback_loss[{i}]",
-                                    f"intervals must be ordered and disjoint; [{a}, {b}] starts before the previous ends ({last})")
-            last = b
 
     @property
     def effective_snr(self) -> float:
