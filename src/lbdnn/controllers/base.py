@@ -155,8 +155,8 @@ class Controller(ABC):
                                                                                     "Reference")):
             if not all(hasattr(obj, a) for a in needs):
                 raise SettingsError(what, f"must be a {kind} (with {', '.join(needs)}), got {type(obj).__name__} {obj!r:.60}")
-        if reference.n != plant.n:
-            raise ValueError(f"reference has n = {reference.n} but the plant has n = {plant.n}")
+        if reference.n != plant.n:     # (simulate checks its own reference the same way)
+            raise SettingsError("reference", f"has n = {reference.n} but the plant has n = {plant.n}")
         # g and the reference are evaluated every step: through their traced functions where they trace
         self.plant = plant.compile() if isinstance(plant, Plant) else plant
         self.reference = reference.compile() if isinstance(reference, Reference) else reference
