@@ -60,10 +60,10 @@ def check_theta0(theta0, p: int, theta_bar: float, prefix: str = "") -> np.ndarr
     try:
         shape = np.shape(theta0)
     except (TypeError, ValueError):      # a ragged list: check_array names it
-        shape = (None,)
-    th = check_array("theta0", theta0, (None,), finite=False) if len(shape) == 1 else np.asarray(theta0, dtype=object)
-    if th.shape != (p,):
-        raise SettingsError("theta0", f"must have the network's p = {p} parameters, shape ({p},), got shape {th.shape}")
+        shape = (p,)
+    if shape != (p,):
+        raise SettingsError("theta0", f"must have the network's p = {p} parameters, shape ({p},), got shape {shape}")
+    th = check_array("theta0", theta0, (p,), finite=False)
     if not np.all(np.isfinite(th)):
         raise SettingsError("theta0", f"must be finite, got {int(np.sum(~np.isfinite(th)))} non-finite entries")
     big = float(np.max(np.abs(th))) if th.size else 0.0
