@@ -41,16 +41,22 @@ def _callables():
             obj = getattr(mod, name)
             if (inspect.isfunction(obj) or inspect.isclass(obj)) and obj.__module__.startswith("lbdnn"):
                 objs[f"{obj.__module__}.{obj.__qualname__}"] = obj
-    out = []
+    out, seen = [], set()
     for qual, obj in sorted(objs.items()):
         if inspect.isfunction(obj):
             out.append((qual, obj, inspect.getdoc(obj)))
             continue
         if not dataclasses.is_dataclass(obj):      # a dataclass documents its fields instead
             out.append((qual, obj, inspect.getdoc(obj)))
-        for name, member in vars(obj).items():
-            if inspect.isfunction(member) and (not name.startswith("_") or name == "__call__"):
-                out.append((f"{qual}.{name}", member, inspect.getdoc(member)))
+        for cls in obj.__mro__:       # inherited methods too, named by the lbdnn class that defines them
+            if not cls.__module__.startswith("lbdnn"):
+                continue
+            for name, member in vars(cls).items():
+                where = f"{cls.__module__}.{cls.__qualname__}.{name}"
+                if (inspect.isfunction(member) and (not name.startswith("_") or name == "__call__")
+                        and where not in seen):
+                    seen.add(where)
+                    out.append((where, member, inspect.getdoc(member)))
     return out
 
 
@@ -60,7 +66,7 @@ CALLABLES = _callables()
 def test_the_public_api_is_found():
     names = {q for q, _, _ in CALLABLES}
     assert {"lbdnn.simulator.simulate", "lbdnn.controllers.feedback.composite_controller",
-            "lbdnn.network.MLP.forward_and_jacobian", "lbdnn.plants.base.Plant.fg",
+            "lbdnn.network.CompiledNetwork.forward_and_jacobian", "lbdnn.plants.base.Plant.fg",
             "lbdnn.methods.register_method", "lbdnn.experiments.registry.register_experiment"} <= names
     assert len(CALLABLES) > 60
 

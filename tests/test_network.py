@@ -75,6 +75,11 @@ def test_bad_shapes_are_named():
         net.forward(np.zeros(3), np.zeros(net.num_params))
     with pytest.raises(ValueError, match="theta must have shape"):
         net.jacobian(np.zeros(4), np.zeros(5))
+    # the batch checks θ too: a short θ was read past its end by the kernel
+    with pytest.raises(ValueError, match=rf"MLP: theta must have shape \({net.num_params},\), got \(5,\)"):
+        net.forward_batch(np.zeros((3, 4)), np.zeros(5))
+    with pytest.raises(ValueError, match=r"inputs must have shape \(N, 4\), got \(2, 3, 4\)"):
+        net.forward_batch(np.zeros((2, 3, 4)), np.zeros(net.num_params))
     with pytest.raises(ValueError, match="activation"):
         MLP(4, 2, 2, 3, "relu")
     with pytest.raises(ValueError, match="neurons"):

@@ -149,13 +149,16 @@ class Network(ABC):
                 and x.flags.c_contiguous and theta.flags.c_contiguous):
             return x, theta                             # the controller's own arrays: nothing to convert
         x = np.ascontiguousarray(x, dtype=float)        # one compiled specialization of the kernels
-        theta = np.ascontiguousarray(theta, dtype=float)
-        name = type(self).__name__
         if x.shape != (self.input_size,):
-            raise ValueError(f"{name}: input must have shape ({self.input_size},), got {x.shape}")
+            raise ValueError(f"{type(self).__name__}: input must have shape ({self.input_size},), got {x.shape}")
+        return x, self._check_theta(theta)
+
+    def _check_theta(self, theta):
+        """``θ`` as a float array of shape ``(num_params,)``, else a named error."""
+        theta = np.ascontiguousarray(theta, dtype=float)
         if theta.shape != (self.num_params,):
-            raise ValueError(f"{name}: theta must have shape ({self.num_params},), got {theta.shape}")
-        return x, theta
+            raise ValueError(f"{type(self).__name__}: theta must have shape ({self.num_params},), got {theta.shape}")
+        return theta
 
     def weights(self, theta: np.ndarray) -> list[np.ndarray]:
         """Column-major views of the layer matrices in ``theta`` (layered architectures with ``shapes``, ``offsets``)."""
@@ -177,7 +180,44 @@ class Network(ABC):
         return {"type": type(self).__name__, "num_params": self.num_params}
 
 
-class MLP(Network):
+class CompiledNetwork(Network):
+    """A built-in architecture: its forward pass, batch and Jacobian are kernels (``_forward``,
+    ``_forward_batch``, ``_forward_jacobian``, set by the subclass) called on :meth:`kernel_args`; the
+    compiled sample calls the same kernels on the same arguments."""
+
+    _forward = _forward_batch = _forward_jacobian = None
+
+    def kernel_args(self) -> tuple:
+        """The architecture and work buffers that follow ``(x, θ)`` in the kernels."""
+        raise NotImplementedError
+
+    def forward(self, x, theta):
+        x, theta = self._check(x, theta)
+        y = np.empty(self.output_size)
+        self._forward(x, theta, *self.kernel_args(), y)
+        return y
+
+    def forward_batch(self, X, theta):
+        X = np.ascontiguousarray(np.atleast_2d(np.asarray(X, dtype=float)))
+        if X.ndim != 2 or X.shape[1] != self.input_size:
+            raise ValueError(f"{type(self).__name__}: inputs must have shape (N, {self.input_size}), got {X.shape}")
+        Y = np.empty((X.shape[0], self.output_size))
+        self._forward_batch(X, self._check_theta(theta), *self.kernel_args(), Y)
+        return Y
+
+    def forward_and_jacobian(self, x, theta, out=None):
+        x, theta = self._check(x, theta)
+        direct = out is not None and out.flags.c_contiguous and out.dtype == np.float64
+        J = out if direct else np.empty((self.output_size, self.num_params))
+        y = np.empty(self.output_size)
+        self._forward_jacobian(x, theta, *self.kernel_args(), self._B, self._Bn, y, J)
+        if out is not None and not direct:
+            out[...] = J
+            J = out
+        return y, J
+
+
+class MLP(CompiledNetwork):
     """Fully connected network with ``hidden_layers`` layers of ``neurons`` units.
 
     Parameters
@@ -222,35 +262,13 @@ class MLP(Network):
         self._B = np.empty((self.output_size, L))
         self._Bn = np.empty((self.output_size, L))
 
+    _forward, _forward_batch, _forward_jacobian = (staticmethod(mlp_forward), staticmethod(mlp_forward_batch),
+                                                   staticmethod(mlp_forward_jacobian))
+
     def kernel_args(self) -> tuple:
         """The architecture and work buffers that follow ``(x, θ)`` in the MLP kernels."""
         return (self._offs, self._rows, self.hidden_layers, self.neurons, self.output_size, self._kind,
                 self._Phi, self._D)
-
-    def forward(self, x, theta):
-        x, theta = self._check(x, theta)
-        y = np.empty(self.output_size)
-        mlp_forward(x, theta, *self.kernel_args(), y)
-        return y
-
-    def forward_batch(self, X, theta):
-        X = np.ascontiguousarray(np.atleast_2d(np.asarray(X, dtype=float)))
-        if X.shape[1] != self.input_size:
-            raise ValueError(f"MLP: inputs must have {self.input_size} columns, got {X.shape[1]}")
-        Y = np.empty((X.shape[0], self.output_size))
-        mlp_forward_batch(X, np.ascontiguousarray(theta, dtype=float), *self.kernel_args(), Y)
-        return Y
-
-    def forward_and_jacobian(self, x, theta, out=None):
-        x, theta = self._check(x, theta)
-        direct = out is not None and out.flags.c_contiguous and out.dtype == np.float64
-        J = out if direct else np.empty((self.output_size, self.num_params))
-        y = np.empty(self.output_size)
-        mlp_forward_jacobian(x, theta, *self.kernel_args(), self._B, self._Bn, y, J)
-        if out is not None and not direct:
-            out[...] = J
-            J = out
-        return y, J
 
     def describe(self) -> dict:
         return {"type": "MLP", "input_size": self.input_size, "output_size": self.output_size,

@@ -22,7 +22,7 @@ from __future__ import annotations
 import numpy as np
 
 from .jit import kernel
-from .network import ACTIVATIONS, Network, activation, activation_slope, check_architecture
+from .network import ACTIVATIONS, CompiledNetwork, activation, activation_slope, check_architecture
 
 
 @kernel
@@ -105,7 +105,7 @@ def resnet_forward_batch(X, theta, offs, k, L, n, kind, Phi, D, h, Y):
         resnet_forward(X[r], theta, offs, k, L, n, kind, Phi, D, h, Y[r])
 
 
-class ResNet(Network):
+class ResNet(CompiledNetwork):
     """Residual fully connected network: linear input layer, ``blocks`` residual blocks, linear output.
 
     Parameters
@@ -150,34 +150,12 @@ class ResNet(Network):
         self._B = np.empty((self.output_size, L))
         self._Bn = np.empty((self.output_size, L))
 
+    _forward, _forward_batch, _forward_jacobian = (staticmethod(resnet_forward), staticmethod(resnet_forward_batch),
+                                                   staticmethod(resnet_forward_jacobian))
+
     def kernel_args(self) -> tuple:
         """The architecture and work buffers that follow ``(x, θ)`` in the ResNet kernels."""
         return (self._offs, self.blocks, self.width, self.output_size, self._kind, self._Phi, self._D, self._h)
-
-    def forward(self, x, theta):
-        x, theta = self._check(x, theta)
-        y = np.empty(self.output_size)
-        resnet_forward(x, theta, *self.kernel_args(), y)
-        return y
-
-    def forward_batch(self, X, theta):
-        X = np.ascontiguousarray(np.atleast_2d(np.asarray(X, dtype=float)))
-        if X.shape[1] != self.input_size:
-            raise ValueError(f"ResNet: inputs must have {self.input_size} columns, got {X.shape[1]}")
-        Y = np.empty((X.shape[0], self.output_size))
-        resnet_forward_batch(X, np.ascontiguousarray(theta, dtype=float), *self.kernel_args(), Y)
-        return Y
-
-    def forward_and_jacobian(self, x, theta, out=None):
-        x, theta = self._check(x, theta)
-        direct = out is not None and out.flags.c_contiguous and out.dtype == np.float64
-        J = out if direct else np.empty((self.output_size, self.num_params))
-        y = np.empty(self.output_size)
-        resnet_forward_jacobian(x, theta, *self.kernel_args(), self._B, self._Bn, y, J)
-        if out is not None and not direct:
-            out[...] = J
-            J = out
-        return y, J
 
     def describe(self) -> dict:
         return {"type": "ResNet", "input_size": self.input_size, "output_size": self.output_size,
