@@ -158,7 +158,8 @@ def test_an_unknown_engine_is_a_settings_error():
     (dict(fault_seed="abc"), "fault_seed", r"must be an integer ≥ 0 \(or a SeedSequence\), got str 'abc'"),
     (dict(fault_seed=-1), "fault_seed", r"must be an integer ≥ 0 \(or a SeedSequence\), got int -1"),
     ("limit-list", r"faults\.actuator\.limit", r"must be a number or a tuple of numbers \(one per input\), got list"),
-    ("dropout-str", r"faults\.dropout", "holds a value of the wrong type"),
+    ("dropout-str", r"faults\.dropout\.probability", "holds a value of the wrong type"),
+    ("stuck-str", r"faults\.stuck\.duration", "holds a value of the wrong type"),
     (dict(fault_scale=np.ones(3)), "fault_scale", r"must have shape \(4,\), got \(3,\)"),
     (dict(fault_scale=np.full(4, np.nan)), "fault_scale", "must be finite"),
     (dict(fault_scale=-np.ones(4)), "fault_scale", "must be ≥ 0"),
@@ -179,7 +180,8 @@ def test_simulation_options_from_python_are_refused_naming_the_field(options, fi
              "limit": dict(faults=faults.FaultConfig(actuator=faults.Actuator(limit=-1.0))),
              "dropout": dict(faults=faults.FaultConfig(dropout=faults.Dropout(probability=1.5))),
              "limit-list": dict(faults=faults.FaultConfig(actuator=faults.Actuator(limit=[1.0, 2.0]))),
-             "dropout-str": dict(faults=faults.FaultConfig(dropout=faults.Dropout(probability="0.1")))}
+             "dropout-str": dict(faults=faults.FaultConfig(dropout=faults.Dropout(probability="0.1"))),
+             "stuck-str": dict(faults=faults.FaultConfig(stuck=faults.StuckSensor(start=0.1, duration="2")))}
     options = built[options] if isinstance(options, str) else options
     plant = TwoLink()
     with pytest.raises(SettingsError, match=rf"^SimulationOptions\.{field}: {message}"):

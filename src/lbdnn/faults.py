@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import math
 import numbers
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
 
@@ -245,6 +245,19 @@ class Drift:
         return 1.0 + (self.factor - 1.0) * (t - self.t_start) / (self.t_end - self.t_start)
 
 
+def _culprit(section, prefix: str) -> str:
+    """The field of ``section`` (a fault's settings) whose value its ``validate`` cannot compare: the first that
+    fails alone, the others at their defaults — else the section's own name."""
+    for f in fields(section):
+        try:
+            replace(type(section)(), **{f.name: getattr(section, f.name)}).validate(prefix)
+        except SettingsError:
+            continue
+        except (TypeError, ValueError):
+            return prefix + f.name
+    return prefix.rstrip(".")
+
+
 @dataclass(frozen=True)
 class FaultConfig:
     """The ``[faults]`` settings table; the defaults inject no fault."""
@@ -267,7 +280,8 @@ class FaultConfig:
             except (TypeError, ValueError) as exc:      # a value of the wrong type, from Python (a file's are typed)
                 if isinstance(exc, SettingsError):
                     raise
-                raise SettingsError(f"{prefix}{f.name}", f"holds a value of the wrong type: {exc}") from None
+                raise SettingsError(_culprit(getattr(self, f.name), f"{prefix}{f.name}."),
+                                    f"holds a value of the wrong type: {exc}") from None
 
     @property
     def active(self) -> bool:
