@@ -16,6 +16,9 @@ import os
 import numpy as np
 
 TWO_LINK_P = 157   # parameters of the default 5×5 two-link network
+#: a Panda on MuJoCo with MuJoCo's step ``{ts}``
+PANDA = ('experiment = "panda"\nmethods = ["pd"]\n[robot]\ntruth = "mujoco"\n[robot.mujoco]\ntimestep = {ts}\n'
+         '[sim]\nduration = 0.05\n')
 
 
 def _plant(body: str, n: int = 2, m: int = 2, extra: str = "") -> str:
@@ -41,6 +44,13 @@ def _custom(plant_body: str | None = None, methods='["pd"]', plant_src: str | No
 def _fifo(name):
     def make(d):
         os.mkfifo(os.path.join(d, name))
+    return make
+
+
+def _lock_link(target):
+    def make(d):
+        os.makedirs(os.path.join(d, "out"))
+        os.symlink(os.path.join(d, target), os.path.join(d, "out", ".lbdnn.lock"))
     return make
 
 
@@ -303,4 +313,16 @@ CASES = [
     dict(id="divergence-overflow", argv=RUN + ["{d}/c.toml", "--out", "{d}/out", "--no-progress"],
          files={"c.toml": 'methods = ["pd"]\n[gains]\nalpha1 = 1e150\nk_r = 1e150\n[sim]\nduration = 0.2\n'
                           'divergence_bound = 1e300\n'}, expect=(1,), culprit=["pd"], outputs=["metrics.json"]),
+    # ---------------------------------------------------------------- a second probe's holes
+    dict(id="mpc-jit-flags-shell", argv=RUN + ["{d}/c.toml", "--out", "{d}/out", "--no-progress"],
+         files={"c.toml": 'methods = ["mpc"]\n[mpc]\njit = true\njit_flags = ["-O1 ; touch pwned ;"]\n'
+                          '[sim]\nduration = 0.05\n'}, expect=(2,), culprit=["mpc.jit_flags[0]", "one compiler option"]),
+    dict(id="lock-file-is-a-symlink", argv=RUN + ["two-link", "--methods", "pd", "--duration", "0.05", "--out",
+                                                   "{d}/out", "--no-progress"],
+         files={"victim.txt": "data\n", "out": _lock_link("victim.txt")}, expect=(2,),
+         culprit=[".lbdnn.lock", "symbolic link"]),
+    dict(id="mujoco-timestep-1e-12", argv=RUN + ["{d}/c.toml", "--out", "{d}/out", "--no-progress"],
+         files={"c.toml": PANDA.format(ts="1e-12")}, expect=(2,), culprit=["robot.mujoco.timestep", "LBDNN_MAX_SUBSTEPS"]),
+    dict(id="mujoco-timestep-not-dividing", argv=RUN + ["{d}/c.toml", "--out", "{d}/out", "--no-progress"],
+         files={"c.toml": PANDA.format(ts="0.003")}, expect=(2,), culprit=["robot.mujoco.timestep", "whole MuJoCo steps"]),
 ]

@@ -455,3 +455,80 @@ def test_controllers_refuse_what_is_not_a_plant_or_a_reference_and_complex_theta
         check_theta0(np.zeros(5, complex), 5, 10.0)
     with pytest.raises(SettingsError, match=r"^theta_bar: must exceed ‖θ̂\(0\)‖ = 2.236e\+300"):
         check_theta0(np.full(5, 1e300), 5, 10.0)        # its norm without an overflow (warning)
+
+
+def _live_composite():
+    """A composite controller of the two-link after one sample, and that sample's measurement."""
+    from lbdnn import MLP
+    from lbdnn.controllers import composite_controller
+
+    net = MLP(4, 2, 2, 3)
+    c = composite_controller(TwoLink(), TwoLinkReference(), net, net.init_params(np.random.default_rng(0)),
+                             alpha1=5.0, alpha2=10.0, alpha3=20.0, k_r=5.0, k_f=10.0, k_theta=1e-4, gamma0=1.0,
+                             beta0=1.0, kappa0=2.0, gamma_min=1e-6, gamma_max=10.0, theta_bar=100.0, proj_eps=1.0)
+    y = np.array([0.1, 0.2, 0.0, 0.0])
+    c.step(0.0, y)
+    return c, y
+
+
+@pytest.mark.parametrize("target,attr,value,field,message", [
+    # θ̂ of another length was read (or written) past its end by the compiled step: u changed from process to process
+    ("adaptation", "theta", np.zeros(5), "adaptation.theta", r"must have shape \(35,\), got \(5,\)"),
+    ("adaptation", "theta", np.zeros((35, 1)), "adaptation.theta", r"must have shape \(35,\)"),
+    ("adaptation", "theta", np.full(35, 50.0), "adaptation.theta", "must lie in the projection's ball"),
+    ("adaptation", "theta", np.full(35, np.nan), "adaptation.theta", "must be finite"),
+    # gains the compiled step read unchecked: NaN, negative or a string were taken (β0 = NaN as 0, silently)
+    ("gain", "beta0", float("nan"), "gain.beta0", "must be ≥ 0 and finite"),
+    ("gain", "kappa0", -2.0, "gain.kappa0", "must be > 0"),
+    ("gain", "lambda_max", "3", "gain.lambda_max", "must be a number"),
+    ("controller", "alpha1", float("nan"), "alpha1", "must be > 0 and finite"),
+    ("controller", "k_r", "5", "k_r", "must be a number"),
+    ("controller", "alpha1", np.array([1.0, 2.0]), "alpha1", "must be a number"),
+    ("observer", "k_f", -10.0, "observer.k_f", "must be > 0"),
+    ("adaptation", "k_theta", -1.0, "adaptation.k_theta", "must be ≥ 0"),
+    ("projection", "theta_bar", 0.0, "projection.theta_bar", "must be > 0"),
+])
+def test_a_gain_or_theta_written_between_samples_meets_its_rule(target, attr, value, field, message):
+    from lbdnn.errors import SettingsError
+
+    c, y = _live_composite()
+    obj = {"controller": c, "adaptation": c.adaptation, "gain": c.adaptation.gain, "observer": c.observer,
+           "projection": c.adaptation.projection}[target]
+    before = getattr(obj, attr)
+    with pytest.raises(SettingsError, match=rf"^{field}: {message}"):
+        setattr(obj, attr, value)
+    assert getattr(obj, attr) is before          # nothing was stored
+    assert np.all(np.isfinite(c.step(0.01, y)))
+
+
+def test_theta_written_between_samples_is_what_the_next_sample_uses():
+    c, y = _live_composite()
+    ref, _ = _live_composite()
+    theta = 0.5 * c.adaptation.theta
+    c.adaptation.theta = theta.tolist()          # converted to a copy of p floats
+    ref.adaptation.theta = theta
+    np.testing.assert_array_equal(c.step(0.01, y), ref.step(0.01, y))
+    assert c.adaptation.theta is not theta
+
+
+def test_a_smaller_ball_moves_the_projection_radius_the_step_reads():
+    """θ̄ written between samples: the radius and boundary layer derived from it follow (they were cached:
+    ‖θ̂‖ = 14.2 after θ̄ = 0.01), and the next sample keeps ‖θ̂‖ ≤ θ̄ + ε."""
+    c, y = _live_composite()
+    pr = c.adaptation.projection
+    pr.theta_bar = 0.01
+    assert pr.radius == 0.01 + pr.eps and pr._den == pr.eps ** 2 + 2 * pr.eps * 0.01
+    for k in range(1, 20):
+        c.step(0.01 * k, y)
+    assert np.linalg.norm(c.adaptation.theta) <= pr.radius * (1 + 1e-12)
+
+
+@pytest.mark.parametrize("measurement,what", [
+    (np.array([1j, 0, 0, 0]), "complex numbers"),        # the imaginary part was dropped (a ComplexWarning)
+    (["0.1", "0", "0", "0"], "strings"),                  # parsed as numbers
+    (np.array([True, False, True, False]), "booleans"),
+])
+def test_measurements_that_are_not_real_numbers_are_refused(measurement, what):
+    c, _ = _live_composite()
+    with pytest.raises(MeasurementError, match=rf"measurement must be 4 real numbers .* \({what}"):
+        c.step(0.01, measurement)

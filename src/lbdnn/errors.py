@@ -80,6 +80,11 @@ def check_number(field: str, value, allow_zero: bool = False, allow_inf: bool = 
     return float(value)
 
 
+def number_rule(field: str, allow_zero: bool = False, allow_inf: bool = False):
+    """:func:`check_number` as a rule of a watched attribute (:func:`lbdnn.watch.watched`) named ``field``."""
+    return lambda obj, value: check_number(field, value, allow_zero, allow_inf)
+
+
 def check_integer(field: str, value, minimum: int) -> int:
     """``value`` as an int if it is an integer ≥ ``minimum``, else a :class:`SettingsError` naming ``field``."""
     if isinstance(value, np.ndarray) and value.shape == ():
@@ -105,6 +110,9 @@ def check_array(field: str, value, shape: tuple, finite: bool = True) -> np.ndar
                 raise SettingsError(field, f"must be real numbers, got a complex array of shape {a.shape}")
             if a.dtype == np.bool_:
                 raise SettingsError(field, f"must be numbers, got booleans of shape {a.shape}")
+            if a.dtype.kind in "USV":     # numpy would parse "0.1" as a number
+                raise SettingsError(field, f"must be numbers, got {a.dtype.kind == 'V' and 'records' or 'strings'} "
+                                    f"of shape {a.shape}")
             a = np.ascontiguousarray(a, dtype=float) if a.ndim else a.astype(float)   # (a 0-d array stays 0-d)
         except (TypeError, ValueError, OverflowError) as exc:
             if isinstance(exc, SettingsError):

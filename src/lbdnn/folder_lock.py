@@ -17,6 +17,7 @@ import fcntl
 import json
 import os
 import socket
+import stat
 import sys
 from pathlib import Path
 
@@ -54,13 +55,17 @@ def locked_folder(out, wait: bool = False, field: str = "--out"):
             _HELD[key] -= 1
         return
     path = out / LOCK_NAME
-    try:
-        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
-    except OSError as exc:
-        from .errors import SettingsError
+    from .errors import SettingsError
 
-        raise SettingsError(field, f"cannot create the lock file {path}: {exc.strerror}") from None
     try:
+        # never through a link: the lock's record would overwrite whatever file it points to, outside the folder
+        fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o644)
+    except OSError as exc:
+        why = "it is a symbolic link (remove it)" if os.path.islink(path) else exc.strerror
+        raise SettingsError(field, f"cannot create the lock file {path}: {why}") from None
+    try:
+        if not stat.S_ISREG(os.fstat(fd).st_mode):
+            raise SettingsError(field, f"the lock file {path} is not a regular file (remove it)")
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:

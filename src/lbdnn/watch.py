@@ -21,14 +21,16 @@ def changed() -> None:
     writes[0] += 1
 
 
-def watched(name: str, doc: str | None = None) -> property:
+def watched(name: str, doc: str | None = None, rule=None) -> property:
     """A property for the attribute ``name`` of a class body (``alpha1 = watched("alpha1")``): the value
     lives in the instance's ``_w_<name>`` and is read at C speed; every write counts in :data:`writes`.
-    (A class attribute ``_w_<name>`` is what an instance reads before its first write.)"""
+    (A class attribute ``_w_<name>`` is what an instance reads before its first write.)  ``rule(obj,
+    value)``, where given, checks each value written and returns what is stored: a gain changed between two
+    samples meets the rule it met when it was built (the compiled step reads it unchecked)."""
     field = "_w_" + name
 
     def set_(self, value):
-        setattr(self, field, value)
+        setattr(self, field, value if rule is None else rule(self, value))
         writes[0] += 1
 
     return property(operator.attrgetter(field), set_, None, doc)

@@ -36,10 +36,10 @@ import math
 
 import numpy as np
 
-from ..errors import DivergenceError
+from ..errors import DivergenceError, number_rule
 from ..jit import eager, kernel
 from ..watch import watched
-from .inputs import law_inputs
+from .inputs import law_inputs, theta_rule
 from .least_squares import (EulerGain, LeastSquaresGain, cholesky_small, cholesky_solve, euler_gain_step,
                             gain_step, gamma_times, matvec, symv)
 from .projection import BallProjection, euler_step_clipped, project_out, projection_weight
@@ -131,8 +131,11 @@ class CompositeAdaptation:
 
     uses_prediction_error = True
     # what the compiled step caches or reads at every sample (lbdnn.watch)
-    alpha3, k_theta, projection, theta, gain = (watched(a) for a in ("alpha3", "k_theta", "projection", "theta",
-                                                                      "gain"))
+    # (the gains and θ̂ meet their rules when written: the compiled step reads them unchecked)
+    alpha3 = watched("alpha3", rule=number_rule("adaptation.alpha3", allow_zero=True))
+    k_theta = watched("k_theta", rule=number_rule("adaptation.k_theta", allow_zero=True))
+    projection, gain = watched("projection"), watched("gain")
+    theta = watched("theta", rule=theta_rule)
 
     def __init__(self, theta0: np.ndarray, gain: LeastSquaresGain, alpha3: float, k_theta: float,
                  projection: BallProjection, fast: bool = True):

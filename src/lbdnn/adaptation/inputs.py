@@ -7,7 +7,9 @@ arrays that fit already, :func:`lbdnn.errors.check_array`).
 """
 from __future__ import annotations
 
-from ..errors import check_array, check_number
+import numpy as np
+
+from ..errors import SettingsError, check_array, check_number
 
 
 def law_inputs(p: int, dt, H, r, E=None) -> tuple:
@@ -19,3 +21,16 @@ def law_inputs(p: int, dt, H, r, E=None) -> tuple:
     r = check_array("r", r, (n,))
     E = None if E is None else check_array("E", E, (n,))
     return dt, H, r, E
+
+
+def theta_rule(adaptation, value) -> np.ndarray:
+    """θ̂ written to an adaptation law (its watched ``theta``): a copy of ``p`` finite numbers (the kernels index θ̂
+    by the network's p unchecked, and write it in place) inside the projection's ball ‖θ̂‖ ≤ θ̄ + ε, which the
+    law keeps from there on — or a :class:`~lbdnn.errors.SettingsError` naming ``adaptation.theta``."""
+    th = np.array(check_array("adaptation.theta", value, (adaptation.theta0.size,)), dtype=float)
+    radius = adaptation.projection.radius
+    norm = float(np.linalg.norm(th))
+    if not norm <= radius:
+        raise SettingsError("adaptation.theta", f"must lie in the projection's ball ‖θ̂‖ ≤ θ̄ + ε = {radius:g}, got "
+                            f"‖θ̂‖ = {norm:.4g}")
+    return th

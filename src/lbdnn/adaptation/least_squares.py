@@ -59,7 +59,7 @@ import math
 
 import numpy as np
 
-from ..errors import SettingsError, check_array, check_number
+from ..errors import SettingsError, check_array, check_number, number_rule
 from ..jit import borrowed, compile_features, eager, kernel, scratch
 from ..watch import watched
 from .tridiagonal import reflect_back, tridiagonal_eigenvector, tridiagonal_extremes, tridiagonalize
@@ -1147,8 +1147,12 @@ class LeastSquaresGain:
     """
 
     # what the compiled step caches or reads at every sample (lbdnn.watch)
-    beta0, kappa0, lambda_min, lambda_max, _G, _Kt = (
-        watched(a) for a in ("beta0", "kappa0", "lambda_min", "lambda_max", "_G", "_Kt"))
+    # (the gains meet their rules when written: the compiled step reads them unchecked)
+    beta0 = watched("beta0", rule=number_rule("gain.beta0", allow_zero=True))
+    kappa0 = watched("kappa0", rule=number_rule("gain.kappa0"))
+    lambda_min = watched("lambda_min", rule=number_rule("gain.lambda_min", allow_zero=True))
+    lambda_max = watched("lambda_max", rule=number_rule("gain.lambda_max", allow_inf=True))
+    _G, _Kt = watched("_G"), watched("_Kt")
 
     def __init__(self, p: int, gamma0, beta0: float, kappa0: float, lambda_min: float, lambda_max: float,
                  fast: bool = True):

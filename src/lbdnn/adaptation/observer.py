@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..errors import number_rule
 from ..jit import kernel
 from ..watch import watched
 
@@ -68,7 +69,9 @@ class StateDerivativeObserver:
     """
 
     # what the compiled step caches or reads at every sample (lbdnn.watch)
-    alpha1, alpha2, k_f, r_hat = (watched(a) for a in ("alpha1", "alpha2", "k_f", "r_hat"))
+    # (the gains meet their rule when written: the compiled step reads them unchecked)
+    alpha1, alpha2, k_f = (watched(a, rule=number_rule(f"observer.{a}")) for a in ("alpha1", "alpha2", "k_f"))
+    r_hat = watched("r_hat")
 
     def __init__(self, n: int, alpha1: float, alpha2: float, k_f: float, timing: str = "same-sample"):
         if timing not in TIMINGS:

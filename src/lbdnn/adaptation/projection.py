@@ -17,8 +17,9 @@ import math
 
 import numpy as np
 
+from ..errors import check_number
 from ..jit import kernel
-from ..watch import slot, watched
+from ..watch import changed, slot, watched
 
 
 @kernel
@@ -67,17 +68,41 @@ class BallProjection:
     """Projection keeping ``‖θ̂‖ ≤ θ̄`` (with a boundary layer of width ``eps``)."""
 
     # what the compiled step reads at every sample (lbdnn.watch)
-    theta_bar, radius, _den = (watched(a) for a in ("theta_bar", "radius", "_den"))
+    radius, _den = watched("radius"), watched("_den")
 
     def __init__(self, theta_bar: float, eps: float):
         if not theta_bar > 0 or not eps > 0:
             raise ValueError(f"projection: theta_bar and eps must be > 0, got {theta_bar!r}, {eps!r}")
-        self.theta_bar = float(theta_bar)
-        self.eps = float(eps)
-        self.radius = self.theta_bar + self.eps
-        self._den = eps * eps + 2 * eps * theta_bar
+        self._theta_bar, self._eps = float(theta_bar), float(eps)
+        self._derive()
         self._active = np.zeros(1, dtype=np.int64)
         self.active_steps = 0
+
+    def _derive(self) -> None:
+        """The ball's radius ``θ̄ + ε`` and the boundary layer's ``ε² + 2εθ̄``, which the laws read: one write."""
+        self._w_radius = self._theta_bar + self._eps
+        self._w__den = self._eps * self._eps + 2 * self._eps * self._theta_bar
+        changed()
+
+    @property
+    def theta_bar(self) -> float:
+        """θ̄, the ball's radius before its boundary layer (> 0, finite); writing it moves the radius too."""
+        return self._theta_bar
+
+    @theta_bar.setter
+    def theta_bar(self, value) -> None:
+        self._theta_bar = check_number("projection.theta_bar", value)
+        self._derive()
+
+    @property
+    def eps(self) -> float:
+        """ε, the width of the boundary layer (> 0, finite); writing it moves the radius too."""
+        return self._eps
+
+    @eps.setter
+    def eps(self, value) -> None:
+        self._eps = check_number("projection.eps", value)
+        self._derive()
 
     # The count lives in a one-element array, which a controller's compiled step increments in place (bind).
     active_steps = slot("_active", 0, int, "Steps at which the projection was active.")

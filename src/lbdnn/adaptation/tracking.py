@@ -12,7 +12,8 @@ import numpy as np
 
 from ..jit import kernel
 from ..watch import watched
-from .inputs import law_inputs
+from ..errors import number_rule
+from .inputs import law_inputs, theta_rule
 from .projection import BallProjection, euler_step_clipped, project_out, projection_weight
 
 
@@ -42,7 +43,11 @@ class TrackingAdaptation:
 
     uses_prediction_error = False
     # what the compiled step caches or reads at every sample (lbdnn.watch)
-    gamma0, k_theta, projection, theta = (watched(a) for a in ("gamma0", "k_theta", "projection", "theta"))
+    # (the gains and θ̂ meet their rules when written: the compiled step reads them unchecked)
+    gamma0 = watched("gamma0", rule=number_rule("adaptation.gamma0"))
+    k_theta = watched("k_theta", rule=number_rule("adaptation.k_theta", allow_zero=True))
+    projection = watched("projection")
+    theta = watched("theta", rule=theta_rule)
 
     def __init__(self, theta0: np.ndarray, gamma0: float, k_theta: float, projection: BallProjection):
         self.theta0 = np.array(theta0, dtype=float)

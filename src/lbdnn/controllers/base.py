@@ -194,8 +194,12 @@ class Controller(ABC):
         if measurement is None:
             return None
         try:
-            y = np.asarray(measurement, dtype=float)
-        except (TypeError, ValueError) as exc:   # strings, dicts, ragged lists, complex numbers, …
+            y = np.asarray(measurement)
+            kind = y.dtype.kind
+            if kind in "cbUSV":     # numpy would drop an imaginary part, read True as 1 and parse "0.1"
+                raise TypeError({"c": "complex numbers", "b": "booleans"}.get(kind, "strings or records"))
+            y = y.astype(float, copy=False)
+        except (TypeError, ValueError) as exc:   # dicts, ragged lists, complex numbers, …
             raise MeasurementError(f"step {self._k} (t = {t:g}): measurement must be {2 * self.n} real numbers "
                                    f"[x, ẋ], got {type(measurement).__name__} ({exc})") from None
         if y.shape != (2 * self.n,):

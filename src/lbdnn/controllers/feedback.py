@@ -17,7 +17,8 @@ from ..adaptation import (BallProjection, CompositeAdaptation, LeastSquaresGain,
 from ..adaptation.composite import EulerCompositeAdaptation
 from ..adaptation.diagnostics import ExcitationMonitor
 from ..adaptation.least_squares import GAIN_STATE, EulerGain, gamma0_extremes, matvec
-from ..errors import ControllerError, DivergenceError, LbdnnError, SettingsError, check_array, check_number
+from ..errors import (ControllerError, DivergenceError, LbdnnError, SettingsError, check_array, check_number,
+                      number_rule)
 from ..jit import entry_point
 from ..network import MLP, Network
 from ..plants.base import Plant
@@ -152,7 +153,9 @@ class PDController(Controller):
     method = "pd"
     # what the compiled step's cached arguments were made from, and its gains (lbdnn.watch): a write of
     # any of them makes the next step check its arguments and read its gains again
-    plant, reference, alpha1, k_r = (watched(a) for a in ("plant", "reference", "alpha1", "k_r"))
+    plant, reference = watched("plant"), watched("reference")
+    # (the gains meet their rule when written: the compiled step reads them unchecked)
+    alpha1, k_r = watched("alpha1", rule=number_rule("alpha1")), watched("k_r", rule=number_rule("k_r"))
     observer = watched("observer", "the observer of f̂ (the observer-based and composite laws), None for PD "
                                    "and the tracking-error law")
     _w_observer: StateDerivativeObserver | None = None

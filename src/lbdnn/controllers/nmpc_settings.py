@@ -1,6 +1,7 @@
 """Settings of the NMPC baseline (importable without CasADi; used by :mod:`lbdnn.config`)."""
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 
 import numpy as np
@@ -10,6 +11,8 @@ from ..errors import SettingsError, check_integer, check_number
 _SOLVERS = ("sqp", "ipopt")
 _QPSOLS = ("qrqp", "osqp", "qpoases", "daqp", "hpipm")
 _HESSIANS = ("gauss-newton", "exact")
+#: one compiler option, as ``jit_flags`` holds them: no space, quote or shell metacharacter
+_FLAG = re.compile(r"-[A-Za-z0-9+,./=_-]+")
 
 
 @dataclass(frozen=True)
@@ -51,7 +54,8 @@ class NMPCSettings:
     briefly changes the process's working directory to it). If compilation fails, a warning is logged
     and the interpreted functions are used."""
     jit_flags: tuple[str, ...] = ("-O1",)
-    """Compiler flags for ``jit``."""
+    """Compiler flags for ``jit``, one option each (``"-O1"``, ``"-march=native"``): a flag with a space, a quote
+    or a shell metacharacter is refused (the compiler runs through a shell)."""
     warm_start_dual: bool = True
     """Warm start the bound multipliers too (IPOPT: ``warm_start_init_point``)."""
 
@@ -83,8 +87,14 @@ class NMPCSettings:
         for name in ("expand", "jit", "warm_start_dual"):
             if not isinstance(getattr(self, name), bool):
                 raise SettingsError(name, f"must be True or False, got {getattr(self, name)!r}")
-        if not all(isinstance(f, str) for f in self.jit_flags):
+        if isinstance(self.jit_flags, str) or not all(isinstance(f, str) for f in self.jit_flags):
             raise SettingsError("jit_flags", f"must be a tuple of strings, got {self.jit_flags!r}")
+        for i, flag in enumerate(self.jit_flags):
+            # CasADi's shell compiler joins the flags into a command line that a shell runs: one option each,
+            # nothing a shell would read as more than a word
+            if not _FLAG.fullmatch(flag):
+                raise SettingsError(f"jit_flags[{i}]", f"must be one compiler option (a '-' and then letters, digits "
+                                    f"or + , . / = _ -), got {flag!r}")
         object.__setattr__(self, "jit_flags", tuple(self.jit_flags))
 
     def validate(self, prefix: str = "mpc.") -> None:

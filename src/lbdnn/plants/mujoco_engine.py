@@ -28,7 +28,8 @@ class MujocoOptions:
     """How MuJoCo simulates the arm."""
 
     timestep: float = 0.002
-    """MuJoCo's own step (s); each control period is integrated in ``round(Δt / timestep)`` steps."""
+    """MuJoCo's own step (s); it must divide the control period, which is integrated in ``Δt / timestep`` steps
+    (at most ``LBDNN_MAX_SUBSTEPS``, 1,000 by default)."""
     integrator: str = "RK4"
     """MuJoCo's integrator: ``RK4``, ``Euler``, ``implicit`` or ``implicitfast``."""
     friction_loss: float = 0.0
