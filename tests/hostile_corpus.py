@@ -325,4 +325,17 @@ CASES = [
          files={"c.toml": PANDA.format(ts="1e-12")}, expect=(2,), culprit=["robot.mujoco.timestep", "LBDNN_MAX_SUBSTEPS"]),
     dict(id="mujoco-timestep-not-dividing", argv=RUN + ["{d}/c.toml", "--out", "{d}/out", "--no-progress"],
          files={"c.toml": PANDA.format(ts="0.003")}, expect=(2,), culprit=["robot.mujoco.timestep", "whole MuJoCo steps"]),
+    dict(id="dask-address-without-port", argv=RUN + ["two-link", "--methods", "pd", "--duration", "0.05", "--seeds",
+                                                      "2", "--dask", "foo", "--out", "{d}/out", "--no-progress"],
+         files={}, expect=(2,), culprit=["--dask", "'foo' is not a scheduler address"]),
+    dict(id="dask-address-empty", argv=RUN + ["two-link", "--methods", "pd", "--duration", "0.05", "--seeds", "2",
+                                               "--dask", "", "--out", "{d}/out", "--no-progress"],
+         files={}, expect=(2,), culprit=["--dask", "must be 'local' or a scheduler address"]),
+    dict(id="init-range-1e308", argv=RUN + ["{d}/c.toml", "--out", "{d}/out", "--no-progress"],
+         files={"c.toml": 'methods = ["tracking"]\n[network]\ninit_range = 1e308\n[sim]\nduration = 0.05\n'},
+         expect=(2,), culprit=["network.init_range", "gains.theta_bar"]),
+    dict(id="uuv-z-rate-nan", argv=RUN + ["{d}/c.toml", "--out", "{d}/out", "--no-progress"],
+         files={"c.toml": 'experiment = "uuv"\nmethods = ["pd"]\nreference_z_rate = nan\n[sim]\nduration = 0.05\n'
+                          'feedback_loss = []\n'},
+         expect=(2,), culprit=["reference_z_rate", "must be finite"]),
 ]

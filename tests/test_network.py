@@ -84,3 +84,13 @@ def test_bad_shapes_are_named():
         MLP(4, 2, 2, 3, "relu")
     with pytest.raises(ValueError, match="neurons"):
         MLP(4, 2, 2, 0)
+
+
+def test_a_network_too_large_for_memory_is_named():
+    """ResNet(4, 2, 10⁹, 10⁹) had the process killed for memory; MLP(4, 2, 10⁶, 10⁶) raised a bare MemoryError."""
+    from lbdnn.network_resnet import ResNet
+
+    with pytest.raises(ValueError, match=r"ResNet: .*blocks = 1000000000, width = 1000000000 make p = 1e\+27"):
+        ResNet(4, 2, 10 ** 9, 10 ** 9)
+    with pytest.raises(ValueError, match=r"MLP: .*hidden_layers = 1000000000, neurons = 1 make p = 2e\+09 weights"):
+        MLP(4, 2, 10 ** 9, 1)

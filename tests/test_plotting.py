@@ -301,3 +301,44 @@ def test_a_time_window_outside_the_run_is_refused():
         FigureOptions(tmin=1e308).check_window(99.99)
     with pytest.raises(SettingsError, match=r"^--tmax: must be after the run's start, t = 0, got -5"):
         FigureOptions(tmax=-5.0).check_window(99.99)
+
+
+def test_a_sweep_trace_that_is_truncated_or_of_another_length_is_named(tmp_path):
+    """`lbdnn plot` of a sweep whose runs/<key>.npz was cut short printed `BadZipFile` and exited 1; a trace
+    with a 1-D e an IndexError."""
+    from lbdnn.errors import InputError
+    from lbdnn.experiments.redraw import _read_trace
+
+    good = tmp_path / "good.npz"
+    np.savez(good, t=np.arange(5.0), e=np.zeros((5, 2)), u=np.zeros((5, 2)))
+    assert set(_read_trace(good)) == {"t", "e", "u"}
+    assert _read_trace(tmp_path / "missing.npz") is None        # a run that kept no trace
+    cut = tmp_path / "cut.npz"
+    cut.write_bytes(good.read_bytes()[:100])
+    with pytest.raises(InputError, match=r"cut\.npz: cannot read the run's time series .*BadZipFile"):
+        _read_trace(cut)
+    flat = tmp_path / "flat.npz"
+    np.savez(flat, t=np.arange(5.0), e=np.zeros(5))
+    with pytest.raises(InputError, match=r"flat\.npz: e has shape \(5,\), not \(N, columns\) with N = 5"):
+        _read_trace(flat)
+
+
+def test_plot_of_a_sweep_folder_draws_its_last_sweep_only(tmp_path, monkeypatch):
+    """A folder that held a 3-seed sweep and then a 2-seed one: `lbdnn plot` drew all five runs stored in runs/
+    ("over 3 seeds" beside a table of 2); it now draws the runs the folder's sweep.json lists."""
+    import importlib
+
+    redraw = importlib.import_module("lbdnn.experiments.redraw")    # (the package's `redraw` is its function)
+    out = tmp_path / "s"
+    base = ["run", "two-link", "--methods", "pd", "--duration", "0.05", "--workers", "0", "--no-progress", "--out", str(out)]
+    assert main(base + ["--seeds", "3"]) == 0
+    assert main(base + ["--seeds", "2"]) == 0
+    seen = {}
+
+    def capture(agg, out_dir, traces, opts, **kw):
+        seen["seeds"], seen["traces"] = [g["seeds"] for g in agg["groups"]], len(traces)
+        return []
+
+    monkeypatch.setattr(redraw, "seed_figures", capture)
+    redraw._sweep(out, tmp_path / "figs", redraw.DEFAULT)
+    assert seen == {"seeds": [[0, 1]], "traces": 2}

@@ -294,6 +294,13 @@ class ExperimentConfig:
         self.gains.validate()
         self.network.validate()
         self.sim.validate()
+        if not self.network.init_range < self.gains.theta_bar:
+            # every entry of θ̂(0) ~ U(−r, r) lies below r and θ̂(0) must lie inside the ball ‖θ̂‖ < θ̄ (a larger r
+            # overflowed numpy's sampler at 1e308)
+            raise SettingsError("network.init_range", f"must be < gains.theta_bar = {self.gains.theta_bar:g} (θ̂(0) "
+                                f"~ U(−r, r) starts inside the projection ball), got {self.network.init_range:g}")
+        if not math.isfinite(self.reference_z_rate):
+            raise SettingsError("reference_z_rate", f"must be finite, got {self.reference_z_rate!r}")
         if self.robot is not None and self.robot.truth == "mujoco":
             # MuJoCo takes whole steps of its own per period: a step that does not divide the period moves the
             # plant's clock away from the controller's (0.003 s steps over 0.01 s periods: 0.9 s a second)

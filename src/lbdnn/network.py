@@ -118,13 +118,24 @@ def mlp_forward_batch(X, theta, offs, rows, k, L, n, kind, Phi, D, Y):
         mlp_forward(X[r], theta, offs, rows, k, L, n, kind, Phi, D, Y[r])
 
 
-def check_architecture(kind: str, activation: str, **sizes) -> None:
-    """Shared argument checks of the fully connected architectures (positive integer sizes, known ς)."""
+#: the most weights a built-in network is built with (8 GB of θ̂ alone; the composite law's Γ needs p² of them)
+MAX_PARAMS = 10 ** 9
+
+
+def check_architecture(kind: str, activation: str, count=None, **sizes) -> None:
+    """Shared argument checks of the fully connected architectures (positive integer sizes, known ς; with
+    ``count(**sizes)``, the network's p, at most :data:`MAX_PARAMS`: a size that would exhaust memory is
+    named, not a ``MemoryError`` of its buffers)."""
     for name, val in sizes.items():
         if isinstance(val, bool) or not isinstance(val, (int, np.integer)) or val < 1:
             raise ValueError(f"{kind}: {name} must be a positive integer, got {val!r}")
     if activation not in ACTIVATIONS:
         raise ValueError(f"{kind}: activation must be one of {sorted(ACTIVATIONS)}, got {activation!r}")
+    if count is not None:
+        p = count(*(int(v) for v in sizes.values()))
+        if p > MAX_PARAMS:
+            raise ValueError(f"{kind}: {', '.join(f'{k} = {v}' for k, v in sizes.items())} make p = {p:.3g} weights, "
+                             f"more than {MAX_PARAMS:.0e} (memory)")
 
 
 class Network(ABC):
@@ -241,7 +252,7 @@ class MLP(CompiledNetwork):
         return (input_size + 1) * L + (k - 1) * (L + 1) * L + (L + 1) * output_size
 
     def __init__(self, input_size: int, output_size: int, hidden_layers: int, neurons: int, activation: str = "tanh"):
-        check_architecture("MLP", activation, input_size=input_size, output_size=output_size,
+        check_architecture("MLP", activation, MLP.count_params, input_size=input_size, output_size=output_size,
                            hidden_layers=hidden_layers, neurons=neurons)
         self.input_size = int(input_size)
         self.output_size = int(output_size)

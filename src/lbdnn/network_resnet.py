@@ -129,8 +129,8 @@ class ResNet(CompiledNetwork):
         return (input_size + 1) * L + k * (L + 1) * L + (L + 1) * output_size
 
     def __init__(self, input_size: int, output_size: int, blocks: int, width: int, activation: str = "tanh"):
-        check_architecture("ResNet", activation, input_size=input_size, output_size=output_size, blocks=blocks,
-                           width=width)
+        check_architecture("ResNet", activation, ResNet.count_params, input_size=input_size, output_size=output_size,
+                           blocks=blocks, width=width)
         self.input_size = int(input_size)
         self.output_size = int(output_size)
         self.blocks = int(blocks)

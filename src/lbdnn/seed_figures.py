@@ -43,11 +43,13 @@ def compact_trace(res) -> dict:
     return out
 
 
-def load_trace(path) -> dict | None:
+def load_trace(path, errors=(OSError, ValueError)) -> dict | None:
+    """The arrays of the trace ``path`` (a sweep run's ``.npz``), or ``None`` where reading raises one of
+    ``errors`` (``()``: let them through)."""
     try:
-        with np.load(path, allow_pickle=False) as z:
+        with open(path, "rb") as fh, np.load(fh, allow_pickle=False) as z:
             return {k: z[k] for k in z.files}
-    except (OSError, ValueError):
+    except errors:
         return None
 
 

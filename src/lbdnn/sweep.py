@@ -209,6 +209,33 @@ def _iter_pool(execute, pending, workers):
         ex.shutdown(wait=finished, cancel_futures=True)
 
 
+#: the Dask schemes a scheduler address may name (``udp://`` and the like are no Dask transports)
+DASK_SCHEMES = ("tcp", "tls", "inproc", "ws", "wss", "ucx")
+
+
+def check_dask_address(address) -> None:
+    """Refuse a ``--dask`` value that is neither ``"local"`` nor a scheduler address (``tcp://host:port``, or
+    ``host:port``), naming it — before a sweep starts, not as a ``ValueError`` of the client's."""
+    if address == "local":
+        return
+    if not isinstance(address, str) or not address.strip():
+        raise SettingsError("--dask", f"must be 'local' or a scheduler address (tcp://host:port), got {address!r}")
+    try:
+        from distributed.comm import parse_address
+        from distributed.comm.addressing import parse_host_port
+    except ImportError:
+        return          # refused with its own message where the sweep needs distributed
+    try:
+        scheme, location = parse_address(address)
+        if scheme not in DASK_SCHEMES:
+            raise ValueError(f"{scheme}:// is not a Dask transport ({', '.join(DASK_SCHEMES)})")
+        if scheme in ("tcp", "tls", "ws", "wss"):
+            parse_host_port(location)
+    except (ValueError, TypeError) as exc:
+        raise SettingsError("--dask", f"{address!r} is not a scheduler address ({exc}); give tcp://host:port or "
+                            "'local'") from None
+
+
 def _iter_dask(execute, pending, workers, address):
     """Yield (run, output, exception) as runs finish on a Dask cluster."""
     try:
@@ -284,6 +311,8 @@ def run_sweep(runs, out, workers: int | None = None, dask: str | None = None, pr
         workers = max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1))
     if workers < 0:
         raise SettingsError("--workers", f"must be ≥ 0, got {workers}")
+    if dask is not None:
+        check_dask_address(dask)
     from .limits import check_count
 
     check_count("--workers", workers, "workers")

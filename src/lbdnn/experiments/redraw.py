@@ -101,14 +101,46 @@ def _single(run_dir, out, opts) -> list[Path]:
     return list(get_experiment(cfg.experiment).figures(cfg, results, out, opts=opts) or [])
 
 
+def _read_trace(path: Path) -> dict | None:
+    """A sweep run's saved time series (``None`` where the run kept none), its arrays checked against its
+    times — or an :class:`InputError` naming the file (a truncated or foreign file, a series of another length)."""
+    if not path.is_file():
+        return None
+    check_file_size(path, "trace")
+    try:
+        tr = load_trace(path, errors=())
+    except _NPZ_ERRORS as exc:
+        raise InputError(f"{path}: cannot read the run's time series (truncated or not an lbdnn trace?): "
+                         f"{type(exc).__name__}: {exc}") from None
+    t = tr.get("t")
+    if t is None or t.ndim != 1:
+        raise InputError(f"{path}: not an lbdnn trace (no 1-D time series t)")
+    for key, times in (("e", t), ("u", t), ("x", t), ("test_err", tr.get("test_t"))):
+        a = tr.get(key)
+        if a is None or times is None:
+            continue
+        ndim = 1 if key == "test_err" else 2
+        if a.ndim != ndim or a.shape[0] != times.shape[0]:
+            raise InputError(f"{path}: {key} has shape {a.shape}, not {'(N,)' if ndim == 1 else '(N, columns)'} "
+                             f"with N = {times.shape[0]} samples")
+    return tr
+
+
 def _sweep(run_dir: Path, out: Path, opts) -> list[Path]:
     records = [rec for p in sorted((run_dir / "runs").glob("*.json")) if (rec := read_record(p)) is not None]
+    # only the runs of the sweep that wrote the folder last (its sweep.json): an earlier sweep's stay in runs/
+    # for a later resume, but are not this sweep's results
+    index = _read_json(run_dir / "sweep.json") if (run_dir / "sweep.json").is_file() else {}
+    keys = {r.get("key") for r in index.get("runs", []) if isinstance(r, dict)} if "runs" in index else None
+    if keys is not None:
+        records = [rec for rec in records if rec.get("key") in keys]
     if not records:
-        raise InputError(f"{run_dir}/runs holds no finished run: nothing to draw")
+        raise InputError(f"{run_dir}/runs holds no finished run{' of its last sweep' * (keys is not None)}: "
+                         "nothing to draw")
     agg = aggregate(records)
     traces = {}
     for rec in records:
-        tr = load_trace(run_dir / "runs" / f"{rec['key']}.npz")
+        tr = _read_trace(run_dir / "runs" / f"{rec['key']}.npz")
         if tr is not None:
             traces[rec["key"]] = tr
     meta = _read_json(run_dir / "metrics.json") if (run_dir / "metrics.json").is_file() else {}
