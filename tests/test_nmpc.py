@@ -237,6 +237,20 @@ def test_max_iter_zero_fails_and_applies_previous_input(caplog):
     assert "Maximum_Iterations_Exceeded" in msgs[0]
 
 
+def test_an_nlp_that_fails_from_the_start_stops_the_run():
+    """mpc.dt_model = 1e300 failed every solve, and the run reported the zero input's results as the MPC's
+    (exit 0); the fifth failure in a row from the start now stops it, naming the status."""
+    from lbdnn.controllers.nmpc import FAILED_FROM_THE_START
+    from lbdnn.errors import ControllerError
+
+    c = NMPC(PLANT, REF, NMPCSettings(max_iter=0))
+    y = np.array([1.0, -1.0, 0.0, 0.0])
+    for k in range(FAILED_FROM_THE_START - 1):
+        c.step(k * DT, y)
+    with pytest.raises(ControllerError, match=r"first 5 solves all failed \(last status: Maximum_Iterations_Exceeded"):
+        c.step((FAILED_FROM_THE_START - 1) * DT, y)
+
+
 def _fake_solve(controller, mode):
     """Stands in for the NLP solve (:meth:`NMPC._nlp_solve`): fails in a chosen way."""
 

@@ -184,7 +184,14 @@ class Network(ABC):
         return np.array([self.forward(x, theta) for x in np.atleast_2d(X)])
 
     def init_params(self, rng: np.random.Generator, low: float = -0.5, high: float = 0.5) -> np.ndarray:
-        """``θ̂(0) ~ U(low, high)`` element-wise from the generator ``rng`` (paper: U(−0.5, 0.5))."""
+        """``θ̂(0) ~ U(low, high)`` element-wise from the generator ``rng`` (paper: U(−0.5, 0.5)); ``low < high``,
+        both finite, ``high − low`` too."""
+        for name, v in (("low", low), ("high", high)):
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) or not math.isfinite(v):
+                raise ValueError(f"init_params: {name} must be a finite number, got {v!r}")
+        if not (low < high and math.isfinite(float(high) - float(low))):
+            raise ValueError(f"init_params: must have low < high and a finite high − low, got low = {low!r}, "
+                             f"high = {high!r}")
         return rng.uniform(low, high, size=self.num_params)
 
     def describe(self) -> dict:
@@ -218,6 +225,9 @@ class CompiledNetwork(Network):
 
     def forward_and_jacobian(self, x, theta, out=None):
         x, theta = self._check(x, theta)
+        if out is not None and getattr(out, "shape", None) != (self.output_size, self.num_params):
+            raise ValueError(f"{type(self).__name__}: out must have shape ({self.output_size}, {self.num_params}), "
+                             f"got {getattr(out, 'shape', type(out).__name__)}")
         direct = out is not None and out.flags.c_contiguous and out.dtype == np.float64
         J = out if direct else np.empty((self.output_size, self.num_params))
         y = np.empty(self.output_size)

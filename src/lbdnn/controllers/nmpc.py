@@ -33,7 +33,10 @@ Robustness: if the solver reports failure or returns non-finite values, the
 previous input (zero at the first step) is applied, ``solver_failures`` is
 incremented and a warning is logged on ``lbdnn.nmpc``.  The returned input is
 always finite and inside the box (solver results are clipped onto the box to
-remove tolerance-level violations).
+remove tolerance-level violations).  An NLP that fails from the start — its first
+:data:`FAILED_FROM_THE_START` solves all failed — stops the run with a
+:class:`~lbdnn.errors.ControllerError` naming the last status: its input would be
+zero throughout, and a table of that run would not be an MPC's.
 """
 from __future__ import annotations
 
@@ -46,7 +49,7 @@ import threading
 import time
 import numpy as np
 
-from ..errors import SettingsError, check_number
+from ..errors import ControllerError, SettingsError, check_number
 from ..plants.base import Plant
 from ..plants.ops import casadi_ops
 from ..references import Reference
@@ -56,6 +59,9 @@ from .nmpc_settings import NMPCSettings
 __all__ = ["NMPC", "NMPCSettings"]
 
 log = logging.getLogger("lbdnn.nmpc")
+
+#: a run whose first this many solves all failed stops (module docstring)
+FAILED_FROM_THE_START = 5
 _JIT_LOCK = threading.Lock()
 
 
@@ -92,6 +98,9 @@ class NMPC(Controller):
     def __init__(self, plant: Plant, reference: Reference, settings: NMPCSettings | None = None,
                  alpha1: float = 5.0):
         super().__init__(plant, reference)
+        if settings is not None and not isinstance(settings, NMPCSettings):
+            raise SettingsError("settings", f"must be an NMPCSettings (NMPCSettings(**{{…}}) of a mapping), got "
+                                f"{type(settings).__name__}")
         self.settings = settings = settings if settings is not None else NMPCSettings()
         check_number("alpha1", alpha1, allow_zero=True)
         self.alpha1 = float(alpha1)
@@ -307,6 +316,9 @@ class NMPC(Controller):
             self._lam0 = self._shift(lam)
         else:
             self.solver_failures += 1
+            if self.solver_failures == len(self.solve_times) == FAILED_FROM_THE_START:
+                raise ControllerError(f"t = {t:g} s: the NMPC's first {FAILED_FROM_THE_START} solves all failed (last "
+                                      f"status: {status}); check the [mpc] settings (dt_model, the weights)")
             log.warning("NMPC solver failed at t = %g s (status: %s); applying the previous input", t, status)
             u = self._u_prev.copy()
             if w is not None and np.all(np.isfinite(w)):
