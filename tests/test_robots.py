@@ -251,3 +251,36 @@ def test_docs_robots_recipe_runs(capsys):
     exec(compile(blocks[0], "docs/robots.md", "exec"), {})
     printed = capsys.readouterr().out
     assert "c = 3.852: alpha1 = k_r = 19.26, alpha2 = k_f = 38.52; NMPC r_u = 1.31e-06" in printed
+
+
+_ONE_LINK = """<robot name="a"><link name="base"/>
+<link name="l1"><inertial><mass value="MASS"/><origin xyz="0 0 0.5"/>
+<inertia ixx="I" iyy="I" izz="I" ixy="0" ixz="0" iyz="0"/></inertial></link>
+<joint name="j1" type="revolute"><parent link="base"/><child link="l1"/><axis xyz="0 0 1"/>
+<limit lower="-3" upper="3" effort="10" velocity="10"/></joint></robot>"""
+
+
+@pytest.mark.parametrize("mass,inertia,kw,field,message", [
+    # urdfdom dropped an inertial it could not parse (a warning on stdout) and built the arm without it
+    ("nan", "0.1", {}, "urdf", "link 'l1' has mass 'nan': must be a finite number ≥ 0"),
+    ("-1", "0.1", {}, "urdf", "link 'l1' has mass '-1'"),
+    ("0", "0", {}, "urdf", "M\\(q\\) at q = 0 is not positive definite"),       # f and g were NaN
+    ("1", "0.1", {"lock": ("j1",)}, "urdf", "no joint moves"),                 # n = m = 0
+    ("1", "0.1", {"lock": "j1"}, "lock", "must be a list of joint names"),     # "no joint named 'j'"
+    ("1", "0.1", {"damping": "ab"}, "damping", "must be 1 finite values ≥ 0, got 'ab'"),
+])
+def test_an_arm_the_dynamics_cannot_use_is_refused_naming_why(tmp_path, mass, inertia, kw, field, message):
+    path = tmp_path / "arm.urdf"
+    path.write_text(_ONE_LINK.replace("MASS", mass).replace('"I"', f'"{inertia}"'))
+    with pytest.raises(SettingsError, match=rf"^{field}: .*{message}"):
+        URDFArm(path, **kw)
+    path.write_bytes(b"\xff\xfe<robot/>")
+    with pytest.raises(SettingsError, match="^urdf: cannot read .* as UTF-8 text"):
+        URDFArm(path)
+
+
+def test_a_good_one_link_arm_builds(tmp_path):
+    path = tmp_path / "arm.urdf"
+    path.write_text(_ONE_LINK.replace("MASS", "1").replace('"I"', '"0.1"'))
+    arm = URDFArm(path)
+    assert arm.n == arm.m == 1 and np.all(np.isfinite(arm.fg(np.zeros(1), np.zeros(1))[1]))

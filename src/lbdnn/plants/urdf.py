@@ -103,8 +103,26 @@ class URDFArm(Plant):
         if not path.is_file():
             raise SettingsError("urdf", f"no such file: {urdf}")
         self.urdf_path = str(path)
+        if isinstance(lock, str) or not all(isinstance(j, str) for j in lock):
+            raise SettingsError("lock", f"must be a list of joint names, got {lock!r}")
         self.lock = tuple(lock)
-        self.urdf_text = dynamics_urdf(path.read_text(), self.lock)
+        try:
+            text = path.read_text(encoding="utf-8")
+        except (OSError, UnicodeDecodeError) as exc:
+            raise SettingsError("urdf", f"cannot read {urdf} as UTF-8 text: {exc}") from None
+        # urdfdom prints a warning and drops an inertial it cannot parse (mass "nan"): the arm would lose it
+        for block in re.finditer(r'<link\b[^>]*?\bname="([^"]*)"[^>]*?(?:/>|>(.*?)</link>)', text, flags=re.S):
+            found = re.search(r'<mass\b[^>]*\bvalue="([^"]*)"', block.group(2) or "")
+            if found is None:
+                continue
+            link, mass = block.group(1), found.group(1)
+            try:
+                ok = float(mass) >= 0.0 and np.isfinite(float(mass))
+            except ValueError:
+                ok = False
+            if not ok:
+                raise SettingsError("urdf", f"{urdf}: link {link!r} has mass {mass!r}: must be a finite number ≥ 0")
+        self.urdf_text = dynamics_urdf(text, self.lock)
         try:
             self.model = pin.buildModelFromXML(self.urdf_text)
         except Exception as exc:   # pinocchio raises a bare ValueError/RuntimeError on bad URDF
@@ -113,14 +131,26 @@ class URDFArm(Plant):
         if model.nq != model.nv or model.nv != model.njoints - 1:
             kinds = [j.shortname() for j in model.joints[1:]]
             raise SettingsError("urdf", f"{urdf}: only revolute and prismatic joints are supported, got {kinds}")
+        if model.nv == 0:
+            raise SettingsError("urdf", f"{urdf}: no joint moves (none in the file, or every one locked): nothing to "
+                                "control")
         self.data = model.createData()
         self.n = self.m = int(model.nv)
         self.name = name or path.stem
         self.joint_names = tuple(model.names[1:])
-        B = np.asarray(model.damping if damping is None else damping, dtype=float).ravel()
+        try:
+            B = np.asarray(model.damping if damping is None else damping, dtype=float).ravel()
+        except (TypeError, ValueError):
+            raise SettingsError("damping", f"must be {self.n} finite values ≥ 0, got {damping!r}") from None
         if B.shape != (self.n,) or not np.all(np.isfinite(B)) or np.any(B < 0):
             raise SettingsError("damping", f"must be {self.n} finite values ≥ 0, got {B.tolist()}")
         self.damping = B
+        # a moving link without mass or inertia makes M(q) singular: f and g would be NaN at every state
+        M0 = np.array(pin.crba(model, model.createData(), pin.neutral(model)))
+        M0 = np.triu(M0) + np.triu(M0, 1).T
+        if not (np.all(np.isfinite(M0)) and np.all(np.linalg.eigvalsh(M0) > 0.0)):
+            raise SettingsError("urdf", f"{urdf}: the joint-space inertia M(q) at q = 0 is not positive definite "
+                                "(a moving link without mass or inertia?)")
         self._lower = np.tril_indices(self.n, -1)
         self._pin = pin
         self._casadi_fg = self._casadi_key = None
