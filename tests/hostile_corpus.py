@@ -333,7 +333,7 @@ CASES = [
          files={}, expect=(2,), culprit=["--dask", "must be 'local' or a scheduler address"]),
     dict(id="init-range-1e308", argv=RUN + ["{d}/c.toml", "--out", "{d}/out", "--no-progress"],
          files={"c.toml": 'methods = ["tracking"]\n[network]\ninit_range = 1e308\n[sim]\nduration = 0.05\n'},
-         expect=(2,), culprit=["network.init_range", "gains.theta_bar"]),
+         expect=(2,), culprit=["network.init_range", "must be ≤ 1e+300"]),
     dict(id="uuv-z-rate-nan", argv=RUN + ["{d}/c.toml", "--out", "{d}/out", "--no-progress"],
          files={"c.toml": 'experiment = "uuv"\nmethods = ["pd"]\nreference_z_rate = nan\n[sim]\nduration = 0.05\n'
                           'feedback_loss = []\n'},

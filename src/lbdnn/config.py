@@ -123,8 +123,15 @@ class NetworkConfig:
         if self.activation not in ACTIVATIONS:
             raise SettingsError(f"{prefix}activation", f"must be one of {sorted(ACTIVATIONS)}, got {self.activation!r}")
         check_number(f"{prefix}init_range", self.init_range)
+        if not self.init_range <= MAX_INIT_RANGE:    # numpy's sampler overflows on the span 2r near 1e308
+            raise SettingsError(f"{prefix}init_range", f"must be ≤ {MAX_INIT_RANGE:g}, got {self.init_range:g} (θ̂(0) "
+                                "must lie inside the projection ball gains.theta_bar anyway)")
         if self.theta0_file is not None and not Path(self.theta0_file).is_file():
             raise SettingsError(f"{prefix}theta0_file", f"no such file: {self.theta0_file}")
+
+
+#: the largest ``network.init_range`` (U(−r, r) is sampled in floating point)
+MAX_INIT_RANGE = 1e300
 
 
 @dataclass(frozen=True)
@@ -294,11 +301,6 @@ class ExperimentConfig:
         self.gains.validate()
         self.network.validate()
         self.sim.validate()
-        if not self.network.init_range < self.gains.theta_bar:
-            # every entry of θ̂(0) ~ U(−r, r) lies below r and θ̂(0) must lie inside the ball ‖θ̂‖ < θ̄ (a larger r
-            # overflowed numpy's sampler at 1e308)
-            raise SettingsError("network.init_range", f"must be < gains.theta_bar = {self.gains.theta_bar:g} (θ̂(0) "
-                                f"~ U(−r, r) starts inside the projection ball), got {self.network.init_range:g}")
         if not math.isfinite(self.reference_z_rate):
             raise SettingsError("reference_z_rate", f"must be finite, got {self.reference_z_rate!r}")
         if self.robot is not None and self.robot.truth == "mujoco":
