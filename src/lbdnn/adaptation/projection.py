@@ -14,6 +14,7 @@ so :func:`clip_to_ball` rescales radially onto ``θ̄ + ε`` after the step.
 from __future__ import annotations
 
 import math
+import operator
 
 import numpy as np
 
@@ -84,25 +85,18 @@ class BallProjection:
         self._w__den = self._eps * self._eps + 2 * self._eps * self._theta_bar
         changed()
 
-    @property
-    def theta_bar(self) -> float:
-        """θ̄, the ball's radius before its boundary layer (> 0, finite); writing it moves the radius too."""
-        return self._theta_bar
+    def _size(name: str, doc: str) -> property:   # noqa: N805 — θ̄ or ε: checked, and the derived values follow
+        field = "_" + name
 
-    @theta_bar.setter
-    def theta_bar(self, value) -> None:
-        self._theta_bar = check_number("projection.theta_bar", value)
-        self._derive()
+        def set_(self, value):
+            setattr(self, field, check_number(f"projection.{name}", value))
+            self._derive()
+        return property(operator.attrgetter(field), set_, None, doc)
 
-    @property
-    def eps(self) -> float:
-        """ε, the width of the boundary layer (> 0, finite); writing it moves the radius too."""
-        return self._eps
-
-    @eps.setter
-    def eps(self, value) -> None:
-        self._eps = check_number("projection.eps", value)
-        self._derive()
+    theta_bar = _size("theta_bar", "θ̄, the ball's radius before its boundary layer (> 0, finite); writing it moves the "
+                      "radius too.")
+    eps = _size("eps", "ε, the width of the boundary layer (> 0, finite); writing it moves the radius too.")
+    del _size
 
     # The count lives in a one-element array, which a controller's compiled step increments in place (bind).
     active_steps = slot("_active", 0, int, "Steps at which the projection was active.")
