@@ -10,9 +10,9 @@ import math
 
 import numpy as np
 
+from ..errors import number_rule
 from ..jit import kernel
 from ..watch import watched
-from ..errors import number_rule
 from .inputs import law_inputs, theta_rule
 from .projection import BallProjection, euler_step_clipped, project_out, projection_weight
 
