@@ -338,4 +338,6 @@ CASES = [
          files={"c.toml": 'experiment = "uuv"\nmethods = ["pd"]\nreference_z_rate = nan\n[sim]\nduration = 0.05\n'
                           'feedback_loss = []\n'},
          expect=(2,), culprit=["reference_z_rate", "must be finite"]),
+    dict(id="sweep-ablation-one-seed", argv=["sweep", "--ablation", "--seeds", "1", "--out", "{d}/out", "--no-progress"],
+         files={}, expect=(2,), culprit=["--seeds", "at least 2 seeds"]),   # it ran, its Wilcoxon test "N/A"
 ]

@@ -188,8 +188,6 @@ def _ablation(args) -> int:
     for flag in ("preset", "methods", "integrator", "engine", "snr_db", "theta0_file", "test_points_file", "seed"):
         if getattr(args, flag) not in (None, False):
             raise SettingsError(f"--{flag.replace('_', '-')}", "does not apply to the ablation (paper preset)")
-    if args.seeds is not None and args.seeds < 2:
-        raise SettingsError("--seeds", f"the ablation's paired test needs at least 2 seeds, got {args.seeds}")
     out = Path(args.out or "results/ablation")
     summary = run_ablation(out, seeds=5 if args.seeds is None else args.seeds, duration=args.duration,
                            workers=args.workers, dask=args.dask, progress=not args.no_progress)

@@ -45,8 +45,8 @@ PAPER_TABLE_II = {
 
 def ablation_spec(seeds: int = 5, duration: float | None = None, architectures=ARCHITECTURES) -> dict:
     """The sweep mapping of the ablation (``base``, ``runs`` = architectures, ``grid`` = methods × seeds)."""
-    if seeds < 1:
-        raise SettingsError("--seeds", f"must be ≥ 1, got {seeds}")
+    if seeds < 2:       # (`lbdnn run ablation` and `lbdnn sweep --ablation` alike)
+        raise SettingsError("--seeds", f"the ablation's paired test needs at least 2 seeds, got {seeds}")
     from ..limits import check_count
 
     check_count("--seeds", seeds, "seeds")
