@@ -340,4 +340,6 @@ CASES = [
          expect=(2,), culprit=["reference_z_rate", "must be finite"]),
     dict(id="sweep-ablation-one-seed", argv=["sweep", "--ablation", "--seeds", "1", "--out", "{d}/out", "--no-progress"],
          files={}, expect=(2,), culprit=["--seeds", "at least 2 seeds"]),   # it ran, its Wilcoxon test "N/A"
+    dict(id="plot-sweep-without-runs", argv=["plot", "{d}/s", "--out", "{d}/out"],
+         files={"s/sweep.json": '{"runs": []}'}, expect=(2,), culprit=["sweep.json", "without its runs/ folder"]),
 ]

@@ -178,7 +178,9 @@ def redraw(run_dir, out=None, opts=None) -> list[Path]:
     if not run_dir.is_dir():
         raise InputError(f"{run_dir} is a file; give the folder lbdnn wrote")
     with locked_folder(out or run_dir) as out:   # checked and held: no run writes there meanwhile
-        if (run_dir / "sweep.json").is_file() and (run_dir / "runs").is_dir():
+        if (run_dir / "sweep.json").is_file():
+            if not (run_dir / "runs").is_dir():
+                raise InputError(f"{run_dir} is a sweep's folder (sweep.json) without its runs/ folder: no run to draw")
             return _sweep(run_dir, out, opts)
         meta = run_dir / "metrics.json"
         if meta.is_file():
