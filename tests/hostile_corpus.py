@@ -316,7 +316,8 @@ CASES = [
     # ---------------------------------------------------------------- a second probe's holes
     dict(id="mpc-jit-flags-shell", argv=RUN + ["{d}/c.toml", "--out", "{d}/out", "--no-progress"],
          files={"c.toml": 'methods = ["mpc"]\n[mpc]\njit = true\njit_flags = ["-O1 ; touch pwned ;"]\n'
-                          '[sim]\nduration = 0.05\n'}, expect=(2,), culprit=["mpc.jit_flags[0]", "one compiler option"]),
+                          '[sim]\nduration = 0.05\n'}, expect=(0,),     # each flag one quoted word: gcc refuses
+         culprit=["NMPC jit compilation failed", "'-O1 ; touch pwned ;'"], outputs=["metrics.json"]),   # it, no shell runs it
     dict(id="lock-file-is-a-symlink", argv=RUN + ["two-link", "--methods", "pd", "--duration", "0.05", "--out",
                                                    "{d}/out", "--no-progress"],
          files={"victim.txt": "data\n", "out": _lock_link("victim.txt")}, expect=(2,),

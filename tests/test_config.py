@@ -121,3 +121,15 @@ def test_a_fault_table_lists_only_the_fields_it_changes_as_overrides(tmp_path):
     p.write_text('experiment = "two-link"\n[sim]\nduration = 0.5\n[faults.actuator]\nrate = 5.0\n')
     cfg = load_toml(p)
     assert overrides(cfg.to_dict()) == ["faults.actuator.rate = 5.0", "sim.duration = 0.5"]
+
+
+@pytest.mark.parametrize("timestep,ok", [(0.001, True), (0.002, True), (0.0025, True), (0.1 * 0.1, True),
+                                         (0.01 / 7, True), (0.003, False), (0.02, False)])
+def test_a_mujoco_step_must_divide_the_period_to_rounding(timestep, ok):
+    """0.1 · 0.1 (one step of 0.010000000000000002 s) was refused with "got 0.01 s (1 steps a period)"."""
+    data = {"experiment": "panda", "robot": {"truth": "mujoco", "mujoco": {"timestep": timestep}}}
+    if ok:
+        from_dict(data)
+    else:
+        with pytest.raises(SettingsError, match=r"^robot\.mujoco\.timestep: must divide sim\.dt"):
+            from_dict(data)

@@ -478,15 +478,15 @@ def _live_composite():
     ("adaptation", "theta", np.full(35, 50.0), "adaptation.theta", "must lie in the projection's ball"),
     ("adaptation", "theta", np.full(35, np.nan), "adaptation.theta", "must be finite"),
     # gains the compiled step read unchecked: NaN, negative or a string were taken (β0 = NaN as 0, silently)
-    ("gain", "beta0", float("nan"), "gain.beta0", "must be ≥ 0 and finite"),
-    ("gain", "kappa0", -2.0, "gain.kappa0", "must be > 0"),
-    ("gain", "lambda_max", "3", "gain.lambda_max", "must be a number"),
+    ("gain", "beta0", float("nan"), "adaptation.gain.beta0", "must be ≥ 0 and finite"),
+    ("gain", "kappa0", -2.0, "adaptation.gain.kappa0", "must be > 0"),
+    ("gain", "lambda_max", "3", "adaptation.gain.lambda_max", "must be a number"),
     ("controller", "alpha1", float("nan"), "alpha1", "must be > 0 and finite"),
     ("controller", "k_r", "5", "k_r", "must be a number"),
     ("controller", "alpha1", np.array([1.0, 2.0]), "alpha1", "must be a number"),
     ("observer", "k_f", -10.0, "observer.k_f", "must be > 0"),
     ("adaptation", "k_theta", -1.0, "adaptation.k_theta", "must be ≥ 0"),
-    ("projection", "theta_bar", 0.0, "projection.theta_bar", "must be > 0"),
+    ("projection", "theta_bar", 0.0, "adaptation.projection.theta_bar", "must be > 0"),
 ])
 def test_a_gain_or_theta_written_between_samples_meets_its_rule(target, attr, value, field, message):
     from lbdnn.errors import SettingsError
@@ -504,11 +504,26 @@ def test_a_gain_or_theta_written_between_samples_meets_its_rule(target, attr, va
 def test_theta_written_between_samples_is_what_the_next_sample_uses():
     c, y = _live_composite()
     ref, _ = _live_composite()
+    untouched, _ = _live_composite()
     theta = 0.5 * c.adaptation.theta
     c.adaptation.theta = theta.tolist()          # converted to a copy of p floats
     ref.adaptation.theta = theta
-    np.testing.assert_array_equal(c.step(0.01, y), ref.step(0.01, y))
-    assert c.adaptation.theta is not theta
+    assert ref.adaptation.theta is not theta and np.array_equal(ref.adaptation.theta, theta)
+    u = c.step(0.01, y)
+    np.testing.assert_array_equal(u, ref.step(0.01, y))
+    assert not np.array_equal(u, untouched.step(0.01, y))      # the write took effect
+
+
+def test_theta_read_from_a_projecting_law_can_be_written_back():
+    """The radial clip leaves ‖θ̂‖ a rounding error above θ̄ + ε: writing back what was read must not be refused,
+    and reset() after a smaller θ̄ restores θ̂(0) (it is not a write from outside)."""
+    c, y = _live_composite()
+    c.adaptation.projection.theta_bar = 0.3
+    for k in range(1, 200):
+        c.step(0.01 * k, y)
+        c.adaptation.theta = c.adaptation.theta.copy()
+    c.reset()
+    np.testing.assert_array_equal(c.adaptation.theta, c.adaptation.theta0)
 
 
 def test_a_smaller_ball_moves_the_projection_radius_the_step_reads():

@@ -222,8 +222,8 @@ def test_reset_clears_state():
 
 
 # ---------------------------------------------------------------- failure fallback
-def test_max_iter_zero_fails_and_applies_previous_input(caplog):
-    c = NMPC(PLANT, REF, NMPCSettings(max_iter=0))
+def test_max_iter_reached_fails_and_applies_previous_input(caplog):
+    c = NMPC(PLANT, REF, NMPCSettings(max_iter=1))
     with caplog.at_level(logging.WARNING, logger="lbdnn.nmpc"):
         u0 = c.step(0.0, np.array([1.0, -1.0, 0.0, 0.0]))
         u1 = c.step(DT, np.array([1.0, -1.0, 0.0, 0.0]))
@@ -243,12 +243,39 @@ def test_an_nlp_that_fails_from_the_start_stops_the_run():
     from lbdnn.controllers.nmpc import FAILED_FROM_THE_START
     from lbdnn.errors import ControllerError
 
-    c = NMPC(PLANT, REF, NMPCSettings(max_iter=0))
+    c = NMPC(PLANT, REF, NMPCSettings(max_iter=1))
     y = np.array([1.0, -1.0, 0.0, 0.0])
     for k in range(FAILED_FROM_THE_START - 1):
         c.step(k * DT, y)
     with pytest.raises(ControllerError, match=r"first 5 solves all failed \(last status: Maximum_Iterations_Exceeded"):
         c.step((FAILED_FROM_THE_START - 1) * DT, y)
+
+
+def test_jit_flags_are_words_each_quoted_for_the_shell():
+    """A flag reached CasADi's shell compiler as shell syntax (`-O1 ; touch x ;` ran `touch`); each is now one
+    quoted word, so any word is accepted (`-isystem`, a path) and an empty one refused."""
+    assert NMPCSettings(jit_flags=("-isystem", "/usr/include", "-Wl,-rpath,/a:/b")).jit_flags[0] == "-isystem"
+    with pytest.raises(SettingsError, match=r"^jit_flags\[1\]: must be one non-empty compiler argument"):
+        NMPCSettings(jit_flags=("-O1", ""))
+
+
+def test_an_nlp_that_fails_at_first_and_then_solves_goes_on():
+    """Four failed cold-start solves and then a good one: the run continues (only five failures from the start
+    stop it), and later failures never do."""
+    from lbdnn.controllers.nmpc import FAILED_FROM_THE_START
+
+    c = NMPC(PLANT, REF, NMPCSettings())
+    y = np.array([0.5, -0.5, 0.0, 0.0])
+    c._nlp_solve = _fake_solve(c, "fail")
+    for k in range(FAILED_FROM_THE_START - 1):
+        c.step(k * DT, y)
+    del c._nlp_solve
+    u = c.step((FAILED_FROM_THE_START - 1) * DT, y)
+    assert np.any(u != 0) and c.solver_failures == FAILED_FROM_THE_START - 1
+    c._nlp_solve = _fake_solve(c, "fail")
+    for k in range(FAILED_FROM_THE_START, 3 * FAILED_FROM_THE_START):
+        np.testing.assert_array_equal(c.step(k * DT, y), u)
+    assert c.solver_failures == (FAILED_FROM_THE_START - 1) + 2 * FAILED_FROM_THE_START
 
 
 def _fake_solve(controller, mode):
@@ -294,7 +321,7 @@ def test_injected_failure_applies_previous_input(mode, status, caplog):
     ("horizon", 0), ("horizon", 2.5), ("horizon", True), ("dt_model", 0.0), ("dt_model", float("nan")),
     ("q_e", -1.0), ("q_r", float("inf")), ("r_u", 0.0), ("u_max", -5.0), ("u_max", ()),
     ("u_max", (50.0, 0.0)), ("u_max", "50"), ("solver", "snopt"), ("qpsol", "gurobi"),
-    ("hessian", "bfgs"), ("max_iter", -1), ("tol", 0.0), ("expand", "yes"), ("jit", 1),
+    ("hessian", "bfgs"), ("max_iter", -1), ("max_iter", 0), ("tol", 0.0), ("expand", "yes"), ("jit", 1),
     ("warm_start_dual", None), ("jit_flags", (1,)),
 ])
 def test_settings_validation_names_field(field, value):

@@ -318,9 +318,17 @@ def test_a_sweep_trace_that_is_truncated_or_of_another_length_is_named(tmp_path)
     with pytest.raises(InputError, match=r"cut\.npz: cannot read the run's time series .*BadZipFile"):
         _read_trace(cut)
     flat = tmp_path / "flat.npz"
-    np.savez(flat, t=np.arange(5.0), e=np.zeros(5))
+    np.savez(flat, t=np.arange(5.0), e=np.zeros(5), u=np.zeros((5, 2)))
     with pytest.raises(InputError, match=r"flat\.npz: e has shape \(5,\), not \(N, columns\) with N = 5"):
         _read_trace(flat)
+    no_e = tmp_path / "no_e.npz"
+    np.savez(no_e, t=np.arange(5.0), u=np.zeros((5, 2)))
+    with pytest.raises(InputError, match=r"no_e\.npz: not an lbdnn trace \(no e\)"):
+        _read_trace(no_e)
+    no_test_t = tmp_path / "no_test_t.npz"
+    np.savez(no_test_t, t=np.arange(5.0), e=np.zeros((5, 2)), u=np.zeros((5, 2)), test_err=np.zeros(3))
+    with pytest.raises(InputError, match="holds test_err without its times test_t"):
+        _read_trace(no_test_t)
 
 
 def test_plot_of_a_sweep_folder_draws_its_last_sweep_only(tmp_path, monkeypatch):
@@ -342,3 +350,9 @@ def test_plot_of_a_sweep_folder_draws_its_last_sweep_only(tmp_path, monkeypatch)
     monkeypatch.setattr(redraw, "seed_figures", capture)
     redraw._sweep(out, tmp_path / "figs", redraw.DEFAULT)
     assert seen == {"seeds": [[0, 1]], "traces": 2}
+    from lbdnn.errors import InputError
+
+    for bad in ('{"runs": 5}', '{"runs": null}', '{"runs": [{"key": ["a"]}]}'):
+        (out / "sweep.json").write_text(bad)
+        with pytest.raises(InputError, match=r"sweep\.json: its runs must be a list"):
+            redraw._sweep(out, tmp_path / "figs", redraw.DEFAULT)

@@ -274,6 +274,11 @@ def test_an_arm_the_dynamics_cannot_use_is_refused_naming_why(tmp_path, mass, in
     path.write_text(_ONE_LINK.replace("MASS", mass).replace('"I"', f'"{inertia}"'))
     with pytest.raises(SettingsError, match=rf"^{field}: .*{message}"):
         URDFArm(path, **kw)
+    # single quotes and comments are XML too: the mass is read as the parser reads it
+    path.write_text(_ONE_LINK.replace('"MASS"', "'nan'").replace('"I"', '"0.1"').replace(
+        '<link name="base"/>', '<link name="base"><!-- <mass value="TBD"/> --></link>'))
+    with pytest.raises(SettingsError, match="link 'l1' has mass 'nan'"):
+        URDFArm(path)
     path.write_bytes(b"\xff\xfe<robot/>")
     with pytest.raises(SettingsError, match="^urdf: cannot read .* as UTF-8 text"):
         URDFArm(path)

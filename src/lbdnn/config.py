@@ -108,7 +108,7 @@ class NetworkConfig:
     activation: str = "tanh"
     """``tanh``, ``sigmoid`` or ``swish``."""
     init_range: float = 0.5
-    """θ̂(0) ~ U(−init_range, init_range) element-wise (paper: 0.5)."""
+    """θ̂(0) ~ U(−init_range, init_range) element-wise (paper: 0.5); > 0, at most 1e300."""
     theta0_file: str | None = None
     """Load θ̂(0) from this file instead (one value per line, or ``.npy``)."""
 
@@ -308,7 +308,7 @@ class ExperimentConfig:
             # plant's clock away from the controller's (0.003 s steps over 0.01 s periods: 0.9 s a second)
             ts, dt = self.robot.mujoco.timestep, self.sim.dt
             steps = dt / ts
-            if not (ts <= dt and abs(steps - round(steps)) <= 1e-9 * steps):
+            if not (round(steps) >= 1 and abs(steps - round(steps)) <= 1e-9 * steps):
                 raise SettingsError("robot.mujoco.timestep", f"must divide sim.dt = {dt:g} s into whole MuJoCo "
                                     f"steps, got {ts:g} s ({steps:.6g} steps a period)")
             from .limits import check_count

@@ -39,7 +39,8 @@ MAXIMA = {
     "seeds": Maximum(1000, "seeds of one `--seeds N` (or the ablation's, the outage study's)"),
     "runs": Maximum(100_000, "runs of one sweep (override tables × grid points × methods)"),
     "steps": Maximum(10_000_000, "control periods of one run, duration / dt"),
-    "substeps": Maximum(1000, "RK4 steps per control period (sim.substeps)"),
+    "substeps": Maximum(1000, "RK4 steps per control period (sim.substeps), or MuJoCo steps (sim.dt / "
+                              "robot.mujoco.timestep)"),
     "horizon": Maximum(200, "NMPC prediction horizon (mpc.horizon)"),
     "test_count": Maximum(1_000_000, "test points (metrics.test_count, or rows of metrics.test_points_file)"),
     "workers": Maximum(256, "worker processes of one sweep (--workers)"),

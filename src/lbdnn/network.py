@@ -124,8 +124,8 @@ MAX_PARAMS = 10 ** 9
 
 def check_architecture(kind: str, activation: str, count=None, **sizes) -> None:
     """Shared argument checks of the fully connected architectures (positive integer sizes, known ς; with
-    ``count(**sizes)``, the network's p, at most :data:`MAX_PARAMS`: a size that would exhaust memory is
-    named, not a ``MemoryError`` of its buffers)."""
+    ``count``, called with the sizes in their order (``count(*sizes.values())``), the network's p, at most
+    :data:`MAX_PARAMS`: a size that would exhaust memory is named, not a ``MemoryError`` of its buffers)."""
     for name, val in sizes.items():
         if isinstance(val, bool) or not isinstance(val, (int, np.integer)) or val < 1:
             raise ValueError(f"{kind}: {name} must be a positive integer, got {val!r}")

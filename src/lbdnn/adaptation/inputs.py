@@ -23,14 +23,26 @@ def law_inputs(p: int, dt, H, r, E=None) -> tuple:
     return dt, H, r, E
 
 
+#: the relative slack of :func:`theta_rule`'s ball: the law's radial clip leaves ‖θ̂‖ a rounding error above
+#: θ̄ + ε, and a θ̂ read from the law must be writable back
+BALL_ROUNDING = 1e-12
+
+
+def scaled_norm(v: np.ndarray) -> float:
+    """‖v‖ of finite entries without overflow (entries near 1e200 squared would be inf)."""
+    big = float(np.max(np.abs(v))) if v.size else 0.0
+    return big * float(np.linalg.norm(v / big)) if big > 0 else 0.0
+
+
 def theta_rule(adaptation, value) -> np.ndarray:
-    """θ̂ written to an adaptation law (its watched ``theta``): a copy of ``p`` finite numbers (the kernels index θ̂
-    by the network's p unchecked, and write it in place) inside the projection's ball ‖θ̂‖ ≤ θ̄ + ε, which the
-    law keeps from there on — or a :class:`~lbdnn.errors.SettingsError` naming ``adaptation.theta``."""
+    """θ̂ written to an adaptation law from outside (``law.theta = …``; :meth:`reset` writes θ̂(0) itself): a copy
+    of ``p`` finite numbers (the kernels index θ̂ by the network's p unchecked, and write it in place) inside the
+    projection's ball ‖θ̂‖ ≤ θ̄ + ε (to rounding, :data:`BALL_ROUNDING`), which the law keeps from there on — or
+    a :class:`~lbdnn.errors.SettingsError` naming ``adaptation.theta``."""
     th = np.array(check_array("adaptation.theta", value, (adaptation.theta0.size,)), dtype=float)
     radius = adaptation.projection.radius
-    norm = float(np.linalg.norm(th))
-    if not norm <= radius:
-        raise SettingsError("adaptation.theta", f"must lie in the projection's ball ‖θ̂‖ ≤ θ̄ + ε = {radius:g}, got "
-                            f"‖θ̂‖ = {norm:.4g}")
+    norm = scaled_norm(th)
+    if not norm <= radius * (1.0 + BALL_ROUNDING):
+        raise SettingsError("adaptation.theta", f"must lie in the projection's ball ‖θ̂‖ ≤ θ̄ + ε = {radius:.10g}, got "
+                            f"‖θ̂‖ = {norm:.10g}")
     return th

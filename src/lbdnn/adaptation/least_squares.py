@@ -1148,10 +1148,10 @@ class LeastSquaresGain:
 
     # what the compiled step caches or reads at every sample (lbdnn.watch)
     # (the gains meet their rules when written: the compiled step reads them unchecked)
-    beta0 = watched("beta0", rule=number_rule("gain.beta0", allow_zero=True))
-    kappa0 = watched("kappa0", rule=number_rule("gain.kappa0"))
-    lambda_min = watched("lambda_min", rule=number_rule("gain.lambda_min", allow_zero=True))
-    lambda_max = watched("lambda_max", rule=number_rule("gain.lambda_max", allow_inf=True))
+    beta0 = watched("beta0", rule=number_rule("adaptation.gain.beta0", allow_zero=True))
+    kappa0 = watched("kappa0", rule=number_rule("adaptation.gain.kappa0"))
+    lambda_min = watched("lambda_min", rule=number_rule("adaptation.gain.lambda_min", allow_zero=True))
+    lambda_max = watched("lambda_max", rule=number_rule("adaptation.gain.lambda_max", allow_inf=True))
     _G, _Kt = watched("_G"), watched("_Kt")
 
     def __init__(self, p: int, gamma0, beta0: float, kappa0: float, lambda_min: float, lambda_max: float,

@@ -89,7 +89,7 @@ class BallProjection:
         field = "_" + name
 
         def set_(self, value):
-            setattr(self, field, check_number(f"projection.{name}", value))
+            setattr(self, field, check_number(f"adaptation.projection.{name}", value))
             self._derive()
         return property(operator.attrgetter(field), set_, None, doc)
 

@@ -16,6 +16,7 @@ from ..adaptation import (BallProjection, CompositeAdaptation, LeastSquaresGain,
                           TrackingAdaptation)
 from ..adaptation.composite import EulerCompositeAdaptation
 from ..adaptation.diagnostics import ExcitationMonitor
+from ..adaptation.inputs import scaled_norm
 from ..adaptation.least_squares import GAIN_STATE, EulerGain, gamma0_extremes, matvec
 from ..errors import (ControllerError, DivergenceError, LbdnnError, SettingsError, check_array, check_number,
                       number_rule)
@@ -67,8 +68,7 @@ def check_theta0(theta0, p: int, theta_bar: float, prefix: str = "") -> np.ndarr
     th = check_array("theta0", theta0, (p,), finite=False)
     if not np.all(np.isfinite(th)):
         raise SettingsError("theta0", f"must be finite, got {int(np.sum(~np.isfinite(th)))} non-finite entries")
-    big = float(np.max(np.abs(th))) if th.size else 0.0
-    nrm = big * float(np.linalg.norm(th / big)) if big > 0 else 0.0     # scaled: no overflow for huge entries
+    nrm = scaled_norm(th)
     if not nrm < theta_bar:
         raise SettingsError(f"{prefix}theta_bar", f"must exceed ‖θ̂(0)‖ = {nrm:.4g}, got {theta_bar}")
     return th

@@ -43,6 +43,7 @@ from __future__ import annotations
 import logging
 import math
 import os
+import shlex
 import shutil
 import tempfile
 import threading
@@ -224,7 +225,8 @@ class NMPC(Controller):
             jopts.update({"jit": True, "compiler": "shell", "jit_cleanup": False, "jit_temp_suffix": True,
                           "jit_name": "nmpc_jit",  # must be a bare name; "directory" says where
                           # "directory" is prefixed verbatim to file names, hence the separator.
-                          "jit_options": {"flags": list(self.settings.jit_flags), "verbose": False,
+                          # CasADi joins the flags into a command line that a shell runs: each quoted, one word
+                          "jit_options": {"flags": [shlex.quote(f) for f in self.settings.jit_flags], "verbose": False,
                                           "compiler": "gcc", "directory": tmp + os.sep, "cleanup": False}})
             solver = ca.nlpsol("nmpc", plugin, self._nlp, jopts)
             # Exercise it once so a broken toolchain surfaces here, not in step().

@@ -1,7 +1,6 @@
 """Settings of the NMPC baseline (importable without CasADi; used by :mod:`lbdnn.config`)."""
 from __future__ import annotations
 
-import re
 from dataclasses import dataclass
 
 import numpy as np
@@ -11,8 +10,6 @@ from ..errors import SettingsError, check_integer, check_number
 _SOLVERS = ("sqp", "ipopt")
 _QPSOLS = ("qrqp", "osqp", "qpoases", "daqp", "hpipm")
 _HESSIANS = ("gauss-newton", "exact")
-#: one compiler option, as ``jit_flags`` holds them: no space, quote or shell metacharacter
-_FLAG = re.compile(r"-[A-Za-z0-9+,./=_-]+")
 
 
 @dataclass(frozen=True)
@@ -43,7 +40,7 @@ class NMPCSettings:
     ``"exact"`` (exact Lagrangian Hessian, its eigenvalues clipped to be positive definite). IPOPT always
     uses the exact Hessian."""
     max_iter: int = 20
-    """Maximum NLP iterations per solve (≥ 0). Reaching it counts as a solver failure."""
+    """Maximum NLP iterations per solve (≥ 1). Reaching it counts as a solver failure."""
     tol: float = 1e-6
     """Optimality tolerance (SQP: ``tol_du`` and ``tol_pr``; IPOPT: ``tol``), > 0."""
     expand: bool = True
@@ -54,8 +51,9 @@ class NMPCSettings:
     briefly changes the process's working directory to it). If compilation fails, a warning is logged
     and the interpreted functions are used."""
     jit_flags: tuple[str, ...] = ("-O1",)
-    """Compiler flags for ``jit``, one option each (``"-O1"``, ``"-march=native"``): a flag with a space, a quote
-    or a shell metacharacter is refused (the compiler runs through a shell)."""
+    """Compiler arguments for ``jit``, one word each (``"-O1"``, ``"-march=native"``, ``"-isystem"``,
+    ``"/usr/include"``); each reaches the compiler as that one word (CasADi runs the compiler through a shell:
+    lbdnn quotes every word, so none is read as shell syntax)."""
     warm_start_dual: bool = True
     """Warm start the bound multipliers too (IPOPT: ``warm_start_init_point``)."""
 
@@ -82,7 +80,7 @@ class NMPCSettings:
             raise SettingsError("qpsol", f"must be one of {_QPSOLS}, got {self.qpsol!r}")
         if self.hessian not in _HESSIANS:
             raise SettingsError("hessian", f"must be one of {_HESSIANS}, got {self.hessian!r}")
-        check_integer("max_iter", self.max_iter, 0)
+        check_integer("max_iter", self.max_iter, 1)   # 0 fails every solve (the run stops at the fifth)
         check_number("tol", self.tol)
         for name in ("expand", "jit", "warm_start_dual"):
             if not isinstance(getattr(self, name), bool):
@@ -90,11 +88,8 @@ class NMPCSettings:
         if isinstance(self.jit_flags, str) or not all(isinstance(f, str) for f in self.jit_flags):
             raise SettingsError("jit_flags", f"must be a tuple of strings, got {self.jit_flags!r}")
         for i, flag in enumerate(self.jit_flags):
-            # CasADi's shell compiler joins the flags into a command line that a shell runs: one option each,
-            # nothing a shell would read as more than a word
-            if not _FLAG.fullmatch(flag):
-                raise SettingsError(f"jit_flags[{i}]", f"must be one compiler option (a '-' and then letters, digits "
-                                    f"or + , . / = _ -), got {flag!r}")
+            if not flag or "\0" in flag or "\n" in flag:   # (each reaches the compiler as one word, quoted)
+                raise SettingsError(f"jit_flags[{i}]", f"must be one non-empty compiler argument, got {flag!r}")
         object.__setattr__(self, "jit_flags", tuple(self.jit_flags))
 
     def validate(self, prefix: str = "mpc.") -> None:

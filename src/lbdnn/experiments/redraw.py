@@ -115,9 +115,13 @@ def _read_trace(path: Path) -> dict | None:
     t = tr.get("t")
     if t is None or t.ndim != 1:
         raise InputError(f"{path}: not an lbdnn trace (no 1-D time series t)")
-    for key, times in (("e", t), ("u", t), ("x", t), ("test_err", tr.get("test_t"))):
+    if "test_err" in tr and "test_t" not in tr:
+        raise InputError(f"{path}: holds test_err without its times test_t")
+    for key, times in (("e", t), ("u", t), ("test_err", tr.get("test_t"))):
         a = tr.get(key)
-        if a is None or times is None:
+        if a is None and key != "test_err":
+            raise InputError(f"{path}: not an lbdnn trace (no {key})")
+        if a is None:
             continue
         ndim = 1 if key == "test_err" else 2
         if a.ndim != ndim or a.shape[0] != times.shape[0]:
@@ -131,7 +135,13 @@ def _sweep(run_dir: Path, out: Path, opts) -> list[Path]:
     # only the runs of the sweep that wrote the folder last (its sweep.json): an earlier sweep's stay in runs/
     # for a later resume, but are not this sweep's results
     index = _read_json(run_dir / "sweep.json") if (run_dir / "sweep.json").is_file() else {}
-    keys = {r.get("key") for r in index.get("runs", []) if isinstance(r, dict)} if "runs" in index else None
+    keys = None
+    if "runs" in index:
+        listed = index["runs"]
+        if not (isinstance(listed, list) and all(isinstance(r, dict) and isinstance(r.get("key"), str) for r in listed)):
+            raise InputError(f"{run_dir / 'sweep.json'}: its runs must be a list of {{\"key\": \"…\"}} tables: not a "
+                             "file lbdnn wrote")
+        keys = {r["key"] for r in listed}
     if keys is not None:
         records = [rec for rec in records if rec.get("key") in keys]
     if not records:

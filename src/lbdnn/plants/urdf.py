@@ -17,6 +17,7 @@ Needs the ``robots`` extra: ``pip install 'lbdnn[robots]'`` (Pinocchio, MuJoCo, 
 """
 from __future__ import annotations
 
+import math
 import re
 from pathlib import Path
 
@@ -82,6 +83,30 @@ def dynamics_urdf(text: str, lock: tuple[str, ...] = ()) -> str:
     return text
 
 
+def _check_masses(text: str, urdf) -> None:
+    """Refuse a link whose ``<inertial><mass value>`` is not a finite number ≥ 0: urdfdom prints a warning and
+    drops an inertial it cannot parse (``"nan"``), and the arm would be built without it.  (A file that is not
+    XML is left to the URDF parser, which names it.)"""
+    import xml.etree.ElementTree as ET
+
+    try:
+        root = ET.fromstring(text)
+    except ET.ParseError:
+        return
+    for link in root.iter("link"):
+        mass = link.find("inertial/mass")
+        if mass is None:
+            continue
+        value = mass.get("value")
+        try:
+            ok = value is not None and float(value) >= 0.0 and math.isfinite(float(value))
+        except ValueError:
+            ok = False
+        if not ok:
+            raise SettingsError("urdf", f"{urdf}: link {link.get('name')!r} has mass {value!r}: must be a finite "
+                                "number ≥ 0")
+
+
 class URDFArm(Plant):
     """A fixed-base serial arm from a URDF, ``n = m =`` its number of 1-DOF joints.
 
@@ -110,18 +135,7 @@ class URDFArm(Plant):
             text = path.read_text(encoding="utf-8")
         except (OSError, UnicodeDecodeError) as exc:
             raise SettingsError("urdf", f"cannot read {urdf} as UTF-8 text: {exc}") from None
-        # urdfdom prints a warning and drops an inertial it cannot parse (mass "nan"): the arm would lose it
-        for block in re.finditer(r'<link\b[^>]*?\bname="([^"]*)"[^>]*?(?:/>|>(.*?)</link>)', text, flags=re.S):
-            found = re.search(r'<mass\b[^>]*\bvalue="([^"]*)"', block.group(2) or "")
-            if found is None:
-                continue
-            link, mass = block.group(1), found.group(1)
-            try:
-                ok = float(mass) >= 0.0 and np.isfinite(float(mass))
-            except ValueError:
-                ok = False
-            if not ok:
-                raise SettingsError("urdf", f"{urdf}: link {link!r} has mass {mass!r}: must be a finite number ≥ 0")
+        _check_masses(text, urdf)
         self.urdf_text = dynamics_urdf(text, self.lock)
         try:
             self.model = pin.buildModelFromXML(self.urdf_text)
