@@ -289,3 +289,14 @@ def test_a_good_one_link_arm_builds(tmp_path):
     path.write_text(_ONE_LINK.replace("MASS", "1").replace('"I"', '"0.1"'))
     arm = URDFArm(path)
     assert arm.n == arm.m == 1 and np.all(np.isfinite(arm.fg(np.zeros(1), np.zeros(1))[1]))
+
+
+def test_mujoco_from_python_refuses_a_step_that_does_not_divide_the_period():
+    """The settings refuse it; MujocoIntegrator used directly rounded Δt / timestep silently (0.003 s steps
+    over 0.01 s periods ran the plant's clock at 0.9×)."""
+    arm = URDFArm.from_robot("panda")
+    good = MujocoIntegrator(arm.urdf_text, MujocoOptions(timestep=0.0025), arm.joint_names)
+    assert good.advance(arm, np.zeros(14), np.zeros(7), 0.01).shape == (14,) and good._steps == {0.01: 4}
+    bad = MujocoIntegrator(arm.urdf_text, MujocoOptions(timestep=0.003), arm.joint_names)
+    with pytest.raises(SettingsError, match=r"^timestep: MuJoCo's step 0\.003 s must divide the period 0\.01 s"):
+        bad.advance(arm, np.zeros(14), np.zeros(7), 0.01)

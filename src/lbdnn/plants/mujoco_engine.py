@@ -88,6 +88,22 @@ class MujocoIntegrator:
         m.dof_frictionloss[:] = opt.friction_loss
         m.jnt_limited[:] = 1 if opt.joint_limits else 0
         self.data = mujoco.MjData(m)
+        self._steps: dict[float, int] = {}     # MuJoCo's steps of each period checked (_check_period)
+
+    def _check_period(self, dt: float) -> int:
+        """MuJoCo's steps in a period ``dt``: whole ones (to rounding), at most ``LBDNN_MAX_SUBSTEPS`` — else a
+        :class:`SettingsError` naming the timestep (whole steps that do not fill the period would move the
+        plant's clock away from the controller's: 0.003 s steps over 0.01 s periods ran it at 0.9×)."""
+        from ..limits import check_count
+
+        ts = self.model.opt.timestep
+        steps = dt / ts
+        if not (round(steps) >= 1 and abs(steps - round(steps)) <= 1e-9 * steps):
+            raise SettingsError("timestep", f"MuJoCo's step {ts:g} s must divide the period {dt:g} s into whole "
+                                f"steps, got {steps:.6g} steps a period")
+        check_count("timestep", round(steps), "substeps", f"MuJoCo steps a period ({dt:g} / {ts:g} s)")
+        self._steps[dt] = round(steps)
+        return round(steps)
 
     def reset(self) -> None:
         """Fresh MuJoCo data (called by the simulator at the start of each run)."""
@@ -96,7 +112,7 @@ class MujocoIntegrator:
     def advance(self, plant, X: np.ndarray, u: np.ndarray, dt: float, fg=None) -> np.ndarray:
         """``[q, q̇]`` after ``dt`` with the torque ``u`` held (``plant`` and ``fg`` are unused: MuJoCo is the truth)."""
         n, d, mj = self.n, self.data, self._mj
-        steps = max(1, int(round(dt / self.model.opt.timestep)))
+        steps = self._steps.get(dt) or self._check_period(dt)
         d.qpos[:] = X[:n]
         d.qvel[:] = X[n:]
         d.qfrc_applied[:] = u
