@@ -547,3 +547,24 @@ def test_measurements_that_are_not_real_numbers_are_refused(measurement, what):
     c, _ = _live_composite()
     with pytest.raises(MeasurementError, match=rf"measurement must be 4 real numbers .* \({what}"):
         c.step(0.01, measurement)
+
+
+@pytest.mark.parametrize("swap,field,message", [
+    (lambda c: setattr(c, "excitation", "x"), "excitation", "must be an ExcitationMonitor or None, got str"),
+    # without its observer the composite law read the prediction error as 0: another law, silently
+    (lambda c: setattr(c, "observer", None), "observer", "the composite law's prediction error needs a"),
+    (lambda c: setattr(c, "network", "x"), "network", "must be a lbdnn.network.Network, got str"),
+    (lambda c: setattr(c.adaptation, "gain", None), "adaptation.gain", "must be a LeastSquaresGain"),
+    (lambda c: setattr(c.adaptation, "projection", None), "adaptation.projection", "must be a BallProjection"),
+    (lambda c: setattr(c, "plant", "x"), "plant", r"must be a Plant \(with n, m, g\), got str"),
+    (lambda c: setattr(c, "reference", 3), "reference", r"must be a Reference \(with n, at\), got int"),
+])
+def test_a_part_swapped_in_between_samples_is_checked(swap, field, message):
+    """Parts written after construction were used unchecked: a raw AttributeError or TypeError from deep in the
+    step, or, for a composite law without its observer, a silently different law."""
+    from lbdnn.errors import SettingsError
+
+    c, y = _live_composite()
+    with pytest.raises(SettingsError, match=rf"^{field}: {message}"):
+        swap(c)
+        c.step(0.01, y)

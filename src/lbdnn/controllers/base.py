@@ -142,6 +142,29 @@ def check_pinv_status(status: int, g: np.ndarray, t: float, cond_limit: float = 
         raise SingularInputMatrixError(t, cond)
 
 
+#: what a controller reads of its plant and its reference
+_PARTS = {"plant": (("n", "m", "g"), "Plant"), "reference": (("n", "at"), "Reference")}
+
+
+def check_part(what: str, obj):
+    """``obj`` if it has what a controller reads of its ``what`` (``"plant"`` or ``"reference"``), else a
+    :class:`SettingsError` naming it — the rule of the controllers' watched ``plant`` and ``reference`` too (one
+    swapped in later is read by the compiled step unchecked)."""
+    needs, kind = _PARTS[what]
+    if not all(hasattr(obj, a) for a in needs):
+        raise SettingsError(what, f"must be a {kind} (with {', '.join(needs)}), got {type(obj).__name__} {obj!r:.60}")
+    return obj
+
+
+def check_plant_and_reference(plant, reference) -> None:
+    """Refuse a plant or a reference without what a controller reads of it, or of another n, naming which —
+    at construction, and where one is swapped in later."""
+    check_part("plant", plant)
+    check_part("reference", reference)
+    if reference.n != plant.n:     # (simulate checks its own reference the same way)
+        raise SettingsError("reference", f"has n = {reference.n} but the plant has n = {plant.n}")
+
+
 class Controller(ABC):
     """Base class: holds the plant model (``g``), the reference and the gains."""
 
@@ -151,12 +174,7 @@ class Controller(ABC):
     has_model: bool = False
 
     def __init__(self, plant: Plant, reference: Reference):
-        for what, obj, needs, kind in (("plant", plant, ("n", "m", "g"), "Plant"), ("reference", reference, ("n", "at"),
-                                                                                    "Reference")):
-            if not all(hasattr(obj, a) for a in needs):
-                raise SettingsError(what, f"must be a {kind} (with {', '.join(needs)}), got {type(obj).__name__} {obj!r:.60}")
-        if reference.n != plant.n:     # (simulate checks its own reference the same way)
-            raise SettingsError("reference", f"has n = {reference.n} but the plant has n = {plant.n}")
+        check_plant_and_reference(plant, reference)
         # g and the reference are evaluated every step: through their traced functions where they trace
         self.plant = plant.compile() if isinstance(plant, Plant) else plant
         self.reference = reference.compile() if isinstance(reference, Reference) else reference

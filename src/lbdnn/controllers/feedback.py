@@ -29,7 +29,7 @@ from .. import tape_native
 from ..tape import Untranslatable
 from .. import watch
 from ..watch import watched
-from .base import STEP_FAILURES, Controller, check_pinv_status
+from .base import STEP_FAILURES, Controller, check_part, check_pinv_status, check_plant_and_reference
 from . import sample as ks
 from .sample import closed_sample, control_input, open_loop_input, tracking_errors  # noqa: F401 — re-exported (their old home)
 
@@ -79,6 +79,19 @@ def _check_parts(n: int, p: int, adaptation, observer, excitation) -> None:
     indices, so a law, gain, monitor or observer of another size must stop here, named.  A part of a user's
     own kind that does not say its size (no ``theta0``, ``p`` or ``n``) is taken as it is."""
     net = f"the network has p = {p} parameters"
+    if excitation is not None and not isinstance(excitation, ExcitationMonitor):
+        raise SettingsError("excitation", f"must be an ExcitationMonitor or None, got {type(excitation).__name__}")
+    if type(adaptation) in (CompositeAdaptation, EulerCompositeAdaptation, TrackingAdaptation):
+        if not isinstance(adaptation.projection, BallProjection):
+            raise SettingsError("adaptation.projection", f"must be a BallProjection, got "
+                                f"{type(adaptation.projection).__name__}")
+        if type(adaptation) is not TrackingAdaptation and not isinstance(adaptation.gain, (LeastSquaresGain, EulerGain)):
+            raise SettingsError("adaptation.gain", f"must be a LeastSquaresGain (or an EulerGain), got "
+                                f"{type(adaptation.gain).__name__}")
+    if getattr(adaptation, "uses_prediction_error", False) and not isinstance(observer, StateDerivativeObserver):
+        # without it the prediction error would be read as 0: another law, silently
+        raise SettingsError("observer", f"the composite law's prediction error needs a StateDerivativeObserver, "
+                            f"got {type(observer).__name__}")
     checks = []
     theta0 = getattr(adaptation, "theta0", None)
     if theta0 is not None:
@@ -153,7 +166,8 @@ class PDController(Controller):
     method = "pd"
     # what the compiled step's cached arguments were made from, and its gains (lbdnn.watch): a write of
     # any of them makes the next step check its arguments and read its gains again
-    plant, reference = watched("plant"), watched("reference")
+    plant = watched("plant", rule=lambda self, v: check_part("plant", v))
+    reference = watched("reference", rule=lambda self, v: check_part("reference", v))
     # (the gains meet their rule when written: the compiled step reads them unchecked)
     alpha1, k_r = watched("alpha1", rule=number_rule("alpha1")), watched("k_r", rule=number_rule("k_r"))
     observer = watched("observer", "the observer of f̂ (the observer-based and composite laws), None for PD "
@@ -306,7 +320,12 @@ class PDController(Controller):
         return 1.0
 
     def _check_fit(self) -> None:
-        """Refuse parts that do not fit each other before the compiled sample's arguments are made."""
+        """Refuse parts that do not fit each other before the compiled sample's arguments are made (a part can
+        be swapped in after construction)."""
+        check_plant_and_reference(self.plant, self.reference)
+        if self.method == "observer" and not isinstance(self.observer, StateDerivativeObserver):
+            raise SettingsError("observer", f"the observer-based law's f̂ needs a StateDerivativeObserver, got "
+                                f"{type(self.observer).__name__}")
 
     def _bind_state(self) -> None:
         """Have the objects whose counters the compiled sample writes (the projection's, the excitation
@@ -499,6 +518,9 @@ class LbDNNController(PDController):
         return self.network.num_params
 
     def _check_fit(self) -> None:
+        check_plant_and_reference(self.plant, self.reference)
+        if not isinstance(self.network, Network):
+            raise SettingsError("network", f"must be a lbdnn.network.Network, got {type(self.network).__name__}")
         _check_parts(self.n, self.network.num_params, self.adaptation, self.observer, self.excitation)
 
     # ---- the compiled sample: the network's and the law's part
