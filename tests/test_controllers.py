@@ -553,7 +553,7 @@ def test_measurements_that_are_not_real_numbers_are_refused(measurement, what):
     (lambda c: setattr(c, "excitation", "x"), "excitation", "must be an ExcitationMonitor or None, got str"),
     # without its observer the composite law read the prediction error as 0: another law, silently
     (lambda c: setattr(c, "observer", None), "observer", "the composite law's prediction error needs a"),
-    (lambda c: setattr(c, "network", "x"), "network", "must be a lbdnn.network.Network, got str"),
+    (lambda c: setattr(c, "network", "x"), "network", r"must be a network \(with input_size, .*got str"),
     (lambda c: setattr(c.adaptation, "gain", None), "adaptation.gain", "must be a LeastSquaresGain"),
     (lambda c: setattr(c.adaptation, "projection", None), "adaptation.projection", "must be a BallProjection"),
     (lambda c: setattr(c, "plant", "x"), "plant", r"must be a Plant \(with n, m, g\), got str"),

@@ -519,8 +519,10 @@ class LbDNNController(PDController):
 
     def _check_fit(self) -> None:
         check_plant_and_reference(self.plant, self.reference)
-        if not isinstance(self.network, Network):
-            raise SettingsError("network", f"must be a lbdnn.network.Network, got {type(self.network).__name__}")
+        needs = ("input_size", "output_size", "num_params", "forward_and_jacobian")
+        if not all(hasattr(self.network, a) for a in needs):     # (a network of one's own: the interface, not the base)
+            raise SettingsError("network", f"must be a network (with {', '.join(needs)}, as lbdnn.network.Network), "
+                                f"got {type(self.network).__name__}")
         _check_parts(self.n, self.network.num_params, self.adaptation, self.observer, self.excitation)
 
     # ---- the compiled sample: the network's and the law's part
