@@ -298,5 +298,6 @@ def test_mujoco_from_python_refuses_a_step_that_does_not_divide_the_period():
     good = MujocoIntegrator(arm.urdf_text, MujocoOptions(timestep=0.0025), arm.joint_names)
     assert good.advance(arm, np.zeros(14), np.zeros(7), 0.01).shape == (14,) and good._steps == {0.01: 4}
     bad = MujocoIntegrator(arm.urdf_text, MujocoOptions(timestep=0.003), arm.joint_names)
-    with pytest.raises(SettingsError, match=r"^timestep: MuJoCo's step 0\.003 s must divide the period 0\.01 s"):
+    with pytest.raises(SettingsError, match=r"^timestep: must divide the period = 0\.01 s into whole MuJoCo steps, "
+                                            r"got 0\.003 s"):
         bad.advance(arm, np.zeros(14), np.zeros(7), 0.01)

@@ -25,7 +25,7 @@ from .controllers.nmpc_settings import NMPCSettings
 from .errors import SettingsError, check_integer, check_number
 from .registries import did_you_mean
 from .faults import FaultConfig, check_intervals
-from .plants.mujoco_engine import MujocoOptions
+from .plants.mujoco_engine import MujocoOptions, steps_per_period
 
 #: The methods a run compares unless told otherwise (the registry, :mod:`lbdnn.methods`, knows them all).
 DEFAULT_METHODS = ("composite", "tracking", "observer", "pd", "mpc")
@@ -303,18 +303,8 @@ class ExperimentConfig:
         self.sim.validate()
         if not math.isfinite(self.reference_z_rate):
             raise SettingsError("reference_z_rate", f"must be finite, got {self.reference_z_rate!r}")
-        if self.robot is not None and self.robot.truth == "mujoco":
-            # MuJoCo takes whole steps of its own per period: a step that does not divide the period moves the
-            # plant's clock away from the controller's (0.003 s steps over 0.01 s periods: 0.9 s a second)
-            ts, dt = self.robot.mujoco.timestep, self.sim.dt
-            steps = dt / ts
-            if not (round(steps) >= 1 and abs(steps - round(steps)) <= 1e-9 * steps):
-                raise SettingsError("robot.mujoco.timestep", f"must divide sim.dt = {dt:g} s into whole MuJoCo "
-                                    f"steps, got {ts:g} s ({steps:.6g} steps a period)")
-            from .limits import check_count
-
-            check_count("robot.mujoco.timestep", round(steps), "substeps", f"MuJoCo steps a period (sim.dt / "
-                        f"timestep = {dt:g} / {ts:g})")
+        if self.robot is not None and self.robot.truth == "mujoco":      # (checked before MuJoCo is loaded)
+            steps_per_period(self.sim.dt, self.robot.mujoco.timestep, "robot.mujoco.timestep", "sim.dt")
         if not self.gains.beta0 * self.sim.dt <= 1.0:
             # the bound the stability proof needs, ‖Γ‖ < κ0 at every step, holds for β0 Δt ≤ 1; the Γ step would
             # split every period into ⌈β0 Δt⌉ steps (its remedy for a late sample): a setting says so instead

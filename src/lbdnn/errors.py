@@ -94,6 +94,18 @@ def check_integer(field: str, value, minimum: int) -> int:
     return int(value)
 
 
+#: what an array of these numpy kinds holds instead of real numbers, which numpy would convert silently: drop
+#: an imaginary part, read True as 1, parse "0.1"
+_NOT_NUMBERS = {"c": "complex numbers", "b": "booleans", "U": "strings", "S": "strings", "V": "records"}
+
+
+def not_numbers(a: np.ndarray) -> str | None:
+    """What ``a`` holds instead of real numbers (``"complex numbers"``, ``"booleans"``, ``"strings"``,
+    ``"records"``), or ``None`` for numbers — the one rule behind :func:`check_array` and a controller's
+    measurement check."""
+    return _NOT_NUMBERS.get(a.dtype.kind)
+
+
 def check_array(field: str, value, shape: tuple, finite: bool = True) -> np.ndarray | None:
     """``value`` (``None`` passes) as a C-contiguous float array of ``shape`` (``None``: any length ≥ 1), finite
     where ``finite`` — or a :class:`SettingsError` naming ``field``: the rule for every array an API takes
@@ -106,13 +118,11 @@ def check_array(field: str, value, shape: tuple, finite: bool = True) -> np.ndar
     else:
         try:
             a = np.asarray(value)
-            if np.iscomplexobj(a):        # (float() of a complex array drops the imaginary parts, with a warning)
+            what = not_numbers(a)
+            if what == "complex numbers":
                 raise SettingsError(field, f"must be real numbers, got a complex array of shape {a.shape}")
-            if a.dtype == np.bool_:
-                raise SettingsError(field, f"must be numbers, got booleans of shape {a.shape}")
-            if a.dtype.kind in "USV":     # numpy would parse "0.1" as a number
-                raise SettingsError(field, f"must be numbers, got {a.dtype.kind == 'V' and 'records' or 'strings'} "
-                                    f"of shape {a.shape}")
+            if what is not None:
+                raise SettingsError(field, f"must be numbers, got {what} of shape {a.shape}")
             a = np.ascontiguousarray(a, dtype=float) if a.ndim else a.astype(float)   # (a 0-d array stays 0-d)
         except (TypeError, ValueError, OverflowError) as exc:
             if isinstance(exc, SettingsError):

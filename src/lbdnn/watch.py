@@ -21,6 +21,14 @@ def changed() -> None:
     writes[0] += 1
 
 
+def store(obj, **values) -> None:
+    """Set watched attributes of ``obj`` past their rules, as one counted write: for what the object sets itself
+    (θ̂(0) at a reset, a radius derived from θ̄), which its rule for writes from outside must not refuse."""
+    for name, value in values.items():
+        setattr(obj, "_w_" + name, value)
+    writes[0] += 1
+
+
 def watched(name: str, doc: str | None = None, rule=None) -> property:
     """A property for the attribute ``name`` of a class body (``alpha1 = watched("alpha1")``): the value
     lives in the instance's ``_w_<name>`` and is read at C speed; every write counts in :data:`writes`.

@@ -38,7 +38,7 @@ import numpy as np
 
 from ..errors import DivergenceError, number_rule
 from ..jit import eager, kernel
-from ..watch import changed, watched
+from ..watch import store, watched
 from .inputs import law_inputs, theta_rule
 from .least_squares import (EulerGain, LeastSquaresGain, cholesky_small, cholesky_solve, euler_gain_step,
                             gain_step, gamma_times, matvec, symv)
@@ -150,8 +150,7 @@ class CompositeAdaptation:
         self.reset()
 
     def reset(self) -> None:
-        self._w_theta = self.theta0.copy()    # θ̂(0) as built, past the rule for writes from outside
-        changed()
+        store(self, theta=self.theta0.copy())     # θ̂(0) as built, past the rule for writes from outside
         self.gain.reset()
 
     def kernel_args(self, n: int) -> tuple:

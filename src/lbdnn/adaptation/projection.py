@@ -20,7 +20,7 @@ import numpy as np
 
 from ..errors import check_number
 from ..jit import kernel
-from ..watch import changed, slot, watched
+from ..watch import slot, store, watched
 
 
 @kernel
@@ -81,9 +81,7 @@ class BallProjection:
 
     def _derive(self) -> None:
         """The ball's radius ``θ̄ + ε`` and the boundary layer's ``ε² + 2εθ̄``, which the laws read: one write."""
-        self._w_radius = self._theta_bar + self._eps
-        self._w__den = self._eps * self._eps + 2 * self._eps * self._theta_bar
-        changed()
+        store(self, radius=self._theta_bar + self._eps, _den=self._eps * self._eps + 2 * self._eps * self._theta_bar)
 
     def _size(name: str, doc: str) -> property:   # noqa: N805 — θ̄ or ε: checked, and the derived values follow
         field = "_" + name

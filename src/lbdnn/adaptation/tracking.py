@@ -12,7 +12,7 @@ import numpy as np
 
 from ..errors import number_rule
 from ..jit import kernel
-from ..watch import changed, watched
+from ..watch import store, watched
 from .inputs import law_inputs, theta_rule
 from .projection import BallProjection, euler_step_clipped, project_out, projection_weight
 
@@ -58,8 +58,7 @@ class TrackingAdaptation:
         self.reset()
 
     def reset(self) -> None:
-        self._w_theta = self.theta0.copy()    # θ̂(0) as built, past the rule for writes from outside
-        changed()
+        store(self, theta=self.theta0.copy())     # θ̂(0) as built, past the rule for writes from outside
 
     def kernel_args(self) -> tuple:
         """What follows ``(θ, H, r, Δt)`` in :func:`tracking_step`."""

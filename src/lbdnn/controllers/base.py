@@ -14,7 +14,8 @@ from abc import ABC, abstractmethod
 
 import numpy as np
 
-from ..errors import ControllerError, LbdnnError, MeasurementError, SettingsError, SingularInputMatrixError  # noqa: F401
+from ..errors import (ControllerError, LbdnnError, MeasurementError, SettingsError,  # noqa: F401
+                      SingularInputMatrixError, not_numbers)
 from ..jit import entry_point, kernel, scratch
 from ..plants.base import Plant
 from ..references import Reference
@@ -213,9 +214,9 @@ class Controller(ABC):
             return None
         try:
             y = np.asarray(measurement)
-            kind = y.dtype.kind
-            if kind in "cbUSV":     # numpy would drop an imaginary part, read True as 1 and parse "0.1"
-                raise TypeError({"c": "complex numbers", "b": "booleans"}.get(kind, "strings or records"))
+            what = not_numbers(y)
+            if what is not None:
+                raise TypeError(what)
             y = y.astype(float, copy=False)
         except (TypeError, ValueError) as exc:   # dicts, ragged lists, complex numbers, …
             raise MeasurementError(f"step {self._k} (t = {t:g}): measurement must be {2 * self.n} real numbers "

@@ -48,6 +48,21 @@ class MujocoOptions:
             raise SettingsError(f"{prefix}friction_loss", f"must be ≥ 0 and finite, got {self.friction_loss!r}")
 
 
+def steps_per_period(dt: float, timestep: float, field: str, period: str) -> int:
+    """MuJoCo's steps of ``timestep`` in a control period ``dt``: whole ones (to rounding), at most
+    ``LBDNN_MAX_SUBSTEPS`` — else a :class:`SettingsError` naming ``field`` (``period``: how the message names
+    ``dt``).  Whole steps that do not fill the period would move the plant's clock away from the controller's:
+    0.003 s steps over 0.01 s periods ran it at 0.9×.  The one rule of the settings and the engine."""
+    from ..limits import check_count
+
+    steps = dt / timestep
+    if not (round(steps) >= 1 and abs(steps - round(steps)) <= 1e-9 * steps):
+        raise SettingsError(field, f"must divide {period} = {dt:g} s into whole MuJoCo steps, got {timestep:g} s "
+                            f"({steps:.6g} steps a period)")
+    check_count(field, round(steps), "substeps", f"MuJoCo steps a period ({period} / timestep = {dt:g} / {timestep:g})")
+    return round(steps)
+
+
 class MujocoIntegrator:
     """Advance ``[q, q̇]`` over one control period in MuJoCo (the simulator's integrator slot).
 
@@ -91,19 +106,9 @@ class MujocoIntegrator:
         self._steps: dict[float, int] = {}     # MuJoCo's steps of each period checked (_check_period)
 
     def _check_period(self, dt: float) -> int:
-        """MuJoCo's steps in a period ``dt``: whole ones (to rounding), at most ``LBDNN_MAX_SUBSTEPS`` — else a
-        :class:`SettingsError` naming the timestep (whole steps that do not fill the period would move the
-        plant's clock away from the controller's: 0.003 s steps over 0.01 s periods ran it at 0.9×)."""
-        from ..limits import check_count
-
-        ts = self.model.opt.timestep
-        steps = dt / ts
-        if not (round(steps) >= 1 and abs(steps - round(steps)) <= 1e-9 * steps):
-            raise SettingsError("timestep", f"MuJoCo's step {ts:g} s must divide the period {dt:g} s into whole "
-                                f"steps, got {steps:.6g} steps a period")
-        check_count("timestep", round(steps), "substeps", f"MuJoCo steps a period ({dt:g} / {ts:g} s)")
-        self._steps[dt] = round(steps)
-        return round(steps)
+        """MuJoCo's steps in a period ``dt`` (:func:`steps_per_period`), kept for the periods that follow."""
+        self._steps[dt] = steps = steps_per_period(dt, self.model.opt.timestep, "timestep", "the period")
+        return steps
 
     def reset(self) -> None:
         """Fresh MuJoCo data (called by the simulator at the start of each run)."""

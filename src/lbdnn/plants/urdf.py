@@ -159,15 +159,14 @@ class URDFArm(Plant):
         if B.shape != (self.n,) or not np.all(np.isfinite(B)) or np.any(B < 0):
             raise SettingsError("damping", f"must be {self.n} finite values ≥ 0, got {B.tolist()}")
         self.damping = B
-        # a moving link without mass or inertia makes M(q) singular: f and g would be NaN at every state
-        M0 = np.array(pin.crba(model, model.createData(), pin.neutral(model)))
-        M0 = np.triu(M0) + np.triu(M0, 1).T
-        if not (np.all(np.isfinite(M0)) and np.all(np.linalg.eigvalsh(M0) > 0.0)):
-            raise SettingsError("urdf", f"{urdf}: the joint-space inertia M(q) at q = 0 is not positive definite "
-                                "(a moving link without mass or inertia?)")
         self._lower = np.tril_indices(self.n, -1)
         self._pin = pin
         self._casadi_fg = self._casadi_key = None
+        # a moving link without mass or inertia makes M(q) singular: f and g would be NaN at every state
+        M0 = self.mass_matrix(np.zeros(self.n))
+        if not (np.all(np.isfinite(M0)) and np.all(np.linalg.eigvalsh(M0) > 0.0)):
+            raise SettingsError("urdf", f"{urdf}: the joint-space inertia M(q) at q = 0 is not positive definite "
+                                "(a moving link without mass or inertia?)")
 
     @classmethod
     def from_robot(cls, name: str, lock=None) -> "URDFArm":
